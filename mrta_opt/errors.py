@@ -1,0 +1,38 @@
+"""Exceptions raised by mrta-opt, all derived from :class:`MrtaError`."""
+
+from __future__ import annotations
+
+
+class MrtaError(Exception):
+    """Base class of every error mrta-opt raises on purpose."""
+
+
+class InvalidProblemError(MrtaError, ValueError):
+    """The problem data is malformed or the instance is infeasible."""
+
+
+class InvalidSolutionError(MrtaError, ValueError):
+    """A solution does not fit its problem (missing task, capacity exceeded, ...)."""
+
+
+class UnknownMethodError(MrtaError, KeyError):
+    """``solve`` was asked for a method that is not registered."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; keep it readable
+        return str(self.args[0]) if self.args else ""
+
+
+class InvalidOptionError(MrtaError, TypeError):
+    """A method received an option it does not take, or a bad option value."""
+
+
+class SolverUnavailableError(MrtaError, RuntimeError):
+    """An optional solver or library needed by a method is not installed."""
+
+
+class ProblemTooLargeError(MrtaError, ValueError):
+    """The method refuses an instance larger than it can handle."""
+
+
+class DataFormatError(MrtaError, ValueError):
+    """A file is corrupt, has the wrong schema version, or does not fit its problem."""

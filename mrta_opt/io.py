@@ -1,0 +1,255 @@
+"""Versioned JSON for problems, solutions and datasets, with atomic writes."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mrta_opt.datasets import Dataset
+from mrta_opt.errors import DataFormatError, MrtaError
+from mrta_opt.problem import Problem
+from mrta_opt.solution import Solution, Status, normalize_routes
+
+__all__ = ["SCHEMA_VERSION", "save", "load", "to_dict", "from_dict", "atomic_write_text"]
+
+FORMAT = "mrta-opt"
+SCHEMA_VERSION = 1
+
+Saveable = Problem | Solution | Dataset
+
+
+# -- encoding --------------------------------------------------------------
+def _problem_dict(p: Problem) -> dict[str, Any]:
+    return {"agents": p.agents.tolist(), "tasks": p.tasks.tolist(), "capacity": p.capacity}
+
+
+def _solution_dict(s: Solution) -> dict[str, Any]:
+    return {
+        "routes": [list(r) for r in s.routes],
+        "cost": s.cost,
+        "status": s.status.value,
+        "method": s.method,
+        "bound": s.bound,
+        "gap": s.gap,
+        "iterations": s.iterations,
+        "messages": s.messages,
+        "runtime_s": s.runtime_s,
+        "info": s.info,
+    }
+
+
+def to_dict(obj: Saveable, problem: Problem | None = None) -> dict[str, Any]:
+    """The JSON document (as a dict) for a problem, solution or dataset.
+
+    A solution may carry its ``problem``, so that loading can verify it.
+    """
+    head: dict[str, Any] = {"format": FORMAT, "schema_version": SCHEMA_VERSION}
+    if isinstance(obj, Problem):
+        return {**head, "kind": "problem", "problem": _problem_dict(obj)}
+    if isinstance(obj, Solution):
+        doc = {**head, "kind": "solution", "solution": _solution_dict(obj)}
+        if problem is not None:
+            obj.verify(problem)
+            doc["problem"] = _problem_dict(problem)
+        return doc
+    if isinstance(obj, Dataset):
+        return {
+            **head,
+            "kind": "dataset",
+            "name": obj.name,
+            "metadata": obj.metadata,
+            "problems": [_problem_dict(p) for p in obj.problems],
+            "optimal_costs": obj.optimal_costs,
+            "solutions": {
+                m: [None if s is None else _solution_dict(s) for s in sols]
+                for m, sols in obj.solutions.items()
+            },
+        }
+    raise TypeError(f"cannot save {type(obj).__name__}; expected Problem, Solution or Dataset")
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.floating):
+        return float(value)
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, Status):
+        return value.value
+    if isinstance(value, (set, tuple)):
+        return list(value)
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` to ``path`` via a temporary file and rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None = None) -> None:
+    """Save a problem, solution or dataset as versioned JSON, atomically.
+
+    Parameters
+    ----------
+    obj : Problem, Solution or Dataset
+        What to save.
+    path : path-like
+        Destination; parent folders are created.
+    problem : Problem, optional
+        For a solution: embed its problem so that ``load`` verifies the pair.
+    """
+    doc = to_dict(obj, problem)
+    atomic_write_text(path, json.dumps(doc, default=_json_default, allow_nan=False))
+
+
+# -- decoding --------------------------------------------------------------
+def _field(doc: dict[str, Any], key: str, where: str) -> Any:
+    if not isinstance(doc, dict) or key not in doc:
+        raise DataFormatError(f"{where}: missing field {key!r}")
+    return doc[key]
+
+
+def _opt_number(value: Any, name: str, where: str, integer: bool = False) -> Any:
+    if value is None:
+        return None
+    ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if isinstance(value, bool) or not ok or (not integer and not math.isfinite(value)):
+        raise DataFormatError(f"{where}: field {name!r} must be a number, got {value!r}")
+    return value
+
+
+def _parse_problem(doc: Any, where: str) -> Problem:
+    try:
+        return Problem(
+            _field(doc, "agents", where), _field(doc, "tasks", where), _field(doc, "capacity", where)
+        )
+    except DataFormatError:
+        raise
+    except MrtaError as exc:
+        raise DataFormatError(f"{where}: invalid problem: {exc}") from None
+
+
+def _parse_solution(doc: Any, where: str, problem: Problem | None) -> Solution:
+    try:
+        routes = normalize_routes(_field(doc, "routes", where))
+        status = Status(_field(doc, "status", where))
+    except (MrtaError, TypeError) as exc:
+        raise DataFormatError(f"{where}: {exc}") from None
+    except ValueError as exc:
+        raise DataFormatError(f"{where}: unknown status: {exc}") from None
+    cost = _opt_number(_field(doc, "cost", where), "cost", where)
+    if cost is None:
+        raise DataFormatError(f"{where}: field 'cost' must be a number")
+    info = doc.get("info") or {}
+    if not isinstance(info, dict):
+        raise DataFormatError(f"{where}: field 'info' must be an object")
+    sol = Solution(
+        routes=routes,
+        cost=float(cost),
+        status=status,
+        method=str(doc.get("method", "")),
+        bound=_opt_number(doc.get("bound"), "bound", where),
+        gap=_opt_number(doc.get("gap"), "gap", where),
+        iterations=_opt_number(doc.get("iterations"), "iterations", where, integer=True),
+        messages=_opt_number(doc.get("messages"), "messages", where, integer=True),
+        runtime_s=float(_opt_number(doc.get("runtime_s", 0.0), "runtime_s", where) or 0.0),
+        info=info,
+    )
+    if problem is not None:
+        try:
+            sol.verify(problem)
+        except MrtaError as exc:
+            raise DataFormatError(f"{where}: solution does not fit its problem: {exc}") from None
+    return sol
+
+
+def from_dict(doc: Any, where: str = "document") -> Saveable:
+    """Decode a JSON document produced by :func:`to_dict`; validates everything."""
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise DataFormatError(f"{where}: not an mrta-opt JSON document (no 'format': 'mrta-opt')")
+    version = doc.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise DataFormatError(
+            f"{where}: schema version {version!r} is not supported (this mrta-opt reads "
+            f"version {SCHEMA_VERSION})"
+        )
+    kind = doc.get("kind")
+    if kind == "problem":
+        return _parse_problem(_field(doc, "problem", where), f"{where}: problem")
+    if kind == "solution":
+        problem = None
+        if doc.get("problem") is not None:
+            problem = _parse_problem(doc["problem"], f"{where}: problem")
+        return _parse_solution(_field(doc, "solution", where), f"{where}: solution", problem)
+    if kind == "dataset":
+        raw = _field(doc, "problems", where)
+        if not isinstance(raw, list):
+            raise DataFormatError(f"{where}: 'problems' must be a list")
+        problems = [_parse_problem(p, f"{where}: problem {k}") for k, p in enumerate(raw)]
+        costs = doc.get("optimal_costs") or [None] * len(problems)
+        if not isinstance(costs, list) or len(costs) != len(problems):
+            raise DataFormatError(f"{where}: 'optimal_costs' must list one entry per problem")
+        costs = [_opt_number(c, "optimal_costs", f"{where}: problem {k}") for k, c in enumerate(costs)]
+        sols_doc = doc.get("solutions") or {}
+        if not isinstance(sols_doc, dict):
+            raise DataFormatError(f"{where}: 'solutions' must be an object keyed by method")
+        solutions: dict[str, list[Solution | None]] = {}
+        for method, sols in sols_doc.items():
+            if not isinstance(sols, list) or len(sols) != len(problems):
+                raise DataFormatError(
+                    f"{where}: method {method!r} must list one solution (or null) per problem"
+                )
+            solutions[method] = [
+                None if s is None else _parse_solution(s, f"{where}: {method} solution {k}", p)
+                for k, (s, p) in enumerate(zip(sols, problems))
+            ]
+        metadata = doc.get("metadata") or {}
+        return Dataset(
+            name=str(doc.get("name", "")),
+            problems=problems,
+            optimal_costs=costs,
+            solutions=solutions,
+            metadata=metadata if isinstance(metadata, dict) else {},
+        )
+    raise DataFormatError(f"{where}: unknown kind {kind!r} (expected problem, solution or dataset)")
+
+
+def load(path: str | os.PathLike[str]) -> Saveable:
+    """Load a problem, solution or dataset saved by :func:`save`.
+
+    Raises
+    ------
+    DataFormatError
+        On unreadable or corrupt JSON, a wrong format or schema version, or
+        a solution that does not fit its problem.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFormatError(f"{path}: cannot read: {exc}") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DataFormatError(f"{path}: corrupt JSON: {exc}") from None
+    return from_dict(doc, where=str(path))

@@ -1,0 +1,190 @@
+"""The min-sum ST-SR-TA problem: agents, tasks, capacity, cached distances."""
+
+from __future__ import annotations
+
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mrta_opt.errors import InvalidProblemError
+
+__all__ = ["Problem"]
+
+
+def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.float64]:
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise InvalidProblemError(f"{name} must be numeric (x, y) pairs: {exc}") from None
+    if arr.size == 0 and allow_empty:
+        arr = arr.reshape(0, 2)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InvalidProblemError(
+            f"{name} must have shape (n, 2), got shape {arr.shape}"
+        )
+    if arr.shape[0] == 0 and not allow_empty:
+        raise InvalidProblemError(f"{name} must contain at least one point")
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        rows = np.flatnonzero(bad)[:5].tolist()
+        raise InvalidProblemError(
+            f"{name} must have finite coordinates; rows {rows} contain NaN or inf"
+        )
+    arr.setflags(write=False)
+    return arr
+
+
+def _as_capacity(capacity: Any) -> int | None:
+    if capacity is None:
+        return None
+    if isinstance(capacity, (bool, np.bool_)) or not isinstance(
+        capacity, (int, np.integer)
+    ):
+        if isinstance(capacity, (float, np.floating)) and float(capacity).is_integer():
+            capacity = int(capacity)
+        else:
+            raise InvalidProblemError(
+                f"capacity must be a positive integer or None, got {capacity!r}"
+            )
+    capacity = int(capacity)
+    if capacity < 1:
+        raise InvalidProblemError(
+            f"capacity must be a positive integer or None, got {capacity}"
+        )
+    return capacity
+
+
+class Problem:
+    """An immutable, validated min-sum ST-SR-TA instance.
+
+    Parameters
+    ----------
+    agents : array_like, shape (n_agents, 2)
+        Start positions of the agents. At least one agent.
+    tasks : array_like, shape (n_tasks, 2)
+        Task positions. May be empty.
+    capacity : int or None, optional
+        ``L_t``, the most tasks one agent may do; ``None`` means no limit.
+
+    Raises
+    ------
+    InvalidProblemError
+        On wrong shapes, non-finite coordinates, a capacity that is not a
+        positive integer, or ``n_agents * capacity < n_tasks`` (infeasible).
+
+    Examples
+    --------
+    >>> p = Problem(agents=[[0, 0]], tasks=[[3, 4]], capacity=None)
+    >>> float(p.agent_task_dist[0, 0])
+    5.0
+    """
+
+    def __init__(
+        self, agents: ArrayLike, tasks: ArrayLike, capacity: int | None = None
+    ) -> None:
+        set_field = object.__setattr__
+        set_field(self, "_agents", _as_points("agents", agents, allow_empty=False))
+        set_field(self, "_tasks", _as_points("tasks", tasks, allow_empty=True))
+        set_field(self, "_capacity", _as_capacity(capacity))
+        if self._capacity is not None and self.n_agents * self._capacity < self.n_tasks:
+            raise InvalidProblemError(
+                f"infeasible instance: {self.n_agents} agents x capacity "
+                f"{self._capacity} = {self.n_agents * self._capacity} < "
+                f"{self.n_tasks} tasks"
+            )
+
+    # -- data -------------------------------------------------------------
+    @property
+    def agents(self) -> NDArray[np.float64]:
+        """Agent start positions, shape ``(n_agents, 2)``, read-only."""
+        return self._agents
+
+    @property
+    def tasks(self) -> NDArray[np.float64]:
+        """Task positions, shape ``(n_tasks, 2)``, read-only."""
+        return self._tasks
+
+    @property
+    def capacity(self) -> int | None:
+        """``L_t`` as given (``None``: unlimited)."""
+        return self._capacity
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents ``N_u``."""
+        return int(self._agents.shape[0])
+
+    @property
+    def n_tasks(self) -> int:
+        """Number of tasks ``N_t``."""
+        return int(self._tasks.shape[0])
+
+    @property
+    def max_route_length(self) -> int:
+        """Effective capacity: ``capacity``, or ``n_tasks`` when unlimited."""
+        return self.n_tasks if self._capacity is None else min(self._capacity, self.n_tasks)
+
+    @property
+    def capacity_binding(self) -> bool:
+        """True when the capacity can actually restrict a route."""
+        return self._capacity is not None and self._capacity < self.n_tasks
+
+    # -- distances (computed once) ----------------------------------------
+    @cached_property
+    def agent_task_dist(self) -> NDArray[np.float64]:
+        """Euclidean distances agent start -> task, shape ``(n_agents, n_tasks)``."""
+        d = np.linalg.norm(self._agents[:, None, :] - self._tasks[None, :, :], axis=2)
+        d.setflags(write=False)
+        return d
+
+    @cached_property
+    def task_task_dist(self) -> NDArray[np.float64]:
+        """Euclidean distances task -> task, shape ``(n_tasks, n_tasks)``."""
+        d = np.linalg.norm(self._tasks[:, None, :] - self._tasks[None, :, :], axis=2)
+        d.setflags(write=False)
+        return d
+
+    # -- routes -----------------------------------------------------------
+    def route_cost(self, agent: int, route: tuple[int, ...] | list[int]) -> float:
+        """Length of the open route of ``agent`` visiting ``route`` in order."""
+        if len(route) == 0:
+            return 0.0
+        idx = np.asarray(route, dtype=np.intp)
+        cost = self.agent_task_dist[agent, idx[0]]
+        if idx.size > 1:
+            cost += self.task_task_dist[idx[:-1], idx[1:]].sum()
+        return float(cost)
+
+    def total_cost(self, routes: tuple[tuple[int, ...], ...] | list[list[int]]) -> float:
+        """Total team travel distance of ``routes`` (one route per agent)."""
+        return float(sum(self.route_cost(a, r) for a, r in enumerate(routes)))
+
+    # -- value semantics --------------------------------------------------
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("Problem is immutable")
+
+    def __delattr__(self, name: str) -> None:
+        raise AttributeError("Problem is immutable")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Problem):
+            return NotImplemented
+        return (
+            self._capacity == other._capacity
+            and np.array_equal(self._agents, other._agents)
+            and np.array_equal(self._tasks, other._tasks)
+        )
+
+    def __hash__(self) -> int:
+        return hash((self._agents.tobytes(), self._tasks.tobytes(), self._capacity))
+
+    def __repr__(self) -> str:
+        return (
+            f"Problem(n_agents={self.n_agents}, n_tasks={self.n_tasks}, "
+            f"capacity={self._capacity})"
+        )
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (Problem, (self._agents, self._tasks, self._capacity))

@@ -1,0 +1,236 @@
+"""Solutions: routes per agent, recomputed cost, status and solver metadata."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from mrta_opt.errors import InvalidSolutionError
+from mrta_opt.problem import Problem
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+
+__all__ = ["Status", "Solution", "normalize_routes"]
+
+Routes = tuple[tuple[int, ...], ...]
+
+
+class Status(str, Enum):
+    """Outcome of a solve; compares equal to its string value."""
+
+    OPTIMAL = "optimal"
+    FEASIBLE = "feasible"
+    TIME_LIMIT = "time_limit"
+    NOT_CONVERGED = "not_converged"
+    INFEASIBLE = "infeasible"
+    ERROR = "error"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+def normalize_routes(routes: Sequence[Sequence[Any]]) -> Routes:
+    """Turn any nested sequence of task indices into a tuple of int tuples.
+
+    Raises
+    ------
+    InvalidSolutionError
+        If an entry is not an integer.
+    """
+    out = []
+    for a, route in enumerate(routes):
+        clean = []
+        for t in route:
+            if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
+                if isinstance(t, (float, np.floating)) and float(t).is_integer():
+                    t = int(t)
+                else:
+                    raise InvalidSolutionError(
+                        f"route of agent {a} holds a non-integer task index {t!r}"
+                    )
+            clean.append(int(t))
+        out.append(tuple(clean))
+    return tuple(out)
+
+
+def check_routes(problem: Problem, routes: Routes) -> None:
+    """Raise :class:`InvalidSolutionError` unless ``routes`` fit ``problem``."""
+    if len(routes) != problem.n_agents:
+        raise InvalidSolutionError(
+            f"solution has {len(routes)} routes but the problem has "
+            f"{problem.n_agents} agents"
+        )
+    seen: dict[int, int] = {}
+    for a, route in enumerate(routes):
+        if len(route) > problem.max_route_length:
+            raise InvalidSolutionError(
+                f"agent {a} does {len(route)} tasks, above capacity "
+                f"{problem.capacity}"
+            )
+        for t in route:
+            if not 0 <= t < problem.n_tasks:
+                raise InvalidSolutionError(
+                    f"agent {a} visits task {t}, out of range for "
+                    f"{problem.n_tasks} tasks"
+                )
+            if t in seen:
+                who = "twice by agent" if seen[t] == a else f"by agents {seen[t]} and"
+                raise InvalidSolutionError(f"task {t} is visited {who} {a}")
+            seen[t] = a
+    if len(seen) != problem.n_tasks:
+        missing = sorted(set(range(problem.n_tasks)) - seen.keys())
+        raise InvalidSolutionError(
+            f"{len(missing)} tasks are not assigned to any agent: {missing[:10]}"
+        )
+
+
+@dataclass(frozen=True)
+class Solution:
+    """A verified allocation: one ordered open route per agent.
+
+    Build one with :meth:`from_routes`, which recomputes the cost from the
+    problem; every method reached through :func:`mrta_opt.solve` does.
+
+    Attributes
+    ----------
+    routes : tuple of tuple of int
+        ``routes[i]`` is the ordered task indices agent ``i`` visits.
+    cost : float
+        Total travel distance, recomputed from ``routes``.
+    status : Status
+        ``optimal``, ``feasible``, ``time_limit``, ``not_converged``, ...
+    method : str
+        Name of the method that produced it.
+    bound : float or None
+        A proven lower bound on the optimum, where the method has one.
+    gap : float or None
+        ``(cost - bound) / cost`` where a bound is known (0 when cost is 0).
+    iterations, messages : int or None
+        Consensus rounds and messages sent, for consensus methods.
+    runtime_s : float
+        Wall time of the solve, including model building.
+    info : dict
+        Method-specific details (solver version, cut rounds, ...).
+    """
+
+    routes: Routes
+    cost: float
+    status: Status = Status.FEASIBLE
+    method: str = ""
+    bound: float | None = None
+    gap: float | None = None
+    iterations: int | None = None
+    messages: int | None = None
+    runtime_s: float = 0.0
+    info: dict[str, Any] = field(default_factory=dict, compare=False)
+
+    @classmethod
+    def from_routes(
+        cls,
+        problem: Problem,
+        routes: Sequence[Sequence[Any]],
+        status: Status | str = Status.FEASIBLE,
+        *,
+        bound: float | None = None,
+        **fields: Any,
+    ) -> Solution:
+        """Check ``routes`` against ``problem`` and build a solution.
+
+        The cost is recomputed from the routes; ``gap`` follows from ``bound``.
+
+        Raises
+        ------
+        InvalidSolutionError
+            If the routes do not form a valid allocation for ``problem``.
+        """
+        clean = normalize_routes(routes)
+        check_routes(problem, clean)
+        cost = problem.total_cost(clean)
+        gap = None
+        if bound is not None:
+            bound = float(bound)
+            gap = 0.0 if cost <= 1e-12 else max(0.0, (cost - bound) / cost)
+        return cls(
+            routes=clean, cost=cost, status=Status(status), bound=bound, gap=gap, **fields
+        )
+
+    # -- checks -----------------------------------------------------------
+    def verify(self, problem: Problem, rel_tol: float = 1e-9) -> None:
+        """Check that this solution is a valid allocation for ``problem``.
+
+        Raises
+        ------
+        InvalidSolutionError
+            Naming what is wrong: wrong number of routes, a task missing,
+            visited twice or out of range, capacity exceeded, or a stored
+            cost that differs from the cost of the routes.
+        """
+        check_routes(problem, normalize_routes(self.routes))
+        actual = problem.total_cost(self.routes)
+        if not math.isclose(actual, self.cost, rel_tol=rel_tol, abs_tol=1e-9):
+            raise InvalidSolutionError(
+                f"stored cost {self.cost!r} differs from the cost of the routes "
+                f"{actual!r}"
+            )
+
+    def percent_optimality(self, optimal_cost: float) -> float:
+        """Percent optimality ``eta = 100 * D* / D_hat``.
+
+        Parameters
+        ----------
+        optimal_cost : float
+            ``D*``, the optimal (or best known) cost.
+        """
+        if optimal_cost < 0 or not math.isfinite(optimal_cost):
+            raise ValueError(f"optimal_cost must be finite and >= 0, got {optimal_cost}")
+        if self.cost <= 1e-12:
+            return 100.0
+        return 100.0 * optimal_cost / self.cost
+
+    # -- convenience --------------------------------------------------------
+    @property
+    def assignment(self) -> np.ndarray:
+        """Agent index per task (``-1`` if unassigned), shape ``(n_tasks,)``."""
+        n = sum(len(r) for r in self.routes)
+        out = np.full(n, -1, dtype=np.intp)
+        for a, route in enumerate(self.routes):
+            out[list(route)] = a
+        return out
+
+    def summary(self) -> str:
+        """One line: method, status, cost, and the metadata that is set."""
+        parts = [f"{self.method or 'solution'}: {self.status.value}", f"cost={self.cost:.4f}"]
+        if self.bound is not None:
+            parts.append(f"bound={self.bound:.4f} gap={100 * (self.gap or 0):.3f}%")
+        if self.iterations is not None:
+            parts.append(f"iterations={self.iterations}")
+        if self.messages is not None:
+            parts.append(f"messages={self.messages}")
+        parts.append(f"runtime={self.runtime_s:.3f}s")
+        return " ".join(parts)
+
+    def plot(self, problem: Problem, ax: Axes | None = None, title: str | None = None) -> Axes:
+        """Draw agents, tasks and routes with matplotlib; returns the axes."""
+        import matplotlib.pyplot as plt
+
+        if ax is None:
+            _, ax = plt.subplots(figsize=(6, 6))
+        colors = plt.get_cmap("tab20")
+        tasks, agents = problem.tasks, problem.agents
+        if problem.n_tasks:
+            ax.scatter(tasks[:, 0], tasks[:, 1], c="0.3", s=18, marker="o", label="tasks", zorder=3)
+        for a, route in enumerate(self.routes):
+            color = colors(a % 20)
+            ax.scatter(*agents[a], color=color, s=70, marker="s", edgecolor="k", zorder=4)
+            if route:
+                pts = np.vstack([agents[a][None, :], tasks[list(route)]])
+                ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=1.5, zorder=2)
+        ax.set_aspect("equal")
+        ax.set_title(title or f"{self.method or 'solution'}: cost {self.cost:.2f}")
+        return ax

@@ -1,0 +1,68 @@
+"""``solve``: one call for every method, always returning a verified Solution."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.problem import Problem
+from mrta_opt.registry import MethodResult, get_method
+from mrta_opt.solution import Solution
+
+__all__ = ["solve"]
+
+
+def solve(problem: Problem, method: str, **options: Any) -> Solution:
+    """Solve ``problem`` with a registered method.
+
+    Parameters
+    ----------
+    problem : Problem
+        The instance.
+    method : str
+        A name from :func:`mrta_opt.methods`, e.g. ``"greedy"``.
+    **options
+        The method's options (see ``mrta-opt methods``); unknown ones are rejected.
+
+    Returns
+    -------
+    Solution
+        Verified against ``problem``; ``cost`` recomputed from the routes and
+        ``runtime_s`` the wall time including model building.
+
+    Raises
+    ------
+    UnknownMethodError
+        If ``method`` is not registered.
+    InvalidOptionError
+        If an option is not one the method takes.
+    """
+    if not isinstance(problem, Problem):
+        raise TypeError(f"solve expects a mrta_opt.Problem, got {type(problem).__name__}")
+    spec = get_method(method)
+    unknown = sorted(set(options) - set(spec.options))
+    if unknown:
+        allowed = ", ".join(sorted(spec.options)) or "none"
+        raise InvalidOptionError(
+            f"method {method!r} does not take option(s) {', '.join(unknown)}; "
+            f"its options are: {allowed}"
+        )
+    start = time.perf_counter()
+    result = spec.func(problem, **options)
+    runtime = time.perf_counter() - start
+    if not isinstance(result, MethodResult):
+        raise TypeError(f"method {method!r} returned {type(result).__name__}, not MethodResult")
+    solution = Solution.from_routes(
+        problem,
+        result.routes,
+        result.status,
+        bound=result.bound,
+        method=method,
+        iterations=result.iterations,
+        messages=result.messages,
+        runtime_s=runtime,
+        info=dict(result.info),
+    )
+    solution.verify(problem)
+    return solution

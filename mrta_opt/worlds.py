@@ -1,0 +1,145 @@
+"""Seeded random worlds, including the reference paper's distributions.
+
+Every set is reproducible: world ``k`` of a set depends only on the set's
+seed and ``k`` (``numpy.random.SeedSequence`` spawn keys), so the first 100
+worlds of a 1000-world set are the 100-world set.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Literal, Union
+
+import numpy as np
+
+from mrta_opt.errors import InvalidProblemError
+from mrta_opt.problem import Problem
+
+__all__ = [
+    "CapacityPolicy",
+    "PAPER_SIDE_RANGE",
+    "PAPER_VALIDATION_AGENTS",
+    "resolve_capacity",
+    "random_problem",
+    "paper_world",
+    "training_set",
+    "validation_set",
+]
+
+CapacityPolicy = Union[Literal["loose", "tight"], int, None]
+
+PAPER_SIDE_RANGE = (25.0, 55.0)
+PAPER_TRAINING_AGENTS = 5
+PAPER_TRAINING_TASKS = (10, 20)
+PAPER_VALIDATION_AGENTS = (5, 10, 15, 20)
+PAPER_TASKS_PER_AGENT = (2, 4)
+TRAINING_SEED = 20260
+VALIDATION_SEED = 20261
+
+
+def resolve_capacity(policy: CapacityPolicy, n_agents: int, n_tasks: int) -> int | None:
+    """Turn a capacity policy into ``L_t``.
+
+    ``"loose"``: ``L_t = N_t`` (at least 1); ``"tight"``: ``ceil(N_t / N_u) + 1``;
+    an int is used as is; ``None`` means unlimited.
+    """
+    if policy is None:
+        return None
+    if policy == "loose":
+        return max(1, n_tasks)
+    if policy == "tight":
+        return math.ceil(n_tasks / n_agents) + 1
+    if isinstance(policy, (int, np.integer)) and not isinstance(policy, bool):
+        return int(policy)
+    raise InvalidProblemError(
+        f"capacity policy must be 'loose', 'tight', an int or None, got {policy!r}"
+    )
+
+
+def _rng(seed: int | np.random.SeedSequence | None, index: int | None = None) -> np.random.Generator:
+    if index is None:
+        return np.random.default_rng(seed)
+    entropy = seed.entropy if isinstance(seed, np.random.SeedSequence) else seed
+    return np.random.default_rng(np.random.SeedSequence(entropy, spawn_key=(index,)))
+
+
+def random_problem(
+    n_agents: int,
+    n_tasks: int,
+    side: float = 50.0,
+    seed: int | None = None,
+    capacity: CapacityPolicy = None,
+) -> Problem:
+    """Agents and tasks uniform in the square ``[0, side]^2``.
+
+    Parameters
+    ----------
+    n_agents, n_tasks : int
+        Sizes (at least one agent).
+    side : float
+        Side of the square workspace.
+    seed : int, optional
+        Seed of the generator.
+    capacity : {'loose', 'tight'}, int or None
+        Capacity policy (see :func:`resolve_capacity`); ``None`` is unlimited.
+    """
+    if n_agents < 1 or n_tasks < 0:
+        raise InvalidProblemError(
+            f"need n_agents >= 1 and n_tasks >= 0, got {n_agents} and {n_tasks}"
+        )
+    if not (math.isfinite(side) and side > 0):
+        raise InvalidProblemError(f"side must be a positive finite number, got {side!r}")
+    rng = _rng(seed)
+    return _uniform_world(rng, n_agents, n_tasks, side, capacity)
+
+
+def _uniform_world(
+    rng: np.random.Generator, n_agents: int, n_tasks: int, side: float, capacity: CapacityPolicy
+) -> Problem:
+    agents = rng.uniform(0.0, side, size=(n_agents, 2))
+    tasks = rng.uniform(0.0, side, size=(n_tasks, 2))
+    return Problem(agents, tasks, resolve_capacity(capacity, n_agents, n_tasks))
+
+
+def paper_world(
+    rng: np.random.Generator,
+    n_agents: int,
+    task_range: tuple[int, int],
+    side_range: tuple[float, float] = PAPER_SIDE_RANGE,
+    capacity: CapacityPolicy = "loose",
+) -> Problem:
+    """One world of the paper's kind: ``N_t`` and the side drawn uniformly (inclusive)."""
+    n_tasks = int(rng.integers(task_range[0], task_range[1] + 1))
+    side = float(rng.uniform(*side_range))
+    return _uniform_world(rng, n_agents, n_tasks, side, capacity)
+
+
+def training_set(
+    n_worlds: int = 1000, seed: int = TRAINING_SEED, capacity: CapacityPolicy = "loose"
+) -> list[Problem]:
+    """The paper's training set: 5 agents, 10-20 tasks, side in [25, 55]."""
+    return [
+        paper_world(_rng(seed, k), PAPER_TRAINING_AGENTS, PAPER_TRAINING_TASKS, capacity=capacity)
+        for k in range(n_worlds)
+    ]
+
+
+def validation_set(
+    n_agents: int,
+    n_worlds: int = 1000,
+    seed: int | None = None,
+    capacity: CapacityPolicy = "loose",
+) -> list[Problem]:
+    """The paper's validation set for ``n_agents``: ``N_t`` uniform in ``[2 N_u, 4 N_u]``.
+
+    The default seed depends on ``n_agents`` and differs from the training
+    seed, so each set is independent of the others.
+    """
+    if n_agents < 1:
+        raise InvalidProblemError(f"n_agents must be >= 1, got {n_agents}")
+    base = VALIDATION_SEED * 1000 + n_agents if seed is None else seed
+    lo, hi = PAPER_TASKS_PER_AGENT
+    return [
+        paper_world(_rng(base, k), n_agents, (lo * n_agents, hi * n_agents), capacity=capacity)
+        for k in range(n_worlds)
+    ]
