@@ -16,7 +16,7 @@ from mrta_opt.errors import DataFormatError, MrtaError
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution, Status, normalize_routes
 
-__all__ = ["SCHEMA_VERSION", "save", "load", "to_dict", "from_dict", "atomic_write_text"]
+__all__ = ["SCHEMA_VERSION", "atomic_write_text", "from_dict", "load", "save", "to_dict"]
 
 FORMAT = "mrta-opt"
 SCHEMA_VERSION = 1
@@ -93,7 +93,10 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    umask = os.umask(0)
+    os.umask(umask)
     try:
+        os.fchmod(fd, 0o666 & ~umask)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
             fh.flush()
@@ -139,7 +142,9 @@ def _opt_number(value: Any, name: str, where: str, integer: bool = False) -> Any
 def _parse_problem(doc: Any, where: str) -> Problem:
     try:
         return Problem(
-            _field(doc, "agents", where), _field(doc, "tasks", where), _field(doc, "capacity", where)
+            _field(doc, "agents", where),
+            _field(doc, "tasks", where),
+            _field(doc, "capacity", where),
         )
     except DataFormatError:
         raise
@@ -207,7 +212,9 @@ def from_dict(doc: Any, where: str = "document") -> Saveable:
         costs = doc.get("optimal_costs") or [None] * len(problems)
         if not isinstance(costs, list) or len(costs) != len(problems):
             raise DataFormatError(f"{where}: 'optimal_costs' must list one entry per problem")
-        costs = [_opt_number(c, "optimal_costs", f"{where}: problem {k}") for k, c in enumerate(costs)]
+        costs = [
+            _opt_number(c, "optimal_costs", f"{where}: problem {k}") for k, c in enumerate(costs)
+        ]
         sols_doc = doc.get("solutions") or {}
         if not isinstance(sols_doc, dict):
             raise DataFormatError(f"{where}: 'solutions' must be an object keyed by method")

@@ -17,13 +17,13 @@ def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.flo
     try:
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidProblemError(f"{name} must be numeric (x, y) pairs: {exc}") from None
+        raise InvalidProblemError(
+            f"{name} must have shape (n, 2) of numbers (x, y): {exc}"
+        ) from None
     if arr.size == 0 and allow_empty:
         arr = arr.reshape(0, 2)
     if arr.ndim != 2 or arr.shape[1] != 2:
-        raise InvalidProblemError(
-            f"{name} must have shape (n, 2), got shape {arr.shape}"
-        )
+        raise InvalidProblemError(f"{name} must have shape (n, 2), got shape {arr.shape}")
     if arr.shape[0] == 0 and not allow_empty:
         raise InvalidProblemError(f"{name} must contain at least one point")
     bad = ~np.isfinite(arr).all(axis=1)
@@ -39,9 +39,7 @@ def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.flo
 def _as_capacity(capacity: Any) -> int | None:
     if capacity is None:
         return None
-    if isinstance(capacity, (bool, np.bool_)) or not isinstance(
-        capacity, (int, np.integer)
-    ):
+    if isinstance(capacity, (bool, np.bool_)) or not isinstance(capacity, (int, np.integer)):
         if isinstance(capacity, (float, np.floating)) and float(capacity).is_integer():
             capacity = int(capacity)
         else:
@@ -50,9 +48,7 @@ def _as_capacity(capacity: Any) -> int | None:
             )
     capacity = int(capacity)
     if capacity < 1:
-        raise InvalidProblemError(
-            f"capacity must be a positive integer or None, got {capacity}"
-        )
+        raise InvalidProblemError(f"capacity must be a positive integer or None, got {capacity}")
     return capacity
 
 
@@ -81,9 +77,7 @@ class Problem:
     5.0
     """
 
-    def __init__(
-        self, agents: ArrayLike, tasks: ArrayLike, capacity: int | None = None
-    ) -> None:
+    def __init__(self, agents: ArrayLike, tasks: ArrayLike, capacity: int | None = None) -> None:
         set_field = object.__setattr__
         set_field(self, "_agents", _as_points("agents", agents, allow_empty=False))
         set_field(self, "_tasks", _as_points("tasks", tasks, allow_empty=True))
@@ -182,8 +176,7 @@ class Problem:
 
     def __repr__(self) -> str:
         return (
-            f"Problem(n_agents={self.n_agents}, n_tasks={self.n_tasks}, "
-            f"capacity={self._capacity})"
+            f"Problem(n_agents={self.n_agents}, n_tasks={self.n_tasks}, capacity={self._capacity})"
         )
 
     def __reduce__(self) -> tuple[Any, ...]:

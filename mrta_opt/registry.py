@@ -19,7 +19,7 @@ from mrta_opt.errors import UnknownMethodError
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Status
 
-__all__ = ["MethodResult", "MethodSpec", "Solver", "register_method", "get_method", "methods"]
+__all__ = ["MethodResult", "MethodSpec", "Solver", "get_method", "methods", "register_method"]
 
 # Modules that define the built-in methods (imported lazily, in this order).
 _BUILTIN_MODULES: tuple[str, ...] = (

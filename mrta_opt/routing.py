@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 
 from mrta_opt.problem import Problem
 
-__all__ = ["insertion_costs", "insert_at", "path_array"]
+__all__ = ["insert_at", "insertion_costs", "path_array"]
 
 
 def path_array(paths: Sequence[Sequence[int]], width: int | None = None) -> NDArray[np.intp]:
@@ -101,4 +101,4 @@ def insertion_costs(
 def insert_at(path: Sequence[int], task: int, position: int) -> tuple[int, ...]:
     """Return ``path`` with ``task`` inserted before index ``position``."""
     p = tuple(path)
-    return p[:position] + (task,) + p[position:]
+    return (*p[:position], task, *p[position:])

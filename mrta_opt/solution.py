@@ -16,7 +16,7 @@ from mrta_opt.problem import Problem
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-__all__ = ["Status", "Solution", "normalize_routes"]
+__all__ = ["Solution", "Status", "normalize_routes"]
 
 Routes = tuple[tuple[int, ...], ...]
 
@@ -63,21 +63,18 @@ def check_routes(problem: Problem, routes: Routes) -> None:
     """Raise :class:`InvalidSolutionError` unless ``routes`` fit ``problem``."""
     if len(routes) != problem.n_agents:
         raise InvalidSolutionError(
-            f"solution has {len(routes)} routes but the problem has "
-            f"{problem.n_agents} agents"
+            f"solution has {len(routes)} routes but the problem has {problem.n_agents} agents"
         )
     seen: dict[int, int] = {}
     for a, route in enumerate(routes):
         if len(route) > problem.max_route_length:
             raise InvalidSolutionError(
-                f"agent {a} does {len(route)} tasks, above capacity "
-                f"{problem.capacity}"
+                f"agent {a} does {len(route)} tasks, above capacity {problem.capacity}"
             )
         for t in route:
             if not 0 <= t < problem.n_tasks:
                 raise InvalidSolutionError(
-                    f"agent {a} visits task {t}, out of range for "
-                    f"{problem.n_tasks} tasks"
+                    f"agent {a} visits task {t}, out of range for {problem.n_tasks} tasks"
                 )
             if t in seen:
                 who = "twice by agent" if seen[t] == a else f"by agents {seen[t]} and"
@@ -156,9 +153,7 @@ class Solution:
         if bound is not None:
             bound = float(bound)
             gap = 0.0 if cost <= 1e-12 else max(0.0, (cost - bound) / cost)
-        return cls(
-            routes=clean, cost=cost, status=Status(status), bound=bound, gap=gap, **fields
-        )
+        return cls(routes=clean, cost=cost, status=Status(status), bound=bound, gap=gap, **fields)
 
     # -- checks -----------------------------------------------------------
     def verify(self, problem: Problem, rel_tol: float = 1e-9) -> None:
@@ -175,8 +170,7 @@ class Solution:
         actual = problem.total_cost(self.routes)
         if not math.isclose(actual, self.cost, rel_tol=rel_tol, abs_tol=1e-9):
             raise InvalidSolutionError(
-                f"stored cost {self.cost!r} differs from the cost of the routes "
-                f"{actual!r}"
+                f"stored cost {self.cost!r} differs from the cost of the routes {actual!r}"
             )
 
     def percent_optimality(self, optimal_cost: float) -> float:

@@ -8,7 +8,7 @@ worlds of a 1000-world set are the 100-world set.
 from __future__ import annotations
 
 import math
-from typing import Literal, Union
+from typing import Literal
 
 import numpy as np
 
@@ -16,17 +16,17 @@ from mrta_opt.errors import InvalidProblemError
 from mrta_opt.problem import Problem
 
 __all__ = [
-    "CapacityPolicy",
     "PAPER_SIDE_RANGE",
     "PAPER_VALIDATION_AGENTS",
-    "resolve_capacity",
-    "random_problem",
+    "CapacityPolicy",
     "paper_world",
+    "random_problem",
+    "resolve_capacity",
     "training_set",
     "validation_set",
 ]
 
-CapacityPolicy = Union[Literal["loose", "tight"], int, None]
+CapacityPolicy = Literal["loose", "tight"] | int | None
 
 PAPER_SIDE_RANGE = (25.0, 55.0)
 PAPER_TRAINING_AGENTS = 5
@@ -56,7 +56,9 @@ def resolve_capacity(policy: CapacityPolicy, n_agents: int, n_tasks: int) -> int
     )
 
 
-def _rng(seed: int | np.random.SeedSequence | None, index: int | None = None) -> np.random.Generator:
+def _rng(
+    seed: int | np.random.SeedSequence | None, index: int | None = None
+) -> np.random.Generator:
     if index is None:
         return np.random.default_rng(seed)
     entropy = seed.entropy if isinstance(seed, np.random.SeedSequence) else seed

@@ -1,0 +1,371 @@
+"""The ``mrta-opt`` command: generate worlds, solve, compare methods, list methods."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import statistics
+import sys
+from collections.abc import Sequence
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from mrta_opt import worlds
+from mrta_opt.datasets import Dataset
+from mrta_opt.errors import MrtaError, ProblemTooLargeError, SolverUnavailableError
+from mrta_opt.io import from_dict, load, save
+from mrta_opt.problem import Problem
+from mrta_opt.registry import method_specs, methods
+from mrta_opt.solution import Solution, Status
+from mrta_opt.solve import solve
+
+__all__ = ["build_parser", "compare", "default_worlds", "main"]
+
+DEFAULT_COMPARE_METHODS = ("greedy", "bruteforce", "milp", "cbba")
+
+
+def default_worlds() -> Dataset:
+    """The small embedded set of worlds ``mrta-opt compare`` runs on by default."""
+    text = resources.files("mrta_opt.data").joinpath("default_worlds.json").read_text("utf-8")
+    ds = from_dict(json.loads(text), where="embedded default_worlds.json")
+    assert isinstance(ds, Dataset)
+    return ds
+
+
+def _parse_capacity(text: str) -> worlds.CapacityPolicy:
+    if text in ("loose", "tight"):
+        return text
+    if text.lower() in ("none", "unlimited"):
+        return None
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"capacity must be 'loose', 'tight', 'none' or an integer, got {text!r}"
+        ) from None
+
+
+def _parse_option(text: str) -> tuple[str, Any]:
+    key, sep, raw = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"options are KEY=VALUE, got {text!r}")
+    try:
+        value = json.loads(raw)
+    except json.JSONDecodeError:
+        value = raw
+    return key, value
+
+
+def _read_problems(paths: Sequence[str]) -> Dataset:
+    problems: list[Problem] = []
+    optimal: list[float | None] = []
+    names = []
+    for path in paths:
+        obj = load(path)
+        if isinstance(obj, Problem):
+            problems.append(obj)
+            optimal.append(None)
+        elif isinstance(obj, Dataset):
+            problems.extend(obj.problems)
+            optimal.extend(obj.optimal_costs)
+        else:
+            raise MrtaError(f"{path}: holds a solution; give problem or dataset files")
+        names.append(Path(path).name)
+    return Dataset(name="+".join(names), problems=problems, optimal_costs=optimal)
+
+
+# -- compare ---------------------------------------------------------------
+def compare(
+    dataset: Dataset,
+    method_names: Sequence[str],
+    options: dict[str, dict[str, Any]] | None = None,
+    progress: bool | None = None,
+) -> tuple[dict[str, list[Solution | None]], dict[str, list[str]]]:
+    """Solve every problem of ``dataset`` with every method.
+
+    Returns the solutions per method (``None`` where the method skipped the
+    world) and, per method, why worlds were skipped.
+    """
+    from tqdm.auto import tqdm
+
+    options = options or {}
+    solutions: dict[str, list[Solution | None]] = {m: [] for m in method_names}
+    skipped: dict[str, list[str]] = {m: [] for m in method_names}
+    bar = tqdm(
+        total=len(dataset) * len(method_names),
+        desc="solving",
+        disable=progress is False if progress is not None else None,
+        leave=False,
+    )
+    with bar:
+        for problem in dataset.problems:
+            for m in method_names:
+                try:
+                    sol = solve(problem, m, **options.get(m, {}))
+                except (ProblemTooLargeError, SolverUnavailableError) as exc:
+                    sol = None
+                    skipped[m].append(str(exc))
+                solutions[m].append(sol)
+                bar.update()
+    return solutions, skipped
+
+
+def reference_costs(
+    dataset: Dataset, solutions: dict[str, list[Solution | None]]
+) -> tuple[list[float | None], list[str]]:
+    """Per world: the known optimum, else a proven optimum found now, else the best cost."""
+    refs: list[float | None] = []
+    kinds: list[str] = []
+    for k in range(len(dataset)):
+        sols = [s[k] for s in solutions.values() if s[k] is not None]
+        proven = [s.cost for s in sols if s.status == Status.OPTIMAL]
+        if dataset.optimal_costs[k] is not None:
+            refs.append(dataset.optimal_costs[k])
+            kinds.append("optimal")
+        elif proven:
+            refs.append(min(proven))
+            kinds.append("optimal")
+        elif sols:
+            refs.append(min(s.cost for s in sols))
+            kinds.append("best")
+        else:
+            refs.append(None)
+            kinds.append("none")
+    return refs, kinds
+
+
+def _pct(values: list[float], q: float) -> float:
+    values = sorted(values)
+    idx = min(len(values) - 1, max(0, math.ceil(q * len(values)) - 1))
+    return values[idx]
+
+
+def summary_table(
+    dataset: Dataset, solutions: dict[str, list[Solution | None]]
+) -> tuple[list[list[Any]], list[str], str]:
+    """Rows per method: worlds solved, costs, percent of reference, runtime."""
+    refs, kinds = reference_costs(dataset, solutions)
+    ref_name = "optimal" if all(k == "optimal" for k in kinds) else "best"
+    headers = [
+        "method",
+        "solved",
+        f"median % of {ref_name}",
+        f"p10 % of {ref_name}",
+        "median cost",
+        "median runtime s",
+        "max runtime s",
+        "statuses",
+    ]
+    rows = []
+    for m, sols in solutions.items():
+        done = [(s, r) for s, r in zip(sols, refs) if s is not None and r is not None]
+        if not done:
+            rows.append([m, f"0/{len(sols)}", "-", "-", "-", "-", "-", "skipped"])
+            continue
+        eta = [s.percent_optimality(r) for s, r in done]
+        times = [s.runtime_s for s, _ in done]
+        statuses: dict[str, int] = {}
+        for s, _ in done:
+            statuses[s.status.value] = statuses.get(s.status.value, 0) + 1
+        rows.append(
+            [
+                m,
+                f"{len(done)}/{len(sols)}",
+                statistics.median(eta),
+                _pct(eta, 0.1),
+                statistics.median(s.cost for s, _ in done),
+                statistics.median(times),
+                max(times),
+                " ".join(f"{k}:{v}" for k, v in sorted(statuses.items())),
+            ]
+        )
+    return rows, headers, ref_name
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from tabulate import tabulate
+
+    dataset = _read_problems(args.files) if args.files else default_worlds()
+    available = set(methods())
+    if args.methods:
+        chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
+        for m in chosen:
+            if m not in available:
+                raise MrtaError(
+                    f"unknown method {m!r}; available methods: {', '.join(sorted(available))}"
+                )
+    else:
+        chosen = [m for m in DEFAULT_COMPARE_METHODS if m in available]
+    opts: dict[str, dict[str, Any]] = {}
+    for key, value in args.option or []:
+        method, dot, name = key.partition(".")
+        if not dot:
+            raise MrtaError(f"compare options are METHOD.KEY=VALUE, got {key!r}")
+        opts.setdefault(method, {})[name] = value
+    solutions, skipped = compare(dataset, chosen, opts, progress=None if not args.quiet else False)
+    rows, headers, _ = summary_table(dataset, solutions)
+    print(
+        f"{len(dataset)} worlds ({dataset.name or 'embedded default set'}), methods: "
+        f"{', '.join(chosen)}"
+    )
+    print(tabulate(rows, headers=headers, floatfmt=".3f"))
+    for m, why in skipped.items():
+        if why:
+            print(f"{m}: skipped {len(why)} world(s): {why[0]}")
+    if args.output:
+        refs, kinds = reference_costs(dataset, solutions)
+        out = Dataset(
+            name=dataset.name or "default_worlds",
+            problems=dataset.problems,
+            optimal_costs=[r if k == "optimal" else None for r, k in zip(refs, kinds)],
+            solutions=solutions,
+            metadata={**dataset.metadata, "command": "mrta-opt compare"},
+        )
+        save(out, args.output)
+        print(f"wrote {args.output}")
+    return 0
+
+
+# -- other commands ----------------------------------------------------------
+def _cmd_methods(args: argparse.Namespace) -> int:
+    for spec in method_specs():
+        opts = ", ".join(f"{k}={v!r}" for k, v in spec.options.items()) or "no options"
+        print(f"{spec.name:14s} {spec.description}\n{'':14s} options: {opts}")
+    return 0
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    if args.paper == "training":
+        problems = worlds.training_set(
+            args.worlds,
+            capacity=args.capacity,
+            **({"seed": args.seed} if args.seed is not None else {}),
+        )
+        name = "paper-training"
+    elif args.paper == "validation":
+        if args.agents is None:
+            raise MrtaError("--paper validation needs --agents (5, 10, 15 or 20 in the paper)")
+        problems = worlds.validation_set(
+            args.agents, args.worlds, seed=args.seed, capacity=args.capacity
+        )
+        name = f"paper-validation-{args.agents}"
+    else:
+        if args.agents is None or args.tasks is None:
+            raise MrtaError("give --agents and --tasks, or --paper training|validation")
+        base = 0 if args.seed is None else args.seed
+        problems = [
+            worlds.random_problem(
+                args.agents, args.tasks, side=args.side, seed=base + k, capacity=args.capacity
+            )
+            for k in range(args.worlds)
+        ]
+        name = f"random-{args.agents}x{args.tasks}"
+    meta = {"generator": name, "seed": args.seed, "capacity": args.capacity, "worlds": args.worlds}
+    if len(problems) == 1 and args.paper is None:
+        save(problems[0], args.output)
+    else:
+        save(Dataset(name=name, problems=problems, metadata=meta), args.output)
+    print(f"wrote {len(problems)} world(s) to {args.output}")
+    return 0
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    obj = load(args.file)
+    opts = dict(args.option or [])
+    if isinstance(obj, Problem):
+        sol = solve(obj, args.method, **opts)
+        print(sol.summary())
+        for a, route in enumerate(sol.routes):
+            print(f"  agent {a}: {list(route)}")
+        if args.output:
+            save(sol, args.output, problem=obj)
+            print(f"wrote {args.output}")
+        return 0
+    if isinstance(obj, Dataset):
+        sols = [solve(p, args.method, **opts) for p in obj.problems]
+        for k, s in enumerate(sols):
+            print(f"world {k}: {s.summary()}")
+        if args.output:
+            obj.add_solutions(args.method, sols)
+            save(obj, args.output)
+            print(f"wrote {args.output}")
+        return 0
+    raise MrtaError(f"{args.file}: holds a solution; give a problem or dataset file")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``mrta-opt``."""
+    parser = argparse.ArgumentParser(
+        prog="mrta-opt", description="Multi-robot task allocation (min-sum ST-SR-TA)."
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("methods", help="list registered methods and their options")
+    p.set_defaults(func=_cmd_methods)
+
+    p = sub.add_parser("generate", help="generate seeded worlds as JSON")
+    p.add_argument("-o", "--output", required=True, help="JSON file to write")
+    p.add_argument(
+        "--paper",
+        choices=["training", "validation"],
+        help="the reference paper's training or validation distribution",
+    )
+    p.add_argument("--agents", type=int, help="number of agents")
+    p.add_argument("--tasks", type=int, help="number of tasks (random worlds)")
+    p.add_argument("--side", type=float, default=50.0, help="workspace side (random worlds)")
+    p.add_argument("--worlds", type=int, default=1, help="how many worlds")
+    p.add_argument("--seed", type=int, default=None, help="seed")
+    p.add_argument(
+        "--capacity",
+        type=_parse_capacity,
+        default="loose",
+        help="loose (L_t = N_t), tight (ceil(N_t/N_u)+1), none, or an integer",
+    )
+    p.set_defaults(func=_cmd_generate)
+
+    p = sub.add_parser("solve", help="solve a problem (or every problem of a dataset)")
+    p.add_argument("file", help="problem or dataset JSON")
+    p.add_argument("--method", required=True, help="method name (see `mrta-opt methods`)")
+    p.add_argument(
+        "-O",
+        "--option",
+        type=_parse_option,
+        action="append",
+        help="method option KEY=VALUE (value parsed as JSON if it can be)",
+    )
+    p.add_argument("-o", "--output", help="write the solution (or solved dataset) here")
+    p.set_defaults(func=_cmd_solve)
+
+    p = sub.add_parser("compare", help="table of methods over a set of worlds")
+    p.add_argument("files", nargs="*", help="problem/dataset JSON files (default: embedded set)")
+    p.add_argument(
+        "--methods",
+        help=f"comma-separated (default: {','.join(DEFAULT_COMPARE_METHODS)} where registered)",
+    )
+    p.add_argument(
+        "-O",
+        "--option",
+        type=_parse_option,
+        action="append",
+        help="METHOD.KEY=VALUE, e.g. milp.time_limit=10",
+    )
+    p.add_argument("-o", "--output", help="write every solution as a dataset JSON")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_compare)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``mrta-opt``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (MrtaError, FileNotFoundError) as exc:
+        print(f"mrta-opt: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,61 @@
+"""Seeded worlds and the paper's distributions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mrta_opt import InvalidProblemError, worlds
+
+
+def test_random_problem_is_seeded_and_inside_the_square():
+    a = worlds.random_problem(4, 10, side=30, seed=5)
+    b = worlds.random_problem(4, 10, side=30, seed=5)
+    c = worlds.random_problem(4, 10, side=30, seed=6)
+    assert a == b and a != c
+    assert a.agents.min() >= 0 and a.tasks.max() <= 30
+    assert a.capacity is None
+
+
+@pytest.mark.parametrize("policy, expected", [("loose", 11), ("tight", 4), (5, 5), (None, None)])
+def test_capacity_policies(policy, expected):
+    p = worlds.random_problem(4, 11, seed=0, capacity=policy)
+    assert p.capacity == expected
+
+
+def test_bad_inputs():
+    with pytest.raises(InvalidProblemError, match="capacity policy"):
+        worlds.random_problem(2, 3, capacity="medium")  # type: ignore[arg-type]
+    with pytest.raises(InvalidProblemError, match="side"):
+        worlds.random_problem(2, 3, side=-1)
+    with pytest.raises(InvalidProblemError, match="n_agents"):
+        worlds.random_problem(0, 3)
+
+
+def test_training_set_distribution():
+    ts = worlds.training_set(200)
+    assert len(ts) == 200
+    assert {p.n_agents for p in ts} == {5}
+    n_tasks = [p.n_tasks for p in ts]
+    assert min(n_tasks) == 10 and max(n_tasks) == 20
+    extent = [max(p.agents.max(), p.tasks.max()) for p in ts]
+    assert max(extent) <= 55 and np.median(extent) > 25
+    assert all(p.capacity == p.n_tasks for p in ts)  # loose by default
+
+
+@pytest.mark.parametrize("n_agents", worlds.PAPER_VALIDATION_AGENTS)
+def test_validation_sets(n_agents):
+    vs = worlds.validation_set(n_agents, 60)
+    assert all(p.n_agents == n_agents for p in vs)
+    assert all(2 * n_agents <= p.n_tasks <= 4 * n_agents for p in vs)
+    tight = worlds.validation_set(n_agents, 5, capacity="tight")
+    assert all(p.capacity == math.ceil(p.n_tasks / n_agents) + 1 for p in tight)
+
+
+def test_sets_are_prefix_stable_and_independent():
+    assert worlds.validation_set(10, 5) == worlds.validation_set(10, 20)[:5]
+    assert worlds.training_set(3) == worlds.training_set(10)[:3]
+    assert worlds.validation_set(5, 3)[0] != worlds.training_set(3)[0]
+    assert worlds.validation_set(5, 3, seed=1) != worlds.validation_set(5, 3)
