@@ -9,6 +9,7 @@ The public API::
 """
 
 from mrta_opt import worlds
+from mrta_opt.datasets import Dataset
 from mrta_opt.errors import (
     DataFormatError,
     InvalidOptionError,
@@ -19,7 +20,6 @@ from mrta_opt.errors import (
     SolverUnavailableError,
     UnknownMethodError,
 )
-from mrta_opt.datasets import Dataset
 from mrta_opt.io import load, save
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, Solver, methods, register_method
