@@ -43,6 +43,14 @@ class Dataset:
             self.optimal_costs = [None] * len(self.problems)
         self.validate()
 
+    def __repr__(self) -> str:
+        methods = ", ".join(self.solutions) or "none"
+        known = sum(c is not None for c in self.optimal_costs)
+        return (
+            f"Dataset(name={self.name!r}, problems={len(self.problems)}, "
+            f"optimal_costs_known={known}, methods=[{methods}])"
+        )
+
     def __len__(self) -> int:
         return len(self.problems)
 
