@@ -96,7 +96,7 @@ def compare(
     bar = tqdm(
         total=len(dataset) * len(method_names),
         desc="solving",
-        disable=progress is False if progress is not None else None,
+        disable=None if progress is None else not progress,
         leave=False,
     )
     with bar:
