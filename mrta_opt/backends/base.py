@@ -1,0 +1,193 @@
+"""What every backend provides: a session that solves a MilpModel and takes cuts."""
+
+from __future__ import annotations
+
+import importlib
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.errors import InvalidOptionError, SolverUnavailableError
+from mrta_opt.formulation.model import MilpModel
+
+__all__ = [
+    "BACKENDS",
+    "Session",
+    "SolveResult",
+    "available_backends",
+    "open_session",
+    "require",
+    "row_senses",
+]
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One solver run.
+
+    Attributes
+    ----------
+    status : str
+        ``"optimal"``, ``"time_limit"``, ``"infeasible"`` or ``"error"``.
+    values : ndarray or None
+        Column values of the best point found (``None`` when there is none).
+    objective : float or None
+        Objective of ``values``.
+    bound : float or None
+        A proven lower bound on this model's optimum, if the solver reports one.
+    nodes : int or None
+        Branch-and-bound nodes, if reported.
+    """
+
+    status: str
+    values: NDArray[np.float64] | None
+    objective: float | None
+    bound: float | None
+    nodes: int | None = None
+
+
+class Session(ABC):
+    """A model loaded into one solver; rows can be appended between solves.
+
+    Parameters
+    ----------
+    model : MilpModel
+        The model; :meth:`add_rows` appends to it too.
+    solver : str or None
+        Backend-specific solver choice (``None``: the backend's default).
+    threads : int or None
+        Solver threads (``None``: the solver's default).
+    """
+
+    backend: str = ""
+    default_solver: str = ""
+    solvers: tuple[str, ...] = ()
+
+    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+        self.model = model
+        self.solver = solver or self.default_solver
+        if self.solvers and self.solver not in self.solvers:
+            raise InvalidOptionError(
+                f"backend {self.backend!r} has no solver {self.solver!r}; "
+                f"its solvers are: {', '.join(self.solvers)}"
+            )
+        self.threads = threads
+
+    @property
+    @abstractmethod
+    def version(self) -> str:
+        """Solver name and version, e.g. ``"HiGHS 1.16.0"``."""
+
+    def add_rows(
+        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
+    ) -> None:
+        """Append rows to the model and to the loaded solver model(s)."""
+        self.model.add_rows(rows, lo, hi)
+        self._rows_added(sp.csr_matrix(rows), np.asarray(lo), np.asarray(hi))
+
+    def _rows_added(
+        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
+    ) -> None:
+        """Forward new rows to native models; the default rebuilds on next solve."""
+        return None
+
+    @abstractmethod
+    def solve(
+        self,
+        *,
+        relax: bool = False,
+        time_limit: float | None = None,
+        mip_gap: float = 0.0,
+        warm_start: NDArray[np.float64] | None = None,
+    ) -> SolveResult:
+        """Solve the model (its LP relaxation with ``relax=True``)."""
+
+
+# name -> (module, class, pip package that provides it)
+BACKENDS: dict[str, tuple[str, str, str]] = {
+    "highs": ("mrta_opt.backends.highs", "HighsSession", "highspy"),
+    "pyomo": ("mrta_opt.backends.pyomo_backend", "PyomoSession", "pyomo"),
+    "cvxpy": ("mrta_opt.backends.cvxpy_backend", "CvxpySession", "cvxpy"),
+    "pulp": ("mrta_opt.backends.pulp_backend", "PulpSession", "pulp"),
+    "scip": ("mrta_opt.backends.scip", "ScipSession", "pyscipopt"),
+}
+
+
+def require(module: str, package: str, what: str) -> object:
+    """Import ``module`` or raise :class:`SolverUnavailableError` naming ``package``."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise SolverUnavailableError(
+            f"{what} needs the Python package {package!r}, which is not installed; "
+            f"install it with `pip install {package}`"
+        ) from None
+
+
+def available_backends() -> tuple[str, ...]:
+    """Backends whose Python package is importable here."""
+    out = []
+    for name, (_, _, package) in BACKENDS.items():
+        if importlib.util.find_spec(package) is not None:
+            out.append(name)
+    return tuple(out)
+
+
+def open_session(
+    model: MilpModel,
+    backend: str = "highs",
+    *,
+    solver: str | None = None,
+    threads: int | None = None,
+) -> Session:
+    """Load ``model`` into ``backend``.
+
+    Raises
+    ------
+    InvalidOptionError
+        For an unknown backend or solver, naming the available ones.
+    SolverUnavailableError
+        If the backend's package is not installed (says what to install).
+    """
+    if backend not in BACKENDS:
+        raise InvalidOptionError(
+            f"unknown backend {backend!r}; available backends: {', '.join(BACKENDS)} "
+            f"(installed here: {', '.join(available_backends())})"
+        )
+    module, cls, package = BACKENDS[backend]
+    require(package, package, f"backend {backend!r}")
+    session_cls = getattr(importlib.import_module(module), cls)
+    return session_cls(model, solver=solver, threads=threads)
+
+
+def row_senses(
+    lo: NDArray[np.float64], hi: NDArray[np.float64]
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """Masks of equality rows, rows with a finite upper side, with a finite lower side.
+
+    A ranged row is in both the upper and the lower mask.
+    """
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    eq = np.isfinite(lo) & np.isfinite(hi) & (lo == hi)
+    upper = np.isfinite(hi) & ~eq
+    lower = np.isfinite(lo) & ~eq
+    return eq, upper, lower
+
+
+def remaining(deadline: float | None, now: float) -> float | None:
+    """Seconds left to ``deadline`` (``None``: no limit), never below a small floor."""
+    if deadline is None:
+        return None
+    return max(0.01, deadline - now)
+
+
+def finite_or_none(value: float | None) -> float | None:
+    """``value`` if it is a finite float, else ``None``."""
+    if value is None:
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None

@@ -1,0 +1,157 @@
+"""HiGHS through ``highspy`` directly: the model passed in one call, warm re-solves."""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.backends.base import Session, SolveResult, finite_or_none
+from mrta_opt.formulation.model import MilpModel
+
+__all__ = ["HighsSession", "new_highs", "write_model"]
+
+_banner_shown = False
+
+
+def new_highs(threads: int | None = None) -> Any:
+    """A silent ``highspy.Highs`` (its banner, printed on first construction, is dropped)."""
+    global _banner_shown
+    import highspy
+
+    if _banner_shown:
+        h = highspy.Highs()
+    else:
+        sys.stdout.flush()
+        saved = os.dup(1)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 1)
+            h = highspy.Highs()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+            os.close(devnull)
+        _banner_shown = True
+    h.setOptionValue("output_flag", False)
+    if threads is not None:
+        h.setOptionValue("threads", int(threads))
+    return h
+
+
+def _pass(h: Any, model: MilpModel, integer: bool) -> None:
+    A = sp.csc_matrix(model.A)
+    integrality = model.integer.astype(np.int32) if integer else np.zeros(model.n_cols, np.int32)
+    h.passModel(
+        model.n_cols,
+        model.n_rows,
+        int(A.nnz),
+        1,  # column-wise
+        1,  # minimise
+        0.0,
+        model.c,
+        model.col_lo,
+        model.col_hi,
+        model.row_lo,
+        model.row_hi,
+        A.indptr.astype(np.int32),
+        A.indices.astype(np.int32),
+        A.data.astype(np.float64),
+        integrality,
+    )
+
+
+def write_model(model: MilpModel, path: str | os.PathLike[str]) -> None:
+    """Write ``model`` as an MPS (``.mps``) or CPLEX LP (``.lp``) file for any solver."""
+    h = new_highs()
+    _pass(h, model, integer=True)
+    status = h.writeModel(str(path))
+    if str(status) != "HighsStatus.kOk":
+        raise OSError(f"HiGHS could not write the model to {path}: {status}")
+
+
+class HighsSession(Session):
+    """HiGHS LP and MIP solves of one model; cuts are added as rows to both."""
+
+    backend = "highs"
+    default_solver = "highs"
+    solvers = ("highs",)
+
+    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+        super().__init__(model, solver=solver, threads=threads)
+        self._lp: Any = None
+        self._mip: Any = None
+
+    @property
+    def version(self) -> str:
+        h = self._lp if self._lp is not None else self._mip
+        if h is None:
+            h = new_highs()
+        return f"HiGHS {h.version()}"
+
+    def _rows_added(
+        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
+    ) -> None:
+        for h in (self._lp, self._mip):
+            if h is not None:
+                h.addRows(
+                    rows.shape[0],
+                    lo,
+                    hi,
+                    int(rows.nnz),
+                    rows.indptr.astype(np.int32),
+                    rows.indices.astype(np.int32),
+                    rows.data.astype(np.float64),
+                )
+
+    def _highs(self, relax: bool) -> Any:
+        if relax:
+            if self._lp is None:
+                self._lp = new_highs(self.threads)
+                _pass(self._lp, self.model, integer=False)
+            return self._lp
+        if self._mip is None:
+            self._mip = new_highs(self.threads)
+            _pass(self._mip, self.model, integer=True)
+        return self._mip
+
+    def solve(
+        self,
+        *,
+        relax: bool = False,
+        time_limit: float | None = None,
+        mip_gap: float = 0.0,
+        warm_start: NDArray[np.float64] | None = None,
+    ) -> SolveResult:
+        import highspy
+
+        h = self._highs(relax)
+        h.setOptionValue("time_limit", float("inf") if time_limit is None else float(time_limit))
+        if not relax:
+            h.setOptionValue("mip_rel_gap", float(mip_gap))
+            if warm_start is not None:
+                idx = np.arange(self.model.n_cols, dtype=np.int32)
+                h.setSolution(self.model.n_cols, idx, np.asarray(warm_start, dtype=np.float64))
+        h.run()
+        ms = h.getModelStatus()
+        info = h.getInfo()
+        status = {
+            highspy.HighsModelStatus.kOptimal: "optimal",
+            highspy.HighsModelStatus.kTimeLimit: "time_limit",
+            highspy.HighsModelStatus.kInfeasible: "infeasible",
+            highspy.HighsModelStatus.kInterrupt: "time_limit",
+        }.get(ms, "error")
+        has_point = int(info.primal_solution_status) == 2
+        values = np.array(h.getSolution().col_value) if has_point else None
+        objective = float(info.objective_function_value) if has_point else None
+        if relax:
+            bound = objective if status == "optimal" else None
+            nodes = None
+        else:
+            bound = finite_or_none(info.mip_dual_bound)
+            nodes = int(info.mip_node_count)
+        return SolveResult(status, values, objective, bound, nodes)

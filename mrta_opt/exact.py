@@ -1,0 +1,359 @@
+"""The ``milp`` method and :func:`lower_bound`: one formulation, any backend.
+
+The cut loop (formulation ``"dfj"``):
+
+1. root: solve the LP relaxation, separate violated subtour / rounded
+   capacity sets (:func:`mrta_opt.formulation.separate_fractional`), add
+   them as rows, re-solve warm, until none is found or the bound stalls;
+2. solve the MIP (warm started from the best known routes), decode it,
+   cut every subtour and over-long route it contains, repair it into a
+   feasible incumbent, re-solve, until the MIP point is a valid allocation.
+
+Every MIP of step 2 is a relaxation of the true problem, so its dual bound
+is a valid lower bound at any time; an incumbent (greedy at first) always
+exists, so a time limit returns a verified allocation with a bound and gap.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mrta_opt.backends.base import Session, open_session, remaining
+from mrta_opt.errors import InvalidOptionError, MrtaError
+from mrta_opt.formulation import (
+    FORMULATIONS,
+    build_model,
+    cut_rows,
+    decode,
+    integer_cut_sets,
+    separate_fractional,
+)
+from mrta_opt.formulation.decode import Decoded
+from mrta_opt.formulation.model import MilpModel
+from mrta_opt.greedy import sequential_greedy
+from mrta_opt.problem import Problem
+from mrta_opt.registry import MethodResult, register_method
+from mrta_opt.routing import insertion_costs
+from mrta_opt.solution import Status
+
+__all__ = ["RELAXATIONS", "lower_bound", "repair", "root_cut_loop", "solve_milp"]
+
+RELAXATIONS: tuple[str, ...] = ("assignment", "lp", "lp+cuts")
+Routes = tuple[tuple[int, ...], ...]
+
+
+def _check_options(time_limit: float | None, mip_gap: float, formulation: str) -> None:
+    if formulation not in FORMULATIONS:
+        raise InvalidOptionError(
+            f"unknown formulation {formulation!r}; "
+            f"available formulations: {', '.join(FORMULATIONS)}"
+        )
+    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+        raise InvalidOptionError(
+            f"time_limit must be a positive number of seconds, got {time_limit!r}"
+        )
+    if not (isinstance(mip_gap, (int, float)) and 0 <= mip_gap < 1):
+        raise InvalidOptionError(f"mip_gap must be in [0, 1), got {mip_gap!r}")
+
+
+def repair(problem: Problem, decoded: Decoded) -> Routes:
+    """A feasible allocation from an integer point with subtours or long routes.
+
+    Routes are cut to ``L_t`` tasks; the cut-off tasks and the subtours' tasks
+    are inserted one at a time where they add least (cheapest insertion).
+    """
+    L = problem.max_route_length
+    paths = [list(r[:L]) for r in decoded.routes]
+    loose = [t for r in decoded.routes for t in r[L:]] + [t for c in decoded.cycles for t in c]
+    pending = set(loose)
+    while pending:
+        delta, pos = insertion_costs(problem, paths)
+        full = np.array([len(p) >= L for p in paths])
+        delta[full] = np.inf
+        cols = np.array(sorted(pending))
+        sub = delta[:, cols]
+        a, k = np.unravel_index(int(np.argmin(sub)), sub.shape)
+        t = int(cols[k])
+        paths[a].insert(int(pos[a, t]), t)
+        pending.discard(t)
+    return tuple(tuple(p) for p in paths)
+
+
+@dataclass
+class _Loop:
+    """State of a cut loop: incumbent, bound, counters."""
+
+    problem: Problem
+    model: MilpModel
+    session: Session
+    deadline: float | None
+    incumbent: Routes
+    inc_cost: float
+    bound: float = -math.inf
+    lp_bound: float | None = None
+    root_rounds: int = 0
+    root_cuts: int = 0
+    mip_rounds: int = 0
+    mip_cuts: int = 0
+    nodes: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def left(self) -> float | None:
+        return remaining(self.deadline, time.perf_counter())
+
+    def out_of_time(self) -> bool:
+        return self.deadline is not None and time.perf_counter() >= self.deadline
+
+    def offer(self, routes: Routes) -> None:
+        cost = self.problem.total_cost(routes)
+        if cost < self.inc_cost - 1e-9:
+            self.incumbent, self.inc_cost = routes, cost
+
+
+def root_cut_loop(
+    loop: _Loop, max_rounds: int = 100, stall_rounds: int = 5, stall_tol: float = 1e-5
+) -> None:
+    """Tighten the LP relaxation with separated cuts (updates ``loop.bound``)."""
+    history: list[float] = []
+    for _ in range(max_rounds):
+        if loop.out_of_time():
+            return
+        res = loop.session.solve(relax=True, time_limit=loop.left())
+        if res.status != "optimal" or res.values is None:
+            return
+        obj = float(res.objective)
+        loop.bound = max(loop.bound, obj)
+        if loop.lp_bound is None:
+            loop.lp_bound = obj
+        history.append(obj)
+        if len(history) > stall_rounds:
+            gain = history[-1] - history[-1 - stall_rounds]
+            if gain <= stall_tol * max(1.0, abs(obj)):
+                return
+        sets = separate_fractional(loop.model, res.values)
+        if not sets:
+            return
+        loop.session.add_rows(*cut_rows(loop.model, sets))
+        loop.root_rounds += 1
+        loop.root_cuts += len(sets)
+
+
+def _mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]:
+    """Solve, cut, repeat. Returns ``(proven, timed_out)``."""
+    problem, model = loop.problem, loop.model
+    L = problem.max_route_length
+    while True:
+        if loop.out_of_time():
+            return False, True
+        ws = model.values_from_routes(loop.incumbent) if warm_start else None
+        res = loop.session.solve(
+            relax=False, time_limit=loop.left(), mip_gap=mip_gap, warm_start=ws
+        )
+        loop.mip_rounds += 1
+        loop.nodes += res.nodes or 0
+        if res.status == "infeasible":
+            raise MrtaError(
+                f"{loop.session.version} reports the model infeasible, but a feasible "
+                "allocation is known: solver failure"
+            )
+        if res.status == "error" and res.values is None:
+            raise MrtaError(f"{loop.session.version} failed on the MILP (status error)")
+        if res.bound is not None:
+            loop.bound = max(loop.bound, res.bound)
+        if res.values is None:
+            return False, True
+        dec = decode(model, res.values)
+        if dec.feasible:
+            loop.offer(dec.routes)
+            if res.status == "optimal":
+                if mip_gap == 0 and res.objective is not None:
+                    loop.bound = max(loop.bound, min(res.objective, loop.inc_cost))
+                return True, False
+            return False, True
+        loop.offer(repair(problem, dec))
+        sets = integer_cut_sets(dec, L)
+        loop.session.add_rows(*cut_rows(model, sets))
+        loop.mip_cuts += len(sets)
+        if res.status != "optimal":
+            return False, True
+
+
+def _start(
+    problem: Problem,
+    formulation: str,
+    backend: str,
+    solver: str | None,
+    threads: int | None,
+    time_limit: float | None,
+) -> _Loop:
+    t0 = time.perf_counter()
+    deadline = None if time_limit is None else t0 + float(time_limit)
+    model = build_model(problem, formulation)
+    t1 = time.perf_counter()
+    session = open_session(model, backend, solver=solver, threads=threads)
+    greedy = sequential_greedy(problem)
+    loop = _Loop(problem, model, session, deadline, greedy, problem.total_cost(greedy))
+    loop.timings["build_s"] = t1 - t0
+    return loop
+
+
+def _info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
+    m = loop.model
+    return {
+        "solver": loop.session.version,
+        "backend": backend,
+        "formulation": formulation,
+        "rows": m.n_rows,
+        "columns": m.n_cols,
+        "base_rows": m.n_base_rows,
+        "nonzeros": m.nnz,
+        "cuts": m.n_cuts,
+        "root_rounds": loop.root_rounds,
+        "root_cuts": loop.root_cuts,
+        "mip_rounds": loop.mip_rounds,
+        "mip_cuts": loop.mip_cuts,
+        "nodes": loop.nodes,
+        "lp_bound": loop.lp_bound,
+        "root_bound": None if loop.bound == -math.inf else loop.bound,
+        **loop.timings,
+    }
+
+
+@register_method("milp")
+def solve_milp(
+    problem: Problem,
+    *,
+    formulation: str = "dfj",
+    backend: str = "highs",
+    solver: str | None = None,
+    time_limit: float | None = None,
+    mip_gap: float = 0.0,
+    threads: int | None = None,
+    root_cuts: bool | None = None,
+    warm_start: bool = True,
+) -> MethodResult:
+    """Exact MILP (DFJ cut loop by default) on HiGHS, Pyomo, cvxpy or PuLP/CBC.
+
+    Parameters
+    ----------
+    problem : Problem
+        The instance.
+    formulation : {'dfj', 'flow', 'mtz'}
+        Model variant (see :mod:`mrta_opt.formulation.build`).
+    backend : {'highs', 'pyomo', 'cvxpy', 'pulp', 'scip'}
+        Modelling layer / solver interface.
+    solver : str, optional
+        Solver within the backend (pyomo: ``appsi_highs``, ``highs``, ``cbc``,
+        ``glpk``; cvxpy: ``HIGHS``, ``SCIP``, ``GLPK_MI``, ``CBC``; pulp:
+        ``CBC``, ``HiGHS``).
+    time_limit : float, optional
+        Seconds for the whole solve; the best incumbent is returned with
+        status ``time_limit``, a bound and a gap.
+    mip_gap : float
+        Relative gap at which the solver may stop (0: prove optimality).
+        With ``mip_gap > 0`` the status is ``feasible`` unless the gap closed.
+    threads : int, optional
+        Solver threads.
+    root_cuts : bool, optional
+        Run the LP cut loop at the root (default: only for ``dfj``).
+    warm_start : bool
+        Give the solver the best known routes (greedy at first).
+    """
+    _check_options(time_limit, mip_gap, formulation)
+    if problem.n_tasks == 0:
+        return MethodResult(
+            routes=[()] * problem.n_agents,
+            status=Status.OPTIMAL,
+            bound=0.0,
+            info={"formulation": formulation, "backend": backend, "rows": 0, "columns": 0},
+        )
+    loop = _start(problem, formulation, backend, solver, threads, time_limit)
+    t0 = time.perf_counter()
+    if formulation == "dfj" if root_cuts is None else root_cuts:
+        root_cut_loop(loop)
+    t1 = time.perf_counter()
+    proven, _timed_out = _mip_loop(loop, float(mip_gap), warm_start)
+    loop.timings["root_s"] = t1 - t0
+    loop.timings["mip_s"] = time.perf_counter() - t1
+    cost = loop.inc_cost
+    bound = None if loop.bound == -math.inf else min(loop.bound, cost)
+    closed = bound is not None and cost - bound <= 1e-6 * max(1.0, abs(cost))
+    if (proven and mip_gap == 0) or closed:
+        status = Status.OPTIMAL
+        bound = cost if proven and mip_gap == 0 and bound is None else bound
+    elif proven:
+        status = Status.FEASIBLE
+    else:
+        status = Status.TIME_LIMIT
+    return MethodResult(
+        routes=loop.incumbent, status=status, bound=bound, info=_info(loop, formulation, backend)
+    )
+
+
+def _assignment_bound(problem: Problem) -> float:
+    """Each task takes its cheapest distinct predecessor (agent or other task)."""
+    from scipy.optimize import linear_sum_assignment
+
+    n_t = problem.n_tasks
+    big = 1e9
+    pred = np.hstack([problem.agent_task_dist.T, problem.task_task_dist + big * np.eye(n_t)])
+    r, c = linear_sum_assignment(pred)
+    return float(pred[r, c].sum())
+
+
+def lower_bound(
+    problem: Problem,
+    relaxation: str = "lp+cuts",
+    *,
+    formulation: str = "dfj",
+    backend: str = "highs",
+    solver: str | None = None,
+    time_limit: float | None = None,
+) -> float:
+    """A valid lower bound on the optimal cost of ``problem``.
+
+    Parameters
+    ----------
+    problem : Problem
+        The instance.
+    relaxation : {'assignment', 'lp', 'lp+cuts'}
+        ``"assignment"``: every task gets a distinct cheapest predecessor
+        (the degree rows only, solved as a linear assignment); ``"lp"``: the
+        LP relaxation of ``formulation``; ``"lp+cuts"``: the LP after the
+        root cut loop (subtour and rounded-capacity cuts), the strongest.
+    formulation, backend, solver : str
+        As for ``solve(p, "milp", ...)`` (``"lp"`` and ``"lp+cuts"``).
+    time_limit : float, optional
+        Stop the cut loop early; the bound is still valid.
+
+    Returns
+    -------
+    float
+        Never above the optimum (up to the LP solver's tolerance).
+    """
+    if relaxation not in RELAXATIONS:
+        raise InvalidOptionError(
+            f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
+        )
+    _check_options(time_limit, 0.0, formulation)
+    if problem.n_tasks == 0:
+        return 0.0
+    if relaxation == "assignment":
+        return _assignment_bound(problem)
+    loop = _start(problem, formulation, backend, solver, None, time_limit)
+    if relaxation == "lp":
+        res = loop.session.solve(relax=True, time_limit=loop.left())
+        if res.status != "optimal" or res.objective is None:
+            raise MrtaError(
+                f"{loop.session.version} did not solve the LP relaxation ({res.status})"
+            )
+        return float(res.objective)
+    root_cut_loop(loop)
+    if loop.bound == -math.inf:
+        raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
+    return float(loop.bound)

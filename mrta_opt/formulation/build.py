@@ -1,0 +1,212 @@
+"""Build the 2-index min-sum ST-SR-TA MILP in sparse matrix form.
+
+Columns ``x[a, j]`` (agent ``a`` starts its route at task ``j``) and
+``y[i, j]`` (task ``j`` follows task ``i``); routes are open, closed by an
+implicit zero-cost sink. Base rows, shared by every variant:
+
+* ``indeg[j]``:  ``sum_a x[a, j] + sum_i y[i, j] == 1``
+* ``outdeg[i]``: ``sum_j y[i, j] <= 1``
+* ``agent[a]``:  ``sum_j x[a, j] <= 1``
+
+Variants (``formulation=``):
+
+* ``"dfj"``: plus ``y[i, j] + y[j, i] <= 1``; subtours and over-long
+  routes are removed by cuts (:mod:`mrta_opt.formulation.cuts`).
+* ``"flow"``: single-commodity flow: ``g[a, j]``/``f[i, j]`` carry the number
+  of tasks still to do, ``1 <= g/x <= L``, ``1 <= f/y <= L - 1``.
+* ``"mtz"``: Miller-Tucker-Zemlin loads ``1 <= u[j] <= L``,
+  ``u[i] - u[j] + L y[i, j] <= L - 1``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.formulation.model import INF, MilpModel, VarGroup
+from mrta_opt.problem import Problem
+
+__all__ = ["FORMULATIONS", "build_model"]
+
+FORMULATIONS: tuple[str, ...] = ("dfj", "flow", "mtz")
+
+
+class _Rows:
+    """Accumulates COO triplets row block by row block."""
+
+    def __init__(self) -> None:
+        self.r: list[NDArray[np.intp]] = []
+        self.c: list[NDArray[np.intp]] = []
+        self.v: list[NDArray[np.float64]] = []
+        self.lo: list[NDArray[np.float64]] = []
+        self.hi: list[NDArray[np.float64]] = []
+        self.names: list[tuple[str, int]] = []
+        self.n = 0
+
+    def block(
+        self,
+        name: str,
+        n_rows: int,
+        rows: NDArray[np.intp],
+        cols: NDArray[np.intp],
+        vals: NDArray[np.float64] | float,
+        lo: float,
+        hi: float,
+    ) -> None:
+        rows = np.asarray(rows, dtype=np.intp)
+        self.r.append(rows + self.n)
+        self.c.append(np.asarray(cols, dtype=np.intp))
+        self.v.append(np.broadcast_to(np.asarray(vals, dtype=np.float64), rows.shape).copy())
+        self.lo.append(np.full(n_rows, lo))
+        self.hi.append(np.full(n_rows, hi))
+        self.names.append((name, n_rows))
+        self.n += n_rows
+
+    def matrix(self, n_cols: int) -> tuple[sp.csr_matrix, NDArray[np.float64], NDArray[np.float64]]:
+        cat = np.concatenate
+        empty_i, empty_f = np.zeros(0, np.intp), np.zeros(0)
+        a = sp.csr_matrix(
+            (
+                cat(self.v) if self.v else empty_f,
+                (cat(self.r) if self.r else empty_i, cat(self.c) if self.c else empty_i),
+            ),
+            shape=(self.n, n_cols),
+        )
+        a.sum_duplicates()
+        return a, cat(self.lo) if self.lo else empty_f, cat(self.hi) if self.hi else empty_f
+
+
+def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
+    """The MILP of ``problem`` in the chosen variant.
+
+    Parameters
+    ----------
+    problem : Problem
+        The instance.
+    formulation : {'dfj', 'flow', 'mtz'}
+        Which variant (see the module docstring).
+
+    Returns
+    -------
+    MilpModel
+        Solver-neutral sparse model.
+
+    Raises
+    ------
+    InvalidOptionError
+        For an unknown formulation, naming the available ones.
+    """
+    if formulation not in FORMULATIONS:
+        raise InvalidOptionError(
+            f"unknown formulation {formulation!r}; "
+            f"available formulations: {', '.join(FORMULATIONS)}"
+        )
+    n_a, n_t, L = problem.n_agents, problem.n_tasks, problem.max_route_length
+    has_y = L >= 2 and n_t >= 2
+
+    # -- columns x, y -------------------------------------------------------
+    xa, xj = np.divmod(np.arange(n_a * n_t, dtype=np.intp), max(n_t, 1))
+    x_col = np.arange(n_a * n_t, dtype=np.intp).reshape(n_a, n_t)
+    if has_y:
+        yi, yj = np.nonzero(~np.eye(n_t, dtype=bool))
+    else:
+        yi = yj = np.zeros(0, dtype=np.intp)
+    n_x, n_y = xa.size, yi.size
+    y_col = np.full((n_t, n_t), -1, dtype=np.intp)
+    y_col[yi, yj] = n_x + np.arange(n_y)
+    groups = {
+        "x": VarGroup("x", 0, np.column_stack([xa, xj]).astype(np.intp)),
+        "y": VarGroup("y", n_x, np.column_stack([yi, yj]).astype(np.intp)),
+    }
+    cost = [problem.agent_task_dist.ravel(), problem.task_task_dist[yi, yj]]
+    lo = [np.zeros(n_x + n_y)]
+    hi = [np.ones(n_x + n_y)]
+    integer = [np.ones(n_x + n_y, dtype=bool)]
+    x_cols = np.arange(n_x)
+    y_cols = n_x + np.arange(n_y)
+
+    rows = _Rows()
+    rows.block(
+        "indeg", n_t, np.concatenate([xj, yj]), np.concatenate([x_cols, y_cols]), 1.0, 1.0, 1.0
+    )
+    if has_y:
+        rows.block("outdeg", n_t, yi, y_cols, 1.0, -INF, 1.0)
+    rows.block("agent", n_a, xa, x_cols, 1.0, -INF, 1.0)
+    n_cols = n_x + n_y
+
+    if formulation == "dfj" and has_y:
+        upper = yi < yj
+        k = np.arange(int(upper.sum()))
+        fwd = y_col[yi[upper], yj[upper]]
+        bwd = y_col[yj[upper], yi[upper]]
+        rows.block(
+            "twocycle", k.size, np.concatenate([k, k]), np.concatenate([fwd, bwd]), 1.0, -INF, 1.0
+        )
+    elif formulation == "flow":
+        g_cols = n_cols + np.arange(n_x)
+        f_cols = n_cols + n_x + np.arange(n_y)
+        groups["g"] = VarGroup("g", n_cols, groups["x"].keys)
+        groups["f"] = VarGroup("f", n_cols + n_x, groups["y"].keys)
+        n_cols += n_x + n_y
+        cost.append(np.zeros(n_x + n_y))
+        lo.append(np.zeros(n_x + n_y))
+        hi.append(np.concatenate([np.full(n_x, float(L)), np.full(n_y, float(L - 1))]))
+        integer.append(np.zeros(n_x + n_y, dtype=bool))
+        # conservation: inflow - outflow == 1 at every task
+        rows.block(
+            "flow",
+            n_t,
+            np.concatenate([xj, yj, yi]),
+            np.concatenate([g_cols, f_cols, f_cols]),
+            np.concatenate([np.ones(n_x + n_y), -np.ones(n_y)]),
+            1.0,
+            1.0,
+        )
+        for name, flow, arc, cap, n in (
+            ("g", g_cols, x_cols, float(L), n_x),
+            ("f", f_cols, y_cols, float(L - 1), n_y),
+        ):
+            k = np.arange(n)
+            both = np.concatenate([k, k])
+            cols = np.concatenate([flow, arc])
+            rows.block(f"{name}cap", n, both, cols, np.r_[np.ones(n), -cap * np.ones(n)], -INF, 0.0)
+            rows.block(f"{name}min", n, both, cols, np.r_[np.ones(n), -np.ones(n)], 0.0, INF)
+    elif formulation == "mtz":
+        u_cols = n_cols + np.arange(n_t)
+        groups["u"] = VarGroup("u", n_cols, np.arange(n_t, dtype=np.intp)[:, None])
+        n_cols += n_t
+        cost.append(np.zeros(n_t))
+        lo.append(np.ones(n_t))
+        hi.append(np.full(n_t, float(L)))
+        integer.append(np.zeros(n_t, dtype=bool))
+        if has_y:
+            k = np.arange(n_y)
+            rows.block(
+                "mtz",
+                n_y,
+                np.concatenate([k, k, k]),
+                np.concatenate([u_cols[yi], u_cols[yj], y_cols]),
+                np.concatenate([np.ones(n_y), -np.ones(n_y), np.full(n_y, float(L))]),
+                -INF,
+                float(L - 1),
+            )
+
+    A, row_lo, row_hi = rows.matrix(n_cols)
+    return MilpModel(
+        problem=problem,
+        formulation=formulation,
+        c=np.concatenate(cost),
+        col_lo=np.concatenate(lo),
+        col_hi=np.concatenate(hi),
+        integer=np.concatenate(integer),
+        A=A,
+        row_lo=row_lo,
+        row_hi=row_hi,
+        groups=groups,
+        x_col=x_col,
+        y_col=y_col,
+        n_base_rows=A.shape[0],
+        row_blocks=rows.names,
+    )
