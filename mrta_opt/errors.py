@@ -36,3 +36,7 @@ class ProblemTooLargeError(MrtaError, ValueError):
 
 class DataFormatError(MrtaError, ValueError):
     """A file is corrupt, has the wrong schema version, or does not fit its problem."""
+
+
+class CommunicationGraphError(MrtaError, ValueError):
+    """A communication graph is malformed or disconnected."""

@@ -25,6 +25,7 @@ __all__ = ["MethodResult", "MethodSpec", "Solver", "get_method", "methods", "reg
 _BUILTIN_MODULES: tuple[str, ...] = (
     "mrta_opt.greedy",
     "mrta_opt.bruteforce",
+    "mrta_opt.cbba_method",
     "mrta_opt.exact",
 )
 

@@ -1,0 +1,358 @@
+"""The bidder interface: what an agent sees (``LocalView``) and what it returns.
+
+A bidder is shared by every agent of a run but only ever sees agent-local
+information: one :class:`LocalView` covers a batch of agents (any subset
+of one world), each row holding that agent's own ``y``, ``z``, timestamps,
+bundle, path, start position and the public task positions. A bidder
+evaluates all rows in one call, which is what a torch module wants: stack
+the view's arrays into an ``(agents, tasks, features)`` tensor and return
+``(agents, tasks)`` bids. :func:`bid_views` evaluates views of several
+worlds in one call when the bidder defines ``bid_many``.
+
+Bids must be positive to count: a task's winning bid is 0 when nobody has
+it, and a bid only takes a task when it beats the winning bid.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mrta_opt.problem import Problem
+from mrta_opt.routing import insertion_cost_table, insertion_costs
+
+if TYPE_CHECKING:  # the engine imports this module; import its state lazily
+    from mrta_opt.consensus.state import AgentState
+
+__all__ = [
+    "BaseBidder",
+    "Bidder",
+    "Bids",
+    "LocalView",
+    "as_bids",
+    "as_greedy_score",
+    "bid_views",
+    "mission_scale",
+]
+
+
+def mission_scale(problem: Problem) -> float:
+    """A length every agent may know: the diagonal of the mission area.
+
+    The bounding box of all starts and tasks. Bidders use it to turn costs
+    into positive bids with a constant that is the same for every agent.
+    """
+    pts = np.vstack([problem.agents, problem.tasks])
+    return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+
+
+@dataclass(frozen=True)
+class Bids:
+    """A bidder's answer for the agents of a view.
+
+    Attributes
+    ----------
+    values : ndarray, shape (n_view_agents, n_tasks)
+        The bid placed on each task: compared with the winning bid and,
+        when the task is taken, stored as the agent's winning bid.
+    priority : ndarray or None
+        Which outbidding task to take first (highest first); defaults to
+        ``values``. Bid warping uses it to pick by the unwarped score.
+    """
+
+    values: NDArray[np.float64]
+    priority: NDArray[np.float64] | None = None
+
+
+def as_bids(out: Bids | ArrayLike, shape: tuple[int, int]) -> Bids:
+    """Normalise a bidder's return value (``Bids``, ndarray, tensor) to ``Bids``."""
+    if not isinstance(out, Bids):
+        out = Bids(_as_array(out))
+    values = _as_array(out.values)
+    priority = None if out.priority is None else _as_array(out.priority)
+    for name, arr in (("bids", values), ("priority", priority)):
+        if arr is not None and arr.shape != shape:
+            raise ValueError(f"bidder returned {name} of shape {arr.shape}, expected {shape}")
+    return Bids(values, priority)
+
+
+def _as_array(x: Any) -> NDArray[np.float64]:
+    if hasattr(x, "detach"):  # torch tensors
+        x = x.detach().cpu().numpy()
+    return np.asarray(x, dtype=np.float64)
+
+
+class LocalView:
+    """Agent-local information for a batch of agents of one world.
+
+    Every array has one row per agent in ``agents`` and is computed on first
+    access (a bidder pays only for what it reads). Nothing about other agents
+    is exposed except what consensus put into the agent's own ``y``, ``z``
+    and timestamps.
+
+    Attributes
+    ----------
+    agents : ndarray of int, shape (m,)
+        Which agents the rows are.
+    round : int
+        Consensus round (1 for the first).
+    step : int
+        Bundle-building step within the round: 0 for the first bids of the
+        round, ``k`` after the agent's ``k``-th insertion of the round.
+    scale : float
+        The common length scale (:func:`mission_scale`).
+    capacity : int
+        ``L_t``, the most tasks a bundle may hold.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        state: AgentState,
+        agents: NDArray[np.intp],
+        *,
+        rows: NDArray[np.intp] | None = None,
+        round: int = 0,
+        step: int = 0,
+        scale: float | None = None,
+    ) -> None:
+        self._problem = problem
+        self._state = state
+        self.agents = np.asarray(agents, dtype=np.intp)
+        self._rows = self.agents if rows is None else np.asarray(rows, dtype=np.intp)
+        self.round = round
+        self.step = step
+        self.scale = mission_scale(problem) if scale is None else scale
+        self.capacity = problem.max_route_length
+
+    @property
+    def n_agents(self) -> int:
+        """Rows in this view."""
+        return int(self.agents.size)
+
+    @property
+    def n_tasks(self) -> int:
+        """Number of tasks."""
+        return self._problem.n_tasks
+
+    # -- public world data -------------------------------------------------
+    @property
+    def tasks(self) -> NDArray[np.float64]:
+        """Task positions, shape ``(n_tasks, 2)``."""
+        return self._problem.tasks
+
+    @property
+    def task_dist(self) -> NDArray[np.float64]:
+        """Task-to-task distances, shape ``(n_tasks, n_tasks)``."""
+        return self._problem.task_task_dist
+
+    @cached_property
+    def position(self) -> NDArray[np.float64]:
+        """Each agent's own start position, shape ``(m, 2)``."""
+        return self._problem.agents[self.agents]
+
+    @cached_property
+    def dist_to_tasks(self) -> NDArray[np.float64]:
+        """Distance from each agent's start to every task, ``(m, n_tasks)``."""
+        return self._problem.agent_task_dist[self.agents]
+
+    # -- the agent's own CBBA state ---------------------------------------
+    @cached_property
+    def y(self) -> NDArray[np.float64]:
+        """Winning bids as each agent believes them, ``(m, n_tasks)``."""
+        return self._state.y[self._rows]
+
+    @cached_property
+    def z(self) -> NDArray[np.intp]:
+        """Believed winners (``-1``: none), ``(m, n_tasks)``."""
+        return self._state.z[self._rows]
+
+    @cached_property
+    def timestamps(self) -> NDArray[np.float64]:
+        """Each agent's timestamps ``s_i``, ``(m, n_agents)``."""
+        return self._state.s[self._rows]
+
+    @cached_property
+    def length(self) -> NDArray[np.intp]:
+        """Tasks in each bundle, ``(m,)``."""
+        return self._state.length[self._rows]
+
+    @cached_property
+    def bundle(self) -> NDArray[np.intp]:
+        """Bundles in the order added, padded with ``-1``, ``(m, capacity)``."""
+        return self._state.bundle[self._rows]
+
+    @cached_property
+    def path(self) -> NDArray[np.intp]:
+        """Paths in execution order, padded with ``-1``, ``(m, capacity)``."""
+        return self._state.path[self._rows]
+
+    @cached_property
+    def in_bundle(self) -> NDArray[np.bool_]:
+        """Bundle membership, ``(m, n_tasks)``."""
+        return self._state.in_bundle[self._rows]
+
+    @cached_property
+    def delta(self) -> NDArray[np.float64]:
+        """Cheapest insertion cost of each task into each path (``inf`` on the path)."""
+        return self._state.delta[self._rows]
+
+    @cached_property
+    def insert_position(self) -> NDArray[np.intp]:
+        """Path position of the cheapest insertion, ``(m, n_tasks)``."""
+        return self._state.insert_pos[self._rows]
+
+    @cached_property
+    def route_length(self) -> NDArray[np.float64]:
+        """Length of each agent's current path, ``(m,)``."""
+        return self._state.route_len[self._rows]
+
+    @cached_property
+    def last_bid(self) -> NDArray[np.float64]:
+        """Own bid on the last task of each bundle (``inf`` for an empty bundle)."""
+        n = self.length
+        last = self.bundle[np.arange(self.n_agents), np.maximum(n - 1, 0)]
+        return np.where(n > 0, self.y[np.arange(self.n_agents), np.maximum(last, 0)], np.inf)
+
+    @cached_property
+    def dist_from_end(self) -> NDArray[np.float64]:
+        """Distance from the end of each path (its start if empty) to every task."""
+        n = self.length
+        last = self.path[np.arange(self.n_agents), np.maximum(n - 1, 0)]
+        out = self.task_dist[np.maximum(last, 0)]
+        empty = n == 0
+        if empty.any():
+            out[empty] = self.dist_to_tasks[empty]
+        return out
+
+    def insertion_table(self) -> NDArray[np.float64]:
+        """Added length of every task at every path position, ``(m, width + 1, n_tasks)``.
+
+        ``width`` is the longest path in the view; see
+        :func:`mrta_opt.routing.insertion_cost_table`.
+        """
+        width = int(self.length.max(initial=0))
+        return insertion_cost_table(self._problem, self.path[:, :width], self.agents)
+
+    def arrival_times(self) -> NDArray[np.float64]:
+        """Distance travelled on reaching each path position, ``(m, width)``; nan past the end."""
+        width = int(self.length.max(initial=0))
+        pth = self.path[:, :width]
+        safe = np.where(pth >= 0, pth, 0)
+        legs = np.empty(pth.shape)
+        if width:
+            legs[:, 0] = self.dist_to_tasks[np.arange(self.n_agents), safe[:, 0]]
+            legs[:, 1:] = self.task_dist[safe[:, :-1], safe[:, 1:]]
+        out = np.cumsum(legs, axis=1)
+        out[pth < 0] = np.nan
+        return out
+
+
+@runtime_checkable
+class Bidder(Protocol):
+    """What the consensus engine asks for bids.
+
+    Attributes
+    ----------
+    name : str
+        Short name (for reports).
+    recompute : bool
+        ``True``: during bundle building the engine asks again after every
+        insertion (for the agents that inserted); ``False``: bids are
+        computed once per round and reused while the bundle fills, as in
+        the reference paper's Algorithm 1.
+    """
+
+    name: str
+    recompute: bool
+
+    def reset(self, n_agents: int, n_tasks: int) -> None:
+        """Called when the engine starts on a new world (clear any memory)."""
+
+    def bid(self, view: LocalView) -> Bids | ArrayLike:
+        """Bids of the view's agents on every task, ``(view.n_agents, n_tasks)``."""
+
+
+class BaseBidder:
+    """Convenience base class: a stateless bidder that recomputes after insertions."""
+
+    name = "bidder"
+    recompute = True
+
+    def reset(self, n_agents: int, n_tasks: int) -> None:
+        """Nothing to clear by default."""
+
+    def bid(self, view: LocalView) -> Bids | ArrayLike:  # pragma: no cover - abstract
+        """Return the bids of ``view``'s agents."""
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        params = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_"))
+        return f"{type(self).__name__}({params})"
+
+
+def bid_views(bidder: Bidder, views: Sequence[LocalView]) -> list[Bids]:
+    """Bids for views of several worlds: one ``bidder.bid_many(views)`` call if the
+    bidder defines it (e.g. a torch module batching worlds), else one call per view."""
+    many = getattr(bidder, "bid_many", None)
+    outs = many(views) if callable(many) else [bidder.bid(v) for v in views]
+    return [as_bids(o, (v.n_agents, v.n_tasks)) for o, v in zip(outs, views)]
+
+
+def as_greedy_score(
+    bidder: Bidder,
+) -> Callable[[Problem, int, tuple[int, ...], NDArray[np.float64]], NDArray[np.float64]]:
+    """Wrap a bidder as a :func:`mrta_opt.greedy.sequential_greedy` score.
+
+    The greedy oracle then places the same bids as the bidder would in CBBA
+    for an agent whose bundle is its path and who knows of no other winner
+    (``y = 0``, ``z = -1``). That is exact for bidders whose bids depend only
+    on the agent's own path (the DMG bidders ``path_time`` and
+    ``time_discounted``); it ignores ``priority``.
+    """
+    scales: dict[int, float] = {}
+
+    def score(
+        problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        key = id(problem)
+        if key not in scales:
+            scales.clear()
+            scales[key] = mission_scale(problem)
+        state = _single_agent_state(problem, agent, path, delta)
+        view = LocalView(problem, state, np.array([agent]), rows=np.array([0]), scale=scales[key])
+        return as_bids(bidder.bid(view), (1, problem.n_tasks)).values[0]
+
+    return score
+
+
+def _single_agent_state(
+    problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
+) -> AgentState:
+    """A one-row :class:`AgentState`: ``agent`` with ``path`` as bundle, no known winners."""
+    from mrta_opt.consensus.state import AgentState, route_lengths
+
+    n_t, cap = problem.n_tasks, problem.max_route_length
+    arr = np.full((1, max(cap, len(path))), -1, dtype=np.intp)
+    arr[0, : len(path)] = path
+    in_bundle = np.zeros((1, n_t), dtype=bool)
+    in_bundle[0, list(path)] = True
+    agents = np.array([agent])
+    _, pos = insertion_costs(problem, arr[:, : len(path)], agents)
+    return AgentState(
+        y=np.zeros((1, n_t)),
+        z=np.full((1, n_t), -1, dtype=np.intp),
+        s=np.zeros((1, problem.n_agents)),
+        bundle=arr.copy(),
+        path=arr,
+        length=np.array([len(path)], dtype=np.intp),
+        in_bundle=in_bundle,
+        delta=np.asarray(delta, dtype=np.float64)[None, :].copy(),
+        insert_pos=pos,
+        route_len=route_lengths(problem, arr[:, : len(path)], agents),
+    )

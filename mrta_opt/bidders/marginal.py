@@ -1,0 +1,70 @@
+"""Marginal-distance bidders: ``C - Delta D`` and its bid-warped form.
+
+Both recompute after every insertion: the engine keeps each agent's
+cheapest insertion costs up to date incrementally (only the split edge of
+the path changes), and these bidders read them from the view, so a
+re-bid costs ``O(n_tasks)`` per agent.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrta_opt.bidders.base import BaseBidder, Bids, LocalView
+
+__all__ = ["MarginalBidder", "WarpedBidder"]
+
+
+class MarginalBidder(BaseBidder):
+    """``c_ij = C - Delta D_ij``: a constant minus the cheapest insertion cost.
+
+    Not diminishing-marginal-gain: adding a task next to ``j`` makes ``j``
+    cheaper to insert, so its bid can rise as the bundle grows, and CBBA
+    with this bidder can oscillate between allocations forever. The engine's
+    ``max_iterations`` cap catches that and reports ``not_converged``.
+
+    Parameters
+    ----------
+    reward : float, optional
+        ``C``. Default ``2 * scale + 1`` (``scale`` the mission diagonal), which
+        keeps every bid positive since no insertion adds more than ``2 * scale``.
+    """
+
+    name = "marginal"
+    recompute = True
+
+    def __init__(self, reward: float | None = None) -> None:
+        self.reward = reward
+
+    def _score(self, view: LocalView) -> NDArray[np.float64]:
+        c = 2.0 * view.scale + 1.0 if self.reward is None else float(self.reward)
+        return c - view.delta
+
+    def bid(self, view: LocalView) -> Bids:
+        """``C - delta`` for every task (``-inf`` for tasks on the path)."""
+        return Bids(self._score(view))
+
+
+class WarpedBidder(MarginalBidder):
+    """Marginal bid with bid warping: a new bid never exceeds the agent's last bid.
+
+    ``c_ij = min(C - Delta D_ij, y_i[last task of b_i])``; the task to take
+    is chosen by the unwarped score ``C - Delta D_ij`` among those whose
+    warped bid outbids the current winner. Bids along a bundle are then
+    non-increasing, which is what CBBA's convergence argument needs, while
+    the path is still built by cheapest insertion.
+
+    Parameters
+    ----------
+    reward : float, optional
+        ``C``, as for :class:`MarginalBidder`.
+    """
+
+    name = "warped"
+    recompute = True
+
+    def bid(self, view: LocalView) -> Bids:
+        """Warped values, unwarped priority."""
+        score = self._score(view)
+        return Bids(np.minimum(score, view.last_bid[:, None]), priority=score)

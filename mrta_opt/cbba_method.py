@@ -1,0 +1,86 @@
+"""``solve(problem, "cbba", ...)``: decentralised CBBA on the consensus engine."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mrta_opt.bidders import DEFAULT_BIDDER, Bidder
+from mrta_opt.consensus.engine import CbbaEngine
+from mrta_opt.consensus.graphs import GraphSpec
+from mrta_opt.consensus.table import DEFAULT_EPS
+from mrta_opt.problem import Problem
+from mrta_opt.registry import MethodResult, register_method
+
+__all__ = ["solve_cbba"]
+
+
+@register_method("cbba")
+def solve_cbba(
+    problem: Problem,
+    *,
+    bidder: str | Bidder = DEFAULT_BIDDER,
+    graph: GraphSpec = "complete",
+    max_iterations: int = 100,
+    drop_prob: float = 0.0,
+    seed: int | None = None,
+    comm_range: float | None = None,
+    patience: int | None = None,
+    tie_eps: float = DEFAULT_EPS,
+    release_reset: str = "own",
+    bidder_options: dict[str, Any] | None = None,
+) -> MethodResult:
+    """Decentralised CBBA auction-consensus (bid-warped marginal distance by default).
+
+    Parameters
+    ----------
+    problem : Problem
+        The instance.
+    bidder : str or Bidder
+        ``"warped"`` (default), ``"marginal"``, ``"time_discounted"``,
+        ``"path_time"``, or a :class:`~mrta_opt.bidders.Bidder` object.
+    graph : str, networkx.Graph or adjacency matrix
+        ``"complete"`` (default), ``"line"``, ``"ring"``, ``"star"``,
+        ``"geometric"``, or a connected graph on the agents.
+    max_iterations : int
+        Round cap; a capped run returns status ``not_converged`` with a
+        valid allocation (see :mod:`mrta_opt.consensus.allocation`).
+    drop_prob : float
+        Probability that a message is lost (independently per message and round).
+    seed : int, optional
+        Seed of the message losses.
+    comm_range : float, optional
+        Radius of the ``"geometric"`` graph (default: the smallest that connects).
+    patience : int, optional
+        Quiet rounds that declare convergence (default: the graph diameter).
+    tie_eps : float
+        Bid tie tolerance; ties go to the lower agent index.
+    release_reset : {"own", "all"}
+        Which released tasks an outbid agent forgets (see :class:`CbbaEngine`).
+    bidder_options : dict, optional
+        Options of a bidder given by name (e.g. ``{"half_life": 0.5}``).
+
+    Returns
+    -------
+    MethodResult
+        Routes, status ``feasible`` (converged) or ``not_converged``,
+        ``iterations`` (rounds run) and ``messages`` (messages sent).
+    """
+    engine = CbbaEngine(
+        bidder,
+        graph,
+        drop_prob=drop_prob,
+        seed=seed,
+        tie_eps=tie_eps,
+        patience=patience,
+        comm_range=comm_range,
+        release_reset=release_reset,
+        bidder_options=bidder_options,
+    )
+    result = engine.reset(problem).run(max_iterations)
+    return MethodResult(
+        routes=result.routes,
+        status=result.status,
+        iterations=result.iterations,
+        messages=result.messages,
+        info=result.info,
+    )

@@ -1,0 +1,30 @@
+"""The CBBA auction-consensus engine: agent state, bundle building, consensus, graphs.
+
+The engine owns CBBA's state and rules and knows nothing about how bids are
+computed: bidders (:mod:`mrta_opt.bidders`) do that from each agent's local
+view. :class:`CbbaEngine` is driven round by round (``reset``/``step``) or
+to convergence (``run``); ``solve(problem, "cbba")`` uses it.
+"""
+
+from mrta_opt.consensus.allocation import final_routes
+from mrta_opt.consensus.engine import CbbaEngine, CbbaResult, StepResult
+from mrta_opt.consensus.graphs import CommGraph, communication_graph
+from mrta_opt.consensus.state import NO_AGENT, AgentState
+from mrta_opt.consensus.table import LEAVE, RESET, UPDATE, outbids, table_action, table_case
+
+__all__ = [
+    "LEAVE",
+    "NO_AGENT",
+    "RESET",
+    "UPDATE",
+    "AgentState",
+    "CbbaEngine",
+    "CbbaResult",
+    "CommGraph",
+    "StepResult",
+    "communication_graph",
+    "final_routes",
+    "outbids",
+    "table_action",
+    "table_case",
+]

@@ -1,0 +1,281 @@
+"""The step-wise CBBA engine: one object for ``solve``, learned bidders and training.
+
+::
+
+    engine = CbbaEngine(bidder="warped", graph="complete")
+    engine.reset(problem)
+    while not engine.converged and engine.round < 100:
+        result = engine.step()            # or engine.step(bids=policy(engine.observe()))
+    routes, info = engine.routes()
+
+``run`` wraps that loop. A round is Phase 1 (every agent builds its
+bundle from its own view) then Phase 2 (one synchronous message exchange
+over the communication graph, then release of outbid tasks).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from mrta_opt.bidders import Bidder, Bids, LocalView, as_bids, make_bidder, mission_scale
+from mrta_opt.consensus.allocation import bundle_owners, final_routes
+from mrta_opt.consensus.graphs import CommGraph, GraphSpec, communication_graph
+from mrta_opt.consensus.phase1 import build_bundles
+from mrta_opt.consensus.phase2 import exchange, exchange_complete, release_outbid
+from mrta_opt.consensus.state import AgentState
+from mrta_opt.consensus.table import DEFAULT_EPS
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.problem import Problem
+from mrta_opt.solution import Status
+
+__all__ = ["CbbaEngine", "CbbaResult", "StepResult"]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What one round did.
+
+    Attributes
+    ----------
+    round : int
+        The round just run (1 for the first).
+    changed : ndarray of bool, shape (n_agents,)
+        Agents whose ``y``, ``z`` or bundle differ from the start of the round.
+    added, released : ndarray of int, shape (n_agents,)
+        Tasks each agent took in Phase 1 / dropped when outbid in Phase 2.
+    messages, delivered : int
+        Messages sent and received this round.
+    assignment : ndarray of int, shape (n_tasks,)
+        Lowest agent holding each task in its bundle (``-1``: none).
+    n_conflicts : int
+        Tasks held by more than one bundle.
+    agreed : bool
+        Every agent holds the same ``y`` and ``z``.
+    converged : bool
+        Nothing changed for ``patience`` rounds and the agents agree.
+    """
+
+    round: int
+    changed: NDArray[np.bool_]
+    added: NDArray[np.intp]
+    released: NDArray[np.intp]
+    messages: int
+    delivered: int
+    assignment: NDArray[np.intp]
+    n_conflicts: int
+    agreed: bool
+    converged: bool
+
+
+@dataclass(frozen=True)
+class CbbaResult:
+    """A finished run: valid routes and its accounting."""
+
+    routes: tuple[tuple[int, ...], ...]
+    status: Status
+    iterations: int
+    messages: int
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class CbbaEngine:
+    """Consensus-Based Bundle Algorithm over agent-local state arrays.
+
+    Parameters
+    ----------
+    bidder : str or Bidder
+        A name from :func:`mrta_opt.bidders.available_bidders` (default
+        ``"warped"``) or any :class:`~mrta_opt.bidders.Bidder`.
+    graph : str, networkx.Graph, array or None
+        Communication graph (see :func:`communication_graph`); default complete.
+    drop_prob : float
+        Probability that each directed message is lost in a round.
+    seed : int, optional
+        Seed of the message-loss draws.
+    tie_eps : float
+        Bids within this of each other tie; ties go to the lower agent index.
+    patience : int, optional
+        Quiet rounds needed to declare convergence; default the graph's
+        diameter (at least 1), the rounds news needs to cross the network.
+    comm_range : float, optional
+        Radius of the ``"geometric"`` graph.
+    release_reset : {"own", "all"}
+        Which released bundle tasks an outbid agent resets in its own view:
+        those it still believes it wins (default, as the reference MATLAB
+        CBBA) or all after the first outbid one (the paper's equations); see
+        :func:`~mrta_opt.consensus.phase2.release_outbid`.
+    bidder_options : dict, optional
+        Constructor options of a bidder given by name.
+    """
+
+    def __init__(
+        self,
+        bidder: str | Bidder | None = None,
+        graph: GraphSpec = None,
+        *,
+        drop_prob: float = 0.0,
+        seed: int | None = None,
+        tie_eps: float = DEFAULT_EPS,
+        patience: int | None = None,
+        comm_range: float | None = None,
+        release_reset: str = "own",
+        bidder_options: dict[str, Any] | None = None,
+    ) -> None:
+        if not 0.0 <= float(drop_prob) < 1.0:
+            raise InvalidOptionError(f"drop_prob must be in [0, 1), got {drop_prob!r}")
+        if not float(tie_eps) >= 0.0:
+            raise InvalidOptionError(f"tie_eps must be >= 0, got {tie_eps!r}")
+        if patience is not None and (not isinstance(patience, (int, np.integer)) or patience < 1):
+            raise InvalidOptionError(f"patience must be a positive integer, got {patience!r}")
+        self.bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
+        self.graph_spec = graph
+        self.drop_prob = float(drop_prob)
+        self.seed = seed
+        self.tie_eps = float(tie_eps)
+        self.comm_range = comm_range
+        if release_reset not in ("own", "all"):
+            raise InvalidOptionError(f"release_reset must be 'own' or 'all', got {release_reset!r}")
+        self.release_reset = release_reset
+        self._patience_opt = patience
+        self._problem: Problem | None = None
+
+    # -- lifecycle --------------------------------------------------------
+    def reset(self, problem: Problem) -> CbbaEngine:
+        """Start over on ``problem`` (empty bundles, round 0); returns ``self``."""
+        self._problem = problem
+        self.graph: CommGraph = communication_graph(
+            self.graph_spec, problem, comm_range=self.comm_range
+        )
+        self.patience = self._patience_opt or max(1, self.graph.diameter)
+        self.state = AgentState.empty(problem)
+        self.scale = mission_scale(problem)
+        self.round = 0
+        self.messages = 0
+        self.delivered = 0
+        self.quiet_rounds = 0
+        self.converged = False
+        self.history: list[StepResult] = []
+        self._rng = np.random.default_rng(self.seed)
+        self._fast = self.graph.is_complete and self.drop_prob == 0.0
+        self.bidder.reset(problem.n_agents, problem.n_tasks)
+        return self
+
+    @property
+    def problem(self) -> Problem:
+        """The world being solved."""
+        if self._problem is None:
+            raise RuntimeError("call reset(problem) first")
+        return self._problem
+
+    # -- observation -------------------------------------------------------
+    def observe(self, agents: ArrayLike | None = None) -> LocalView:
+        """The local view of ``agents`` (default all) as a bidder would get it now."""
+        p = self.problem
+        rows = np.arange(p.n_agents) if agents is None else np.asarray(agents, dtype=np.intp)
+        return LocalView(p, self.state, rows, round=self.round + 1, step=0, scale=self.scale)
+
+    def agreed(self) -> bool:
+        """All agents hold identical winning bids and winners."""
+        y, z = self.state.y, self.state.z
+        return bool((y == y[:1]).all() and (z == z[:1]).all())
+
+    def assignment(self) -> NDArray[np.intp]:
+        """Lowest agent holding each task in its bundle (``-1``: none)."""
+        return bundle_owners(self.state)[0]
+
+    def paths(self) -> tuple[tuple[int, ...], ...]:
+        """Every agent's current path (may conflict before convergence)."""
+        s = self.state
+        return tuple(tuple(int(t) for t in s.path[i, : s.length[i]]) for i in range(s.length.size))
+
+    # -- one round -----------------------------------------------------------
+    def step(self, bids: Bids | ArrayLike | None = None) -> StepResult:
+        """Run one round: Phase 1 for every agent, then Phase 2.
+
+        Parameters
+        ----------
+        bids : Bids or array, shape (n_agents, n_tasks), optional
+            Bids to use this round instead of the engine's bidder (e.g. a
+            policy's actions, computed from :meth:`observe`); they are not
+            recomputed after insertions.
+        """
+        p, s = self.problem, self.state
+        n_a, n_t = p.n_agents, p.n_tasks
+        fixed = None if bids is None else as_bids(bids, (n_a, n_t))
+        y0, z0, b0 = s.y.copy(), s.z.copy(), s.bundle.copy()
+        self.round += 1
+        added = build_bundles(
+            p, s, self.bidder, round_=self.round, scale=self.scale, eps=self.tie_eps, fixed=fixed
+        )
+        sent = self.graph.n_directed_edges
+        if self._fast:
+            delivered = sent
+            exchange_complete(s, float(self.round), self.tie_eps)
+        else:
+            mask = self.graph.adjacency.copy()
+            if self.drop_prob > 0:
+                mask &= self._rng.random(mask.shape) >= self.drop_prob
+            delivered = int(mask.sum())
+            exchange(s, self.graph.neighbours, mask, float(self.round), self.tie_eps)
+        released = release_outbid(p, s, self.release_reset)
+        changed = (s.y != y0).any(axis=1) | (s.z != z0).any(axis=1) | (s.bundle != b0).any(axis=1)
+        self.messages += sent
+        self.delivered += delivered
+        self.quiet_rounds = 0 if changed.any() else self.quiet_rounds + 1
+        agreed = self.agreed()
+        self.converged = self.quiet_rounds >= self.patience and agreed
+        owner, count = bundle_owners(s)
+        result = StepResult(
+            round=self.round,
+            changed=changed,
+            added=added,
+            released=released,
+            messages=sent,
+            delivered=delivered,
+            assignment=owner,
+            n_conflicts=int((count > 1).sum()),
+            agreed=agreed,
+            converged=self.converged,
+        )
+        self.history.append(result)
+        return result
+
+    # -- to convergence ---------------------------------------------------------
+    def run(self, max_iterations: int = 100) -> CbbaResult:
+        """Step until converged or ``max_iterations`` rounds; return valid routes.
+
+        A capped run has status ``not_converged`` and routes made valid as
+        described in :mod:`mrta_opt.consensus.allocation`.
+        """
+        if not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
+            raise InvalidOptionError(
+                f"max_iterations must be a positive integer, got {max_iterations!r}"
+            )
+        while not self.converged and self.round < max_iterations:
+            self.step()
+        return self.result()
+
+    def result(self) -> CbbaResult:
+        """Valid routes from the current state, with status and accounting."""
+        routes, info = final_routes(self.problem, self.state)
+        info.update(
+            bidder=self.bidder.name,
+            graph=self.graph.name,
+            diameter=self.graph.diameter,
+            patience=self.patience,
+            delivered=self.delivered,
+            converged=self.converged,
+            rounds_to_agreement=self._last_change_round(),
+        )
+        status = Status.FEASIBLE if self.converged else Status.NOT_CONVERGED
+        return CbbaResult(routes, status, self.round, self.messages, info)
+
+    def _last_change_round(self) -> int:
+        for r in reversed(self.history):
+            if r.changed.any():
+                return r.round
+        return 0

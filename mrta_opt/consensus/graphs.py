@@ -1,0 +1,155 @@
+"""Communication graphs: which agents hear each other in a consensus round."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Union
+
+import networkx as nx
+import numpy as np
+from numpy.typing import NDArray
+
+from mrta_opt.errors import CommunicationGraphError
+from mrta_opt.problem import Problem
+
+__all__ = ["GRAPH_NAMES", "CommGraph", "GraphSpec", "communication_graph"]
+
+GRAPH_NAMES = ("complete", "line", "ring", "star", "geometric")
+GraphSpec = Union[str, nx.Graph, NDArray[Any], None]  # noqa: UP007 (runtime alias)
+
+
+@dataclass(frozen=True)
+class CommGraph:
+    """An undirected connected communication graph over agents ``0..n-1``.
+
+    Attributes
+    ----------
+    adjacency : ndarray of bool, shape (n, n)
+        ``adjacency[i, k]``: ``i`` and ``k`` exchange messages (no self loops).
+    neighbours : ndarray of int, shape (n, max_degree)
+        Each agent's neighbours in increasing index, padded with ``-1``.
+    diameter : int
+        Longest shortest path (0 for one agent).
+    name : str
+        What it is (``"complete"``, ``"line"``, ..., ``"custom"``).
+    """
+
+    adjacency: NDArray[np.bool_]
+    neighbours: NDArray[np.intp]
+    diameter: int
+    name: str
+
+    @property
+    def n_agents(self) -> int:
+        """Number of agents."""
+        return int(self.adjacency.shape[0])
+
+    @property
+    def is_complete(self) -> bool:
+        """Every agent hears every other agent."""
+        n = self.n_agents
+        return bool(self.adjacency.sum() == n * (n - 1))
+
+    @property
+    def n_directed_edges(self) -> int:
+        """Messages sent per round when every agent broadcasts to its neighbours."""
+        return int(self.adjacency.sum())
+
+    def to_networkx(self) -> nx.Graph:
+        """The graph as a ``networkx.Graph``."""
+        g = nx.from_numpy_array(self.adjacency.astype(int))
+        g.graph["name"] = self.name
+        return g
+
+
+def _from_adjacency(adj: NDArray[np.bool_], name: str) -> CommGraph:
+    n = adj.shape[0]
+    adj = adj.copy()
+    np.fill_diagonal(adj, False)
+    if not np.array_equal(adj, adj.T):
+        raise CommunicationGraphError("communication graph must be undirected (symmetric)")
+    g = nx.from_numpy_array(adj.astype(int))
+    if n > 1 and not nx.is_connected(g):
+        parts = sorted(sorted(c) for c in nx.connected_components(g))
+        shown = "; ".join(str(p[:8]) for p in parts[:4])
+        raise CommunicationGraphError(
+            f"communication graph is disconnected ({len(parts)} components: {shown}); "
+            "CBBA needs a connected graph to agree on one allocation"
+        )
+    diameter = 0 if n == 1 else int(nx.diameter(g))
+    degree = adj.sum(axis=1)
+    width = int(degree.max(initial=0))
+    nbrs = np.full((n, width), -1, dtype=np.intp)
+    for i in range(n):
+        row = np.flatnonzero(adj[i])
+        nbrs[i, : row.size] = row
+    adj.setflags(write=False)
+    nbrs.setflags(write=False)
+    return CommGraph(adj, nbrs, diameter, name)
+
+
+def _min_connecting_range(points: NDArray[np.float64]) -> float:
+    if len(points) < 2:
+        return 0.0
+    d = np.linalg.norm(points[:, None] - points[None], axis=2)
+    tree = nx.minimum_spanning_tree(nx.from_numpy_array(d))
+    return float(max(w for _, _, w in tree.edges(data="weight")))
+
+
+def communication_graph(
+    spec: GraphSpec, problem: Problem, *, comm_range: float | None = None
+) -> CommGraph:
+    """Build the communication graph for ``problem``'s agents.
+
+    Parameters
+    ----------
+    spec : str, networkx.Graph, array or None
+        ``"complete"`` (default, also ``None``), ``"line"`` (agents in index
+        order), ``"ring"``, ``"star"`` (agent 0 at the hub), ``"geometric"``
+        (agents whose starts are within ``comm_range``), a ``networkx.Graph``
+        on nodes ``0..n_agents-1``, or a boolean adjacency matrix.
+    problem : Problem
+        Supplies the number of agents and their starts.
+    comm_range : float, optional
+        Radius of ``"geometric"``; default the smallest radius that connects
+        the agents (the longest edge of their Euclidean minimum spanning tree).
+
+    Raises
+    ------
+    CommunicationGraphError
+        For a disconnected graph, wrong nodes or shape, or an unknown name.
+    """
+    n = problem.n_agents
+    if spec is None or isinstance(spec, str):
+        name = spec or "complete"
+        if name == "complete":
+            adj = ~np.eye(n, dtype=bool)
+        elif name in ("line", "ring", "star"):
+            g = {"line": nx.path_graph, "ring": nx.cycle_graph, "star": nx.star_graph}[name]
+            adj = nx.to_numpy_array(g(n - 1 if name == "star" else n), nodelist=range(n)) > 0
+        elif name == "geometric":
+            pts = problem.agents
+            r = _min_connecting_range(pts) if comm_range is None else float(comm_range)
+            d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
+            adj = d <= r * (1 + 1e-12)
+        else:
+            raise CommunicationGraphError(
+                f"unknown graph {name!r}; use one of {', '.join(GRAPH_NAMES)}, "
+                "a networkx.Graph or an adjacency matrix"
+            )
+        return _from_adjacency(np.asarray(adj, dtype=bool), name)
+    if isinstance(spec, nx.Graph):
+        if set(spec.nodes) != set(range(n)):
+            raise CommunicationGraphError(
+                f"graph nodes must be the agents 0..{n - 1}; got {len(spec)} nodes"
+            )
+        if spec.is_directed():
+            raise CommunicationGraphError("communication graph must be undirected")
+        adj = nx.to_numpy_array(spec, nodelist=range(n)) > 0
+        return _from_adjacency(adj, str(spec.graph.get("name") or "custom"))
+    adj = np.asarray(spec)
+    if adj.shape != (n, n):
+        raise CommunicationGraphError(
+            f"adjacency matrix must have shape ({n}, {n}), got {adj.shape}"
+        )
+    return _from_adjacency(adj.astype(bool), "custom")

@@ -1,0 +1,96 @@
+"""Phase 1, bundle building, for every agent with room at once.
+
+Each step, every agent that still has room and an outbidding task takes its
+best one (highest priority among tasks whose bid beats the winning bid it
+knows of), appends it to its bundle, inserts it in its path where it adds
+the least distance, and records itself as the winner at its bid. Agents
+whose bidder recomputes are asked again for the rows that just inserted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrta_opt.bidders.base import Bidder, Bids, LocalView, as_bids
+from mrta_opt.consensus.state import AgentState
+from mrta_opt.consensus.table import outbids
+from mrta_opt.problem import Problem
+
+__all__ = ["build_bundles"]
+
+
+def _ask(
+    bidder: Bidder,
+    problem: Problem,
+    state: AgentState,
+    rows: NDArray[np.intp],
+    round_: int,
+    step: int,
+    scale: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    view = LocalView(problem, state, rows, round=round_, step=step, scale=scale)
+    bids = as_bids(bidder.bid(view), (rows.size, problem.n_tasks))
+    return bids.values, bids.values if bids.priority is None else bids.priority
+
+
+def build_bundles(
+    problem: Problem,
+    state: AgentState,
+    bidder: Bidder | None,
+    *,
+    round_: int,
+    scale: float,
+    eps: float,
+    fixed: Bids | None = None,
+) -> NDArray[np.intp]:
+    """Run Phase 1 on ``state`` in place; return how many tasks each agent added.
+
+    Parameters
+    ----------
+    bidder : Bidder or None
+        Asked for bids (and again after each insertion if ``recompute``).
+    fixed : Bids, optional
+        Bids for every agent, shape ``(n_agents, n_tasks)``, used instead of
+        the bidder for this round (never recomputed): externally supplied
+        actions, e.g. from a training policy.
+    """
+    n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
+    added = np.zeros(n_a, dtype=np.intp)
+    rows = np.flatnonzero(state.length < cap)
+    if rows.size == 0 or n_t == 0:
+        return added
+    if fixed is not None:
+        vals = fixed.values[rows]
+        prio = vals if fixed.priority is None else fixed.priority[rows]
+        recompute = False
+    else:
+        assert bidder is not None
+        vals, prio = _ask(bidder, problem, state, rows, round_, 0, scale)
+        recompute = bool(bidder.recompute)
+    step = 0
+    while rows.size:
+        h = outbids(vals, rows[:, None], state.y[rows], state.z[rows], eps)
+        h &= ~state.in_bundle[rows]
+        can = h.any(axis=1)
+        if not can.all():
+            if not can.any():
+                break
+            rows, vals, prio, h = rows[can], vals[can], prio[can], h[can]
+        r = np.arange(rows.size)
+        tasks = np.argmax(np.where(h, prio, -np.inf), axis=1)
+        bad = ~h[r, tasks]  # every outbidding task had priority -inf or nan
+        if bad.any():
+            tasks[bad] = np.argmax(h[bad], axis=1)
+        state.y[rows, tasks] = vals[r, tasks]
+        state.z[rows, tasks] = rows
+        state.insert(problem, rows, tasks)
+        added[rows] += 1
+        step += 1
+        room = state.length[rows] < cap
+        if not room.all():
+            rows, vals, prio = rows[room], vals[room], prio[room]
+        if recompute and rows.size:
+            assert bidder is not None
+            vals, prio = _ask(bidder, problem, state, rows, round_, step, scale)
+    return added

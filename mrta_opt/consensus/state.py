@@ -1,0 +1,140 @@
+"""CBBA agent state, kept in arrays (agents x tasks), and the bundle/path edits.
+
+Row ``i`` of every array is agent ``i``'s *own* belief; nothing here is
+shared between agents except through the consensus phase.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrta_opt.problem import Problem
+from mrta_opt.routing import insertion_costs, insertion_costs_after_insert
+
+__all__ = ["NO_AGENT", "AgentState", "route_lengths"]
+
+NO_AGENT = -1  # "none" in z: no winner known
+
+
+def route_lengths(
+    problem: Problem, paths: NDArray[np.intp], agents: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """Open-route length of each padded path (``-1`` marks unused slots)."""
+    if paths.shape[1] == 0:
+        return np.zeros(paths.shape[0])
+    safe = np.where(paths >= 0, paths, 0)
+    out = np.where(paths[:, 0] >= 0, problem.agent_task_dist[agents, safe[:, 0]], 0.0)
+    if paths.shape[1] > 1:
+        legs = problem.task_task_dist[safe[:, :-1], safe[:, 1:]]
+        out = out + np.where(paths[:, 1:] >= 0, legs, 0.0).sum(axis=1)
+    return out
+
+
+@dataclass
+class AgentState:
+    """Every agent's CBBA variables, one row per agent.
+
+    Attributes
+    ----------
+    y : ndarray, shape (n_agents, n_tasks)
+        ``y[i, j]``: winning bid on task ``j`` as agent ``i`` believes it (0: none).
+    z : ndarray of int, shape (n_agents, n_tasks)
+        ``z[i, j]``: the winner agent ``i`` believes in (``-1``: none).
+    s : ndarray, shape (n_agents, n_agents)
+        ``s[i, k]``: round of the latest information agent ``i`` has from ``k``.
+    bundle, path : ndarray of int, shape (n_agents, capacity)
+        Tasks in the order added / the order executed, padded with ``-1``.
+    length : ndarray of int, shape (n_agents,)
+        Number of tasks in each bundle (equal to the path's).
+    in_bundle : ndarray of bool, shape (n_agents, n_tasks)
+        Membership of each bundle.
+    delta, insert_pos : ndarray, shape (n_agents, n_tasks)
+        Cheapest insertion cost / position of every task into each path
+        (``inf`` for tasks on the path), kept up to date incrementally.
+    route_len : ndarray, shape (n_agents,)
+        Current length of each path.
+    """
+
+    y: NDArray[np.float64]
+    z: NDArray[np.intp]
+    s: NDArray[np.float64]
+    bundle: NDArray[np.intp]
+    path: NDArray[np.intp]
+    length: NDArray[np.intp]
+    in_bundle: NDArray[np.bool_]
+    delta: NDArray[np.float64]
+    insert_pos: NDArray[np.intp]
+    route_len: NDArray[np.float64]
+
+    @classmethod
+    def empty(cls, problem: Problem) -> AgentState:
+        """The state before round 1: empty bundles, no winners known."""
+        n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
+        delta, pos = insertion_costs(problem, np.full((n_a, 0), -1, dtype=np.intp))
+        return cls(
+            y=np.zeros((n_a, n_t)),
+            z=np.full((n_a, n_t), NO_AGENT, dtype=np.intp),
+            s=np.zeros((n_a, n_a)),
+            bundle=np.full((n_a, cap), -1, dtype=np.intp),
+            path=np.full((n_a, cap), -1, dtype=np.intp),
+            length=np.zeros(n_a, dtype=np.intp),
+            in_bundle=np.zeros((n_a, n_t), dtype=bool),
+            delta=delta,
+            insert_pos=pos,
+            route_len=np.zeros(n_a),
+        )
+
+    def copy(self) -> AgentState:
+        """A deep copy (every array copied)."""
+        return AgentState(**{k: v.copy() for k, v in self.__dict__.items()})
+
+    # -- edits ----------------------------------------------------------------
+    def insert(self, problem: Problem, rows: NDArray[np.intp], tasks: NDArray[np.intp]) -> None:
+        """Append ``tasks[r]`` to bundle ``rows[r]`` and insert it in the path where it
+        adds the least distance; cheapest insertions are updated incrementally."""
+        at = self.insert_pos[rows, tasks]
+        new_len = self.length[rows] + 1
+        width = int(new_len.max())
+        old = self.path[rows, :width]
+        cols = np.arange(width)[None, :]
+        src = np.where(cols < at[:, None], cols, cols - 1)
+        new = np.take_along_axis(old, np.maximum(src, 0), axis=1)
+        new[cols == at[:, None]] = np.repeat(tasks, 1)
+        new[cols >= new_len[:, None]] = -1
+        self.path[rows, :width] = new
+        self.bundle[rows, self.length[rows]] = tasks
+        self.length[rows] = new_len
+        self.in_bundle[rows, tasks] = True
+        self.route_len[rows] += self.delta[rows, tasks]
+        self.delta[rows], self.insert_pos[rows] = insertion_costs_after_insert(
+            problem, self.delta[rows], self.insert_pos[rows], new, rows, tasks, at
+        )
+
+    def truncate(self, problem: Problem, rows: NDArray[np.intp], keep: NDArray[np.intp]) -> None:
+        """Cut bundle ``rows[r]`` to its first ``keep[r]`` tasks and drop the others
+        from the path (order of the remaining path kept)."""
+        if rows.size == 0:
+            return
+        old_len = self.length[rows]
+        width = int(old_len.max())
+        cols = np.arange(width)[None, :]
+        bun = self.bundle[rows, :width]
+        dropped = (cols >= keep[:, None]) & (cols < old_len[:, None])
+        r_idx = np.repeat(rows, dropped.sum(axis=1))
+        self.in_bundle[r_idx, bun[dropped]] = False
+        bun[cols >= keep[:, None]] = -1
+        self.bundle[rows, :width] = bun
+        pth = self.path[rows, :width]
+        alive = pth >= 0
+        alive[alive] = self.in_bundle[np.broadcast_to(rows[:, None], pth.shape)[alive], pth[alive]]
+        order = np.argsort(~alive, axis=1, kind="stable")
+        pth = np.take_along_axis(pth, order, axis=1)
+        pth[cols >= keep[:, None]] = -1
+        self.path[rows, :width] = pth
+        self.length[rows] = keep
+        w = int(keep.max())
+        self.route_len[rows] = route_lengths(problem, pth[:, :w], rows)
+        self.delta[rows], self.insert_pos[rows] = insertion_costs(problem, pth[:, :w], rows)
