@@ -36,6 +36,7 @@ from mrta_opt.formulation import (
 from mrta_opt.formulation.decode import Decoded
 from mrta_opt.formulation.model import MilpModel
 from mrta_opt.greedy import sequential_greedy
+from mrta_opt.local_search import improve_routes
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.routing import insertion_costs
@@ -101,7 +102,10 @@ class _Loop:
     mip_rounds: int = 0
     mip_cuts: int = 0
     nodes: int = 0
-    timings: dict[str, float] = field(default_factory=dict)
+    pruned: bool = False
+    cut_sets: list[tuple[int, ...]] = field(default_factory=list)
+    last_lp: Any = None
+    timings: dict[str, Any] = field(default_factory=dict)
 
     def left(self) -> float | None:
         return remaining(self.deadline, time.perf_counter())
@@ -124,8 +128,12 @@ def root_cut_loop(
         if loop.out_of_time():
             return
         res = loop.session.solve(relax=True, time_limit=loop.left())
+        if res.status == "infeasible" and loop.pruned:
+            loop.bound = loop.inc_cost  # nothing better than the incumbent is left
+            return
         if res.status != "optimal" or res.values is None:
             return
+        loop.last_lp = res
         obj = float(res.objective)
         loop.bound = max(loop.bound, obj)
         if loop.lp_bound is None:
@@ -139,6 +147,7 @@ def root_cut_loop(
         if not sets:
             return
         loop.session.add_rows(*cut_rows(loop.model, sets))
+        loop.cut_sets.extend(sets)
         loop.root_rounds += 1
         loop.root_cuts += len(sets)
 
@@ -150,12 +159,20 @@ def _mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool
     while True:
         if loop.out_of_time():
             return False, True
-        ws = model.values_from_routes(loop.incumbent) if warm_start else None
+        ws = None
+        if warm_start:
+            try:
+                ws = model.values_from_routes(loop.incumbent)
+            except ValueError:  # the incumbent uses a pruned arc
+                ws = None
         res = loop.session.solve(
             relax=False, time_limit=loop.left(), mip_gap=mip_gap, warm_start=ws
         )
         loop.mip_rounds += 1
         loop.nodes += res.nodes or 0
+        if res.status == "infeasible" and loop.pruned:
+            loop.bound = max(loop.bound, loop.inc_cost)  # pruning kept only better points
+            return True, False
         if res.status == "infeasible":
             raise MrtaError(
                 f"{loop.session.version} reports the model infeasible, but a feasible "
@@ -175,12 +192,55 @@ def _mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool
                     loop.bound = max(loop.bound, min(res.objective, loop.inc_cost))
                 return True, False
             return False, True
-        loop.offer(repair(problem, dec))
+        loop.offer(improve_routes(problem, repair(problem, dec)))
         sets = integer_cut_sets(dec, L)
         loop.session.add_rows(*cut_rows(model, sets))
         loop.mip_cuts += len(sets)
         if res.status != "optimal":
             return False, True
+
+
+def prune_masks(loop: _Loop) -> tuple[np.ndarray, np.ndarray] | None:
+    """Reduced-cost fixing: the ``x``/``y`` columns a solution cheaper than the
+    incumbent may still use, from the last root LP (``None`` if unavailable)."""
+    res = loop.last_lp
+    if res is None or res.reduced_costs is None or res.objective is None:
+        return None
+    model, rc = loop.model, res.reduced_costs
+    slack = loop.inc_cost - float(res.objective) + 1e-6 * max(1.0, abs(loop.inc_cost))
+    starts = np.zeros(model.x_col.shape, dtype=bool)
+    arcs = np.zeros(model.y_col.shape, dtype=bool)
+    has_x, has_y = model.x_col >= 0, model.y_col >= 0
+    starts[has_x] = rc[model.x_col[has_x]] <= slack
+    arcs[has_y] = rc[model.y_col[has_y]] <= slack
+    return starts, arcs
+
+
+def _restage(
+    loop: _Loop,
+    formulation: str,
+    backend: str,
+    solver: str | None,
+    threads: int | None,
+    presolve: bool | None,
+) -> _Loop:
+    """Rebuild ``formulation`` on the arcs left by reduced-cost fixing, with the cuts so far."""
+    masks = prune_masks(loop)
+    starts, arcs = masks if masks is not None else (None, None)
+    model = build_model(loop.problem, formulation, starts=starts, arcs=arcs)
+    session = open_session(model, backend, solver=solver, threads=threads)
+    if backend == "highs" and presolve is not None:
+        session.options["presolve"] = "on" if presolve else "off"
+    new = _Loop(loop.problem, model, session, loop.deadline, loop.incumbent, loop.inc_cost)
+    new.bound, new.lp_bound, new.pruned = loop.bound, loop.lp_bound, masks is not None
+    new.root_rounds, new.root_cuts = loop.root_rounds, loop.root_cuts
+    new.timings = dict(loop.timings)
+    new.timings["kept_arcs"] = None if arcs is None else int(arcs.sum())
+    new.timings["kept_starts"] = None if starts is None else int(starts.sum())
+    if loop.cut_sets:
+        session.add_rows(*cut_rows(model, loop.cut_sets))
+        new.cut_sets = list(loop.cut_sets)
+    return new
 
 
 def _start(
@@ -190,14 +250,17 @@ def _start(
     solver: str | None,
     threads: int | None,
     time_limit: float | None,
+    presolve: bool | None = None,
 ) -> _Loop:
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
     model = build_model(problem, formulation)
     t1 = time.perf_counter()
     session = open_session(model, backend, solver=solver, threads=threads)
-    greedy = sequential_greedy(problem)
-    loop = _Loop(problem, model, session, deadline, greedy, problem.total_cost(greedy))
+    start = improve_routes(problem, sequential_greedy(problem))
+    loop = _Loop(problem, model, session, deadline, start, problem.total_cost(start))
+    if backend == "highs" and presolve is not None:
+        session.options["presolve"] = "on" if presolve else "off"
     loop.timings["build_s"] = t1 - t0
     return loop
 
@@ -236,6 +299,7 @@ def solve_milp(
     threads: int | None = None,
     root_cuts: bool | None = None,
     warm_start: bool = True,
+    presolve: bool | None = None,
 ) -> MethodResult:
     """Exact MILP (DFJ cut loop by default) on HiGHS, Pyomo, cvxpy or PuLP/CBC.
 
@@ -263,6 +327,9 @@ def solve_milp(
         Run the LP cut loop at the root (default: only for ``dfj``).
     warm_start : bool
         Give the solver the best known routes (greedy at first).
+    presolve : bool, optional
+        HiGHS presolve; default off for ``dfj``/``load`` (faster on these
+        models, measured), the solver's default otherwise.
     """
     _check_options(time_limit, mip_gap, formulation)
     if problem.n_tasks == 0:
@@ -272,12 +339,29 @@ def solve_milp(
             bound=0.0,
             info={"formulation": formulation, "backend": backend, "rows": 0, "columns": 0},
         )
-    loop = _start(problem, formulation, backend, solver, threads, time_limit)
+    if presolve is None and formulation in ("dfj", "load"):
+        presolve = False
     t0 = time.perf_counter()
-    if formulation == "dfj" if root_cuts is None else root_cuts:
-        root_cut_loop(loop)
+    if formulation == "load":
+        # cheap 2-index cut loop first, prune arcs by reduced cost, then the big model
+        first = _start(problem, "dfj", backend, solver, threads, time_limit, presolve)
+        root_cut_loop(first)
+        if first.bound >= first.inc_cost - 1e-6 * max(1.0, abs(first.inc_cost)):
+            loop = first  # the incumbent is already proven optimal
+        else:
+            loop = _restage(first, "load", backend, solver, threads, presolve)
+            if root_cuts is not False:
+                root_cut_loop(loop)
+    else:
+        loop = _start(problem, formulation, backend, solver, threads, time_limit, presolve)
+        if formulation == "dfj" if root_cuts is None else root_cuts:
+            root_cut_loop(loop)
     t1 = time.perf_counter()
-    proven, _timed_out = _mip_loop(loop, float(mip_gap), warm_start)
+    loop.timings["root_lp"] = None if loop.bound == -math.inf else loop.bound
+    if loop.bound >= loop.inc_cost - 1e-6 * max(1.0, abs(loop.inc_cost)):
+        proven = True  # the root bound meets the incumbent
+    else:
+        proven, _timed_out = _mip_loop(loop, float(mip_gap), warm_start)
     loop.timings["root_s"] = t1 - t0
     loop.timings["mip_s"] = time.perf_counter() - t1
     cost = loop.inc_cost

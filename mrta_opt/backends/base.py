@@ -41,6 +41,8 @@ class SolveResult:
         A proven lower bound on this model's optimum, if the solver reports one.
     nodes : int or None
         Branch-and-bound nodes, if reported.
+    reduced_costs : ndarray or None
+        Column reduced costs of an optimal LP, if the backend gives them.
     """
 
     status: str
@@ -48,6 +50,7 @@ class SolveResult:
     objective: float | None
     bound: float | None
     nodes: int | None = None
+    reduced_costs: NDArray[np.float64] | None = None
 
 
 class Session(ABC):

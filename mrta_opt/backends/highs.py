@@ -16,9 +16,10 @@ from mrta_opt.formulation.model import MilpModel
 __all__ = ["HighsSession", "new_highs", "write_model"]
 
 _banner_shown = False
+_scheduler_threads = 0  # threads the global HiGHS scheduler runs with (0: its default)
 
 
-def new_highs(threads: int | None = None) -> Any:
+def new_highs() -> Any:
     """A silent ``highspy.Highs`` (its banner, printed on first construction, is dropped)."""
     global _banner_shown
     import highspy
@@ -38,9 +39,19 @@ def new_highs(threads: int | None = None) -> Any:
             os.close(devnull)
         _banner_shown = True
     h.setOptionValue("output_flag", False)
-    if threads is not None:
-        h.setOptionValue("threads", int(threads))
     return h
+
+
+def _use_threads(h: Any, threads: int | None) -> None:
+    """Set ``threads``; HiGHS's scheduler is global, so restart it when the count changes."""
+    global _scheduler_threads
+    import highspy
+
+    wanted = 0 if threads is None else int(threads)
+    if wanted != _scheduler_threads:
+        highspy.Highs.resetGlobalScheduler(True)
+        _scheduler_threads = wanted
+    h.setOptionValue("threads", wanted)
 
 
 def _pass(h: Any, model: MilpModel, integer: bool) -> None:
@@ -85,6 +96,8 @@ class HighsSession(Session):
         super().__init__(model, solver=solver, threads=threads)
         self._lp: Any = None
         self._mip: Any = None
+        # HiGHS options set before every run (e.g. {"presolve": "off"})
+        self.options: dict[str, Any] = {}
 
     @property
     def version(self) -> str:
@@ -111,11 +124,11 @@ class HighsSession(Session):
     def _highs(self, relax: bool) -> Any:
         if relax:
             if self._lp is None:
-                self._lp = new_highs(self.threads)
+                self._lp = new_highs()
                 _pass(self._lp, self.model, integer=False)
             return self._lp
         if self._mip is None:
-            self._mip = new_highs(self.threads)
+            self._mip = new_highs()
             _pass(self._mip, self.model, integer=True)
         return self._mip
 
@@ -130,6 +143,9 @@ class HighsSession(Session):
         import highspy
 
         h = self._highs(relax)
+        _use_threads(h, self.threads)
+        for key, value in self.options.items():
+            h.setOptionValue(key, value)
         h.setOptionValue("time_limit", float("inf") if time_limit is None else float(time_limit))
         if not relax:
             h.setOptionValue("mip_rel_gap", float(mip_gap))
@@ -148,10 +164,13 @@ class HighsSession(Session):
         has_point = int(info.primal_solution_status) == 2
         values = np.array(h.getSolution().col_value) if has_point else None
         objective = float(info.objective_function_value) if has_point else None
+        rc = None
         if relax:
             bound = objective if status == "optimal" else None
             nodes = None
+            if status == "optimal" and int(info.dual_solution_status) == 2:
+                rc = np.array(h.getSolution().col_dual)
         else:
             bound = finite_or_none(info.mip_dual_bound)
             nodes = int(info.mip_node_count)
-        return SolveResult(status, values, objective, bound, nodes)
+        return SolveResult(status, values, objective, bound, nodes, rc)

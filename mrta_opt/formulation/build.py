@@ -30,7 +30,7 @@ from mrta_opt.problem import Problem
 
 __all__ = ["FORMULATIONS", "build_model"]
 
-FORMULATIONS: tuple[str, ...] = ("dfj", "flow", "mtz")
+FORMULATIONS: tuple[str, ...] = ("dfj", "flow", "mtz", "load")
 
 
 class _Rows:
@@ -78,15 +78,25 @@ class _Rows:
         return a, cat(self.lo) if self.lo else empty_f, cat(self.hi) if self.hi else empty_f
 
 
-def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
+def build_model(
+    problem: Problem,
+    formulation: str = "dfj",
+    *,
+    starts: NDArray[np.bool_] | None = None,
+    arcs: NDArray[np.bool_] | None = None,
+) -> MilpModel:
     """The MILP of ``problem`` in the chosen variant.
 
     Parameters
     ----------
     problem : Problem
         The instance.
-    formulation : {'dfj', 'flow', 'mtz'}
+    formulation : {'dfj', 'flow', 'mtz', 'load'}
         Which variant (see the module docstring).
+    starts, arcs : ndarray of bool, optional
+        Which ``x[a, j]`` (shape ``(n_agents, n_tasks)``) and ``y[i, j]``
+        (shape ``(n_tasks, n_tasks)``) columns to create; default all. Used
+        to drop arcs that reduced-cost fixing proved useless.
 
     Returns
     -------
@@ -107,10 +117,15 @@ def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
     has_y = L >= 2 and n_t >= 2
 
     # -- columns x, y -------------------------------------------------------
-    xa, xj = np.divmod(np.arange(n_a * n_t, dtype=np.intp), max(n_t, 1))
-    x_col = np.arange(n_a * n_t, dtype=np.intp).reshape(n_a, n_t)
+    start_mask = np.ones((n_a, n_t), dtype=bool) if starts is None else np.asarray(starts, bool)
+    xa, xj = np.nonzero(start_mask)
+    x_col = np.full((n_a, n_t), -1, dtype=np.intp)
+    x_col[xa, xj] = np.arange(xa.size)
     if has_y:
-        yi, yj = np.nonzero(~np.eye(n_t, dtype=bool))
+        arc_mask = ~np.eye(n_t, dtype=bool)
+        if arcs is not None:
+            arc_mask &= np.asarray(arcs, dtype=bool)
+        yi, yj = np.nonzero(arc_mask)
     else:
         yi = yj = np.zeros(0, dtype=np.intp)
     n_x, n_y = xa.size, yi.size
@@ -120,7 +135,7 @@ def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
         "x": VarGroup("x", 0, np.column_stack([xa, xj]).astype(np.intp)),
         "y": VarGroup("y", n_x, np.column_stack([yi, yj]).astype(np.intp)),
     }
-    cost = [problem.agent_task_dist.ravel(), problem.task_task_dist[yi, yj]]
+    cost = [problem.agent_task_dist[xa, xj], problem.task_task_dist[yi, yj]]
     lo = [np.zeros(n_x + n_y)]
     hi = [np.ones(n_x + n_y)]
     integer = [np.ones(n_x + n_y, dtype=bool)]
@@ -137,7 +152,7 @@ def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
     n_cols = n_x + n_y
 
     if formulation == "dfj" and has_y:
-        upper = yi < yj
+        upper = (yi < yj) & (y_col[yj, yi] >= 0)
         k = np.arange(int(upper.sum()))
         fwd = y_col[yi[upper], yj[upper]]
         bwd = y_col[yj[upper], yi[upper]]
@@ -193,6 +208,9 @@ def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
                 float(L - 1),
             )
 
+    elif formulation == "load":
+        n_cols = _load_indexed(problem, rows, groups, cost, lo, hi, integer, n_cols, x_cols, y_cols)
+
     A, row_lo, row_hi = rows.matrix(n_cols)
     return MilpModel(
         problem=problem,
@@ -210,3 +228,80 @@ def build_model(problem: Problem, formulation: str = "dfj") -> MilpModel:
         n_base_rows=A.shape[0],
         row_blocks=rows.names,
     )
+
+
+def _load_indexed(
+    problem: Problem,
+    rows: _Rows,
+    groups: dict[str, VarGroup],
+    cost: list[NDArray[np.float64]],
+    lo: list[NDArray[np.float64]],
+    hi: list[NDArray[np.float64]],
+    integer: list[NDArray[np.bool_]],
+    n_cols: int,
+    x_cols: NDArray[np.intp],
+    y_cols: NDArray[np.intp],
+) -> int:
+    """Capacity-indexed arcs: ``xq[a, j, q]``/``yq[i, j, q]``, ``q`` = tasks left from ``j``.
+
+    Loads strictly decrease along a route, so no subtour exists; ``x``/``y``
+    are the sums over ``q`` (kept so decoding and cuts are shared).
+    """
+    n_t, L = problem.n_tasks, problem.max_route_length
+    xk, yk = groups["x"].keys, groups["y"].keys
+    n_x, n_y = xk.shape[0], yk.shape[0]
+    # xq: (x column, q) for q = 1..L ; yq: (y column, q) for q = 1..L-1
+    xq_base = np.repeat(np.arange(n_x), L)
+    xq_q = np.tile(np.arange(1, L + 1), n_x)
+    yq_base = np.repeat(np.arange(n_y), max(L - 1, 0))
+    yq_q = np.tile(np.arange(1, L), n_y) if L > 1 else np.zeros(0, np.intp)
+    xq_cols = n_cols + np.arange(xq_base.size)
+    yq_cols = n_cols + xq_base.size + np.arange(yq_base.size)
+    groups["xq"] = VarGroup("xq", n_cols, np.column_stack([xk[xq_base], xq_q]).astype(np.intp))
+    groups["yq"] = VarGroup(
+        "yq", int(n_cols + xq_base.size), np.column_stack([yk[yq_base], yq_q]).astype(np.intp)
+    )
+    n_new = xq_base.size + yq_base.size
+    cost.append(np.zeros(n_new))
+    lo.append(np.zeros(n_new))
+    hi.append(np.ones(n_new))
+    integer.append(np.zeros(n_new, dtype=bool))
+    # linking: x - sum_q xq == 0, y - sum_q yq == 0
+    rows.block(
+        "xlink",
+        n_x,
+        np.concatenate([np.arange(n_x), xq_base]),
+        np.concatenate([x_cols, xq_cols]),
+        np.concatenate([np.ones(n_x), -np.ones(xq_base.size)]),
+        0.0,
+        0.0,
+    )
+    if n_y:
+        rows.block(
+            "ylink",
+            n_y,
+            np.concatenate([np.arange(n_y), yq_base]),
+            np.concatenate([y_cols, yq_cols]),
+            np.concatenate([np.ones(n_y), -np.ones(yq_base.size)]),
+            0.0,
+            0.0,
+        )
+    if L >= 2:
+        # conservation at (j, q), q = 2..L: in at level q == out at level q - 1
+        def row_of(j: NDArray[np.intp], q: NDArray[np.intp]) -> NDArray[np.intp]:
+            return j * (L - 1) + (q - 2)
+
+        xin = xq_q >= 2
+        yin = yq_q >= 2
+        yout = yq_q <= L - 1
+        r = np.concatenate(
+            [
+                row_of(xk[xq_base[xin], 1], xq_q[xin]),
+                row_of(yk[yq_base[yin], 1], yq_q[yin]),
+                row_of(yk[yq_base[yout], 0], yq_q[yout] + 1),
+            ]
+        )
+        c = np.concatenate([xq_cols[xin], yq_cols[yin], yq_cols[yout]])
+        v = np.concatenate([np.ones(xin.sum() + yin.sum()), -np.ones(yout.sum())])
+        rows.block("load", n_t * (L - 1), r, c, v, 0.0, 0.0)
+    return int(n_cols + n_new)

@@ -44,7 +44,9 @@ def arc_values(
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Dense ``X`` (agents x tasks) and ``Y`` (tasks x tasks) from a column vector."""
     values = np.asarray(values, dtype=np.float64)
-    X = values[model.x_col] if model.x_col.size else np.zeros(model.x_col.shape)
+    X = np.zeros(model.x_col.shape)
+    has_x = model.x_col >= 0
+    X[has_x] = values[model.x_col[has_x]]
     n_t = model.problem.n_tasks
     Y = np.zeros((n_t, n_t))
     has = model.y_col >= 0

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 import scipy.sparse as sp
@@ -172,6 +172,11 @@ class MilpModel:
         """A full column vector encoding ``routes`` (for warm starts).
 
         Auxiliary columns (flows, loads) get the values the routes imply.
+
+        Raises
+        ------
+        ValueError
+            If the routes use an arc the model does not have (pruned).
         """
         v = np.zeros(self.n_cols)
         pos = np.zeros(self.problem.n_tasks)
@@ -179,15 +184,24 @@ class MilpModel:
         for a, route in enumerate(routes):
             if not route:
                 continue
-            v[self.x_col[a, route[0]]] = 1.0
-            for i, j in itertools.pairwise(route):
-                v[self.y_col[i, j]] = 1.0
+            cols = [self.x_col[a, route[0]]] + [self.y_col[i, j] for i, j in pairwise(route)]
+            if min(cols) < 0:
+                raise ValueError(f"route of agent {a} uses an arc this model does not have")
+            v[cols] = 1.0
             for q, t in enumerate(route):
                 pos[t] = q + 1
                 remaining[t] = len(route) - q
         if "u" in self.groups:
             g = self.groups["u"]
             v[g.start : g.start + g.size] = pos[g.keys[:, 0]]
+        for name, base in (("xq", "x"), ("yq", "y")):
+            if name in self.groups:
+                g, b = self.groups[name], self.groups[base]
+                # xq/yq keys: (a or i, j, q); on when the arc is used and q = tasks left from j
+                used = v[b.start : b.start + b.size]
+                arc = np.repeat(np.arange(b.size), g.size // max(b.size, 1))
+                hit = used[arc] * (remaining[g.keys[:, 1]] == g.keys[:, 2])
+                v[g.start : g.start + g.size] = hit
         for name, base in (("g", "x"), ("f", "y")):
             if name in self.groups:
                 g, b = self.groups[name], self.groups[base]

@@ -1,0 +1,162 @@
+"""Local search on routes: the incumbent heuristic of the exact layer.
+
+Four move types until none improves: relocate (remove a task, reinsert it
+where it adds least, in any route with room), swap (two tasks of different
+routes exchange places), 2-opt* (two routes exchange tails) and 2-opt
+(reverse a segment of one open route).
+The MILP cut loop uses it to turn the greedy start and every repaired
+integer point into a strong incumbent, which prunes the solver's search.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mrta_opt.problem import Problem
+from mrta_opt.routing import insertion_costs
+
+__all__ = ["improve_routes"]
+
+Routes = tuple[tuple[int, ...], ...]
+_EPS = 1e-9
+
+
+def _relocate(problem: Problem, paths: list[list[int]]) -> bool:
+    improved = False
+    L = problem.max_route_length
+    owner = {t: a for a, p in enumerate(paths) for t in p}
+    for t in range(problem.n_tasks):
+        a = owner[t]
+        path = paths[a]
+        q = path.index(t)
+        before = problem.route_cost(a, path)
+        without = path[:q] + path[q + 1 :]
+        gain = before - problem.route_cost(a, without)
+        trial = [p if b != a else without for b, p in enumerate(paths)]
+        delta, pos = insertion_costs(problem, trial)
+        full = np.array([len(p) >= L for p in trial])
+        delta[full, t] = np.inf
+        b = int(np.argmin(delta[:, t]))
+        if delta[b, t] < gain - _EPS:
+            trial[b] = [*trial[b][: pos[b, t]], t, *trial[b][pos[b, t] :]]
+            paths[:] = trial
+            owner[t] = b
+            improved = True
+    return improved
+
+
+def _swap(problem: Problem, paths: list[list[int]]) -> bool:
+    n_t = problem.n_tasks
+    if n_t < 2:
+        return False
+    dat, dtt = problem.agent_task_dist, problem.task_task_dist
+    # prev/next of every task: prev is an agent (code -1 - a) or a task; next may be none
+    prev_d = np.zeros((n_t, n_t))  # prev_d[t, s]: distance from prev(t) to s
+    next_d = np.zeros((n_t, n_t))  # next_d[t, s]: distance from s to next(t), 0 at the end
+    route_of = np.zeros(n_t, dtype=np.intp)
+    for a, p in enumerate(paths):
+        for q, t in enumerate(p):
+            route_of[t] = a
+            prev_d[t] = dat[a] if q == 0 else dtt[p[q - 1]]
+            next_d[t] = dtt[p[q + 1]] if q + 1 < len(p) else 0.0
+    own = np.diag(prev_d) + np.diag(next_d)
+    repl = prev_d + next_d - own[:, None]  # repl[t, s]: put s where t is
+    gain = repl + repl.T
+    gain[route_of[:, None] == route_of[None, :]] = np.inf
+    t1, t2 = np.unravel_index(int(np.argmin(gain)), gain.shape)
+    if gain[t1, t2] >= -_EPS:
+        return False
+    a1, a2 = route_of[t1], route_of[t2]
+    q1, q2 = paths[a1].index(t1), paths[a2].index(t2)
+    paths[a1][q1], paths[a2][q2] = int(t2), int(t1)
+    return True
+
+
+def _two_opt(problem: Problem, paths: list[list[int]]) -> bool:
+    improved = False
+    for a, p in enumerate(paths):
+        n = len(p)
+        if n < 2:
+            continue
+        best = problem.route_cost(a, p)
+        again = True
+        while again:
+            again = False
+            for i in range(n - 1):
+                for k in range(i + 1, n):
+                    cand = p[:i] + p[i : k + 1][::-1] + p[k + 1 :]
+                    c = problem.route_cost(a, cand)
+                    if c < best - _EPS:
+                        p[:], best, again, improved = cand, c, True, True
+    return improved
+
+
+def _tails(problem: Problem, paths: list[list[int]]) -> bool:
+    """2-opt*: two routes exchange their tails (best exchange applied)."""
+    L = problem.max_route_length
+    dat, dtt = problem.agent_task_dist, problem.task_task_dist
+
+    def link(a: int, p: list[int], i: int, tail_head: int | None) -> float:
+        # distance from the node before position i of route (a, p) to tail_head
+        if tail_head is None:
+            return 0.0
+        return float(dat[a, tail_head] if i == 0 else dtt[p[i - 1], tail_head])
+
+    best, move = -_EPS, None
+    for a in range(len(paths)):
+        pa = paths[a]
+        for b in range(a + 1, len(paths)):
+            pb = paths[b]
+            if not pa and not pb:
+                continue
+            for i in range(len(pa) + 1):
+                ha = pa[i] if i < len(pa) else None
+                old_a = link(a, pa, i, ha)
+                for k in range(len(pb) + 1):
+                    if i + len(pb) - k > L or k + len(pa) - i > L:
+                        continue
+                    hb = pb[k] if k < len(pb) else None
+                    if ha is None and hb is None:
+                        continue
+                    old = old_a + link(b, pb, k, hb)
+                    new = link(a, pa, i, hb) + link(b, pb, k, ha)
+                    if new - old < best:
+                        best, move = new - old, (a, b, i, k)
+    if move is None:
+        return False
+    a, b, i, k = move
+    pa, pb = paths[a], paths[b]
+    paths[a], paths[b] = pa[:i] + pb[k:], pb[:k] + pa[i:]
+    return True
+
+
+def improve_routes(problem: Problem, routes: Routes, max_passes: int = 50) -> Routes:
+    """Improve a feasible allocation by relocate, swap and 2-opt moves.
+
+    Parameters
+    ----------
+    problem : Problem
+        The instance.
+    routes : tuple of tuple of int
+        A feasible allocation (capacity respected).
+    max_passes : int
+        Upper limit on improvement passes.
+
+    Returns
+    -------
+    tuple of tuple of int
+        A feasible allocation no longer than ``routes``.
+    """
+    paths = [list(r) for r in routes]
+    if problem.n_tasks == 0:
+        return tuple(tuple(p) for p in paths)
+    for _ in range(max_passes):
+        moved = _relocate(problem, paths)
+        while _swap(problem, paths):
+            moved = True
+        while _tails(problem, paths):
+            moved = True
+        moved = _two_opt(problem, paths) or moved
+        if not moved:
+            break
+    return tuple(tuple(p) for p in paths)
