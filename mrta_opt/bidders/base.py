@@ -216,6 +216,8 @@ class LocalView:
     def last_bid(self) -> NDArray[np.float64]:
         """Own bid on the last task of each bundle (``inf`` for an empty bundle)."""
         n = self.length
+        if self.bundle.shape[1] == 0 or self.n_tasks == 0:
+            return np.full(self.n_agents, np.inf)
         last = self.bundle[np.arange(self.n_agents), np.maximum(n - 1, 0)]
         return np.where(n > 0, self.y[np.arange(self.n_agents), np.maximum(last, 0)], np.inf)
 
@@ -223,6 +225,8 @@ class LocalView:
     def dist_from_end(self) -> NDArray[np.float64]:
         """Distance from the end of each path (its start if empty) to every task."""
         n = self.length
+        if self.path.shape[1] == 0:
+            return self.dist_to_tasks.copy()
         last = self.path[np.arange(self.n_agents), np.maximum(n - 1, 0)]
         out = self.task_dist[np.maximum(last, 0)]
         empty = n == 0
