@@ -9,6 +9,7 @@ The public API::
 """
 
 from mrta_opt import worlds
+from mrta_opt.bounds import lower_bound
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import (
     DataFormatError,
@@ -45,6 +46,7 @@ __all__ = [
     "UnknownMethodError",
     "__version__",
     "load",
+    "lower_bound",
     "methods",
     "register_method",
     "save",

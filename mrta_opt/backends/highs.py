@@ -80,8 +80,12 @@ def write_model(model: MilpModel, path: str | os.PathLike[str]) -> None:
     """Write ``model`` as an MPS (``.mps``) or CPLEX LP (``.lp``) file for any solver."""
     h = new_highs()
     _pass(h, model, integer=True)
+    for k, name in enumerate(model.column_names()):
+        h.passColName(k, name.replace("[", "(").replace("]", ")"))
+    for k, name in enumerate(model.row_names()):
+        h.passRowName(k, name.replace("[", "(").replace("]", ")"))
     status = h.writeModel(str(path))
-    if str(status) != "HighsStatus.kOk":
+    if str(status) == "HighsStatus.kError":
         raise OSError(f"HiGHS could not write the model to {path}: {status}")
 
 

@@ -1,0 +1,145 @@
+"""cvxpy in sparse-matrix form: HiGHS by default, SCIP / GLPK_MI / CBC when installed."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.backends.base import Session, SolveResult, finite_or_none, row_senses
+from mrta_opt.errors import SolverUnavailableError
+from mrta_opt.formulation.model import MilpModel
+
+__all__ = ["CvxpySession", "build_cvxpy"]
+
+
+def build_cvxpy(model: MilpModel, relax: bool = False) -> tuple[Any, dict[str, Any]]:
+    """``(cvxpy.Problem, variables)`` of ``model``, built in matrix form.
+
+    ``variables["z"]`` is the full column vector; ``"x"`` (agents x tasks),
+    ``"y"`` and the other groups are slices of it.
+    """
+    import cvxpy as cp
+
+    n = model.n_cols
+    ints = np.flatnonzero(model.integer)
+    conts = np.flatnonzero(~model.integer)
+    parts = []
+    variables: dict[str, Any] = {}
+    cons = []
+    if ints.size:
+        zi = cp.Variable(ints.size, boolean=not relax, name="zi")
+        P = sp.csr_matrix((np.ones(ints.size), (ints, np.arange(ints.size))), shape=(n, ints.size))
+        parts.append(P @ zi)
+        variables["zi"] = zi
+        if relax:
+            cons += [zi >= model.col_lo[ints], zi <= model.col_hi[ints]]
+    if conts.size:
+        zc = cp.Variable(conts.size, name="zc")
+        P = sp.csr_matrix(
+            (np.ones(conts.size), (conts, np.arange(conts.size))), shape=(n, conts.size)
+        )
+        parts.append(P @ zc)
+        variables["zc"] = zc
+        lo, hi = model.col_lo[conts], model.col_hi[conts]
+        if np.isfinite(lo).all():
+            cons.append(zc >= lo)
+        if np.isfinite(hi).all():
+            cons.append(zc <= hi)
+    z = parts[0] if len(parts) == 1 else parts[0] + parts[1]
+    variables["z"] = z
+    for g in model.groups.values():
+        if g.size:
+            variables[g.name] = z[g.start : g.start + g.size]
+    if (model.x_col >= 0).all() and model.x_col.size:
+        variables["x"] = cp.reshape(z[model.x_col.ravel()], model.x_col.shape, order="C")
+    cons += _row_constraints(z, model.A, model.row_lo, model.row_hi)
+    problem = cp.Problem(cp.Minimize(model.c @ z), cons)
+    return problem, variables
+
+
+def _row_constraints(z: Any, A: sp.csr_matrix, lo: Any, hi: Any) -> list[Any]:
+    eq, upper, lower = row_senses(lo, hi)
+    cons = []
+    if eq.any():
+        cons.append(A[eq] @ z == lo[eq])
+    if upper.any():
+        cons.append(A[upper] @ z <= hi[upper])
+    if lower.any():
+        cons.append(A[lower] @ z >= lo[lower])
+    return cons
+
+
+class CvxpySession(Session):
+    """Rebuilds the (cheap, matrix-form) cvxpy problem for every solve."""
+
+    backend = "cvxpy"
+    default_solver = "HIGHS"
+    solvers = ("HIGHS", "SCIP", "GLPK_MI", "CBC")
+
+    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+        super().__init__(model, solver=solver, threads=threads)
+        import cvxpy as cp
+
+        if self.solver not in cp.installed_solvers():
+            need = {"SCIP": "pyscipopt", "GLPK_MI": "cvxopt", "CBC": "cylp"}.get(self.solver, "?")
+            raise SolverUnavailableError(
+                f"cvxpy solver {self.solver!r} is not installed (pip install {need}); "
+                f"installed: {', '.join(cp.installed_solvers())}"
+            )
+
+    @property
+    def version(self) -> str:
+        import cvxpy as cp
+
+        return f"{self.solver} via cvxpy {cp.__version__}"
+
+    def solve(
+        self,
+        *,
+        relax: bool = False,
+        time_limit: float | None = None,
+        mip_gap: float = 0.0,
+        warm_start: NDArray[np.float64] | None = None,
+    ) -> SolveResult:
+        import cvxpy as cp
+
+        problem, variables = build_cvxpy(self.model, relax=relax)
+        opts: dict[str, Any] = {}
+        if self.solver == "HIGHS":
+            if time_limit is not None:
+                opts["time_limit"] = float(time_limit)
+            if not relax:
+                opts["mip_rel_gap"] = float(mip_gap)
+            if self.threads is not None:
+                opts["threads"] = int(self.threads)
+        elif self.solver == "SCIP":
+            params: dict[str, Any] = {"limits/gap": float(mip_gap)}
+            if time_limit is not None:
+                params["limits/time"] = float(time_limit)
+            opts["scip_params"] = params
+        try:
+            problem.solve(solver=self.solver, **opts)
+        except cp.error.SolverError:
+            return SolveResult("error", None, None, None, None)
+        st = problem.status
+        status = {
+            cp.OPTIMAL: "optimal",
+            cp.INFEASIBLE: "infeasible",
+            cp.USER_LIMIT: "time_limit",
+            cp.OPTIMAL_INACCURATE: "time_limit",
+        }.get(st, "error")
+        values = None
+        if problem.variables() and all(v.value is not None for v in problem.variables()):
+            values = np.asarray(variables["z"].value, dtype=np.float64).ravel()
+        objective = self.model.objective(values) if values is not None else None
+        bound = None
+        stats = problem.solver_stats
+        extra = getattr(stats, "extra_stats", None) if stats is not None else None
+        if not relax and extra is not None and hasattr(extra, "mip_dual_bound"):
+            bound = finite_or_none(extra.mip_dual_bound)
+        if status == "optimal" and (relax or mip_gap == 0) and bound is None:
+            bound = objective
+        return SolveResult(status, values, objective, bound, None)

@@ -1,0 +1,130 @@
+"""CBC through PuLP (the reference paper's solver; our speed baseline), or HiGHS via PuLP."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.backends.base import Session, SolveResult, row_senses
+from mrta_opt.formulation.model import MilpModel
+
+__all__ = ["PulpSession", "build_pulp"]
+
+
+def _add_rows(prob: Any, cols: list[Any], rows: sp.csr_matrix, lo: Any, hi: Any, k0: int) -> None:
+    import pulp
+
+    eq, upper, lower = row_senses(lo, hi)
+    for r in range(rows.shape[0]):
+        a, b = rows.indptr[r], rows.indptr[r + 1]
+        expr = pulp.LpAffineExpression(
+            [(cols[j], float(v)) for j, v in zip(rows.indices[a:b], rows.data[a:b])]
+        )
+        name = f"r{k0 + r}"
+        if eq[r]:
+            prob.addConstraint(pulp.LpConstraint(expr, pulp.LpConstraintEQ, rhs=float(lo[r])), name)
+            continue
+        if upper[r]:
+            prob.addConstraint(pulp.LpConstraint(expr, pulp.LpConstraintLE, rhs=float(hi[r])), name)
+        if lower[r]:
+            prob.addConstraint(
+                pulp.LpConstraint(expr, pulp.LpConstraintGE, rhs=float(lo[r])), name + "l"
+            )
+
+
+def build_pulp(model: MilpModel, relax: bool = False) -> tuple[Any, list[Any]]:
+    """A ``pulp.LpProblem`` of ``model`` and its variables, one per column."""
+    import pulp
+
+    prob = pulp.LpProblem("mrta", pulp.LpMinimize)
+    make = getattr(prob, "add_variable", None) or pulp.LpVariable  # PuLP >= 3.3 / older
+    cols = []
+    for k in range(model.n_cols):
+        lo, hi = model.col_lo[k], model.col_hi[k]
+        cat = "Integer" if model.integer[k] and not relax else "Continuous"
+        cols.append(
+            make(
+                f"c{k}",
+                lowBound=float(lo) if np.isfinite(lo) else None,
+                upBound=float(hi) if np.isfinite(hi) else None,
+                cat=cat,
+            )
+        )
+    prob += pulp.LpAffineExpression([(v, float(c)) for v, c in zip(cols, model.c) if c != 0.0])
+    _add_rows(prob, cols, model.A, model.row_lo, model.row_hi, 0)
+    return prob, cols
+
+
+class PulpSession(Session):
+    """PuLP models (integer and relaxed) kept in sync; CBC's command line solves them."""
+
+    backend = "pulp"
+    default_solver = "CBC"
+    solvers = ("CBC", "HiGHS")
+
+    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+        super().__init__(model, solver=solver, threads=threads)
+        self._built: dict[bool, tuple[Any, list[Any]]] = {}
+
+    @property
+    def version(self) -> str:
+        import pulp
+
+        return f"{self.solver} via PuLP {pulp.__version__}"
+
+    def _rows_added(
+        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
+    ) -> None:
+        k0 = self.model.n_rows - rows.shape[0]
+        for prob, cols in self._built.values():
+            _add_rows(prob, cols, rows, lo, hi, k0)
+
+    def solve(
+        self,
+        *,
+        relax: bool = False,
+        time_limit: float | None = None,
+        mip_gap: float = 0.0,
+        warm_start: NDArray[np.float64] | None = None,
+    ) -> SolveResult:
+        import pulp
+
+        if relax not in self._built:
+            self._built[relax] = build_pulp(self.model, relax=relax)
+        prob, cols = self._built[relax]
+        kwargs: dict[str, Any] = {"msg": False, "gapRel": float(mip_gap)}
+        if time_limit is not None:
+            kwargs["timeLimit"] = float(time_limit)
+        if self.threads is not None:
+            kwargs["threads"] = int(self.threads)
+        if self.solver == "CBC":
+            if warm_start is not None and not relax:
+                for v, x in zip(cols, warm_start):
+                    v.setInitialValue(float(x))
+                kwargs["warmStart"] = True
+            with warnings.catch_warnings():  # PuLP 3.3 deprecates the bundled CBC
+                warnings.simplefilter("ignore", DeprecationWarning)
+                solver = pulp.PULP_CBC_CMD(**kwargs)
+        else:
+            kwargs.pop("threads", None)
+            solver = pulp.HiGHS(**kwargs)
+        prob.solve(solver)
+        sol = prob.sol_status
+        if sol == pulp.LpSolutionOptimal:
+            status = "optimal"
+        elif sol == pulp.LpSolutionIntegerFeasible:
+            status = "time_limit"
+        elif sol == pulp.LpSolutionInfeasible:
+            status = "infeasible"
+        else:
+            status = "time_limit" if time_limit is not None else "error"
+        has_point = sol in (pulp.LpSolutionOptimal, pulp.LpSolutionIntegerFeasible)
+        values = np.array([v.varValue or 0.0 for v in cols]) if has_point else None
+        objective = self.model.objective(values) if values is not None else None
+        # CBC's best bound is not exposed by PuLP; a proof at gap 0 is a bound
+        bound = objective if status == "optimal" and (relax or mip_gap == 0) else None
+        return SolveResult(status, values, objective, bound, None)

@@ -1,0 +1,155 @@
+"""Pyomo: the formulation as a ConcreteModel, solved by appsi_highs, highs, cbc, glpk or scip."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.backends.base import Session, SolveResult, finite_or_none
+from mrta_opt.errors import SolverUnavailableError
+from mrta_opt.formulation.model import MilpModel
+
+__all__ = ["PyomoSession", "build_pyomo"]
+
+
+def _linear(coefs: Any, variables: list[Any]) -> Any:
+    from pyomo.core.expr.numeric_expr import LinearExpression
+
+    return LinearExpression(
+        constant=0.0, linear_coefs=[float(c) for c in coefs], linear_vars=variables
+    )
+
+
+def _add_rows(m: Any, rows: sp.csr_matrix, lo: Any, hi: Any) -> None:
+    cols = m._mrta_cols
+    for r in range(rows.shape[0]):
+        a, b = rows.indptr[r], rows.indptr[r + 1]
+        expr = _linear(rows.data[a:b], [cols[j] for j in rows.indices[a:b]])
+        low = float(lo[r]) if np.isfinite(lo[r]) else None
+        up = float(hi[r]) if np.isfinite(hi[r]) else None
+        m.rows.add((low, expr, up))
+
+
+def build_pyomo(model: MilpModel, relax: bool = False) -> Any:
+    """A Pyomo ``ConcreteModel``: ``m.x[a, j]``, ``m.y[i, j]``, ... ``m.rows``, ``m.obj``."""
+    import pyomo.environ as pyo
+
+    m = pyo.ConcreteModel(name=f"mrta-{model.formulation}")
+    cols: list[Any] = [None] * model.n_cols
+    for g in model.groups.values():
+        keys = [tuple(int(v) for v in k) if len(k) > 1 else int(k[0]) for k in g.keys]
+        if not keys:
+            continue
+        integer = bool(model.integer[g.start]) and not relax
+        lo, hi = model.col_lo[g.start : g.start + g.size], model.col_hi[g.start : g.start + g.size]
+        bounds = {key: (float(lo[k]), float(hi[k])) for k, key in enumerate(keys)}
+        var = pyo.Var(
+            keys,
+            domain=pyo.Binary if integer else pyo.Reals,
+            bounds=lambda _m, *key, b=bounds: b[key if len(key) > 1 else key[0]],
+        )
+        m.add_component(g.name, var)
+        for k, key in enumerate(keys):
+            cols[g.start + k] = var[key]
+    m._mrta_cols = cols
+    nz = np.flatnonzero(model.c)
+    m.obj = pyo.Objective(expr=_linear(model.c[nz], [cols[j] for j in nz]), sense=pyo.minimize)
+    m.rows = pyo.ConstraintList()
+    _add_rows(m, model.A, model.row_lo, model.row_hi)
+    return m
+
+
+class PyomoSession(Session):
+    """Pyomo models (integer and relaxed) kept in sync; any Pyomo MIP solver."""
+
+    backend = "pyomo"
+    default_solver = "appsi_highs"
+    solvers = ("appsi_highs", "highs", "cbc", "glpk", "scip", "gurobi", "cplex")
+
+    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+        super().__init__(model, solver=solver, threads=threads)
+        import pyomo.environ as pyo
+
+        self._opt = pyo.SolverFactory(self.solver)
+        if self._opt is None or not self._opt.available(exception_flag=False):
+            raise SolverUnavailableError(
+                f"Pyomo solver {self.solver!r} is not available here (appsi_highs/highs need "
+                "highspy; cbc/glpk need the coinor-cbc / glpk-utils executables)"
+            )
+        self._built: dict[bool, Any] = {}
+
+    @property
+    def version(self) -> str:
+        import pyomo
+
+        try:
+            v = ".".join(str(x) for x in self._opt.version())
+        except Exception:  # some shell solvers cannot report it
+            v = "?"
+        return f"{self.solver} {v} via Pyomo {pyomo.version.version}"
+
+    def _rows_added(
+        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
+    ) -> None:
+        for m in self._built.values():
+            _add_rows(m, rows, lo, hi)
+
+    def solve(
+        self,
+        *,
+        relax: bool = False,
+        time_limit: float | None = None,
+        mip_gap: float = 0.0,
+        warm_start: NDArray[np.float64] | None = None,
+    ) -> SolveResult:
+        import pyomo.environ as pyo
+        from pyomo.opt import SolutionStatus, TerminationCondition
+
+        if relax not in self._built:
+            self._built[relax] = build_pyomo(self.model, relax=relax)
+        m = self._built[relax]
+        opt = self._opt
+        kwargs: dict[str, Any] = {"load_solutions": False}
+        if hasattr(opt, "config") and hasattr(opt.config, "time_limit"):
+            opt.config.time_limit = time_limit
+            opt.config.mip_gap = float(mip_gap)
+        else:  # shell solvers (cbc, glpk, scip)
+            if time_limit is not None:
+                kwargs["timelimit"] = max(1, int(np.ceil(time_limit)))
+            opt.options.update({"ratioGap": float(mip_gap)} if self.solver == "cbc" else {})
+        if self.threads is not None and self.solver == "cbc":
+            opt.options["threads"] = int(self.threads)
+        res = opt.solve(m, **kwargs)
+        tc = res.solver.termination_condition
+        if tc == TerminationCondition.optimal:
+            status = "optimal"
+        elif tc in (TerminationCondition.maxTimeLimit, TerminationCondition.maxIterations):
+            status = "time_limit"
+        elif tc == TerminationCondition.infeasible:
+            status = "infeasible"
+        else:
+            status = "error"
+        values = None
+        if (
+            (len(res.solution) > 0
+            and res.solution(0).status
+            in (
+                SolutionStatus.optimal,
+                SolutionStatus.feasible,
+                SolutionStatus.stoppedByLimit,
+            ))
+            or status == "optimal"
+        ):
+            try:
+                m.solutions.load_from(res)
+                values = np.array([pyo.value(v, exception=False) or 0.0 for v in m._mrta_cols])
+            except Exception:  # no point to load after a limit
+                values = None
+        objective = self.model.objective(values) if values is not None else None
+        bound = finite_or_none(res.problem.lower_bound) if not relax else objective
+        if status == "optimal" and mip_gap == 0 and objective is not None:
+            bound = objective if bound is None else bound
+        return SolveResult(status, values, objective, bound, None)

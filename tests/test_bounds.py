@@ -1,0 +1,36 @@
+"""lower_bound: every relaxation is valid, lp+cuts is the strongest."""
+
+import pytest
+
+from mrta_opt import Problem, lower_bound, solve
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.worlds import random_problem
+
+TOL = 1e-7
+
+
+@pytest.mark.parametrize("capacity", ["loose", "tight", 3])
+def test_bounds_below_optimum_and_ordered(capacity):
+    for seed in range(3):
+        p = random_problem(3, 9, seed=seed, capacity=capacity)
+        opt = solve(p, "bruteforce").cost
+        a = lower_bound(p, "assignment")
+        lps = {f: lower_bound(p, "lp", formulation=f) for f in ("dfj", "flow", "mtz", "load")}
+        cuts = lower_bound(p, "lp+cuts")
+        assert a <= opt + TOL
+        assert all(v <= opt + TOL for v in lps.values()), lps
+        assert lps["dfj"] - TOL <= cuts <= opt + TOL
+        assert a <= lps["dfj"] + TOL  # the 2-index LP contains the assignment LP
+
+
+def test_bounds_beyond_bruteforce():
+    p = random_problem(6, 24, seed=9, capacity="tight")
+    opt = solve(p, "milp", formulation="load").cost
+    lp, cuts = lower_bound(p, "lp"), lower_bound(p, "lp+cuts")
+    assert lp <= cuts <= opt + 1e-6 and cuts > lp
+
+
+def test_zero_tasks_and_bad_relaxation():
+    assert lower_bound(Problem([[0, 0]], []), "lp+cuts") == 0.0
+    with pytest.raises(InvalidOptionError, match="assignment, lp, lp\\+cuts"):
+        lower_bound(random_problem(1, 3, seed=0), "sdp")
