@@ -354,6 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="write every solution as a dataset JSON")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_compare)
+
+    from mrta_opt.datasets import add_dataset_parser  # `mrta-opt dataset build`
+
+    add_dataset_parser(sub)
     return parser
 
 
