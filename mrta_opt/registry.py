@@ -27,6 +27,7 @@ _BUILTIN_MODULES: tuple[str, ...] = (
     "mrta_opt.bruteforce",
     "mrta_opt.cbba_method",
     "mrta_opt.exact",
+    "mrta_opt.pyvrp_method",
 )
 
 
