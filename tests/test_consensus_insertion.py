@@ -11,7 +11,8 @@ from mrta_opt.consensus import AgentState
 from mrta_opt.routing import (
     insertion_cost_table,
     insertion_costs,
-    insertion_costs_after_insert,
+    insertion_costs_split,
+    insertion_update,
     path_array,
 )
 
@@ -29,7 +30,8 @@ def test_incremental_insertion_matches_full_kernel(seed, n_agents, n_tasks, grid
         agents, tasks = np.round(agents / 5) * 5, np.round(tasks / 5) * 5
     p = Problem(agents, tasks)
     paths: list[list[int]] = [[] for _ in range(n_agents)]
-    delta, pos = insertion_costs(p, path_array(paths, n_tasks))
+    everyone = np.arange(n_agents)
+    inner, inner_pos, delta, pos = insertion_costs_split(p, path_array(paths, n_tasks), everyone)
     free = list(rng.permutation(n_tasks))
     while free:
         rows = np.unique(rng.integers(0, n_agents, size=min(n_agents, len(free))))
@@ -41,14 +43,21 @@ def test_incremental_insertion_matches_full_kernel(seed, n_agents, n_tasks, grid
             paths[r].insert(q, int(t))
             at.append(q)
         arr = path_array(paths, n_tasks)
-        d, q = insertion_costs_after_insert(
-            p, delta[rows], pos[rows], arr[rows], rows, tasks_now, np.array(at)
+        on_path = np.zeros((n_agents, n_tasks), dtype=bool)
+        for a, path in enumerate(paths):
+            on_path[a, path] = True
+        iv, ip, d, q = insertion_update(
+            p, inner[rows], inner_pos[rows], arr[rows], rows, tasks_now, np.array(at), on_path[rows]
         )
-        delta[rows], pos[rows] = d, q
+        inner[rows], inner_pos[rows], delta[rows], pos[rows] = iv, ip, d, q
         full_d, full_q = insertion_costs(p, arr)
         np.testing.assert_array_equal(delta, full_d)
         free_tasks = np.isfinite(full_d)
         np.testing.assert_array_equal(pos[free_tasks], full_q[free_tasks])
+        full_iv, full_ip, _, _ = insertion_costs_split(p, arr, everyone)
+        inside = free_tasks & np.isfinite(full_iv)
+        np.testing.assert_array_equal(inner[free_tasks], full_iv[free_tasks])
+        np.testing.assert_array_equal(inner_pos[inside], full_ip[inside])
 
 
 def test_cost_table_minimum_is_the_kernel():

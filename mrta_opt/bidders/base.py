@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_cost_table, insertion_costs
+from mrta_opt.routing import insertion_cost_table, insertion_costs_split
 
 if TYPE_CHECKING:  # the engine imports this module; import its state lazily
     from mrta_opt.consensus.state import AgentState
@@ -108,6 +108,12 @@ class LocalView:
         The common length scale (:func:`mission_scale`).
     capacity : int
         ``L_t``, the most tasks a bundle may hold.
+
+    Notes
+    -----
+    ``rows`` selects the state rows when they are not the agent indices (a
+    one-agent state); ``live=True`` lets the engine hand out read-only views
+    of its arrays instead of copies (valid until the state next changes).
     """
 
     def __init__(
@@ -120,15 +126,27 @@ class LocalView:
         round: int = 0,
         step: int = 0,
         scale: float | None = None,
+        live: bool = False,
     ) -> None:
         self._problem = problem
         self._state = state
         self.agents = np.asarray(agents, dtype=np.intp)
-        self._rows = self.agents if rows is None else np.asarray(rows, dtype=np.intp)
+        ids = self.agents if rows is None else np.asarray(rows, dtype=np.intp)
+        self._ids = ids
+        self._rows: slice | NDArray[np.intp] = ids
+        if live and ids.size == state.length.size and (ids == np.arange(ids.size)).all():
+            self._rows = slice(None)  # every agent in order: read-only views, no copies
         self.round = round
         self.step = step
         self.scale = mission_scale(problem) if scale is None else scale
         self.capacity = problem.max_route_length
+
+    def _row(self, name: str) -> NDArray[Any]:
+        out = getattr(self._state, name)[self._rows]
+        if isinstance(self._rows, slice):
+            out = out.view()
+            out.flags.writeable = False
+        return out
 
     @property
     def n_agents(self) -> int:
@@ -165,61 +183,64 @@ class LocalView:
     @cached_property
     def y(self) -> NDArray[np.float64]:
         """Winning bids as each agent believes them, ``(m, n_tasks)``."""
-        return self._state.y[self._rows]
+        return self._row("y")
 
     @cached_property
     def z(self) -> NDArray[np.intp]:
         """Believed winners (``-1``: none), ``(m, n_tasks)``."""
-        return self._state.z[self._rows]
+        return self._row("z")
 
     @cached_property
     def timestamps(self) -> NDArray[np.float64]:
         """Each agent's timestamps ``s_i``, ``(m, n_agents)``."""
-        return self._state.s[self._rows]
+        return self._row("s")
 
     @cached_property
     def length(self) -> NDArray[np.intp]:
         """Tasks in each bundle, ``(m,)``."""
-        return self._state.length[self._rows]
+        return self._row("length")
 
     @cached_property
     def bundle(self) -> NDArray[np.intp]:
         """Bundles in the order added, padded with ``-1``, ``(m, capacity)``."""
-        return self._state.bundle[self._rows]
+        return self._row("bundle")
 
     @cached_property
     def path(self) -> NDArray[np.intp]:
         """Paths in execution order, padded with ``-1``, ``(m, capacity)``."""
-        return self._state.path[self._rows]
+        return self._row("path")
 
     @cached_property
     def in_bundle(self) -> NDArray[np.bool_]:
         """Bundle membership, ``(m, n_tasks)``."""
-        return self._state.in_bundle[self._rows]
+        return self._row("in_bundle")
 
     @cached_property
     def delta(self) -> NDArray[np.float64]:
         """Cheapest insertion cost of each task into each path (``inf`` on the path)."""
-        return self._state.delta[self._rows]
+        return self._row("delta")
 
     @cached_property
     def insert_position(self) -> NDArray[np.intp]:
         """Path position of the cheapest insertion, ``(m, n_tasks)``."""
-        return self._state.insert_pos[self._rows]
+        return self._row("insert_pos")
 
     @cached_property
     def route_length(self) -> NDArray[np.float64]:
         """Length of each agent's current path, ``(m,)``."""
-        return self._state.route_len[self._rows]
+        return self._row("route_len")
 
     @cached_property
     def last_bid(self) -> NDArray[np.float64]:
         """Own bid on the last task of each bundle (``inf`` for an empty bundle)."""
-        n = self.length
-        if self.bundle.shape[1] == 0 or self.n_tasks == 0:
+        st, rows = self._state, self._ids
+        if st.bundle.shape[1] == 0 or self.n_tasks == 0:
             return np.full(self.n_agents, np.inf)
-        last = self.bundle[np.arange(self.n_agents), np.maximum(n - 1, 0)]
-        return np.where(n > 0, self.y[np.arange(self.n_agents), np.maximum(last, 0)], np.inf)
+        n = st.length[rows]
+        last = st.bundle[rows, np.maximum(n - 1, 0)]
+        out = st.y[rows, np.maximum(last, 0)]
+        out[n == 0] = np.inf
+        return out
 
     @cached_property
     def dist_from_end(self) -> NDArray[np.float64]:
@@ -347,7 +368,7 @@ def _single_agent_state(
     in_bundle = np.zeros((1, n_t), dtype=bool)
     in_bundle[0, list(path)] = True
     agents = np.array([agent])
-    _, pos = insertion_costs(problem, arr[:, : len(path)], agents)
+    inner, inner_pos, _, pos = insertion_costs_split(problem, arr[:, : len(path)], agents)
     return AgentState(
         y=np.zeros((1, n_t)),
         z=np.full((1, n_t), -1, dtype=np.intp),
@@ -358,5 +379,7 @@ def _single_agent_state(
         in_bundle=in_bundle,
         delta=np.asarray(delta, dtype=np.float64)[None, :].copy(),
         insert_pos=pos,
+        inner=inner,
+        inner_pos=inner_pos,
         route_len=route_lengths(problem, arr[:, : len(path)], agents),
     )

@@ -23,7 +23,7 @@ import numpy as np
 
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_costs, insertion_costs_after_insert, path_array
+from mrta_opt.routing import insertion_costs, path_array
 
 __all__ = ["bundle_owners", "final_routes"]
 
@@ -69,13 +69,9 @@ def _complete_greedily(problem: Problem, paths: list[list[int]], missing: np.nda
         room = np.array([len(p) < cap for p in paths])
         cost = np.where(room[:, None] & todo[None, :], delta, np.inf)
         a, t = divmod(int(np.argmin(cost)), problem.n_tasks)
-        at = int(pos[a, t])
-        paths[a].insert(at, t)
+        paths[a].insert(int(pos[a, t]), t)
         todo[t] = False
         arr[a, : len(paths[a])] = paths[a]
         width = max(width, len(paths[a]))
-        d, p = insertion_costs_after_insert(
-            problem, delta[[a]], pos[[a]], arr[[a], :width], agents[[a]],
-            np.array([t]), np.array([at]),
-        )  # fmt: skip
+        d, p = insertion_costs(problem, arr[[a], :width], agents[[a]])
         delta[a], pos[a] = d[0], p[0]

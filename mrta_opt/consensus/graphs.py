@@ -68,6 +68,12 @@ def _from_adjacency(adj: NDArray[np.bool_], name: str) -> CommGraph:
     np.fill_diagonal(adj, False)
     if not np.array_equal(adj, adj.T):
         raise CommunicationGraphError("communication graph must be undirected (symmetric)")
+    if adj.sum() == n * (n - 1):  # complete: no graph search needed
+        nbrs = np.array([np.delete(np.arange(n), i) for i in range(n)], dtype=np.intp)
+        nbrs = nbrs.reshape(n, n - 1)
+        adj.setflags(write=False)
+        nbrs.setflags(write=False)
+        return CommGraph(adj, nbrs, min(1, n - 1), name)
     g = nx.from_numpy_array(adj.astype(int))
     if n > 1 and not nx.is_connected(g):
         parts = sorted(sorted(c) for c in nx.connected_components(g))

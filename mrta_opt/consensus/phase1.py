@@ -29,7 +29,7 @@ def _ask(
     step: int,
     scale: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    view = LocalView(problem, state, rows, round=round_, step=step, scale=scale)
+    view = LocalView(problem, state, rows, round=round_, step=step, scale=scale, live=True)
     bids = as_bids(bidder.bid(view), (rows.size, problem.n_tasks))
     return bids.values, bids.values if bids.priority is None else bids.priority
 
@@ -70,8 +70,9 @@ def build_bundles(
         recompute = bool(bidder.recompute)
     step = 0
     while rows.size:
-        h = outbids(vals, rows[:, None], state.y[rows], state.z[rows], eps)
-        h &= ~state.in_bundle[rows]
+        sel = slice(None) if rows.size == n_a else rows  # all agents: views, not copies
+        h = outbids(vals, rows[:, None], state.y[sel], state.z[sel], eps)
+        h &= ~state.in_bundle[sel]
         can = h.any(axis=1)
         if not can.all():
             if not can.any():

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_costs, insertion_costs_after_insert
+from mrta_opt.routing import insertion_costs_split, insertion_update
 
 __all__ = ["NO_AGENT", "AgentState", "route_lengths"]
 
@@ -54,6 +54,8 @@ class AgentState:
     delta, insert_pos : ndarray, shape (n_agents, n_tasks)
         Cheapest insertion cost / position of every task into each path
         (``inf`` for tasks on the path), kept up to date incrementally.
+    inner, inner_pos : ndarray, shape (n_agents, n_tasks)
+        The same over interior positions only (what the incremental update keeps).
     route_len : ndarray, shape (n_agents,)
         Current length of each path.
     """
@@ -67,13 +69,17 @@ class AgentState:
     in_bundle: NDArray[np.bool_]
     delta: NDArray[np.float64]
     insert_pos: NDArray[np.intp]
+    inner: NDArray[np.float64]
+    inner_pos: NDArray[np.intp]
     route_len: NDArray[np.float64]
 
     @classmethod
     def empty(cls, problem: Problem) -> AgentState:
         """The state before round 1: empty bundles, no winners known."""
         n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
-        delta, pos = insertion_costs(problem, np.full((n_a, 0), -1, dtype=np.intp))
+        inner, inner_pos, delta, pos = insertion_costs_split(
+            problem, np.full((n_a, 0), -1, dtype=np.intp), np.arange(n_a)
+        )
         return cls(
             y=np.zeros((n_a, n_t)),
             z=np.full((n_a, n_t), NO_AGENT, dtype=np.intp),
@@ -84,6 +90,8 @@ class AgentState:
             in_bundle=np.zeros((n_a, n_t), dtype=bool),
             delta=delta,
             insert_pos=pos,
+            inner=inner,
+            inner_pos=inner_pos,
             route_len=np.zeros(n_a),
         )
 
@@ -94,24 +102,40 @@ class AgentState:
     # -- edits ----------------------------------------------------------------
     def insert(self, problem: Problem, rows: NDArray[np.intp], tasks: NDArray[np.intp]) -> None:
         """Append ``tasks[r]`` to bundle ``rows[r]`` and insert it in the path where it
-        adds the least distance; cheapest insertions are updated incrementally."""
+        adds the least distance; cheapest insertions are updated incrementally.
+
+        ``rows`` must be sorted and unique (all agents: no row copies are made)."""
+        full = rows.size == self.length.size
+        sel: slice | NDArray[np.intp] = slice(None) if full else rows
         at = self.insert_pos[rows, tasks]
-        new_len = self.length[rows] + 1
-        width = int(new_len.max())
-        old = self.path[rows, :width]
+        n = self.length[sel]
+        width = int(n.max()) + 1
+        old = self.path[sel, :width]
         cols = np.arange(width)[None, :]
-        src = np.where(cols < at[:, None], cols, cols - 1)
-        new = np.take_along_axis(old, np.maximum(src, 0), axis=1)
-        new[cols == at[:, None]] = np.repeat(tasks, 1)
-        new[cols >= new_len[:, None]] = -1
-        self.path[rows, :width] = new
-        self.bundle[rows, self.length[rows]] = tasks
-        self.length[rows] = new_len
+        shift = cols[:, 1:] > at[:, None]
+        new = old.copy()
+        new[:, 1:][shift] = old[:, :-1][shift]
+        new[np.arange(rows.size), at] = tasks
+        self.path[sel, :width] = new
+        self.bundle[rows, n] = tasks
+        self.length[sel] = n + 1
         self.in_bundle[rows, tasks] = True
         self.route_len[rows] += self.delta[rows, tasks]
-        self.delta[rows], self.insert_pos[rows] = insertion_costs_after_insert(
-            problem, self.delta[rows], self.insert_pos[rows], new, rows, tasks, at
+        inner, inner_pos, delta, pos = insertion_update(
+            problem,
+            self.inner[sel],
+            self.inner_pos[sel],
+            new,
+            rows,
+            tasks,
+            at,
+            self.in_bundle[sel],
         )
+        if full:
+            self.inner, self.inner_pos, self.delta, self.insert_pos = inner, inner_pos, delta, pos
+        else:
+            self.inner[rows], self.inner_pos[rows] = inner, inner_pos
+            self.delta[rows], self.insert_pos[rows] = delta, pos
 
     def truncate(self, problem: Problem, rows: NDArray[np.intp], keep: NDArray[np.intp]) -> None:
         """Cut bundle ``rows[r]`` to its first ``keep[r]`` tasks and drop the others
@@ -137,4 +161,6 @@ class AgentState:
         self.length[rows] = keep
         w = int(keep.max())
         self.route_len[rows] = route_lengths(problem, pth[:, :w], rows)
-        self.delta[rows], self.insert_pos[rows] = insertion_costs(problem, pth[:, :w], rows)
+        inner, inner_pos, delta, pos = insertion_costs_split(problem, pth[:, :w], rows)
+        self.inner[rows], self.inner_pos[rows] = inner, inner_pos
+        self.delta[rows], self.insert_pos[rows] = delta, pos

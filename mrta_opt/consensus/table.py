@@ -60,8 +60,11 @@ def outbids(
     ``eps``.
     """
     diff = y_a - y_b
+    out = diff > eps
     tie = np.abs(diff) <= eps
-    return (diff > eps) | (tie & (who_a < who_b) & (who_a >= 0) & (who_b >= 0))
+    if tie.any():
+        out |= tie & (who_a < who_b) & (who_a >= 0) & (who_b >= 0)
+    return out
 
 
 def table_case(
