@@ -10,6 +10,7 @@ The public API::
 
 from mrta_opt import worlds
 from mrta_opt.bounds import lower_bound
+from mrta_opt.consensus import CbbaEngine
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import (
     DataFormatError,
@@ -30,6 +31,7 @@ from mrta_opt.solve import solve
 __version__ = "0.1.0"
 
 __all__ = [
+    "CbbaEngine",
     "DataFormatError",
     "Dataset",
     "InvalidOptionError",

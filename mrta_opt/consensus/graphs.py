@@ -3,19 +3,21 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Union
+from typing import TYPE_CHECKING, Any, Union
 
-import networkx as nx
 import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.errors import CommunicationGraphError
 from mrta_opt.problem import Problem
 
+if TYPE_CHECKING:  # networkx is imported on first use (it takes ~85 ms)
+    import networkx as nx
+
 __all__ = ["GRAPH_NAMES", "CommGraph", "GraphSpec", "communication_graph"]
 
 GRAPH_NAMES = ("complete", "line", "ring", "star", "geometric")
-GraphSpec = Union[str, nx.Graph, NDArray[Any], None]  # noqa: UP007 (runtime alias)
+GraphSpec = Union[str, "nx.Graph", NDArray[Any], None]
 
 
 @dataclass(frozen=True)
@@ -57,6 +59,8 @@ class CommGraph:
 
     def to_networkx(self) -> nx.Graph:
         """The graph as a ``networkx.Graph``."""
+        import networkx as nx
+
         g = nx.from_numpy_array(self.adjacency.astype(int))
         g.graph["name"] = self.name
         return g
@@ -74,6 +78,8 @@ def _from_adjacency(adj: NDArray[np.bool_], name: str) -> CommGraph:
         adj.setflags(write=False)
         nbrs.setflags(write=False)
         return CommGraph(adj, nbrs, min(1, n - 1), name)
+    import networkx as nx
+
     g = nx.from_numpy_array(adj.astype(int))
     if n > 1 and not nx.is_connected(g):
         parts = sorted(sorted(c) for c in nx.connected_components(g))
@@ -95,6 +101,8 @@ def _from_adjacency(adj: NDArray[np.bool_], name: str) -> CommGraph:
 
 
 def _min_connecting_range(points: NDArray[np.float64]) -> float:
+    import networkx as nx
+
     if len(points) < 2:
         return 0.0
     d = np.linalg.norm(points[:, None] - points[None], axis=2)
@@ -125,6 +133,8 @@ def communication_graph(
     CommunicationGraphError
         For a disconnected graph, wrong nodes or shape, or an unknown name.
     """
+    import networkx as nx
+
     n = problem.n_agents
     if spec is None or isinstance(spec, str):
         name = spec or "complete"
