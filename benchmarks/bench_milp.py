@@ -1,0 +1,102 @@
+"""Time to proven optimality: formulation x backend x swarm size, loose and tight.
+
+Prints, per capacity policy and swarm size (paper validation distribution:
+N_t uniform in [2 N_u, 4 N_u]), the median / max seconds of every
+``backend:formulation`` configuration, its timeouts at the cap, and the ratio
+of its median to the PuLP/CBC + MTZ baseline; then the LP and LP+cuts gaps
+to the optimum; then larger single loose instances. Timings are wall clock
+on a shared machine: rerun before trusting small differences.
+
+    python benchmarks/bench_milp.py --worlds 10 --sizes 5,10,15,20
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+from tabulate import tabulate
+
+from mrta_opt import lower_bound, solve
+from mrta_opt.worlds import random_problem, validation_set
+
+BASELINE = "pulp:mtz"
+
+
+def _run(p, config, cap):
+    backend, formulation = config.split(":")
+    t0 = time.perf_counter()
+    s = solve(p, "milp", backend=backend, formulation=formulation, time_limit=cap, threads=1)
+    return time.perf_counter() - t0, s
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--worlds", type=int, default=10, help="worlds per swarm size")
+    ap.add_argument("--sizes", default="5,10,15,20", help="agent counts")
+    ap.add_argument("--capacity", default="loose,tight")
+    ap.add_argument(
+        "--configs",
+        default="highs:dfj,highs:load,highs:flow,highs:mtz,pyomo:dfj,cvxpy:dfj,pulp:dfj,pulp:mtz",
+        help="backend:formulation list; pulp:mtz is the baseline",
+    )
+    ap.add_argument("--cap", type=float, default=60.0, help="time limit per solve (s)")
+    ap.add_argument("--large", default="50x200,100x400", help="single loose instances, or ''")
+    ap.add_argument("--large-cap", type=float, default=120.0)
+    args = ap.parse_args(argv)
+    configs = args.configs.split(",")
+    print("command: python benchmarks/bench_milp.py " + " ".join(argv or sys.argv[1:]))
+    rows, gaps = [], []
+    for cap_policy in args.capacity.split(","):
+        for n_a in (int(s) for s in args.sizes.split(",")):
+            worlds = validation_set(n_a, args.worlds, capacity=cap_policy)
+            times: dict[str, list[float]] = {c: [] for c in configs}
+            outs: dict[str, int] = {c: 0 for c in configs}
+            best: list[float | None] = [None] * len(worlds)
+            for k, p in enumerate(worlds):
+                for c in configs:
+                    t, s = _run(p, c, args.cap)
+                    times[c].append(t)
+                    if s.status != "optimal":
+                        outs[c] += 1
+                    elif best[k] is None or s.cost < best[k]:
+                        best[k] = s.cost
+                    print(f"  {cap_policy} {n_a}x{p.n_tasks} {c}: {s.status} {t:.2f}s",
+                          file=sys.stderr, flush=True)
+            base = statistics.median(times[BASELINE]) if BASELINE in times else None
+            for c in configs:
+                med = statistics.median(times[c])
+                rows.append([cap_policy, n_a, c, f"{med:.2f}", f"{max(times[c]):.2f}",
+                             outs[c], "-" if base is None else f"{med / base:.3f}"])
+            lp, cuts = [], []
+            for p, opt in zip(worlds, best):
+                if opt:
+                    lp.append(100 * (opt - lower_bound(p, "lp")) / opt)
+                    cuts.append(100 * (opt - lower_bound(p, "lp+cuts")) / opt)
+            if lp:
+                gaps.append([cap_policy, n_a, f"{statistics.median(lp):.2f}", f"{max(lp):.2f}",
+                             f"{statistics.median(cuts):.2f}", f"{max(cuts):.2f}"])
+    print(f"\nseconds to proven optimality, {args.worlds} worlds per row, cap {args.cap:g} s; "
+          f"ratio = median / median of {BASELINE}")
+    print(tabulate(rows, headers=["capacity", "agents", "backend:formulation", "median s",
+                                  "max s", "timeouts", "ratio"]))
+    print("\nroot gaps to the optimum (%), dfj LP and LP + cuts")
+    print(tabulate(gaps, headers=["capacity", "agents", "LP median", "LP max",
+                                  "LP+cuts median", "LP+cuts max"]))
+    if args.large:
+        big = []
+        for spec in args.large.split(","):
+            n_a, n_t = (int(v) for v in spec.split("x"))
+            p = random_problem(n_a, n_t, seed=0, capacity="loose")
+            t, s = _run(p, "highs:dfj", args.large_cap)
+            big.append([spec, "highs:dfj", s.status, f"{t:.1f}", f"{s.cost:.3f}",
+                        f"{100 * (s.gap or 0):.4f}"])
+        print("\nlarge single instances (loose, seed 0)")
+        print(tabulate(big, headers=["size", "config", "status", "seconds", "cost", "gap %"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
