@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from mrta_opt import worlds
-from mrta_opt.datasets import Dataset
+from mrta_opt.datasets import Dataset, add_dataset_parser
 from mrta_opt.errors import MrtaError, ProblemTooLargeError, SolverUnavailableError
 from mrta_opt.io import from_dict, load, save
 from mrta_opt.problem import Problem
@@ -355,9 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_compare)
 
-    from mrta_opt.datasets import add_dataset_parser  # `mrta-opt dataset build`
-
-    add_dataset_parser(sub)
+    add_dataset_parser(sub)  # `mrta-opt dataset build`
     return parser
 
 
