@@ -145,7 +145,7 @@ def _pct(values: list[float], q: float) -> float:
 def summary_table(
     dataset: Dataset, solutions: dict[str, list[Solution | None]]
 ) -> tuple[list[list[Any]], list[str], str]:
-    """Rows per method: worlds solved, costs, percent of reference, runtime."""
+    """Rows per method: worlds solved, percent of reference, cost, runtime, iterations."""
     refs, kinds = reference_costs(dataset, solutions)
     ref_name = "optimal" if all(k == "optimal" for k in kinds) else "best"
     headers = [
@@ -156,16 +156,18 @@ def summary_table(
         "median cost",
         "median runtime s",
         "max runtime s",
+        "iters med/p95",
         "statuses",
     ]
     rows = []
     for m, sols in solutions.items():
         done = [(s, r) for s, r in zip(sols, refs) if s is not None and r is not None]
         if not done:
-            rows.append([m, f"0/{len(sols)}", "-", "-", "-", "-", "-", "skipped"])
+            rows.append([m, f"0/{len(sols)}", "-", "-", "-", "-", "-", "-", "skipped"])
             continue
         eta = [s.percent_optimality(r) for s, r in done]
         times = [s.runtime_s for s, _ in done]
+        iters = [s.iterations for s, _ in done if s.iterations is not None]
         statuses: dict[str, int] = {}
         for s, _ in done:
             statuses[s.status.value] = statuses.get(s.status.value, 0) + 1
@@ -178,6 +180,7 @@ def summary_table(
                 statistics.median(s.cost for s, _ in done),
                 statistics.median(times),
                 max(times),
+                f"{statistics.median(iters):g}/{_pct(iters, 0.95):g}" if iters else "-",
                 " ".join(f"{k}:{v}" for k, v in sorted(statuses.items())),
             ]
         )
