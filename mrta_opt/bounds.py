@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import math
+
+from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.problem import Problem
 
-__all__ = ["lower_bound"]
+__all__ = ["RELAXATIONS", "lower_bound"]
+
+RELAXATIONS: tuple[str, ...] = ("assignment", "lp", "lp+cuts")
 
 
 def lower_bound(
     problem: Problem,
     relaxation: str = "lp+cuts",
     *,
-    formulation: str = "dfj",
+    formulation: str = "auto",
     backend: str = "highs",
     solver: str | None = None,
     time_limit: float | None = None,
@@ -25,10 +30,15 @@ def lower_bound(
     relaxation : {'assignment', 'lp', 'lp+cuts'}
         ``"assignment"``: every task gets a distinct cheapest predecessor
         (degree rows only, a linear assignment); ``"lp"``: the LP relaxation
-        of ``formulation``; ``"lp+cuts"``: the LP after the root cut loop
-        (subtour and rounded-capacity cuts), the strongest.
-    formulation : {'dfj', 'flow', 'mtz', 'load'}
-        Model whose LP is used.
+        of ``formulation``; ``"lp+cuts"``: the root of ``solve(p, "milp")``
+        with that formulation, the strongest: the LP after the cut loop
+        (subtour and rounded-capacity cuts); for ``"load"``, the DFJ root
+        loop, then the load model on the arcs reduced-cost fixing keeps, cut
+        again.
+    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
+        Model whose LP is used; ``"auto"`` (default) is ``"dfj"`` when the
+        capacity does not bind and ``"load"`` when it binds, as for
+        ``solve(p, "milp")``.
     backend, solver : str
         As for ``solve(p, "milp", ...)``.
     time_limit : float, optional
@@ -39,6 +49,11 @@ def lower_bound(
     float
         Never above the optimum (up to the LP solver's tolerance, ~1e-9).
 
+    Raises
+    ------
+    InvalidOptionError
+        For an unknown relaxation or formulation, or a bad time limit.
+
     Examples
     --------
     >>> from mrta_opt import worlds
@@ -46,13 +61,28 @@ def lower_bound(
     >>> lower_bound(p, "assignment") <= lower_bound(p, "lp+cuts")
     True
     """
-    from mrta_opt.exact import lower_bound as _lower_bound
+    from mrta_opt import exact
 
-    return _lower_bound(
-        problem,
-        relaxation,
-        formulation=formulation,
-        backend=backend,
-        solver=solver,
-        time_limit=time_limit,
-    )
+    if relaxation not in RELAXATIONS:
+        raise InvalidOptionError(
+            f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
+        )
+    formulation = exact.resolve_formulation(problem, formulation)
+    exact.check_options(time_limit, 0.0)
+    if problem.n_tasks == 0:
+        return 0.0
+    if relaxation == "assignment":
+        return exact.assignment_bound(problem)
+    if relaxation == "lp":
+        loop = exact.start_loop(problem, formulation, backend, solver, None, time_limit)
+        res = loop.session.solve(relax=True, time_limit=loop.left())
+        if res.status != "optimal" or res.objective is None:
+            raise MrtaError(
+                f"{loop.session.version} did not solve the LP relaxation ({res.status})"
+            )
+        return float(res.objective)
+    loop = exact.root_stage(problem, formulation, backend, solver, None, time_limit)
+    if loop.bound == -math.inf:
+        raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
+    # with pruned arcs the bound holds for allocations cheaper than the incumbent
+    return float(min(loop.bound, loop.inc_cost))

@@ -137,10 +137,7 @@ def _solve_world(
     from mrta_opt.io import to_dict
     from mrta_opt.solve import solve
 
-    opts = dict(options)
-    if method == "milp" and "formulation" not in opts:
-        opts["formulation"] = "load" if problem.capacity_binding else "dfj"
-    solution = solve(problem, method, **opts)
+    solution = solve(problem, method, **options)
     return index, to_dict(solution, problem)
 
 
@@ -203,8 +200,8 @@ def build_dataset(
     n_worlds, capacity :
         Size and capacity policy of a paper set.
     method : str
-        Solver method (``"milp"``: proven optima; with the default
-        formulation ``"dfj"``, or ``"load"`` where the capacity binds).
+        Solver method (``"milp"``: proven optima; its default
+        ``formulation="auto"`` is ``"dfj"``, or ``"load"`` where the capacity binds).
     options : dict, optional
         Method options, e.g. ``{"time_limit": 60}``. ``milp`` defaults to
         ``threads=1`` (one process per core).
@@ -326,7 +323,9 @@ def add_dataset_parser(subparsers: Any) -> None:
     b.add_argument("--workers", type=int, default=2, help="local worker processes")
     b.add_argument("--scheduler", help="address of a Dask scheduler (instead of local workers)")
     b.add_argument("--time-limit", type=float, help="seconds per world (milp time_limit)")
-    b.add_argument("--formulation", help="milp formulation (default: dfj, load when tight)")
+    b.add_argument(
+        "--formulation", help="milp formulation (default: auto = dfj, load when the capacity binds)"
+    )
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=_cmd_dataset_build)
 

@@ -12,6 +12,12 @@ The cut loop (formulation ``"dfj"``):
 Every MIP of step 2 is a relaxation of the true problem, so its dual bound
 is a valid lower bound at any time; an incumbent (greedy at first) always
 exists, so a time limit returns a verified allocation with a bound and gap.
+
+``formulation="auto"`` (the default) is ``"dfj"`` when the capacity does not
+bind and ``"load"`` when it binds: the DFJ root first, then the
+capacity-indexed model on the arcs reduced-cost fixing keeps
+(:func:`resolve_formulation`, :func:`root_stage`). :func:`lower_bound` lives
+in :mod:`mrta_opt.bounds` (light to import) and uses the same root.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from mrta_opt.backends.base import Session, open_session, remaining
+from mrta_opt.bounds import RELAXATIONS, lower_bound
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.formulation import (
     FORMULATIONS,
@@ -42,18 +49,50 @@ from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.routing import insertion_costs
 from mrta_opt.solution import Status
 
-__all__ = ["RELAXATIONS", "lower_bound", "repair", "root_cut_loop", "solve_milp"]
+__all__ = [
+    "FORMULATION_CHOICES",
+    "RELAXATIONS",
+    "assignment_bound",
+    "check_options",
+    "lower_bound",
+    "repair",
+    "resolve_formulation",
+    "root_cut_loop",
+    "root_stage",
+    "solve_milp",
+    "start_loop",
+]
 
-RELAXATIONS: tuple[str, ...] = ("assignment", "lp", "lp+cuts")
+#: what ``formulation=`` accepts: ``"auto"`` and the model variants
+FORMULATION_CHOICES: tuple[str, ...] = ("auto", *FORMULATIONS)
 Routes = tuple[tuple[int, ...], ...]
 
 
-def _check_options(time_limit: float | None, mip_gap: float, formulation: str) -> None:
+def resolve_formulation(problem: Problem, formulation: str) -> str:
+    """The formulation ``formulation="auto"`` stands for on ``problem``, else ``formulation``.
+
+    ``"auto"`` is ``"dfj"`` when the capacity does not bind
+    (:attr:`Problem.capacity_binding` is false: cuts rarely needed, the
+    2-index model is smallest) and ``"load"`` when it binds (the
+    capacity-indexed model, built on the arcs the DFJ root leaves).
+
+    Raises
+    ------
+    InvalidOptionError
+        For an unknown formulation, naming the available ones.
+    """
+    if formulation == "auto":
+        return "load" if problem.capacity_binding else "dfj"
     if formulation not in FORMULATIONS:
         raise InvalidOptionError(
             f"unknown formulation {formulation!r}; "
-            f"available formulations: {', '.join(FORMULATIONS)}"
+            f"available formulations: {', '.join(FORMULATION_CHOICES)}"
         )
+    return formulation
+
+
+def check_options(time_limit: float | None, mip_gap: float) -> None:
+    """Raise :class:`InvalidOptionError` for a bad ``time_limit`` or ``mip_gap``."""
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
         raise InvalidOptionError(
             f"time_limit must be a positive number of seconds, got {time_limit!r}"
@@ -243,7 +282,7 @@ def _restage(
     return new
 
 
-def _start(
+def start_loop(
     problem: Problem,
     formulation: str,
     backend: str,
@@ -252,6 +291,7 @@ def _start(
     time_limit: float | None,
     presolve: bool | None = None,
 ) -> _Loop:
+    """Build and load the model, with a greedy + local-search incumbent."""
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
     model = build_model(problem, formulation)
@@ -287,11 +327,55 @@ def _info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
     }
 
 
+def root_stage(
+    problem: Problem,
+    formulation: str,
+    backend: str,
+    solver: str | None,
+    threads: int | None,
+    time_limit: float | None,
+    *,
+    presolve: bool | None = None,
+    root_cuts: bool | None = None,
+) -> _Loop:
+    """Load the model of ``formulation`` and run its root, as ``solve`` does.
+
+    ``"load"``: the cheap DFJ root cut loop first, then, unless it already
+    proves the incumbent, the load model on the arcs reduced-cost fixing
+    keeps, with the cuts so far, and its own root cut loop. Other
+    formulations: the model itself, with the root cut loop when
+    ``root_cuts`` (default: only for ``"dfj"``).
+
+    Returns
+    -------
+    _Loop
+        Session, incumbent and root bound (``-inf`` if no LP was solved).
+    """
+    if formulation == "load":
+        first = start_loop(problem, "dfj", backend, solver, threads, time_limit, presolve)
+        root_cut_loop(first)
+        if _proves(first):
+            return first  # the incumbent is already proven optimal
+        loop = _restage(first, "load", backend, solver, threads, presolve)
+        if root_cuts is not False:
+            root_cut_loop(loop)
+        return loop
+    loop = start_loop(problem, formulation, backend, solver, threads, time_limit, presolve)
+    if formulation == "dfj" if root_cuts is None else root_cuts:
+        root_cut_loop(loop)
+    return loop
+
+
+def _proves(loop: _Loop) -> bool:
+    """The bound meets the incumbent (relative tolerance 1e-6)."""
+    return loop.bound >= loop.inc_cost - 1e-6 * max(1.0, abs(loop.inc_cost))
+
+
 @register_method("milp")
 def solve_milp(
     problem: Problem,
     *,
-    formulation: str = "dfj",
+    formulation: str = "auto",
     backend: str = "highs",
     solver: str | None = None,
     time_limit: float | None = None,
@@ -301,14 +385,17 @@ def solve_milp(
     warm_start: bool = True,
     presolve: bool | None = None,
 ) -> MethodResult:
-    """Exact MILP (DFJ cut loop by default) on HiGHS, Pyomo, cvxpy or PuLP/CBC.
+    """Exact MILP (a cut loop around the solver) on HiGHS, Pyomo, cvxpy or PuLP/CBC.
 
     Parameters
     ----------
     problem : Problem
         The instance.
-    formulation : {'dfj', 'flow', 'mtz'}
-        Model variant (see :mod:`mrta_opt.formulation.build`).
+    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
+        Model variant (see :mod:`mrta_opt.formulation.build`). ``"auto"``
+        (default): ``"dfj"`` when the capacity does not bind, ``"load"``
+        when it binds (see :func:`resolve_formulation`); ``info["formulation"]``
+        records the one used.
     backend : {'highs', 'pyomo', 'cvxpy', 'pulp', 'scip'}
         Modelling layer / solver interface.
     solver : str, optional
@@ -324,14 +411,15 @@ def solve_milp(
     threads : int, optional
         Solver threads.
     root_cuts : bool, optional
-        Run the LP cut loop at the root (default: only for ``dfj``).
+        Run the LP cut loop at the root (default: for ``dfj`` and ``load``).
     warm_start : bool
         Give the solver the best known routes (greedy at first).
     presolve : bool, optional
         HiGHS presolve; default off for ``dfj``/``load`` (faster on these
         models, measured), the solver's default otherwise.
     """
-    _check_options(time_limit, mip_gap, formulation)
+    formulation = resolve_formulation(problem, formulation)
+    check_options(time_limit, mip_gap)
     if problem.n_tasks == 0:
         return MethodResult(
             routes=[()] * problem.n_agents,
@@ -342,23 +430,13 @@ def solve_milp(
     if presolve is None and formulation in ("dfj", "load"):
         presolve = False
     t0 = time.perf_counter()
-    if formulation == "load":
-        # cheap 2-index cut loop first, prune arcs by reduced cost, then the big model
-        first = _start(problem, "dfj", backend, solver, threads, time_limit, presolve)
-        root_cut_loop(first)
-        if first.bound >= first.inc_cost - 1e-6 * max(1.0, abs(first.inc_cost)):
-            loop = first  # the incumbent is already proven optimal
-        else:
-            loop = _restage(first, "load", backend, solver, threads, presolve)
-            if root_cuts is not False:
-                root_cut_loop(loop)
-    else:
-        loop = _start(problem, formulation, backend, solver, threads, time_limit, presolve)
-        if formulation == "dfj" if root_cuts is None else root_cuts:
-            root_cut_loop(loop)
+    loop = root_stage(
+        problem, formulation, backend, solver, threads, time_limit,
+        presolve=presolve, root_cuts=root_cuts,
+    )
     t1 = time.perf_counter()
     loop.timings["root_lp"] = None if loop.bound == -math.inf else loop.bound
-    if loop.bound >= loop.inc_cost - 1e-6 * max(1.0, abs(loop.inc_cost)):
+    if _proves(loop):
         proven = True  # the root bound meets the incumbent
     else:
         proven, _timed_out = _mip_loop(loop, float(mip_gap), warm_start)
@@ -379,7 +457,7 @@ def solve_milp(
     )
 
 
-def _assignment_bound(problem: Problem) -> float:
+def assignment_bound(problem: Problem) -> float:
     """Each task takes its cheapest distinct predecessor (agent or other task)."""
     from scipy.optimize import linear_sum_assignment
 
@@ -388,56 +466,3 @@ def _assignment_bound(problem: Problem) -> float:
     pred = np.hstack([problem.agent_task_dist.T, problem.task_task_dist + big * np.eye(n_t)])
     r, c = linear_sum_assignment(pred)
     return float(pred[r, c].sum())
-
-
-def lower_bound(
-    problem: Problem,
-    relaxation: str = "lp+cuts",
-    *,
-    formulation: str = "dfj",
-    backend: str = "highs",
-    solver: str | None = None,
-    time_limit: float | None = None,
-) -> float:
-    """A valid lower bound on the optimal cost of ``problem``.
-
-    Parameters
-    ----------
-    problem : Problem
-        The instance.
-    relaxation : {'assignment', 'lp', 'lp+cuts'}
-        ``"assignment"``: every task gets a distinct cheapest predecessor
-        (the degree rows only, solved as a linear assignment); ``"lp"``: the
-        LP relaxation of ``formulation``; ``"lp+cuts"``: the LP after the
-        root cut loop (subtour and rounded-capacity cuts), the strongest.
-    formulation, backend, solver : str
-        As for ``solve(p, "milp", ...)`` (``"lp"`` and ``"lp+cuts"``).
-    time_limit : float, optional
-        Stop the cut loop early; the bound is still valid.
-
-    Returns
-    -------
-    float
-        Never above the optimum (up to the LP solver's tolerance).
-    """
-    if relaxation not in RELAXATIONS:
-        raise InvalidOptionError(
-            f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
-        )
-    _check_options(time_limit, 0.0, formulation)
-    if problem.n_tasks == 0:
-        return 0.0
-    if relaxation == "assignment":
-        return _assignment_bound(problem)
-    loop = _start(problem, formulation, backend, solver, None, time_limit)
-    if relaxation == "lp":
-        res = loop.session.solve(relax=True, time_limit=loop.left())
-        if res.status != "optimal" or res.objective is None:
-            raise MrtaError(
-                f"{loop.session.version} did not solve the LP relaxation ({res.status})"
-            )
-        return float(res.objective)
-    root_cut_loop(loop)
-    if loop.bound == -math.inf:
-        raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
-    return float(loop.bound)

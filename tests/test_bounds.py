@@ -1,5 +1,7 @@
 """lower_bound: every relaxation is valid, lp+cuts is the strongest."""
 
+import math
+
 import pytest
 
 from mrta_opt import Problem, lower_bound, solve
@@ -30,7 +32,22 @@ def test_bounds_beyond_bruteforce():
     assert lp <= cuts <= opt + 1e-6 and cuts > lp
 
 
+def test_auto_bound_is_the_formulation_it_picks():
+    loose = random_problem(3, 9, seed=4, capacity="loose")
+    tight = random_problem(3, 9, seed=4, capacity="tight")
+    for p, picked in ((loose, "dfj"), (tight, "load")):
+        opt = solve(p, "bruteforce").cost
+        for relaxation in ("lp", "lp+cuts"):
+            auto = lower_bound(p, relaxation)
+            assert math.isclose(auto, lower_bound(p, relaxation, formulation=picked), abs_tol=1e-9)
+            assert auto <= opt + TOL
+    # the load root starts from the dfj one, so it is never weaker
+    assert lower_bound(tight, "lp+cuts") >= lower_bound(tight, "lp+cuts", formulation="dfj") - TOL
+
+
 def test_zero_tasks_and_bad_relaxation():
     assert lower_bound(Problem([[0, 0]], []), "lp+cuts") == 0.0
     with pytest.raises(InvalidOptionError, match="assignment, lp, lp\\+cuts"):
         lower_bound(random_problem(1, 3, seed=0), "sdp")
+    with pytest.raises(InvalidOptionError, match="available formulations: auto"):
+        lower_bound(random_problem(1, 3, seed=0), "lp", formulation="miller")

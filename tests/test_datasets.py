@@ -35,6 +35,12 @@ def test_build_solves_and_caches(tmp_path):
     assert ds2.metadata["from_cache"] == 6 and ds2.metadata["solved_now"] == 0
 
 
+def test_build_uses_the_auto_formulation(tmp_path):
+    problems = [random_problem(2, 6, seed=1, capacity=c) for c in ("tight", "loose")]
+    ds = build_dataset("auto", problems, cache_dir=tmp_path, workers=1, progress=False)
+    assert [s.info["formulation"] for s in ds.solutions["milp"]] == ["load", "dfj"]
+
+
 def test_corrupt_or_foreign_records_are_redone(tmp_path):
     problems = _small(3)
     build_dataset("s", problems, cache_dir=tmp_path, workers=1, progress=False)

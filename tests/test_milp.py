@@ -69,6 +69,18 @@ def test_formulations_agree_beyond_bruteforce(formulation):
         assert _close(solve(p, "milp", formulation=formulation).cost, ref)
 
 
+def test_auto_picks_dfj_when_loose_and_load_when_tight():
+    loose = random_problem(3, 9, seed=1, capacity="loose")
+    tight = random_problem(3, 9, seed=1, capacity="tight")
+    assert not loose.capacity_binding and tight.capacity_binding
+    for p, picked in ((loose, "dfj"), (tight, "load")):
+        best = solve(p, "bruteforce").cost
+        for s in (solve(p, "milp"), solve(p, "milp", formulation="auto")):
+            assert s.info["formulation"] == picked
+            assert s.status == "optimal" and _close(s.cost, best)
+    assert solve(Problem([[0, 0]], [], capacity=1), "milp").info["formulation"] == "dfj"
+
+
 def test_zero_tasks():
     p = Problem([[0, 0], [1, 1]], [], capacity=None)
     s = solve(p, "milp")
@@ -96,7 +108,7 @@ def test_bad_options_are_clear():
     p = random_problem(2, 4, seed=0)
     with pytest.raises(InvalidOptionError, match="available backends: highs"):
         solve(p, "milp", backend="gurobi")
-    with pytest.raises(InvalidOptionError, match="available formulations"):
+    with pytest.raises(InvalidOptionError, match="available formulations: auto, dfj"):
         solve(p, "milp", formulation="miller")
     with pytest.raises(InvalidOptionError, match="its solvers are"):
         solve(p, "milp", backend="pulp", solver="XPRESS")
