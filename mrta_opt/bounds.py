@@ -73,15 +73,16 @@ def lower_bound(
         return 0.0
     if relaxation == "assignment":
         return exact.assignment_bound(problem)
+    setup = exact.SolverSetup(backend, solver)
     if relaxation == "lp":
-        loop = exact.start_loop(problem, formulation, backend, solver, None, time_limit)
+        loop = exact.start_loop(problem, formulation, setup, time_limit)
         res = loop.session.solve(relax=True, time_limit=loop.left())
         if res.status != "optimal" or res.objective is None:
             raise MrtaError(
                 f"{loop.session.version} did not solve the LP relaxation ({res.status})"
             )
         return float(res.objective)
-    loop = exact.root_stage(problem, formulation, backend, solver, None, time_limit)
+    loop = exact.root_stage(problem, formulation, setup, time_limit)
     if loop.bound == -math.inf:
         raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
     # with pruned arcs the bound holds for allocations cheaper than the incumbent

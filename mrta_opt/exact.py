@@ -52,6 +52,7 @@ from mrta_opt.solution import Status
 __all__ = [
     "FORMULATION_CHOICES",
     "RELAXATIONS",
+    "SolverSetup",
     "assignment_bound",
     "check_options",
     "lower_bound",
@@ -122,6 +123,35 @@ def repair(problem: Problem, decoded: Decoded) -> Routes:
         paths[a].insert(int(pos[a, t]), t)
         pending.discard(t)
     return tuple(tuple(p) for p in paths)
+
+
+@dataclass(frozen=True)
+class SolverSetup:
+    """Which backend and solver options every session of one solve gets.
+
+    Attributes
+    ----------
+    backend : str
+        Backend name (see :data:`mrta_opt.backends.BACKENDS`).
+    solver : str or None
+        Solver within the backend.
+    threads : int or None
+        Solver threads.
+    presolve : bool or None
+        HiGHS presolve on/off (``None``: the solver's default).
+    """
+
+    backend: str = "highs"
+    solver: str | None = None
+    threads: int | None = None
+    presolve: bool | None = None
+
+    def open(self, model: MilpModel) -> Session:
+        """Load ``model`` into a new session of this backend."""
+        session = open_session(model, self.backend, solver=self.solver, threads=self.threads)
+        if self.backend == "highs" and self.presolve is not None:
+            session.options["presolve"] = "on" if self.presolve else "off"
+        return session
 
 
 @dataclass
@@ -255,21 +285,12 @@ def prune_masks(loop: _Loop) -> tuple[np.ndarray, np.ndarray] | None:
     return starts, arcs
 
 
-def _restage(
-    loop: _Loop,
-    formulation: str,
-    backend: str,
-    solver: str | None,
-    threads: int | None,
-    presolve: bool | None,
-) -> _Loop:
+def _restage(loop: _Loop, formulation: str, setup: SolverSetup) -> _Loop:
     """Rebuild ``formulation`` on the arcs left by reduced-cost fixing, with the cuts so far."""
     masks = prune_masks(loop)
     starts, arcs = masks if masks is not None else (None, None)
     model = build_model(loop.problem, formulation, starts=starts, arcs=arcs)
-    session = open_session(model, backend, solver=solver, threads=threads)
-    if backend == "highs" and presolve is not None:
-        session.options["presolve"] = "on" if presolve else "off"
+    session = setup.open(model)
     new = _Loop(loop.problem, model, session, loop.deadline, loop.incumbent, loop.inc_cost)
     new.bound, new.lp_bound, new.pruned = loop.bound, loop.lp_bound, masks is not None
     new.root_rounds, new.root_cuts = loop.root_rounds, loop.root_cuts
@@ -283,24 +304,16 @@ def _restage(
 
 
 def start_loop(
-    problem: Problem,
-    formulation: str,
-    backend: str,
-    solver: str | None,
-    threads: int | None,
-    time_limit: float | None,
-    presolve: bool | None = None,
+    problem: Problem, formulation: str, setup: SolverSetup, time_limit: float | None
 ) -> _Loop:
     """Build and load the model, with a greedy + local-search incumbent."""
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
     model = build_model(problem, formulation)
     t1 = time.perf_counter()
-    session = open_session(model, backend, solver=solver, threads=threads)
+    session = setup.open(model)
     start = improve_routes(problem, sequential_greedy(problem))
     loop = _Loop(problem, model, session, deadline, start, problem.total_cost(start))
-    if backend == "highs" and presolve is not None:
-        session.options["presolve"] = "on" if presolve else "off"
     loop.timings["build_s"] = t1 - t0
     return loop
 
@@ -330,12 +343,8 @@ def _info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
 def root_stage(
     problem: Problem,
     formulation: str,
-    backend: str,
-    solver: str | None,
-    threads: int | None,
+    setup: SolverSetup,
     time_limit: float | None,
-    *,
-    presolve: bool | None = None,
     root_cuts: bool | None = None,
 ) -> _Loop:
     """Load the model of ``formulation`` and run its root, as ``solve`` does.
@@ -352,15 +361,15 @@ def root_stage(
         Session, incumbent and root bound (``-inf`` if no LP was solved).
     """
     if formulation == "load":
-        first = start_loop(problem, "dfj", backend, solver, threads, time_limit, presolve)
+        first = start_loop(problem, "dfj", setup, time_limit)
         root_cut_loop(first)
         if _proves(first):
             return first  # the incumbent is already proven optimal
-        loop = _restage(first, "load", backend, solver, threads, presolve)
+        loop = _restage(first, "load", setup)
         if root_cuts is not False:
             root_cut_loop(loop)
         return loop
-    loop = start_loop(problem, formulation, backend, solver, threads, time_limit, presolve)
+    loop = start_loop(problem, formulation, setup, time_limit)
     if formulation == "dfj" if root_cuts is None else root_cuts:
         root_cut_loop(loop)
     return loop
@@ -430,10 +439,8 @@ def solve_milp(
     if presolve is None and formulation in ("dfj", "load"):
         presolve = False
     t0 = time.perf_counter()
-    loop = root_stage(
-        problem, formulation, backend, solver, threads, time_limit,
-        presolve=presolve, root_cuts=root_cuts,
-    )
+    setup = SolverSetup(backend, solver, threads, presolve)
+    loop = root_stage(problem, formulation, setup, time_limit, root_cuts)
     t1 = time.perf_counter()
     loop.timings["root_lp"] = None if loop.bound == -math.inf else loop.bound
     if _proves(loop):

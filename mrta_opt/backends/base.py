@@ -6,6 +6,7 @@ import importlib
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -16,13 +17,20 @@ from mrta_opt.formulation.model import MilpModel
 
 __all__ = [
     "BACKENDS",
+    "NativeModelSession",
+    "RowBlock",
     "Session",
+    "SolveRequest",
     "SolveResult",
     "available_backends",
     "open_session",
     "require",
     "row_senses",
 ]
+
+
+#: rows to append: ``(A, lo, hi)`` with ``lo <= A x <= hi``
+RowBlock = tuple[sp.csr_matrix, NDArray[np.float64], NDArray[np.float64]]
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,28 @@ class SolveResult:
     bound: float | None
     nodes: int | None = None
     reduced_costs: NDArray[np.float64] | None = None
+
+
+@dataclass(frozen=True)
+class SolveRequest:
+    """What :meth:`Session.solve` was asked for.
+
+    Attributes
+    ----------
+    relax : bool
+        LP relaxation instead of the MILP.
+    time_limit : float or None
+        Seconds, ``None`` for no limit.
+    mip_gap : float
+        Relative MILP gap.
+    warm_start : ndarray or None
+        Full column vector to start from.
+    """
+
+    relax: bool = False
+    time_limit: float | None = None
+    mip_gap: float = 0.0
+    warm_start: NDArray[np.float64] | None = None
 
 
 class Session(ABC):
@@ -98,7 +128,6 @@ class Session(ABC):
         """Forward new rows to native models; the default rebuilds on next solve."""
         return None
 
-    @abstractmethod
     def solve(
         self,
         *,
@@ -107,7 +136,78 @@ class Session(ABC):
         mip_gap: float = 0.0,
         warm_start: NDArray[np.float64] | None = None,
     ) -> SolveResult:
-        """Solve the model (its LP relaxation with ``relax=True``)."""
+        """Solve the model (its LP relaxation with ``relax=True``).
+
+        Parameters
+        ----------
+        relax : bool
+            Solve the LP relaxation instead of the MILP.
+        time_limit : float, optional
+            Seconds for this solve.
+        mip_gap : float
+            Relative gap at which the MILP solve may stop.
+        warm_start : ndarray, optional
+            A full column vector to start from (MILP; ignored where unsupported).
+        """
+        return self._solve(SolveRequest(relax, time_limit, float(mip_gap), warm_start))
+
+    @abstractmethod
+    def _solve(self, request: SolveRequest) -> SolveResult:
+        """Run the solver on the model as it stands (rows added so far included)."""
+
+    def result(
+        self,
+        request: SolveRequest,
+        status: str,
+        values: NDArray[np.float64] | None,
+        solver_bound: float | None = None,
+        nodes: int | None = None,
+        reduced_costs: NDArray[np.float64] | None = None,
+    ) -> SolveResult:
+        """A :class:`SolveResult` from a status and a point.
+
+        The objective is recomputed from ``values``; the bound is the
+        solver's (MILP only, when finite), else the objective of a proven
+        optimum (an LP, or a MILP at gap 0).
+        """
+        objective = self.model.objective(values) if values is not None else None
+        bound = None if request.relax else finite_or_none(solver_bound)
+        if bound is None and status == "optimal" and (request.relax or request.mip_gap == 0):
+            bound = objective
+        return SolveResult(status, values, objective, bound, nodes, reduced_costs)
+
+
+class NativeModelSession(Session):
+    """A session that keeps a native model per ``relax`` and appends new rows to each.
+
+    Subclasses say how to build a native model (:meth:`_build`) and how to
+    add rows to one (:meth:`_append`); :meth:`native` builds on first use.
+    """
+
+    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+        super().__init__(model, solver=solver, threads=threads)
+        self._built: dict[bool, Any] = {}
+
+    def native(self, relax: bool) -> Any:
+        """The native model of the MILP (or, with ``relax``, of its LP relaxation)."""
+        if relax not in self._built:
+            self._built[relax] = self._build(relax)
+        return self._built[relax]
+
+    @abstractmethod
+    def _build(self, relax: bool) -> Any:
+        """A native model of ``self.model``, rows so far included."""
+
+    @abstractmethod
+    def _append(self, native: Any, rows: RowBlock, first: int) -> None:
+        """Add ``rows = (A, lo, hi)`` (model rows ``first``, ``first + 1``, ...) to ``native``."""
+
+    def _rows_added(
+        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
+    ) -> None:
+        first = self.model.n_rows - rows.shape[0]
+        for native in self._built.values():
+            self._append(native, (rows, lo, hi), first)
 
 
 # name -> (module, class, pip package that provides it)

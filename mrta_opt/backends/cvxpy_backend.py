@@ -6,9 +6,8 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
 
-from mrta_opt.backends.base import Session, SolveResult, finite_or_none, row_senses
+from mrta_opt.backends.base import Session, SolveRequest, SolveResult, row_senses
 from mrta_opt.errors import SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
 
@@ -96,14 +95,8 @@ class CvxpySession(Session):
 
         return f"{self.solver} via cvxpy {cp.__version__}"
 
-    def solve(
-        self,
-        *,
-        relax: bool = False,
-        time_limit: float | None = None,
-        mip_gap: float = 0.0,
-        warm_start: NDArray[np.float64] | None = None,
-    ) -> SolveResult:
+    def _solve(self, request: SolveRequest) -> SolveResult:
+        relax, time_limit, mip_gap = request.relax, request.time_limit, request.mip_gap
         import cvxpy as cp
 
         problem, variables = build_cvxpy(self.model, relax=relax)
@@ -123,7 +116,7 @@ class CvxpySession(Session):
         try:
             problem.solve(solver=self.solver, **opts)
         except cp.error.SolverError:
-            return SolveResult("error", None, None, None, None)
+            return self.result(request, "error", None)
         st = problem.status
         status = {
             cp.OPTIMAL: "optimal",
@@ -134,12 +127,6 @@ class CvxpySession(Session):
         values = None
         if problem.variables() and all(v.value is not None for v in problem.variables()):
             values = np.asarray(variables["z"].value, dtype=np.float64).ravel()
-        objective = self.model.objective(values) if values is not None else None
-        bound = None
         stats = problem.solver_stats
         extra = getattr(stats, "extra_stats", None) if stats is not None else None
-        if not relax and extra is not None and hasattr(extra, "mip_dual_bound"):
-            bound = finite_or_none(extra.mip_dual_bound)
-        if status == "optimal" and (relax or mip_gap == 0) and bound is None:
-            bound = objective
-        return SolveResult(status, values, objective, bound, None)
+        return self.result(request, status, values, getattr(extra, "mip_dual_bound", None))

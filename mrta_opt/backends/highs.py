@@ -10,7 +10,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from mrta_opt.backends.base import Session, SolveResult, finite_or_none
+from mrta_opt.backends.base import Session, SolveRequest, SolveResult
 from mrta_opt.formulation.model import MilpModel
 
 __all__ = ["HighsSession", "new_highs", "write_model"]
@@ -136,15 +136,11 @@ class HighsSession(Session):
             _pass(self._mip, self.model, integer=True)
         return self._mip
 
-    def solve(
-        self,
-        *,
-        relax: bool = False,
-        time_limit: float | None = None,
-        mip_gap: float = 0.0,
-        warm_start: NDArray[np.float64] | None = None,
-    ) -> SolveResult:
+    def _solve(self, request: SolveRequest) -> SolveResult:
         import highspy
+
+        relax, time_limit = request.relax, request.time_limit
+        mip_gap, warm_start = request.mip_gap, request.warm_start
 
         h = self._highs(relax)
         _use_threads(h, self.threads)
@@ -167,14 +163,9 @@ class HighsSession(Session):
         }.get(ms, "error")
         has_point = int(info.primal_solution_status) == 2
         values = np.array(h.getSolution().col_value) if has_point else None
-        objective = float(info.objective_function_value) if has_point else None
-        rc = None
         if relax:
-            bound = objective if status == "optimal" else None
-            nodes = None
+            rc = None
             if status == "optimal" and int(info.dual_solution_status) == 2:
                 rc = np.array(h.getSolution().col_dual)
-        else:
-            bound = finite_or_none(info.mip_dual_bound)
-            nodes = int(info.mip_node_count)
-        return SolveResult(status, values, objective, bound, nodes, rc)
+            return self.result(request, status, values, reduced_costs=rc)
+        return self.result(request, status, values, info.mip_dual_bound, int(info.mip_node_count))

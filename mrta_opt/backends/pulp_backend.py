@@ -7,9 +7,14 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
 
-from mrta_opt.backends.base import Session, SolveResult, row_senses
+from mrta_opt.backends.base import (
+    NativeModelSession,
+    RowBlock,
+    SolveRequest,
+    SolveResult,
+    row_senses,
+)
 from mrta_opt.formulation.model import MilpModel
 
 __all__ = ["PulpSession", "build_pulp"]
@@ -59,16 +64,12 @@ def build_pulp(model: MilpModel, relax: bool = False) -> tuple[Any, list[Any]]:
     return prob, cols
 
 
-class PulpSession(Session):
+class PulpSession(NativeModelSession):
     """PuLP models (integer and relaxed) kept in sync; CBC's command line solves them."""
 
     backend = "pulp"
     default_solver = "CBC"
     solvers = ("CBC", "HiGHS")
-
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
-        super().__init__(model, solver=solver, threads=threads)
-        self._built: dict[bool, tuple[Any, list[Any]]] = {}
 
     @property
     def version(self) -> str:
@@ -76,27 +77,18 @@ class PulpSession(Session):
 
         return f"{self.solver} via PuLP {pulp.__version__}"
 
-    def _rows_added(
-        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
-    ) -> None:
-        k0 = self.model.n_rows - rows.shape[0]
-        for prob, cols in self._built.values():
-            _add_rows(prob, cols, rows, lo, hi, k0)
+    def _build(self, relax: bool) -> tuple[Any, list[Any]]:
+        return build_pulp(self.model, relax=relax)
 
-    def solve(
-        self,
-        *,
-        relax: bool = False,
-        time_limit: float | None = None,
-        mip_gap: float = 0.0,
-        warm_start: NDArray[np.float64] | None = None,
-    ) -> SolveResult:
+    def _append(self, native: tuple[Any, list[Any]], rows: RowBlock, first: int) -> None:
+        _add_rows(*native, *rows, first)
+
+    def _solve(self, request: SolveRequest) -> SolveResult:
         import pulp
 
-        if relax not in self._built:
-            self._built[relax] = build_pulp(self.model, relax=relax)
-        prob, cols = self._built[relax]
-        kwargs: dict[str, Any] = {"msg": False, "gapRel": float(mip_gap)}
+        relax, time_limit, warm_start = request.relax, request.time_limit, request.warm_start
+        prob, cols = self.native(relax)
+        kwargs: dict[str, Any] = {"msg": False, "gapRel": request.mip_gap}
         if time_limit is not None:
             kwargs["timeLimit"] = float(time_limit)
         if self.threads is not None:
@@ -124,7 +116,5 @@ class PulpSession(Session):
             status = "time_limit" if time_limit is not None else "error"
         has_point = sol in (pulp.LpSolutionOptimal, pulp.LpSolutionIntegerFeasible)
         values = np.array([v.varValue or 0.0 for v in cols]) if has_point else None
-        objective = self.model.objective(values) if values is not None else None
-        # CBC's best bound is not exposed by PuLP; a proof at gap 0 is a bound
-        bound = objective if status == "optimal" and (relax or mip_gap == 0) else None
-        return SolveResult(status, values, objective, bound, None)
+        # CBC's best bound is not exposed by PuLP: only a proof at gap 0 gives a bound
+        return self.result(request, status, values)

@@ -6,9 +6,8 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
 
-from mrta_opt.backends.base import Session, SolveResult, finite_or_none
+from mrta_opt.backends.base import NativeModelSession, RowBlock, SolveRequest, SolveResult
 from mrta_opt.errors import SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
 
@@ -62,7 +61,7 @@ def build_pyomo(model: MilpModel, relax: bool = False) -> Any:
     return m
 
 
-class PyomoSession(Session):
+class PyomoSession(NativeModelSession):
     """Pyomo models (integer and relaxed) kept in sync; any Pyomo MIP solver."""
 
     backend = "pyomo"
@@ -79,7 +78,6 @@ class PyomoSession(Session):
                 f"Pyomo solver {self.solver!r} is not available here (appsi_highs/highs need "
                 "highspy; cbc/glpk need the coinor-cbc / glpk-utils executables)"
             )
-        self._built: dict[bool, Any] = {}
 
     @property
     def version(self) -> str:
@@ -91,26 +89,18 @@ class PyomoSession(Session):
             v = "?"
         return f"{self.solver} {v} via Pyomo {pyomo.version.version}"
 
-    def _rows_added(
-        self, rows: sp.csr_matrix, lo: NDArray[np.float64], hi: NDArray[np.float64]
-    ) -> None:
-        for m in self._built.values():
-            _add_rows(m, rows, lo, hi)
+    def _build(self, relax: bool) -> Any:
+        return build_pyomo(self.model, relax=relax)
 
-    def solve(
-        self,
-        *,
-        relax: bool = False,
-        time_limit: float | None = None,
-        mip_gap: float = 0.0,
-        warm_start: NDArray[np.float64] | None = None,
-    ) -> SolveResult:
+    def _append(self, native: Any, rows: RowBlock, first: int) -> None:
+        _add_rows(native, *rows)
+
+    def _solve(self, request: SolveRequest) -> SolveResult:
         import pyomo.environ as pyo
         from pyomo.opt import SolutionStatus, TerminationCondition
 
-        if relax not in self._built:
-            self._built[relax] = build_pyomo(self.model, relax=relax)
-        m = self._built[relax]
+        time_limit, mip_gap = request.time_limit, request.mip_gap
+        m = self.native(request.relax)
         opt = self._opt
         kwargs: dict[str, Any] = {"load_solutions": False}
         if hasattr(opt, "config") and hasattr(opt.config, "time_limit"):
@@ -148,8 +138,4 @@ class PyomoSession(Session):
                 values = np.array([pyo.value(v, exception=False) or 0.0 for v in m._mrta_cols])
             except Exception:  # no point to load after a limit
                 values = None
-        objective = self.model.objective(values) if values is not None else None
-        bound = finite_or_none(res.problem.lower_bound) if not relax else objective
-        if status == "optimal" and mip_gap == 0 and objective is not None:
-            bound = objective if bound is None else bound
-        return SolveResult(status, values, objective, bound, None)
+        return self.result(request, status, values, res.problem.lower_bound)
