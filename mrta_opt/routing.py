@@ -287,3 +287,193 @@ def insertion_update(
     delta, position = _combine(out_v, out_p, append, lengths)
     delta[on_path] = np.inf
     return out_v, out_p, delta, position
+
+
+# -- value-only incremental kernel (what the CBBA state keeps) ------------------------------
+#
+# Per path: ``inner`` (least cost over the interior positions, before an
+# existing task), ``append`` (cost of appending) and ``edges`` (the length of
+# the leg into each path position, ``-inf`` past the end), with ``inf`` in
+# ``inner`` and ``append`` for tasks on the path. The cheapest insertion is
+# ``minimum(inner, append)``; positions are not kept but found, for the tasks
+# actually inserted, by one scan of their path (:func:`insertion_positions`).
+# Every number is computed with the same operations, in the same order, as
+# :func:`insertion_cost_table`, so all results equal it bit for bit.
+
+
+def path_edges(
+    problem: Problem, paths: NDArray[np.intp], agents: NDArray[np.intp], width: int | None = None
+) -> NDArray[np.float64]:
+    """``edges[r, q]``: length of the leg into position ``q`` of path ``r`` (``-inf`` past the end).
+
+    The leg into position 0 starts at the agent; ``width`` pads the result (default the paths').
+    """
+    n_paths, w = paths.shape
+    out = np.full((n_paths, w if width is None else width), -np.inf)
+    if w == 0:
+        return out
+    safe = np.where(paths >= 0, paths, 0)
+    legs = np.empty((n_paths, w))
+    legs[:, 0] = problem.agent_task_dist[agents, safe[:, 0]]
+    legs[:, 1:] = problem.task_task_dist[safe[:, :-1], safe[:, 1:]]
+    on = paths >= 0
+    out[:, :w][on] = legs[on]
+    return out
+
+
+def insertion_values(
+    problem: Problem, paths: NDArray[np.intp], agents: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``inner, append`` of the value-only kernel for padded ``paths`` (``inf`` on the path)."""
+    arr = paths.reshape(paths.shape[0], -1)
+    n_paths, n_t = arr.shape[0], problem.n_tasks
+    table = insertion_cost_table(problem, arr, agents)
+    lengths = (arr >= 0).sum(axis=1)
+    rows = np.arange(n_paths)
+    append = table[rows, lengths]
+    table[rows, lengths] = np.inf
+    inner = table.min(axis=1, initial=np.inf)
+    r_idx, c_idx = np.nonzero(arr >= 0)
+    on_path = np.zeros((n_paths, n_t), dtype=bool)
+    on_path[r_idx, arr[r_idx, c_idx]] = True
+    inner[on_path] = np.inf
+    append[on_path] = np.inf
+    return inner, append
+
+
+def _leg_costs(
+    problem: Problem,
+    paths: NDArray[np.intp],
+    edges: NDArray[np.float64],
+    agents: NDArray[np.intp],
+    tasks: NDArray[np.intp],
+) -> NDArray[np.float64]:
+    """Cost of ``tasks[r]`` at each position ``q < width`` of path ``r`` (``inf`` past the end)."""
+    n_t = problem.n_tasks
+    safe = np.maximum(paths, 0)
+    flat = problem.task_task_dist.reshape(-1)
+    d_next = flat[safe * n_t + tasks[:, None]]  # d(t_q, j)
+    cand = np.empty(paths.shape)
+    cand[:, 0] = problem.agent_task_dist[agents, tasks]
+    cand[:, 1:] = d_next[:, :-1]
+    cand += d_next
+    cand -= edges
+    return cand
+
+
+def insertion_positions(
+    problem: Problem,
+    paths: NDArray[np.intp],
+    edges: NDArray[np.float64],
+    lengths: NDArray[np.intp],
+    agents: NDArray[np.intp],
+    tasks: NDArray[np.intp],
+    inner: NDArray[np.float64],
+    append: NDArray[np.float64],
+) -> NDArray[np.intp]:
+    """Cheapest insertion position of ``tasks[r]`` into path ``r``, as :func:`insertion_costs`.
+
+    ``inner``/``append`` are the kernel values of those tasks (shape ``(n,)``); the
+    lowest position wins ties and appending only wins when strictly cheaper.
+    """
+    pos = lengths.copy()
+    inside = np.flatnonzero(~(append < inner))
+    if inside.size:
+        w = int(lengths[inside].max())
+        cand = _leg_costs(
+            problem, paths[inside, :w], edges[inside, :w], agents[inside], tasks[inside]
+        )
+        pos[inside] = np.argmin(cand, axis=1)
+    return pos
+
+
+def insertion_advance(
+    problem: Problem,
+    inner: NDArray[np.float64],
+    append: NDArray[np.float64],
+    paths: NDArray[np.intp],
+    edges: NDArray[np.float64],
+    lengths: NDArray[np.intp],
+    agents: NDArray[np.intp],
+    task: NDArray[np.intp],
+    at: NDArray[np.intp],
+    free: NDArray[np.float64],
+) -> None:
+    """Insert ``task[r]`` at index ``at[r]`` of path ``r`` and update the kernel, in place.
+
+    ``paths``, ``edges`` and ``lengths`` are updated too. ``free`` is 0 for tasks
+    off the path and ``inf`` on it (``task`` already marked). Appending adds one
+    interior edge and changes the append costs. An insertion inside the path
+    replaces one edge by two: a task keeps ``min(old best, new edges)`` unless
+    the replaced edge attained its old best and both new edges are worse (or
+    tie), then its interior edges are rescanned.
+    """
+    dat, dtt = problem.agent_task_dist, problem.task_task_dist
+    n = task.size
+    rows = np.arange(n)
+    first = at == 0
+    prev = paths[rows, np.maximum(at - 1, 0)]
+    d_prev = dtt[prev]
+    base1 = dtt[prev, task]
+    if first.any():
+        d_prev[first] = dat[agents[first]]
+        base1[first] = dat[agents[first], task[first]]
+    d_new = dtt[task]
+    d_new += free  # inf on the path: new edges never count for tasks on it
+    mid = at < lengths
+    inner[rows, task] = np.inf
+    new_v = d_prev + d_new
+    new_v -= base1[:, None]  # edge prev -> new task, at position `at`
+    if mid.any():
+        m = rows if mid.all() else np.flatnonzero(mid)
+        nxt = paths[m, at[m]]
+        d_nxt = dtt[nxt]
+        e2 = d_new[m] + d_nxt
+        e2 -= dtt[task[m], nxt][:, None]  # new task -> next, position at + 1
+        e0 = d_prev[m] if m is not rows else d_prev
+        e0 += d_nxt
+        e0 -= edges[m, at[m]][:, None]  # the replaced edge prev -> next
+        e1 = new_v[m] if m is not rows else new_v
+        np.minimum(e1, e2, out=e1)
+        if m is not rows:
+            new_v[m] = e1
+        np.minimum(e0, e1, out=e0)
+        im = inner[m] if m is not rows else inner
+        redo = e0 == im
+        base2 = dtt[task[m], nxt]
+    # -- the path and its legs -----------------------------------------------------
+    width = int(lengths.max()) + 1
+    cols = np.arange(width)[None, :]
+    shift = cols[:, 1:] > at[:, None]
+    old_p, old_e = paths[:, :width].copy(), edges[:, :width].copy()
+    new_p, new_e = old_p.copy(), old_e.copy()
+    new_p[:, 1:][shift] = old_p[:, :-1][shift]
+    new_e[:, 1:][shift] = old_e[:, :-1][shift]
+    new_p[rows, at] = task
+    new_e[rows, at] = base1
+    if mid.any():
+        new_e[m, at[m] + 1] = base2
+    paths[:, :width] = new_p
+    edges[:, :width] = new_e
+    lengths += 1
+    # -- the values --------------------------------------------------------------------
+    if mid.any():
+        if m is rows:
+            rr, jj = np.divmod(np.flatnonzero(redo), inner.shape[1]) if redo.any() else (None, None)
+        else:
+            rr = jj = None
+            if redo.any():
+                rm, jj = np.divmod(np.flatnonzero(redo), inner.shape[1])
+                rr = m[rm]
+    else:
+        rr = jj = None
+    np.minimum(inner, new_v, out=inner)
+    if rr is not None:
+        w = int(lengths[rr].max())
+        cand = _leg_costs(problem, new_p[rr, :w], new_e[rr, :w], agents[rr], jj)
+        inner[rr, jj] = cand.min(axis=1)
+    if not mid.all():
+        a = np.flatnonzero(~mid)
+        append[a] = d_new[a]  # d(new end, j) (+ 0 - 0 in the kernel, exactly)
+    if mid.any():
+        append[m, task[m]] = np.inf

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_cost_table, insertion_costs_split
+from mrta_opt.routing import insertion_cost_table, insertion_costs, insertion_values, path_edges
 
 if TYPE_CHECKING:  # the engine imports this module; import its state lazily
     from mrta_opt.consensus.state import AgentState
@@ -223,7 +223,8 @@ class LocalView:
     @cached_property
     def insert_position(self) -> NDArray[np.intp]:
         """Path position of the cheapest insertion, ``(m, n_tasks)``."""
-        return self._row("insert_pos")
+        width = int(self.length.max(initial=0))
+        return insertion_costs(self._problem, self.path[:, :width], self.agents)[1]
 
     @cached_property
     def route_length(self) -> NDArray[np.float64]:
@@ -368,7 +369,7 @@ def _single_agent_state(
     in_bundle = np.zeros((1, n_t), dtype=bool)
     in_bundle[0, list(path)] = True
     agents = np.array([agent])
-    inner, inner_pos, _, pos = insertion_costs_split(problem, arr[:, : len(path)], agents)
+    inner, append = insertion_values(problem, arr[:, : len(path)], agents)
     return AgentState(
         y=np.zeros((1, n_t)),
         z=np.full((1, n_t), -1, dtype=np.intp),
@@ -378,8 +379,9 @@ def _single_agent_state(
         length=np.array([len(path)], dtype=np.intp),
         in_bundle=in_bundle,
         delta=np.asarray(delta, dtype=np.float64)[None, :].copy(),
-        insert_pos=pos,
         inner=inner,
-        inner_pos=inner_pos,
+        append=append,
+        blocked=np.where(in_bundle, np.inf, 0.0),
+        edges=path_edges(problem, arr, agents),
         route_len=route_lengths(problem, arr[:, : len(path)], agents),
     )

@@ -70,19 +70,34 @@ def build_bundles(
         recompute = bool(bidder.recompute)
     step = 0
     while rows.size:
-        sel = slice(None) if rows.size == n_a else rows  # all agents: views, not copies
-        h = outbids(vals, rows[:, None], state.y[sel], state.z[sel], eps)
-        h &= ~state.in_bundle[sel]
-        can = h.any(axis=1)
-        if not can.all():
-            if not can.any():
-                break
-            rows, vals, prio, h = rows[can], vals[can], prio[can], h[can]
+        # The highest-priority task outbids in most rows: test only that one
+        # (argmax over all tasks equals the masked argmax when it outbids) and
+        # build the full outbid mask only for the other rows.
         r = np.arange(rows.size)
-        tasks = np.argmax(np.where(h, prio, -np.inf), axis=1)
-        bad = ~h[r, tasks]  # every outbidding task had priority -inf or nan
-        if bad.any():
-            tasks[bad] = np.argmax(h[bad], axis=1)
+        tasks = np.argmax(prio, axis=1)
+        ok = outbids(vals[r, tasks], rows, state.y[rows, tasks], state.z[rows, tasks], eps)
+        ok &= ~state.in_bundle[rows, tasks]
+        if not ok.all():
+            rest = np.flatnonzero(~ok)
+            rr = rows[rest]
+            h = outbids(vals[rest], rr[:, None], state.y[rr], state.z[rr], eps)
+            h &= ~state.in_bundle[rr]
+            can = h.any(axis=1)
+            if not can.all():
+                if not can.any() and not ok.any():
+                    break
+                keep = ok.copy()
+                keep[rest[can]] = True
+                rest, h = rest[can], h[can]
+            if rest.size:
+                t2 = np.argmax(np.where(h, prio[rest], -np.inf), axis=1)
+                bad = ~h[np.arange(rest.size), t2]  # every outbidding task had priority -inf or nan
+                if bad.any():
+                    t2[bad] = np.argmax(h[bad], axis=1)
+                tasks[rest] = t2
+            if not can.all():
+                rows, vals, prio, tasks = rows[keep], vals[keep], prio[keep], tasks[keep]
+                r = np.arange(rows.size)
         state.y[rows, tasks] = vals[r, tasks]
         state.z[rows, tasks] = rows
         state.insert(problem, rows, tasks)

@@ -12,7 +12,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_costs_split, insertion_update
+from mrta_opt.routing import (
+    insertion_advance,
+    insertion_positions,
+    insertion_values,
+    path_edges,
+)
 
 __all__ = ["NO_AGENT", "AgentState", "route_lengths"]
 
@@ -51,11 +56,18 @@ class AgentState:
         Number of tasks in each bundle (equal to the path's).
     in_bundle : ndarray of bool, shape (n_agents, n_tasks)
         Membership of each bundle.
-    delta, insert_pos : ndarray, shape (n_agents, n_tasks)
-        Cheapest insertion cost / position of every task into each path
-        (``inf`` for tasks on the path), kept up to date incrementally.
-    inner, inner_pos : ndarray, shape (n_agents, n_tasks)
-        The same over interior positions only (what the incremental update keeps).
+    delta : ndarray, shape (n_agents, n_tasks)
+        Cheapest insertion cost of every task into each path (``inf`` for
+        tasks on the path), kept up to date incrementally (its position is
+        found when a task is inserted; a bidder gets all of them from
+        ``LocalView.insert_position``).
+    inner, append : ndarray, shape (n_agents, n_tasks)
+        The same over interior positions only, and the cost of appending
+        (both ``inf`` on the path); ``delta = minimum(inner, append)``.
+    blocked : ndarray, shape (n_agents, n_tasks)
+        ``inf`` for tasks on the path, 0 otherwise (what the kernel adds).
+    edges : ndarray, shape (n_agents, capacity)
+        Length of the leg into each path position (``-inf`` past the end).
     route_len : ndarray, shape (n_agents,)
         Current length of each path.
     """
@@ -68,16 +80,17 @@ class AgentState:
     length: NDArray[np.intp]
     in_bundle: NDArray[np.bool_]
     delta: NDArray[np.float64]
-    insert_pos: NDArray[np.intp]
     inner: NDArray[np.float64]
-    inner_pos: NDArray[np.intp]
+    append: NDArray[np.float64]
+    blocked: NDArray[np.float64]
+    edges: NDArray[np.float64]
     route_len: NDArray[np.float64]
 
     @classmethod
     def empty(cls, problem: Problem) -> AgentState:
         """The state before round 1: empty bundles, no winners known."""
         n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
-        inner, inner_pos, delta, pos = insertion_costs_split(
+        inner, append = insertion_values(
             problem, np.full((n_a, 0), -1, dtype=np.intp), np.arange(n_a)
         )
         return cls(
@@ -88,10 +101,11 @@ class AgentState:
             path=np.full((n_a, cap), -1, dtype=np.intp),
             length=np.zeros(n_a, dtype=np.intp),
             in_bundle=np.zeros((n_a, n_t), dtype=bool),
-            delta=delta,
-            insert_pos=pos,
+            delta=np.minimum(inner, append),
             inner=inner,
-            inner_pos=inner_pos,
+            append=append,
+            blocked=np.zeros((n_a, n_t)),
+            edges=np.full((n_a, cap), -np.inf),
             route_len=np.zeros(n_a),
         )
 
@@ -107,35 +121,36 @@ class AgentState:
         ``rows`` must be sorted and unique (all agents: no row copies are made)."""
         full = rows.size == self.length.size
         sel: slice | NDArray[np.intp] = slice(None) if full else rows
-        at = self.insert_pos[rows, tasks]
-        n = self.length[sel]
-        width = int(n.max()) + 1
-        old = self.path[sel, :width]
-        cols = np.arange(width)[None, :]
-        shift = cols[:, 1:] > at[:, None]
-        new = old.copy()
-        new[:, 1:][shift] = old[:, :-1][shift]
-        new[np.arange(rows.size), at] = tasks
-        self.path[sel, :width] = new
-        self.bundle[rows, n] = tasks
-        self.length[sel] = n + 1
-        self.in_bundle[rows, tasks] = True
-        self.route_len[rows] += self.delta[rows, tasks]
-        inner, inner_pos, delta, pos = insertion_update(
+        n = self.length[rows]
+        at = insertion_positions(
             problem,
-            self.inner[sel],
-            self.inner_pos[sel],
-            new,
+            self.path[sel],
+            self.edges[sel],
+            n,
             rows,
             tasks,
-            at,
-            self.in_bundle[sel],
+            self.inner[rows, tasks],
+            self.append[rows, tasks],
         )
+        self.bundle[rows, n] = tasks
+        self.in_bundle[rows, tasks] = True
+        self.route_len[rows] += self.delta[rows, tasks]
+        self.blocked[rows, tasks] = np.inf
         if full:
-            self.inner, self.inner_pos, self.delta, self.insert_pos = inner, inner_pos, delta, pos
+            insertion_advance(
+                problem, self.inner, self.append, self.path, self.edges, self.length,
+                rows, tasks, at, self.blocked,
+            )  # fmt: skip
+            self.delta = np.minimum(self.inner, self.append)
         else:
-            self.inner[rows], self.inner_pos[rows] = inner, inner_pos
-            self.delta[rows], self.insert_pos[rows] = delta, pos
+            inner, append = self.inner[rows], self.append[rows]
+            path, edges, length = self.path[rows], self.edges[rows], self.length[rows]
+            insertion_advance(
+                problem, inner, append, path, edges, length, rows, tasks, at, self.blocked[rows]
+            )
+            self.inner[rows], self.append[rows] = inner, append
+            self.path[rows], self.edges[rows], self.length[rows] = path, edges, length
+            self.delta[rows] = np.minimum(inner, append)
 
     def truncate(self, problem: Problem, rows: NDArray[np.intp], keep: NDArray[np.intp]) -> None:
         """Cut bundle ``rows[r]`` to its first ``keep[r]`` tasks and drop the others
@@ -161,6 +176,8 @@ class AgentState:
         self.length[rows] = keep
         w = int(keep.max())
         self.route_len[rows] = route_lengths(problem, pth[:, :w], rows)
-        inner, inner_pos, delta, pos = insertion_costs_split(problem, pth[:, :w], rows)
-        self.inner[rows], self.inner_pos[rows] = inner, inner_pos
-        self.delta[rows], self.insert_pos[rows] = delta, pos
+        inner, append = insertion_values(problem, pth[:, :w], rows)
+        self.inner[rows], self.append[rows] = inner, append
+        self.delta[rows] = np.minimum(inner, append)
+        self.edges[rows] = path_edges(problem, pth[:, :w], rows, self.edges.shape[1])
+        self.blocked[rows] = np.where(self.in_bundle[rows], np.inf, 0.0)
