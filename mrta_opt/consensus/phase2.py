@@ -116,14 +116,22 @@ def exchange_complete(state: AgentState, now: float, eps: float) -> None:
             late = before[m, sj] < y_old - eps
             if late.any():
                 si, sj, m = si[late], sj[late], m[late]
+                # The outcome depends on (m, j) only: solve each distinct pair once.
+                need = np.zeros((n_a, n_t), dtype=bool)
+                need[m, sj] = True
+                um, uj = np.nonzero(need)
                 after = np.maximum.accumulate(yc[::-1], axis=0)[::-1]
-                top2 = after[m, sj]
-                ok = (ids[None, :] >= m[:, None]) & claims[:, sj].T
-                ok &= y0[:, sj].T >= top2[:, None] - eps
+                top2 = after[um, uj]
+                ok = (ids[None, :] >= um[:, None]) & claims[:, uj].T
+                ok &= y0[:, uj].T >= top2[:, None] - eps
                 w2 = np.argmax(ok, axis=1)
                 has2 = np.isfinite(top2)
-                new_y[si, sj] = np.where(has2, y0[w2, sj], 0.0)
-                new_z[si, sj] = np.where(has2, w2, NO_AGENT)
+                y2 = np.zeros((n_a, n_t))
+                z2 = np.zeros((n_a, n_t), dtype=z0.dtype)
+                y2[um, uj] = np.where(has2, y0[w2, uj], 0.0)
+                z2[um, uj] = np.where(has2, w2, NO_AGENT)
+                new_y[si, sj] = y2[m, sj]
+                new_z[si, sj] = z2[m, sj]
         state.y, state.z = new_y, new_z
     state.s = np.full_like(state.s, now)
 
