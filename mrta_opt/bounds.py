@@ -67,7 +67,7 @@ def lower_bound(
         raise InvalidOptionError(
             f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
         )
-    formulation = exact.resolve_formulation(problem, formulation)
+    formulation = exact.resolve_formulation(problem, formulation, backend)
     exact.check_options(time_limit, 0.0)
     if problem.n_tasks == 0:
         return 0.0
@@ -82,7 +82,7 @@ def lower_bound(
                 f"{loop.session.version} did not solve the LP relaxation ({res.status})"
             )
         return float(res.objective)
-    loop = exact.root_stage(problem, formulation, setup, time_limit)
+    loop = exact.root_stage(problem, formulation, setup, time_limit, root_cuts=True)
     if loop.bound == -math.inf:
         raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
     # with pruned arcs the bound holds for allocations cheaper than the incumbent

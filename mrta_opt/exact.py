@@ -69,13 +69,16 @@ FORMULATION_CHOICES: tuple[str, ...] = ("auto", *FORMULATIONS)
 Routes = tuple[tuple[int, ...], ...]
 
 
-def resolve_formulation(problem: Problem, formulation: str) -> str:
+def resolve_formulation(problem: Problem, formulation: str, backend: str = "highs") -> str:
     """The formulation ``formulation="auto"`` stands for on ``problem``, else ``formulation``.
 
     ``"auto"`` is ``"dfj"`` when the capacity does not bind
     (:attr:`Problem.capacity_binding` is false: cuts rarely needed, the
     2-index model is smallest) and ``"load"`` when it binds (the
-    capacity-indexed model, built on the arcs the DFJ root leaves).
+    capacity-indexed model, built on the arcs the DFJ root leaves). With
+    ``backend="scip"`` it is always ``"dfj"``: SCIP's branch-and-cut
+    separates the capacity cuts inside its search
+    (:mod:`mrta_opt.backends.scip`).
 
     Raises
     ------
@@ -83,7 +86,7 @@ def resolve_formulation(problem: Problem, formulation: str) -> str:
         For an unknown formulation, naming the available ones.
     """
     if formulation == "auto":
-        return "load" if problem.capacity_binding else "dfj"
+        return "load" if problem.capacity_binding and backend != "scip" else "dfj"
     if formulation not in FORMULATIONS:
         raise InvalidOptionError(
             f"unknown formulation {formulation!r}; "
@@ -336,6 +339,8 @@ def _info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
         "nodes": loop.nodes,
         "lp_bound": loop.lp_bound,
         "root_bound": None if loop.bound == -math.inf else loop.bound,
+        # cuts a branch-and-cut backend (scip) added inside its search
+        **{f"{k}_cuts": v for k, v in getattr(loop.session, "last_cuts", {}).items()},
         **loop.timings,
     }
 
@@ -353,13 +358,26 @@ def root_stage(
     proves the incumbent, the load model on the arcs reduced-cost fixing
     keeps, with the cuts so far, and its own root cut loop. Other
     formulations: the model itself, with the root cut loop when
-    ``root_cuts`` (default: only for ``"dfj"``).
+    ``root_cuts`` (default: only for ``"dfj"``). With the ``scip`` backend
+    (and ``root_cuts`` left at ``None``) the DFJ root loop runs on HiGHS,
+    whose LP re-solves are warm, and SCIP gets ``formulation`` on the arcs
+    reduced-cost fixing keeps, with those cuts; it separates further cuts in
+    its own search.
 
     Returns
     -------
     _Loop
         Session, incumbent and root bound (``-inf`` if no LP was solved).
     """
+    if setup.backend == "scip" and root_cuts is None:
+        # root LP cut loop and reduced-cost fixing on HiGHS (warm LP re-solves),
+        # then SCIP's branch-and-cut on the arcs left, with the cuts so far
+        lp_setup = SolverSetup("highs", None, setup.threads, False)
+        first = start_loop(problem, "dfj", lp_setup, time_limit)
+        root_cut_loop(first)
+        if _proves(first):
+            return first
+        return _restage(first, formulation, setup)
     if formulation == "load":
         first = start_loop(problem, "dfj", setup, time_limit)
         root_cut_loop(first)
@@ -427,7 +445,7 @@ def solve_milp(
         HiGHS presolve; default off for ``dfj``/``load`` (faster on these
         models, measured), the solver's default otherwise.
     """
-    formulation = resolve_formulation(problem, formulation)
+    formulation = resolve_formulation(problem, formulation, backend)
     check_options(time_limit, mip_gap)
     if problem.n_tasks == 0:
         return MethodResult(
