@@ -40,7 +40,8 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--configs",
         default="highs:dfj,highs:load,highs:flow,highs:mtz,pyomo:dfj,cvxpy:dfj,pulp:dfj,pulp:mtz",
-        help="backend:formulation list; pulp:mtz is the baseline",
+        help="backend:formulation list (formulation 'auto' allowed; scip:dfj is SCIP's "
+        "branch-and-cut); pulp:mtz is the baseline",
     )
     ap.add_argument("--cap", type=float, default=60.0, help="time limit per solve (s)")
     ap.add_argument("--large", default="50x200,100x400", help="single loose instances, or ''")
@@ -73,8 +74,8 @@ def main(argv=None) -> int:
             lp, cuts = [], []
             for p, opt in zip(worlds, best):
                 if opt:
-                    lp.append(100 * (opt - lower_bound(p, "lp")) / opt)
-                    cuts.append(100 * (opt - lower_bound(p, "lp+cuts")) / opt)
+                    lp.append(100 * (opt - lower_bound(p, "lp", formulation="dfj")) / opt)
+                    cuts.append(100 * (opt - lower_bound(p, "lp+cuts", formulation="dfj")) / opt)
             if lp:
                 gaps.append([cap_policy, n_a, f"{statistics.median(lp):.2f}", f"{max(lp):.2f}",
                              f"{statistics.median(cuts):.2f}", f"{max(cuts):.2f}"])
