@@ -10,6 +10,7 @@ position ``q`` of path ``(t_0, ..., t_{k-1})`` puts it before ``t_q``
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Sequence
 
 import numpy as np
@@ -350,9 +351,10 @@ def _leg_costs(
 ) -> NDArray[np.float64]:
     """Cost of ``tasks[r]`` at each position ``q < width`` of path ``r`` (``inf`` past the end)."""
     n_t = problem.n_tasks
-    safe = np.maximum(paths, 0)
-    flat = problem.task_task_dist.reshape(-1)
-    d_next = flat[safe * n_t + tasks[:, None]]  # d(t_q, j)
+    idx = paths * n_t
+    idx += tasks[:, None]
+    # d(t_q, j); padding (-1) wraps to some distance, made inf by the -inf legs below.
+    d_next = np.take(problem.task_task_dist.reshape(-1), idx, mode="wrap")
     cand = np.empty(paths.shape)
     cand[:, 0] = problem.agent_task_dist[agents, tasks]
     cand[:, 1:] = d_next[:, :-1]
@@ -409,71 +411,87 @@ def insertion_advance(
     tie), then its interior edges are rescanned.
     """
     dat, dtt = problem.agent_task_dist, problem.task_task_dist
-    n = task.size
+    n, n_t = task.size, inner.shape[1]
     rows = np.arange(n)
+    d_prev, d_new, new_v, d_nxt, redo = _work(n, n_t)
     first = at == 0
     prev = paths[rows, np.maximum(at - 1, 0)]
-    d_prev = dtt[prev]
+    np.take(dtt, prev, axis=0, out=d_prev, mode="clip")
     base1 = dtt[prev, task]
     if first.any():
         d_prev[first] = dat[agents[first]]
         base1[first] = dat[agents[first], task[first]]
-    d_new = dtt[task]
+    np.take(dtt, task, axis=0, out=d_new, mode="clip")
     d_new += free  # inf on the path: new edges never count for tasks on it
-    mid = at < lengths
+    appended = np.flatnonzero(at >= lengths)
+    any_mid = appended.size < n
     inner[rows, task] = np.inf
-    new_v = d_prev + d_new
+    np.add(d_prev, d_new, out=new_v)
     new_v -= base1[:, None]  # edge prev -> new task, at position `at`
-    if mid.any():
-        m = rows if mid.all() else np.flatnonzero(mid)
-        nxt = paths[m, at[m]]
-        d_nxt = dtt[nxt]
-        e2 = d_new[m] + d_nxt
-        e2 -= dtt[task[m], nxt][:, None]  # new task -> next, position at + 1
-        e0 = d_prev[m] if m is not rows else d_prev
+    if any_mid:
+        # Rows that append have no next task: their e0 and e2 are made inf.
+        nxt = paths[rows, at]
+        base2 = dtt[task, nxt]
+        np.take(dtt, nxt, axis=0, out=d_nxt, mode="clip")
+        e0 = d_prev
         e0 += d_nxt
-        e0 -= edges[m, at[m]][:, None]  # the replaced edge prev -> next
-        e1 = new_v[m] if m is not rows else new_v
-        np.minimum(e1, e2, out=e1)
-        if m is not rows:
-            new_v[m] = e1
-        np.minimum(e0, e1, out=e0)
-        im = inner[m] if m is not rows else inner
-        redo = e0 == im
-        base2 = dtt[task[m], nxt]
-    # -- the path and its legs -----------------------------------------------------
+        e0 -= edges[rows, at][:, None]  # the replaced edge prev -> next (-inf past the end)
+        e2 = d_nxt
+        e2 += d_new
+        e2 -= base2[:, None]  # new task -> next, position at + 1
+        if appended.size:
+            e2[appended] = np.inf
+        np.minimum(new_v, e2, out=new_v)
+        np.minimum(e0, new_v, out=e0)
+        if appended.size:
+            e0[appended] = -np.inf  # equals no kernel value: no rescans there
+        np.equal(e0, inner, out=redo)
+    # -- the path and its legs, shifted right of the insertion (in place) -----------
     width = int(lengths.max()) + 1
-    cols = np.arange(width)[None, :]
-    shift = cols[:, 1:] > at[:, None]
-    old_p, old_e = paths[:, :width].copy(), edges[:, :width].copy()
-    new_p, new_e = old_p.copy(), old_e.copy()
-    new_p[:, 1:][shift] = old_p[:, :-1][shift]
-    new_e[:, 1:][shift] = old_e[:, :-1][shift]
-    new_p[rows, at] = task
-    new_e[rows, at] = base1
-    if mid.any():
-        new_e[m, at[m] + 1] = base2
-    paths[:, :width] = new_p
-    edges[:, :width] = new_e
+    shift = _after(paths.shape[1])[at, : width - 1]  # shift[r, q]: q + 1 > at[r]
+    p_w, e_w = paths[:, :width], edges[:, :width]
+    p_w[:, 1:][shift] = p_w[:, :-1][shift]
+    e_w[:, 1:][shift] = e_w[:, :-1][shift]
+    p_w[rows, at] = task
+    e_w[rows, at] = base1
+    if any_mid:
+        m = rows if not appended.size else np.flatnonzero(at < lengths)
+        e_w[m, at[m] + 1] = base2[m]
     lengths += 1
     # -- the values --------------------------------------------------------------------
-    if mid.any():
-        if m is rows:
-            rr, jj = np.divmod(np.flatnonzero(redo), inner.shape[1]) if redo.any() else (None, None)
-        else:
-            rr = jj = None
-            if redo.any():
-                rm, jj = np.divmod(np.flatnonzero(redo), inner.shape[1])
-                rr = m[rm]
-    else:
-        rr = jj = None
     np.minimum(inner, new_v, out=inner)
-    if rr is not None:
+    if any_mid and redo.any():
+        rr, jj = np.divmod(np.flatnonzero(redo), n_t)
         w = int(lengths[rr].max())
-        cand = _leg_costs(problem, new_p[rr, :w], new_e[rr, :w], agents[rr], jj)
+        cand = _leg_costs(problem, p_w[rr, :w], e_w[rr, :w], agents[rr], jj)
         inner[rr, jj] = cand.min(axis=1)
-    if not mid.all():
-        a = np.flatnonzero(~mid)
-        append[a] = d_new[a]  # d(new end, j) (+ 0 - 0 in the kernel, exactly)
-    if mid.any():
+    if appended.size:
+        append[appended] = d_new[appended]  # d(new end, j) (+ 0 - 0 in the kernel, exactly)
+    if any_mid:
         append[m, task[m]] = np.inf
+
+
+_WORK = threading.local()
+
+
+def _work(n: int, n_t: int) -> tuple[NDArray[np.float64], ...]:
+    """Per-thread scratch arrays of shape ``(n, n_t)`` for :func:`insertion_advance`.
+
+    Reusing them avoids fresh large temporaries every step, whose page faults
+    cost more than the arithmetic (the allocator returns them to the system).
+    """
+    buf = getattr(_WORK, "buf", None)
+    if buf is None or buf[0].shape[0] < n or buf[0].shape[1] != n_t:
+        rows = max(n, 0 if buf is None or buf[0].shape[1] != n_t else buf[0].shape[0])
+        buf = (*(np.empty((rows, n_t)) for _ in range(4)), np.empty((rows, n_t), bool))
+        _WORK.buf = buf
+    return tuple(b[:n] for b in buf)
+
+
+def _after(width: int) -> NDArray[np.bool_]:
+    """Cached ``(width + 1, width)`` table: ``[a, q]`` is ``q + 1 > a``."""
+    tab = getattr(_WORK, "after", None)
+    if tab is None or tab.shape[1] != width:
+        tab = np.arange(1, width + 1)[None, :] > np.arange(width + 1)[:, None]
+        _WORK.after = tab
+    return tab
