@@ -354,7 +354,7 @@ def _leg_costs(
     idx = paths * n_t
     idx += tasks[:, None]
     # d(t_q, j); padding (-1) wraps to some distance, made inf by the -inf legs below.
-    d_next = np.take(problem.task_task_dist.reshape(-1), idx, mode="wrap")
+    d_next = problem.task_task_dist.reshape(-1).take(idx, mode="wrap")
     cand = np.empty(paths.shape)
     cand[:, 0] = problem.agent_task_dist[agents, tasks]
     cand[:, 1:] = d_next[:, :-1]
@@ -378,14 +378,17 @@ def insertion_positions(
     ``inner``/``append`` are the kernel values of those tasks (shape ``(n,)``); the
     lowest position wins ties and appending only wins when strictly cheaper.
     """
+    inside = append >= inner
+    if inside.all():
+        w = int(lengths.max())
+        cand = _leg_costs(problem, paths[:, :w], edges[:, :w], agents, tasks)
+        return cand.argmin(axis=1)
     pos = lengths.copy()
-    inside = np.flatnonzero(~(append < inner))
-    if inside.size:
-        w = int(lengths[inside].max())
-        cand = _leg_costs(
-            problem, paths[inside, :w], edges[inside, :w], agents[inside], tasks[inside]
-        )
-        pos[inside] = np.argmin(cand, axis=1)
+    idx = inside.nonzero()[0]
+    if idx.size:
+        w = int(lengths[idx].max())
+        cand = _leg_costs(problem, paths[idx, :w], edges[idx, :w], agents[idx], tasks[idx])
+        pos[idx] = cand.argmin(axis=1)
     return pos
 
 
@@ -414,36 +417,37 @@ def insertion_advance(
     n, n_t = task.size, inner.shape[1]
     rows = np.arange(n)
     d_prev, d_new, new_v, d_nxt, redo = _work(n, n_t)
-    first = at == 0
-    prev = paths[rows, np.maximum(at - 1, 0)]
-    np.take(dtt, prev, axis=0, out=d_prev, mode="clip")
+    prev = paths[rows, at - 1]  # at == 0 reads the padding: replaced by the start below
+    dtt.take(prev, axis=0, out=d_prev, mode="clip")
     base1 = dtt[prev, task]
-    if first.any():
+    if not at.all():
+        first = (at == 0).nonzero()[0]
         d_prev[first] = dat[agents[first]]
         base1[first] = dat[agents[first], task[first]]
-    np.take(dtt, task, axis=0, out=d_new, mode="clip")
+    dtt.take(task, axis=0, out=d_new, mode="clip")
     d_new += free  # inf on the path: new edges never count for tasks on it
-    appended = np.flatnonzero(at >= lengths)
-    any_mid = appended.size < n
+    is_app = at >= lengths
+    appended = is_app.nonzero()[0]
+    n_app = appended.size
     inner[rows, task] = np.inf
     np.add(d_prev, d_new, out=new_v)
     new_v -= base1[:, None]  # edge prev -> new task, at position `at`
-    if any_mid:
-        # Rows that append have no next task: their e0 and e2 are made inf.
+    if n_app < n:
+        # Rows that append have no next task: their e0 and e2 are overwritten.
         nxt = paths[rows, at]
         base2 = dtt[task, nxt]
-        np.take(dtt, nxt, axis=0, out=d_nxt, mode="clip")
+        dtt.take(nxt, axis=0, out=d_nxt, mode="clip")
         e0 = d_prev
         e0 += d_nxt
-        e0 -= edges[rows, at][:, None]  # the replaced edge prev -> next (-inf past the end)
+        e0 -= edges[rows, at][:, None]  # the replaced edge prev -> next
         e2 = d_nxt
         e2 += d_new
         e2 -= base2[:, None]  # new task -> next, position at + 1
-        if appended.size:
+        if n_app:
             e2[appended] = np.inf
         np.minimum(new_v, e2, out=new_v)
         np.minimum(e0, new_v, out=e0)
-        if appended.size:
+        if n_app:
             e0[appended] = -np.inf  # equals no kernel value: no rescans there
         np.equal(e0, inner, out=redo)
     # -- the path and its legs, shifted right of the insertion (in place) -----------
@@ -454,21 +458,20 @@ def insertion_advance(
     e_w[:, 1:][shift] = e_w[:, :-1][shift]
     p_w[rows, at] = task
     e_w[rows, at] = base1
-    if any_mid:
-        m = rows if not appended.size else np.flatnonzero(at < lengths)
+    if n_app < n:
+        m = rows if not n_app else (~is_app).nonzero()[0]
         e_w[m, at[m] + 1] = base2[m]
+        append[m, task[m]] = np.inf
     lengths += 1
     # -- the values --------------------------------------------------------------------
     np.minimum(inner, new_v, out=inner)
-    if any_mid and redo.any():
-        rr, jj = np.divmod(np.flatnonzero(redo), n_t)
+    if n_app < n and redo.any():
+        rr, jj = np.divmod(redo.reshape(-1).nonzero()[0], n_t)
         w = int(lengths[rr].max())
         cand = _leg_costs(problem, p_w[rr, :w], e_w[rr, :w], agents[rr], jj)
         inner[rr, jj] = cand.min(axis=1)
-    if appended.size:
+    if n_app:
         append[appended] = d_new[appended]  # d(new end, j) (+ 0 - 0 in the kernel, exactly)
-    if any_mid:
-        append[m, task[m]] = np.inf
 
 
 _WORK = threading.local()
