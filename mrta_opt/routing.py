@@ -301,6 +301,8 @@ def insertion_update(
 # Every number is computed with the same operations, in the same order, as
 # :func:`insertion_cost_table`, so all results equal it bit for bit.
 
+_WORK = threading.local()  # per-thread scratch arrays (see _work)
+
 
 def path_edges(
     problem: Problem, paths: NDArray[np.intp], agents: NDArray[np.intp], width: int | None = None
@@ -349,18 +351,31 @@ def _leg_costs(
     agents: NDArray[np.intp],
     tasks: NDArray[np.intp],
 ) -> NDArray[np.float64]:
-    """Cost of ``tasks[r]`` at each position ``q < width`` of path ``r`` (``inf`` past the end)."""
+    """Cost of ``tasks[r]`` at each position ``q < width`` of path ``r`` (``inf`` past the end).
+
+    The result is a per-thread scratch array, valid until the next call.
+    """
     n_t = problem.n_tasks
-    idx = paths * n_t
+    k, w = paths.shape
+    idx, d_next, cand = _leg_work(k, w)
+    np.multiply(paths, n_t, out=idx)
     idx += tasks[:, None]
     # d(t_q, j); padding (-1) wraps to some distance, made inf by the -inf legs below.
-    d_next = problem.task_task_dist.reshape(-1).take(idx, mode="wrap")
-    cand = np.empty(paths.shape)
+    problem.task_task_dist.reshape(-1).take(idx, out=d_next, mode="wrap")
     cand[:, 0] = problem.agent_task_dist[agents, tasks]
     cand[:, 1:] = d_next[:, :-1]
     cand += d_next
     cand -= edges
     return cand
+
+
+def _leg_work(k: int, w: int) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
+    buf = getattr(_WORK, "legs", None)
+    if buf is None or buf[0].size < k * w:
+        size = max(k * w, 0 if buf is None else buf[0].size)
+        buf = (np.empty(size, dtype=np.intp), np.empty(size), np.empty(size))
+        _WORK.legs = buf
+    return tuple(b[: k * w].reshape(k, w) for b in buf)  # type: ignore[return-value]
 
 
 def insertion_positions(
@@ -472,9 +487,6 @@ def insertion_advance(
         inner[rr, jj] = cand.min(axis=1)
     if n_app:
         append[appended] = d_new[appended]  # d(new end, j) (+ 0 - 0 in the kernel, exactly)
-
-
-_WORK = threading.local()
 
 
 def _work(n: int, n_t: int) -> tuple[NDArray[np.float64], ...]:
