@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -430,8 +431,7 @@ def insertion_advance(
     """
     dat, dtt = problem.agent_task_dist, problem.task_task_dist
     n, n_t = task.size, inner.shape[1]
-    rows = np.arange(n)
-    d_prev, d_new, new_v, d_nxt, redo = _work(n, n_t)
+    rows, d_prev, d_new, new_v, d_nxt, redo = _work(n, n_t)
     prev = paths[rows, at - 1]  # at == 0 reads the padding: replaced by the start below
     dtt.take(prev, axis=0, out=d_prev, mode="clip")
     base1 = dtt[prev, task]
@@ -489,18 +489,24 @@ def insertion_advance(
         append[appended] = d_new[appended]  # d(new end, j) (+ 0 - 0 in the kernel, exactly)
 
 
-def _work(n: int, n_t: int) -> tuple[NDArray[np.float64], ...]:
-    """Per-thread scratch arrays of shape ``(n, n_t)`` for :func:`insertion_advance`.
+def _work(n: int, n_t: int) -> tuple[NDArray[Any], ...]:
+    """Per-thread scratch for :func:`insertion_advance`: ``arange(n)``, four float
+    arrays and one bool array of shape ``(n, n_t)``.
 
     Reusing them avoids fresh large temporaries every step, whose page faults
     cost more than the arithmetic (the allocator returns them to the system).
     """
+    last = getattr(_WORK, "last", None)
+    if last is not None and last[0] == n and last[1] == n_t:
+        return last[2]
     buf = getattr(_WORK, "buf", None)
     if buf is None or buf[0].shape[0] < n or buf[0].shape[1] != n_t:
         rows = max(n, 0 if buf is None or buf[0].shape[1] != n_t else buf[0].shape[0])
         buf = (*(np.empty((rows, n_t)) for _ in range(4)), np.empty((rows, n_t), bool))
         _WORK.buf = buf
-    return tuple(b[:n] for b in buf)
+    out = (np.arange(n), *(b[:n] for b in buf))
+    _WORK.last = (n, n_t, out)
+    return out
 
 
 def _after(width: int) -> NDArray[np.bool_]:

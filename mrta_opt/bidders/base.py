@@ -238,8 +238,8 @@ class LocalView:
         if st.bundle.shape[1] == 0 or self.n_tasks == 0:
             return np.full(self.n_agents, np.inf)
         n = st.length[rows]
-        last = st.bundle[rows, np.maximum(n - 1, 0)]
-        out = st.y[rows, np.maximum(last, 0)]
+        last = st.bundle[rows, n - 1]  # an empty bundle reads padding: set to inf below
+        out = st.y[rows, last]
         out[n == 0] = np.inf
         return out
 

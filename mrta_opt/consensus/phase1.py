@@ -74,8 +74,9 @@ def build_bundles(
         # (argmax over all tasks equals the masked argmax when it outbids) and
         # build the full outbid mask only for the other rows.
         r = np.arange(rows.size)
-        tasks = np.argmax(prio, axis=1)
-        ok = outbids(vals[r, tasks], rows, state.y[rows, tasks], state.z[rows, tasks], eps)
+        tasks = prio.argmax(axis=1)
+        bid = vals[r, tasks]
+        ok = outbids(bid, rows, state.y[rows, tasks], state.z[rows, tasks], eps)
         ok &= ~state.in_bundle[rows, tasks]
         if not ok.all():
             rest = np.flatnonzero(~ok)
@@ -98,7 +99,8 @@ def build_bundles(
             if not can.all():
                 rows, vals, prio, tasks = rows[keep], vals[keep], prio[keep], tasks[keep]
                 r = np.arange(rows.size)
-        state.y[rows, tasks] = vals[r, tasks]
+            bid = vals[r, tasks]
+        state.y[rows, tasks] = bid
         state.z[rows, tasks] = rows
         state.insert(problem, rows, tasks)
         added[rows] += 1
