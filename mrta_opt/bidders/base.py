@@ -113,7 +113,8 @@ class LocalView:
     -----
     ``rows`` selects the state rows when they are not the agent indices (a
     one-agent state); ``live=True`` lets the engine hand out read-only views
-    of its arrays instead of copies (valid until the state next changes).
+    of its arrays instead of copies (valid until the state next changes); the
+    engine's rows are then sorted and unique, so all of them means every agent.
     """
 
     def __init__(
@@ -134,8 +135,8 @@ class LocalView:
         ids = self.agents if rows is None else np.asarray(rows, dtype=np.intp)
         self._ids = ids
         self._rows: slice | NDArray[np.intp] = ids
-        if live and ids.size == state.length.size and (ids == np.arange(ids.size)).all():
-            self._rows = slice(None)  # every agent in order: read-only views, no copies
+        if live and ids.size == state.length.size:
+            self._rows = slice(None)  # every agent (sorted, unique): read-only views, no copies
         self.round = round
         self.step = step
         self.scale = mission_scale(problem) if scale is None else scale
