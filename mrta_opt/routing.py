@@ -21,11 +21,13 @@ from mrta_opt.problem import Problem
 
 __all__ = [
     "insert_at",
+    "insertion_advance",
     "insertion_cost_table",
     "insertion_costs",
-    "insertion_costs_split",
-    "insertion_update",
+    "insertion_positions",
+    "insertion_values",
     "path_array",
+    "path_edges",
 ]
 
 
@@ -142,157 +144,6 @@ def insert_at(path: Sequence[int], task: int, position: int) -> tuple[int, ...]:
     return (*p[:position], task, *p[position:])
 
 
-def insertion_costs_split(
-    problem: Problem,
-    paths: NDArray[np.intp],
-    agents: NDArray[np.intp],
-) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64], NDArray[np.intp]]:
-    """:func:`insertion_costs` plus its best *interior* insertion (before an existing task).
-
-    Returns
-    -------
-    inner, inner_pos : ndarray, shape (n_paths, n_tasks)
-        Least cost and position over positions ``q < len`` (``inf`` for an
-        empty path); the state :func:`insertion_update` maintains.
-    delta, position : ndarray, shape (n_paths, n_tasks)
-        Exactly :func:`insertion_costs`.
-    """
-    arr = paths.reshape(paths.shape[0], -1)
-    n_paths, n_t = arr.shape[0], problem.n_tasks
-    table = insertion_cost_table(problem, arr, agents)
-    lengths = (arr >= 0).sum(axis=1)
-    rows = np.arange(n_paths)
-    append = table[rows, lengths]  # (n_paths, n_t)
-    table[rows, lengths] = np.inf
-    inner_pos = np.argmin(table, axis=1)
-    inner = np.take_along_axis(table, inner_pos[:, None, :], axis=1)[:, 0, :]
-    delta, position = _combine(inner, inner_pos, append, lengths)
-    on_path = np.zeros((n_paths, n_t), dtype=bool)
-    r_idx, c_idx = np.nonzero(arr >= 0)
-    on_path[r_idx, arr[r_idx, c_idx]] = True
-    delta[on_path] = np.inf
-    return inner, inner_pos, delta, position
-
-
-def _combine(
-    inner: NDArray[np.float64],
-    inner_pos: NDArray[np.intp],
-    append: NDArray[np.float64],
-    lengths: NDArray[np.intp],
-) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
-    # Interior positions are below the path length: they win ties.
-    use_append = append < inner
-    return (
-        np.where(use_append, append, inner),
-        np.where(use_append, lengths[:, None], inner_pos),
-    )
-
-
-def insertion_update(
-    problem: Problem,
-    inner: NDArray[np.float64],
-    inner_pos: NDArray[np.intp],
-    paths: NDArray[np.intp],
-    agents: NDArray[np.intp],
-    task: NDArray[np.intp],
-    at: NDArray[np.intp],
-    on_path: NDArray[np.bool_],
-) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.float64], NDArray[np.intp]]:
-    """Incremental :func:`insertion_costs_split` after one insertion into each path.
-
-    Appending adds one interior edge (the old end to the new task) and
-    changes the append cost, so nothing is rescanned. An insertion inside
-    the path splits one edge: the two new edges are compared with the old
-    best (shifted), and only tasks whose best interior edge was the split
-    one and whose new edges are both worse than it are rescanned. The
-    result equals a full recomputation bit for bit, with the same
-    lowest-position tie rule (the position of tasks on the path is
-    unspecified; their cost is ``inf``).
-
-    Parameters
-    ----------
-    problem : Problem
-        Supplies the distances.
-    inner, inner_pos : ndarray, shape (n_paths, n_tasks)
-        Best interior insertions of the paths *before* the insertion.
-    paths : ndarray of int, shape (n_paths, width)
-        The paths *after* the insertion, padded with ``-1``.
-    agents : ndarray of int, shape (n_paths,)
-        Owner of each path.
-    task, at : ndarray of int, shape (n_paths,)
-        ``task[r]`` was inserted at index ``at[r]`` of path ``r``.
-    on_path : ndarray of bool, shape (n_paths, n_tasks)
-        Membership of the new paths.
-
-    Returns
-    -------
-    inner, inner_pos, delta, position : ndarray, shape (n_paths, n_tasks)
-        New arrays (the inputs are not modified); ``delta, position`` equal
-        :func:`insertion_costs` of the new paths.
-    """
-    dat, dtt = problem.agent_task_dist, problem.task_task_dist
-    n_paths, width = paths.shape
-    rows = np.arange(n_paths)
-    lengths = (paths >= 0).sum(axis=1)
-    first = at == 0
-    prev = paths[rows, np.maximum(at - 1, 0)]
-    d_prev = dtt[prev]
-    base1 = dtt[prev, task]
-    if first.any():
-        d_prev[first] = dat[agents[first]]
-        base1[first] = dat[agents[first], task[first]]
-    d_new = dtt[task]
-    e1 = d_prev + d_new - base1[:, None]  # edge prev -> new task, at position `at`
-    at_col = at[:, None]
-    appended = at + 1 == lengths
-    # Appending: the old interior edges stay; the new one (position at) only wins if lower.
-    new_v, new_p = e1, np.broadcast_to(at_col, e1.shape)
-    split = np.zeros(e1.shape, dtype=bool)
-    old_p = inner_pos
-    if not appended.all():
-        mid = ~appended
-        nxt = paths[rows, np.minimum(at + 1, width - 1)]
-        e2 = d_new + dtt[nxt] - dtt[task, nxt][:, None]  # new task -> next, position at + 1
-        second = mid[:, None] & (e2 < e1)
-        new_v = np.where(second, e2, e1)
-        new_p = at_col + second
-        split = mid[:, None] & (inner_pos == at_col)
-        old_p = inner_pos + (mid[:, None] & (inner_pos > at_col))
-    take = split | (new_v < inner) | ((new_v == inner) & (new_p < old_p))
-    out_v = np.where(take, new_v, inner)
-    out_p = np.where(take, new_p, old_p)
-
-    # A split task whose best new edge is no worse than its old best keeps the
-    # new edge (every other old edge was no better than the old best and lies
-    # at a higher position); only the others need a rescan over the path.
-    rr, jj = np.nonzero(split & (new_v > inner) & ~on_path)
-    if rr.size:
-        # Rescan the interior edges for those tasks.
-        sub = paths[rr]
-        safe = np.where(sub >= 0, sub, 0)
-        col = jj[:, None]
-        d_to = dtt[safe, col]  # (pairs, width): d(t_q, j)
-        cand = np.empty(sub.shape)
-        cand[:, 0] = dat[agents[rr], jj]
-        cand[:, 1:] = d_to[:, :-1]
-        cand += d_to
-        base = np.empty(sub.shape)
-        base[:, 0] = dat[agents[rr], safe[:, 0]]
-        base[:, 1:] = dtt[safe[:, :-1], safe[:, 1:]]
-        cand -= base
-        cand[np.arange(width)[None, :] >= lengths[rr, None]] = np.inf
-        q = np.argmin(cand, axis=1)
-        out_v[rr, jj] = cand[np.arange(rr.size), q]
-        out_p[rr, jj] = q
-    last = paths[rows, lengths - 1]
-    append = dtt[last]  # d(end, j) (+ 0 - 0 in the kernel, exactly)
-    delta, position = _combine(out_v, out_p, append, lengths)
-    delta[on_path] = np.inf
-    return out_v, out_p, delta, position
-
-
-# -- value-only incremental kernel (what the CBBA state keeps) ------------------------------
-#
 # Per path: ``inner`` (least cost over the interior positions, before an
 # existing task), ``append`` (cost of appending) and ``edges`` (the length of
 # the leg into each path position, ``-inf`` past the end), with ``inf`` in

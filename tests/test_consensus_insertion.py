@@ -7,57 +7,58 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from mrta_opt import Problem
+from mrta_opt.bidders import LocalView
 from mrta_opt.consensus import AgentState
 from mrta_opt.routing import (
     insertion_cost_table,
     insertion_costs,
-    insertion_costs_split,
-    insertion_update,
+    insertion_values,
     path_array,
+    path_edges,
 )
 
 
 @given(
     seed=st.integers(0, 10_000),
-    n_agents=st.integers(1, 4),
-    n_tasks=st.integers(1, 14),
+    n_agents=st.integers(1, 5),
+    n_tasks=st.integers(1, 24),
     grid=st.booleans(),
 )
-def test_incremental_insertion_matches_full_kernel(seed, n_agents, n_tasks, grid):
+def test_incremental_kernel_matches_full_recomputation(seed, n_agents, n_tasks, grid):
+    """AgentState.insert / truncate keep the value-only kernel bit-exact."""
     rng = np.random.default_rng(seed)
     agents, tasks = rng.uniform(0, 10, (n_agents, 2)), rng.uniform(0, 10, (n_tasks, 2))
     if grid:  # many exactly equal distances and position ties
         agents, tasks = np.round(agents / 5) * 5, np.round(tasks / 5) * 5
     p = Problem(agents, tasks)
-    paths: list[list[int]] = [[] for _ in range(n_agents)]
+    s = AgentState.empty(p)
     everyone = np.arange(n_agents)
-    inner, inner_pos, delta, pos = insertion_costs_split(p, path_array(paths, n_tasks), everyone)
-    free = list(rng.permutation(n_tasks))
-    while free:
-        rows = np.unique(rng.integers(0, n_agents, size=min(n_agents, len(free))))
-        tasks_now = np.array([free.pop() for _ in rows])
-        at = []
-        for r, t in zip(rows, tasks_now):
-            # Mostly the cheapest position, sometimes anywhere.
-            q = int(pos[r, t]) if rng.random() < 0.7 else int(rng.integers(0, len(paths[r]) + 1))
-            paths[r].insert(q, int(t))
-            at.append(q)
-        arr = path_array(paths, n_tasks)
-        on_path = np.zeros((n_agents, n_tasks), dtype=bool)
-        for a, path in enumerate(paths):
-            on_path[a, path] = True
-        iv, ip, d, q = insertion_update(
-            p, inner[rows], inner_pos[rows], arr[rows], rows, tasks_now, np.array(at), on_path[rows]
-        )
-        inner[rows], inner_pos[rows], delta[rows], pos[rows] = iv, ip, d, q
-        full_d, full_q = insertion_costs(p, arr)
-        np.testing.assert_array_equal(delta, full_d)
-        free_tasks = np.isfinite(full_d)
-        np.testing.assert_array_equal(pos[free_tasks], full_q[free_tasks])
-        full_iv, full_ip, _, _ = insertion_costs_split(p, arr, everyone)
-        inside = free_tasks & np.isfinite(full_iv)
-        np.testing.assert_array_equal(inner[free_tasks], full_iv[free_tasks])
-        np.testing.assert_array_equal(inner_pos[inside], full_ip[inside])
+    for _ in range(3 * n_tasks):
+        room = np.flatnonzero(s.length < p.max_route_length)
+        if room.size == 0:
+            break
+        rows = np.unique(rng.choice(room, size=int(rng.integers(1, room.size + 1))))
+        chosen = np.array([int(rng.choice(np.flatnonzero(~s.in_bundle[r]))) for r in rows])
+        s.insert(p, rows, chosen)
+        if rng.random() < 0.15:
+            cut = np.unique(rng.choice(everyone, size=int(rng.integers(1, n_agents + 1))))
+            s.truncate(p, cut, np.array([int(rng.integers(0, s.length[r] + 1)) for r in cut]))
+        arr = s.path[:, : int(s.length.max())]
+        full_delta, full_pos = insertion_costs(p, arr)
+        np.testing.assert_array_equal(s.delta, full_delta)
+        free = np.isfinite(full_delta)
+        pos = LocalView(p, s, everyone).insert_position
+        np.testing.assert_array_equal(pos[free], full_pos[free])
+        inner, append = insertion_values(p, arr, everyone)
+        np.testing.assert_array_equal(s.inner, inner)
+        np.testing.assert_array_equal(s.append, append)
+        np.testing.assert_array_equal(s.edges, path_edges(p, s.path, everyone))
+        np.testing.assert_array_equal(s.blocked == np.inf, s.in_bundle)
+        for r in everyone:
+            route = tuple(int(t) for t in s.path[r, : s.length[r]])
+            assert sorted(route) == sorted(s.bundle[r, : s.length[r]].tolist())
+            assert (s.path[r, s.length[r] :] == -1).all()
+            assert np.isclose(s.route_len[r], p.route_cost(int(r), route))
 
 
 def test_cost_table_minimum_is_the_kernel():
