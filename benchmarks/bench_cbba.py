@@ -44,14 +44,17 @@ def _pct(values: list[float], q: float) -> float:
     return float(np.percentile(values, q)) if values else float("nan")
 
 
-def _optima(n_agents: int, n_worlds: int, datasets: Path | None) -> tuple[list, list, str]:
+def _optima(
+    n_agents: int, n_worlds: int, datasets: Path | None, capacity: str = "loose"
+) -> tuple[list, list, str]:
     if datasets is not None:
-        path = datasets / f"paper-validation-{n_agents}.json"
+        suffix = "" if capacity == "loose" else f"-{capacity}"
+        path = datasets / f"paper-validation-{n_agents}{suffix}.json"
         if path.exists():
             ds = mrta_opt.load(path)
             if len(ds) >= n_worlds and all(c is not None for c in ds.optimal_costs[:n_worlds]):
                 return ds.problems[:n_worlds], list(ds.optimal_costs[:n_worlds]), path.name
-    problems = worlds.validation_set(n_agents, n_worlds)
+    problems = worlds.validation_set(n_agents, n_worlds, capacity=capacity)
     exact = "milp" if "milp" in methods() else "bruteforce"
     costs = []
     for p in problems:
@@ -62,9 +65,15 @@ def _optima(n_agents: int, n_worlds: int, datasets: Path | None) -> tuple[list, 
     return problems, costs, f"solve(p, {exact!r})"
 
 
-def quality_table(n_worlds: int, datasets: Path | None, bidders: tuple[str, ...]) -> None:
+def quality_table(
+    n_worlds: int,
+    datasets: Path | None,
+    bidders: tuple[str, ...],
+    capacity: str = "loose",
+    swarms: tuple[int, ...] = SWARMS,
+) -> None:
     print(
-        f"\n## Quality and convergence: paper validation worlds, loose capacity, "
+        f"\n## Quality and convergence: paper validation worlds, {capacity} capacity, "
         f"complete graph, {n_worlds} worlds per swarm size, max_iterations=100\n"
     )
     header = (
@@ -73,8 +82,8 @@ def quality_table(n_worlds: int, datasets: Path | None, bidders: tuple[str, ...]
     )
     print(header)
     print("-" * len(header))
-    for n_a in SWARMS:
-        problems, optima, source = _optima(n_a, n_worlds, datasets)
+    for n_a in swarms:
+        problems, optima, source = _optima(n_a, n_worlds, datasets, capacity)
         greedy_eta = []
         rows = []
         for name in ("greedy", *bidders):
@@ -181,6 +190,17 @@ def main(argv: list[str] | None = None) -> None:
         help="folder holding paper-validation-<n>.json solved datasets",
     )
     parser.add_argument("--bidders", default=",".join(available_bidders()))
+    parser.add_argument(
+        "--capacity",
+        choices=["loose", "tight"],
+        default="loose",
+        help="capacity policy of the quality table (tight: ceil(N_t/N_u) + 1)",
+    )
+    parser.add_argument(
+        "--sizes", default=",".join(map(str, SWARMS)), help="swarm sizes of the quality table"
+    )
+    parser.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
+    parser.add_argument("--no-graphs", action="store_true", help="skip the graph table")
     parser.add_argument("--quick", action="store_true", help="small settings (smoke run)")
     args = parser.parse_args(argv)
     if args.quick:
@@ -190,9 +210,12 @@ def main(argv: list[str] | None = None) -> None:
         "command: python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     )
     bidders = tuple(b for b in args.bidders.split(",") if b)
-    quality_table(args.worlds, args.datasets, bidders)
-    scaling_table(args.scaling_repeats, (100, 400) if not args.quick else (20, 80))
-    graph_table(args.graph_worlds)
+    swarms = tuple(int(n) for n in args.sizes.split(",") if n)
+    quality_table(args.worlds, args.datasets, bidders, args.capacity, swarms)
+    if not args.no_scaling:
+        scaling_table(args.scaling_repeats, (100, 400) if not args.quick else (20, 80))
+    if not args.no_graphs:
+        graph_table(args.graph_worlds)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@
     engine.reset(problem)
     while not engine.converged and engine.round < 100:
         result = engine.step()            # or engine.step(bids=policy(engine.observe()))
-    routes, info = engine.routes()
+    result = engine.result()              # routes, status, iterations, messages, info
 
 ``run`` wraps that loop. A round is Phase 1 (every agent builds its
 bundle from its own view) then Phase 2 (one synchronous message exchange
