@@ -8,11 +8,13 @@ import math
 import statistics
 import sys
 from collections.abc import Sequence
+from contextlib import closing
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from mrta_opt import worlds
+from mrta_opt.batch import Job, run_jobs
 from mrta_opt.datasets import Dataset, add_dataset_parser
 from mrta_opt.errors import MrtaError, ProblemTooLargeError, SolverUnavailableError
 from mrta_opt.io import from_dict, load, save
@@ -82,8 +84,13 @@ def compare(
     method_names: Sequence[str],
     options: dict[str, dict[str, Any]] | None = None,
     progress: bool | None = None,
+    workers: int = 1,
+    executor: Any = None,
 ) -> tuple[dict[str, list[Solution | None]], dict[str, list[str]]]:
     """Solve every problem of ``dataset`` with every method.
+
+    ``workers > 1`` (or an ``executor``, see :func:`mrta_opt.batch.run_jobs`)
+    solves in parallel; runtimes are then measured under that contention.
 
     Returns the solutions per method (``None`` where the method skipped the
     world) and, per method, why worlds were skipped.
@@ -91,24 +98,25 @@ def compare(
     from tqdm.auto import tqdm
 
     options = options or {}
-    solutions: dict[str, list[Solution | None]] = {m: [] for m in method_names}
+    jobs = [Job(p, m, options.get(m, {})) for m in method_names for p in dataset.problems]
+    n = len(dataset)
+    solutions: dict[str, list[Solution | None]] = {m: [None] * n for m in method_names}
     skipped: dict[str, list[str]] = {m: [] for m in method_names}
-    bar = tqdm(
-        total=len(dataset) * len(method_names),
-        desc="solving",
-        disable=None if progress is None else not progress,
-        leave=False,
+    disable = None if progress is None else not progress
+    bar = tqdm(total=len(jobs), desc="solving", disable=disable, leave=False)
+    finished = run_jobs(
+        jobs,
+        executor=executor,
+        workers=workers,
+        skip=(ProblemTooLargeError, SolverUnavailableError),
     )
-    with bar:
-        for problem in dataset.problems:
-            for m in method_names:
-                try:
-                    sol = solve(problem, m, **options.get(m, {}))
-                except (ProblemTooLargeError, SolverUnavailableError) as exc:
-                    sol = None
-                    skipped[m].append(str(exc))
-                solutions[m].append(sol)
-                bar.update()
+    with bar, closing(finished):
+        for done in finished:
+            method, world = method_names[done.index // n], done.index % n
+            solutions[method][world] = done.solution
+            if done.error is not None:
+                skipped[method].append(done.error)
+            bar.update()
     return solutions, skipped
 
 
@@ -207,7 +215,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         if not dot:
             raise MrtaError(f"compare options are METHOD.KEY=VALUE, got {key!r}")
         opts.setdefault(method, {})[name] = value
-    solutions, skipped = compare(dataset, chosen, opts, progress=None if not args.quiet else False)
+    solutions, skipped = compare(
+        dataset, chosen, opts, progress=None if not args.quiet else False, workers=args.jobs
+    )
     rows, headers, _ = summary_table(dataset, solutions)
     print(
         f"{len(dataset)} worlds ({dataset.name or 'embedded default set'}), methods: "
@@ -355,6 +365,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="METHOD.KEY=VALUE, e.g. milp.time_limit=10",
     )
     p.add_argument("-o", "--output", help="write every solution as a dataset JSON")
+    p.add_argument(
+        "-j",
+        "--jobs",
+        type=int,
+        default=1,
+        help="worker processes (default 1: sequential, the fairest runtimes)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_compare)
 

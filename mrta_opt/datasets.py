@@ -118,29 +118,6 @@ def paper_problems(name: str, n_worlds: int = 1000, capacity: Any = "loose") -> 
     raise DataFormatError(f"unknown paper set {name!r}; known sets: {', '.join(PAPER_SETS)}")
 
 
-def _limit_threads() -> None:
-    """One BLAS / torch thread per worker process (two busy cores here)."""
-    import os
-    import sys
-
-    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(var, "1")
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
-
-
-def _solve_world(
-    index: int, problem: Problem, method: str, options: dict[str, Any]
-) -> tuple[int, dict[str, Any]]:
-    """Worker: solve one world, return its JSON document (solution + problem)."""
-    _limit_threads()
-    from mrta_opt.io import to_dict
-    from mrta_opt.solve import solve
-
-    solution = solve(problem, method, **options)
-    return index, to_dict(solution, problem)
-
-
 def _record_path(cache: Any, index: int) -> Any:
     return cache / "worlds" / f"{index:06d}.json"
 
@@ -159,10 +136,6 @@ def _read_record(path: Any, problem: Problem) -> Solution | None:
     except (OSError, ValueError, DataFormatError):
         return None
     return sol if isinstance(sol, Solution) else None
-
-
-def _is_dask(executor: Any) -> bool:
-    return type(executor).__module__.split(".")[0] == "distributed"
 
 
 def build_dataset(
@@ -206,9 +179,10 @@ def build_dataset(
         Method options, e.g. ``{"time_limit": 60}``. ``milp`` defaults to
         ``threads=1`` (one process per core).
     executor : concurrent.futures.Executor or distributed.Client, optional
-        Where to solve. Default: a local process pool of ``workers`` processes.
+        Where to solve (see :func:`mrta_opt.batch.run_jobs`). Default: a local
+        process pool of ``workers`` processes.
     workers : int
-        Size of the default pool.
+        Size of the default pool (1: solve in this process).
     progress : bool, optional
         Show a tqdm bar (default: when attached to a terminal).
 
@@ -218,13 +192,15 @@ def build_dataset(
         With ``optimal_costs`` (``None`` where not proven), the solutions under
         ``method``, and metadata on how it was built (``solved_now``, ``from_cache``).
     """
+    import json
     import time
-    from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+    from contextlib import closing
     from pathlib import Path
 
     from tqdm.auto import tqdm
 
-    from mrta_opt.io import atomic_write_text, from_dict, save
+    from mrta_opt.batch import Job, run_jobs
+    from mrta_opt.io import atomic_write_text, save, to_dict
 
     options = dict(options or {})
     if method == "milp":
@@ -242,47 +218,16 @@ def build_dataset(
     from_cache = len(problems) - len(todo)
     start = time.perf_counter()
     disable = None if progress is None else not progress
+    jobs = [Job(problems[k], method, options) for k in todo]
     bar = tqdm(total=len(problems), initial=from_cache, desc=name, disable=disable, leave=False)
-
-    def finish(index: int, doc: dict[str, Any]) -> None:
-        import json
-
-        sol = from_dict(doc, where=f"{name} world {index}")
-        assert isinstance(sol, Solution)
-        atomic_write_text(_record_path(cache, index), json.dumps(doc, allow_nan=False))
-        results[index] = sol
-        bar.update()
-
-    own_pool = None
-    try:
-        if todo:
-            if executor is None:
-                own_pool = ProcessPoolExecutor(max_workers=workers, initializer=_limit_threads)
-                executor = own_pool
-            if isinstance(executor, Executor):
-                futures = [
-                    executor.submit(_solve_world, k, problems[k], method, options) for k in todo
-                ]
-                for fut in as_completed(futures):
-                    finish(*fut.result())
-            elif _is_dask(executor):
-                from distributed import as_completed as dask_completed
-
-                futures = [
-                    executor.submit(_solve_world, k, problems[k], method, options, pure=False)
-                    for k in todo
-                ]
-                for fut in dask_completed(futures):
-                    finish(*fut.result())
-            else:
-                raise TypeError(
-                    "executor must be a concurrent.futures.Executor or a distributed.Client, "
-                    f"got {type(executor).__name__}"
-                )
-    finally:
-        bar.close()
-        if own_pool is not None:
-            own_pool.shutdown(cancel_futures=True)
+    with bar, closing(run_jobs(jobs, executor=executor, workers=workers)) as finished:
+        for done in finished:
+            index = todo[done.index]
+            assert done.solution is not None
+            doc = to_dict(done.solution, problems[index])
+            atomic_write_text(_record_path(cache, index), json.dumps(doc, allow_nan=False))
+            results[index] = done.solution
+            bar.update()
     elapsed = time.perf_counter() - start
     solutions = [s for s in results if s is not None]
     dataset = Dataset(

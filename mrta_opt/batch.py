@@ -1,0 +1,124 @@
+"""Batch solving: many (problem, method) jobs in-process, in a process pool or on Dask.
+
+One code path for every batch user (``mrta-opt compare``, dataset builds,
+studies): jobs go to the executor given, results come back as they finish.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from mrta_opt.problem import Problem
+from mrta_opt.solution import Solution
+
+__all__ = ["Job", "JobResult", "limit_threads", "run_jobs"]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One solve: ``solve(problem, method, **options)``."""
+
+    problem: Problem
+    method: str
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class JobResult:
+    """The outcome of ``jobs[index]``: a solution, or the skip error's message."""
+
+    index: int
+    solution: Solution | None
+    error: str | None = None
+
+
+def limit_threads() -> None:
+    """One BLAS / torch thread per worker process (the machines here have 2 cores)."""
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
+
+
+def _run(index: int, job: Job, skip: tuple[type[BaseException], ...]) -> JobResult:
+    from mrta_opt.solve import solve
+
+    try:
+        return JobResult(index, solve(job.problem, job.method, **job.options))
+    except skip as exc:
+        return JobResult(index, None, str(exc))
+
+
+def _worker(index: int, job: Job, skip: tuple[type[BaseException], ...]) -> JobResult:
+    limit_threads()
+    return _run(index, job, skip)
+
+
+def _is_dask(executor: Any) -> bool:
+    return type(executor).__module__.split(".")[0] == "distributed"
+
+
+def run_jobs(
+    jobs: Sequence[Job],
+    *,
+    executor: Any = None,
+    workers: int = 1,
+    skip: tuple[type[BaseException], ...] = (),
+) -> Iterator[JobResult]:
+    """Solve every job and yield its result as soon as it is done.
+
+    Parameters
+    ----------
+    jobs : sequence of Job
+        What to solve; ``JobResult.index`` refers to this sequence.
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Where to solve. Default: this process when ``workers <= 1``, else a
+        local process pool of ``workers`` processes (one BLAS/torch thread each).
+    workers : int
+        Size of the default pool.
+    skip : tuple of exception types
+        Errors that mark a job as skipped (``solution=None``, ``error`` set)
+        instead of stopping the batch, e.g. ``ProblemTooLargeError``.
+
+    Yields
+    ------
+    JobResult
+        In completion order (job order when run in this process).
+    """
+    from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+
+    if not jobs:
+        return
+    if executor is None and workers <= 1:
+        for k, job in enumerate(jobs):
+            yield _run(k, job, skip)
+        return
+    own_pool = None
+    if executor is None:
+        own_pool = ProcessPoolExecutor(max_workers=workers, initializer=limit_threads)
+        executor = own_pool
+    try:
+        if isinstance(executor, Executor):
+            futures = [executor.submit(_worker, k, job, skip) for k, job in enumerate(jobs)]
+            for fut in as_completed(futures):
+                yield fut.result()
+        elif _is_dask(executor):
+            from distributed import as_completed as dask_completed
+
+            futures = [
+                executor.submit(_worker, k, job, skip, pure=False) for k, job in enumerate(jobs)
+            ]
+            for fut in dask_completed(futures):
+                yield fut.result()
+        else:
+            raise TypeError(
+                "executor must be a concurrent.futures.Executor or a distributed.Client, "
+                f"got {type(executor).__name__}"
+            )
+    finally:
+        if own_pool is not None:
+            own_pool.shutdown(cancel_futures=True)
