@@ -36,9 +36,10 @@ def lower_bound(
         loop, then the load model on the arcs reduced-cost fixing keeps, cut
         again.
     formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
-        Model whose LP is used; ``"auto"`` (default) is ``"dfj"`` when the
-        capacity does not bind and ``"load"`` when it binds, as for
-        ``solve(p, "milp")``.
+        Model whose LP is used; ``"auto"`` (default) is ``"load"`` when the
+        capacity is tight (at most ``ceil(N_t / N_a) + 2``) and ``"dfj"``
+        otherwise, as for ``solve(p, "milp")``
+        (:func:`mrta_opt.exact.resolve_formulation`).
     backend, solver : str
         As for ``solve(p, "milp", ...)``.
     time_limit : float, optional

@@ -13,10 +13,11 @@ Every MIP of step 2 is a relaxation of the true problem, so its dual bound
 is a valid lower bound at any time; an incumbent (greedy at first) always
 exists, so a time limit returns a verified allocation with a bound and gap.
 
-``formulation="auto"`` (the default) is ``"dfj"`` when the capacity does not
-bind and ``"load"`` when it binds: the DFJ root first, then the
-capacity-indexed model on the arcs reduced-cost fixing keeps
-(:func:`resolve_formulation`, :func:`root_stage`). :func:`lower_bound` lives
+``formulation="auto"`` (the default) is ``"load"`` when the capacity is
+tight -- at most ``ceil(N_t / N_a) + 2`` (:data:`LOAD_SLACK`): the DFJ root
+first, then the capacity-indexed model on the arcs reduced-cost fixing
+keeps -- and ``"dfj"`` otherwise, including capacities that bind only
+loosely (:func:`resolve_formulation`, :func:`root_stage`). :func:`lower_bound` lives
 in :mod:`mrta_opt.bounds` (light to import) and uses the same root.
 """
 
@@ -51,9 +52,11 @@ from mrta_opt.solution import Status
 
 __all__ = [
     "FORMULATION_CHOICES",
+    "LOAD_SLACK",
     "RELAXATIONS",
     "SolverSetup",
     "assignment_bound",
+    "capacity_tight",
     "check_options",
     "lower_bound",
     "repair",
@@ -69,16 +72,51 @@ FORMULATION_CHOICES: tuple[str, ...] = ("auto", *FORMULATIONS)
 Routes = tuple[tuple[int, ...], ...]
 
 
+#: ``"auto"`` uses ``"load"`` only while the capacity is at most this many
+#: tasks above ``ceil(N_t / N_a)``, the fewest per agent any allocation needs
+#: (see :func:`resolve_formulation` for the measurement behind it)
+LOAD_SLACK = 2
+
+
 def resolve_formulation(problem: Problem, formulation: str, backend: str = "highs") -> str:
     """The formulation ``formulation="auto"`` stands for on ``problem``, else ``formulation``.
 
-    ``"auto"`` is ``"dfj"`` when the capacity does not bind
-    (:attr:`Problem.capacity_binding` is false: cuts rarely needed, the
-    2-index model is smallest) and ``"load"`` when it binds (the
-    capacity-indexed model, built on the arcs the DFJ root leaves). With
-    ``backend="scip"`` it is always ``"dfj"``: SCIP's branch-and-cut
-    separates the capacity cuts inside its search
-    (:mod:`mrta_opt.backends.scip`).
+    ``"auto"`` is ``"load"`` (the capacity-indexed model, built on the arcs
+    the DFJ root leaves) when the capacity is tight::
+
+        N_t > L  and  L <= ceil(N_t / N_a) + LOAD_SLACK      (LOAD_SLACK = 2)
+
+    and ``"dfj"`` otherwise: when the capacity does not bind
+    (:attr:`Problem.capacity_binding` is false) and also when it binds only
+    loosely, where few capacity cuts are needed, the 2-index model is
+    small and the load model (one copy of every arc per load level, up to
+    L) only costs time. With ``backend="scip"`` it is always ``"dfj"``:
+    SCIP's branch-and-cut separates the capacity cuts inside its search
+    (:mod:`mrta_opt.backends.scip`). The rule reads only ``N_t``, ``N_a``
+    and ``L``: cheap and deterministic.
+
+    Measured (``c = ceil(N_t / N_a)``; HiGHS, ``threads=1``, 60 s cap, one
+    solve at a time on a shared 2-core machine; the 8 worlds of
+    ``validation_set(n, 8)``, N_t in [2n, 4n]; median / max s, timeouts)::
+
+        python benchmarks/bench_auto_formulation.py --sizes 10,20 --worlds 8
+
+        agents  L       dfj                  load
+        10      c+1     3.88 / 28.1   0      0.79 / 2.08   0
+        10      c+2     0.27 / 22.3   0      0.18 / 6.74   0
+        10      2c      0.06 / 0.18   0      0.12 / 0.37   0
+        10      3c      0.05 / 0.07   0      0.13 / 0.27   0
+        10      N_t-1   0.06 / 0.07   0      0.42 / 2.12   0
+        20      c+1     60.0 / 60.3   5      7.32 / 35.7   0
+        20      c+2     3.32 / 60.1   2      1.91 / 16.9   0
+        20      2c      0.29 / 6.44   0      2.18 / 4.09   0
+        20      3c      0.21 / 1.82   0      0.82 / 3.41   0
+        20      N_t-1   0.17 / 0.26   0      5.30 / 60.1   1
+
+    ``load`` wins at ``L <= c + 2``, by far on the hard worlds (the dfj
+    timeouts); from ``2c`` on (``c + 3`` or more when ``c >= 3``) dfj is
+    faster on most worlds and never times out. At ``c = 2``, ``2c = c + 2``
+    and load was faster there too (20x40, L = 4: 2.8 s against 6.4 s).
 
     Raises
     ------
@@ -86,13 +124,20 @@ def resolve_formulation(problem: Problem, formulation: str, backend: str = "high
         For an unknown formulation, naming the available ones.
     """
     if formulation == "auto":
-        return "load" if problem.capacity_binding and backend != "scip" else "dfj"
+        return "load" if capacity_tight(problem) and backend != "scip" else "dfj"
     if formulation not in FORMULATIONS:
         raise InvalidOptionError(
             f"unknown formulation {formulation!r}; "
             f"available formulations: {', '.join(FORMULATION_CHOICES)}"
         )
     return formulation
+
+
+def capacity_tight(problem: Problem) -> bool:
+    """True when the capacity binds and is at most ``ceil(N_t / N_a) + LOAD_SLACK``."""
+    if not problem.capacity_binding:
+        return False
+    return problem.capacity <= -(-problem.n_tasks // problem.n_agents) + LOAD_SLACK
 
 
 def check_options(time_limit: float | None, mip_gap: float) -> None:
@@ -420,8 +465,9 @@ def solve_milp(
         The instance.
     formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
         Model variant (see :mod:`mrta_opt.formulation.build`). ``"auto"``
-        (default): ``"dfj"`` when the capacity does not bind, ``"load"``
-        when it binds (see :func:`resolve_formulation`); ``info["formulation"]``
+        (default): ``"load"`` when the capacity is tight (at most
+        ``ceil(N_t / N_a) + 2``), else ``"dfj"`` (see
+        :func:`resolve_formulation`); ``info["formulation"]``
         records the one used.
     backend : {'highs', 'pyomo', 'cvxpy', 'pulp', 'scip'}
         Modelling layer / solver interface.

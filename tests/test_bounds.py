@@ -35,7 +35,8 @@ def test_bounds_beyond_bruteforce():
 def test_auto_bound_is_the_formulation_it_picks():
     loose = random_problem(3, 9, seed=4, capacity="loose")
     tight = random_problem(3, 9, seed=4, capacity="tight")
-    for p, picked in ((loose, "dfj"), (tight, "load")):
+    barely = Problem(tight.agents, tight.tasks, capacity=7)  # binds, but 7 > ceil(9/3) + 2
+    for p, picked in ((loose, "dfj"), (tight, "load"), (barely, "dfj")):
         opt = solve(p, "bruteforce").cost
         for relaxation in ("lp", "lp+cuts"):
             auto = lower_bound(p, relaxation)

@@ -8,6 +8,7 @@ import mrta_opt
 from mrta_opt import Problem, solve
 from mrta_opt.backends import available_backends, to_cvxpy, to_pyomo, write_model
 from mrta_opt.errors import InvalidOptionError, SolverUnavailableError
+from mrta_opt.exact import LOAD_SLACK, capacity_tight, resolve_formulation
 from mrta_opt.formulation import FORMULATIONS
 from mrta_opt.worlds import random_problem
 
@@ -69,11 +70,18 @@ def test_formulations_agree_beyond_bruteforce(formulation):
         assert _close(solve(p, "milp", formulation=formulation).cost, ref)
 
 
-def test_auto_picks_dfj_when_loose_and_load_when_tight():
+def test_auto_picks_load_only_when_the_capacity_is_tight():
     loose = random_problem(3, 9, seed=1, capacity="loose")
     tight = random_problem(3, 9, seed=1, capacity="tight")
     assert not loose.capacity_binding and tight.capacity_binding
-    for p, picked in ((loose, "dfj"), (tight, "load")):
+    # ceil(9 / 3) = 3: load up to L = 3 + LOAD_SLACK = 5, dfj above, binding or not
+    assert LOAD_SLACK == 2
+    cases = [(loose, "dfj"), (tight, "load")]
+    cases += [(Problem(tight.agents, tight.tasks, capacity=L), "load") for L in (3, 5)]
+    cases += [(Problem(tight.agents, tight.tasks, capacity=L), "dfj") for L in (6, 8, 9)]
+    for p, picked in cases:
+        assert capacity_tight(p) == (picked == "load")
+        assert resolve_formulation(p, "auto", "scip") == "dfj"
         best = solve(p, "bruteforce").cost
         for s in (solve(p, "milp"), solve(p, "milp", formulation="auto")):
             assert s.info["formulation"] == picked
