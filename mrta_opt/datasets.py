@@ -174,7 +174,7 @@ def build_dataset(
         Size and capacity policy of a paper set.
     method : str
         Solver method (``"milp"``: proven optima; its default
-        ``formulation="auto"`` is ``"dfj"``, or ``"load"`` where the capacity binds).
+        ``formulation="auto"`` is ``"load"`` where the capacity is tight, else ``"dfj"``).
     options : dict, optional
         Method options, e.g. ``{"time_limit": 60}``. ``milp`` defaults to
         ``threads=1`` (one process per core).
@@ -269,7 +269,8 @@ def add_dataset_parser(subparsers: Any) -> None:
     b.add_argument("--scheduler", help="address of a Dask scheduler (instead of local workers)")
     b.add_argument("--time-limit", type=float, help="seconds per world (milp time_limit)")
     b.add_argument(
-        "--formulation", help="milp formulation (default: auto = dfj, load when the capacity binds)"
+        "--formulation",
+        help="milp formulation (default: auto = load when the capacity is tight, else dfj)",
     )
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=_cmd_dataset_build)
