@@ -166,14 +166,19 @@ def test_release_all_resets_every_later_task():
     assert (state.y[0, 3], state.z[0, 3]) == (0.0, -1)
 
 
+@pytest.mark.parametrize("infinite", [False, True])
 @pytest.mark.parametrize("seed", range(30))
-def test_complete_graph_closed_form_equals_sequential_table(seed):
+def test_complete_graph_closed_form_equals_sequential_table(seed, infinite):
     rng = np.random.default_rng(seed)
     n_a, n_t = int(rng.integers(2, 8)), int(rng.integers(1, 12))
     state = AgentState.empty(Problem(rng.uniform(0, 1, (n_a, 2)), rng.uniform(0, 1, (n_t, 2))))
     # Arbitrary beliefs, integer bids so that exact ties happen; none means y = 0.
+    # With ``infinite``, bid 3 becomes +inf: a +inf claim is a claim (it used to
+    # make the closed form reset the task) and equal infinities tie.
     state.z[:] = rng.integers(-1, n_a, size=(n_a, n_t))
     state.y[:] = np.where(state.z >= 0, rng.integers(1, 4, size=(n_a, n_t)), 0).astype(float)
+    if infinite:
+        state.y[state.y == 3.0] = np.inf
     state.s[:] = float(rng.integers(0, 5))  # complete graph: all timestamps equal
     general = state.copy()
     exchange_complete(state, now=7.0, eps=1e-9)
@@ -182,3 +187,10 @@ def test_complete_graph_closed_form_equals_sequential_table(seed):
     np.testing.assert_array_equal(state.z, general.z)
     np.testing.assert_array_equal(state.y, general.y)
     np.testing.assert_array_equal(state.s, general.s)
+
+
+def test_equal_infinite_bids_tie_to_the_lower_agent():
+    inf = np.array([np.inf])
+    assert outbids(inf, np.array([0]), inf, np.array([1]))[0]
+    assert not outbids(inf, np.array([1]), inf, np.array([0]))[0]
+    assert outbids(inf, np.array([1]), np.array([0.0]), np.array([-1]))[0]  # beats none

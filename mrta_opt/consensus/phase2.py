@@ -101,7 +101,7 @@ def exchange_complete(state: AgentState, now: float, eps: float) -> None:
         claims = z0 == ids[:, None]
         yc = np.where(claims, y0, -np.inf)
         top = yc.max(axis=0)
-        has = np.isfinite(top)
+        has = top > -np.inf  # a +inf claim is a claim
         win = np.argmax(claims & (y0 >= top - eps), axis=0)
         col = np.arange(n_t)
         new_y = np.broadcast_to(np.where(has, y0[win, col], 0.0), (n_a, n_t)).copy()
@@ -125,7 +125,7 @@ def exchange_complete(state: AgentState, now: float, eps: float) -> None:
                 ok = (ids[None, :] >= um[:, None]) & claims[:, uj].T
                 ok &= y0[:, uj].T >= top2[:, None] - eps
                 w2 = np.argmax(ok, axis=1)
-                has2 = np.isfinite(top2)
+                has2 = top2 > -np.inf
                 y2 = np.zeros((n_a, n_t))
                 z2 = np.zeros((n_a, n_t), dtype=z0.dtype)
                 y2[um, uj] = np.where(has2, y0[w2, uj], 0.0)

@@ -57,11 +57,11 @@ def outbids(
 
     Higher by more than ``eps`` wins; within ``eps`` the lower agent index
     wins. Against no holder (``who_b = -1``, ``y_b = 0``) a bid must exceed
-    ``eps``.
+    ``eps``. Equal infinite bids tie too (their difference is nan).
     """
     diff = y_a - y_b
     out = diff > eps
-    tie = np.abs(diff) <= eps
+    tie = (np.abs(diff) <= eps) | (y_a == y_b)
     if tie.any():
         out |= tie & (who_a < who_b) & (who_a >= 0) & (who_b >= 0)
     return out
