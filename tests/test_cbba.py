@@ -8,7 +8,7 @@ import pytest
 
 import mrta_opt
 from mrta_opt import InvalidOptionError, Problem, Status, worlds
-from mrta_opt.bidders import as_greedy_score, make_bidder
+from mrta_opt.bidders import as_greedy_score, make_bidder, mission_scale
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.errors import CommunicationGraphError
 from mrta_opt.greedy import sequential_greedy
@@ -270,3 +270,41 @@ def test_external_bids_shape_is_checked():
     engine = CbbaEngine().reset(p)
     with pytest.raises(ValueError, match="shape"):
         engine.step(bids=np.ones((3, 3)))
+
+
+# -- review regressions ---------------------------------------------------------
+def test_greedy_score_does_not_reuse_a_freed_problems_scale():
+    # The score used to cache the mission scale under id(problem); CPython reuses
+    # the id of a freed problem, so a later world got the earlier world's scale.
+    score = as_greedy_score(make_bidder("path_time"))
+    for s in range(20):
+        p = Problem(np.zeros((1, 2)), [[1.0 + s, 1.0]])
+        expected = (p.max_route_length + 1) * mission_scale(p) + 1 - p.agent_task_dist[0, 0]
+        assert score(p, 0, (), p.agent_task_dist[0].copy())[0] == pytest.approx(expected)
+        del p
+
+
+class _InfiniteBidder:
+    """Marginal bids, but every agent bids +inf on task 0 until it holds it."""
+
+    name, recompute = "inf", True
+
+    def reset(self, n_agents, n_tasks):
+        pass
+
+    def bid(self, view):
+        v = 2 * view.scale + 1 - view.delta
+        v[:, 0] = np.where(view.in_bundle[:, 0], -np.inf, np.inf)
+        return v
+
+
+@pytest.mark.parametrize("graph", ["complete", "line"])
+def test_infinite_bids_tie_to_the_lower_agent_and_converge(graph):
+    # A +inf claim used to be dropped by the complete-graph closed form (and equal
+    # infinities never tied in the table), so such runs never converged.
+    p = worlds.random_problem(3, 6, seed=1)
+    engine = CbbaEngine(_InfiniteBidder(), graph)
+    result = engine.reset(p).run(30)
+    assert result.status == Status.FEASIBLE
+    _assert_consistent(engine)
+    assert engine.assignment()[0] == 0

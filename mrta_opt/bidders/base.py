@@ -342,17 +342,17 @@ def as_greedy_score(
     on the agent's own path (the DMG bidders ``path_time`` and
     ``time_discounted``); it ignores ``priority``.
     """
-    scales: dict[int, float] = {}
+    # The last problem and its scale. Compared by identity with the object held
+    # here: an ``id()`` key could be reused by a later problem after the first is freed.
+    cache: list[Any] = [None, 0.0]
 
     def score(
         problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
     ) -> NDArray[np.float64]:
-        key = id(problem)
-        if key not in scales:
-            scales.clear()
-            scales[key] = mission_scale(problem)
+        if cache[0] is not problem:
+            cache[:] = [problem, mission_scale(problem)]
         state = _single_agent_state(problem, agent, path, delta)
-        view = LocalView(problem, state, np.array([agent]), rows=np.array([0]), scale=scales[key])
+        view = LocalView(problem, state, np.array([agent]), rows=np.array([0]), scale=cache[1])
         return as_bids(bidder.bid(view), (1, problem.n_tasks)).values[0]
 
     return score
