@@ -7,7 +7,7 @@ Prints three tables (and the command that produced them):
    percent optimality ``100 * D* / D``, iterations (median, 95th percentile),
    not-converged runs and median runtime, side by side with centralised
    ``greedy``. Optimal costs come from solved datasets
-   (``<datasets>/paper-validation-<n>.json``, see ``mrta_opt.datasets``) when
+   (``<datasets>/paper-validation-<n>.json``, see ``mrta_opt.dataset_builder``) when
    present, else from ``solve(p, "milp")`` on the fly (``bruteforce`` for at
    most 11 tasks when no MILP is registered).
 2. Scaling: median runtime of the default bidder on a complete graph (loose
@@ -32,8 +32,8 @@ import numpy as np
 
 import mrta_opt
 from mrta_opt import worlds
+from mrta_opt.algorithms import methods
 from mrta_opt.bidders import available_bidders
-from mrta_opt.registry import methods
 
 SWARMS = (5, 10, 15, 20)
 SCALING = ((5, 20), (10, 40), (20, 80), (50, 200), (100, 400))

@@ -9,6 +9,7 @@ The public API::
 """
 
 from mrta_opt import worlds
+from mrta_opt.algorithms import methods
 from mrta_opt.bounds import lower_bound
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.datasets import Dataset
@@ -24,7 +25,7 @@ from mrta_opt.errors import (
 )
 from mrta_opt.io import load, save
 from mrta_opt.problem import Problem
-from mrta_opt.registry import MethodResult, Solver, methods, register_method
+from mrta_opt.registry import MethodResult, Solver, register_method
 from mrta_opt.solution import Solution, Status
 from mrta_opt.solve import solve
 

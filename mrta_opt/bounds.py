@@ -1,13 +1,18 @@
-"""``mrta_opt.lower_bound``: a light entry point (the solver layer loads on first call)."""
+"""``mrta_opt.lower_bound``: assignment, LP and LP-after-cuts bounds.
+
+The solver layer loads on the first call, so importing this module stays light.
+"""
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.problem import Problem
 
-__all__ = ["RELAXATIONS", "lower_bound"]
+__all__ = ["RELAXATIONS", "assignment_bound", "lower_bound"]
 
 RELAXATIONS: tuple[str, ...] = ("assignment", "lp", "lp+cuts")
 
@@ -39,7 +44,7 @@ def lower_bound(
         Model whose LP is used; ``"auto"`` (default) is ``"load"`` when the
         capacity is tight (at most ``ceil(N_t / N_a) + 2``) and ``"dfj"``
         otherwise, as for ``solve(p, "milp")``
-        (:func:`mrta_opt.exact.resolve_formulation`).
+        (:func:`mrta_opt.cut_loop.resolve_formulation`).
     backend, solver : str
         As for ``solve(p, "milp", ...)``.
     time_limit : float, optional
@@ -62,29 +67,40 @@ def lower_bound(
     >>> lower_bound(p, "assignment") <= lower_bound(p, "lp+cuts")
     True
     """
-    from mrta_opt import exact
+    from mrta_opt import cut_loop
 
     if relaxation not in RELAXATIONS:
         raise InvalidOptionError(
             f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
         )
-    formulation = exact.resolve_formulation(problem, formulation, backend)
-    exact.check_options(time_limit, 0.0)
+    formulation = cut_loop.resolve_formulation(problem, formulation, backend)
+    cut_loop.check_options(time_limit, 0.0)
     if problem.n_tasks == 0:
         return 0.0
     if relaxation == "assignment":
-        return exact.assignment_bound(problem)
-    setup = exact.SolverSetup(backend, solver)
+        return assignment_bound(problem)
+    setup = cut_loop.SolverSetup(backend, solver)
     if relaxation == "lp":
-        loop = exact.start_loop(problem, formulation, setup, time_limit)
+        loop = cut_loop.start_loop(problem, formulation, setup, time_limit)
         res = loop.session.solve(relax=True, time_limit=loop.left())
         if res.status != "optimal" or res.objective is None:
             raise MrtaError(
                 f"{loop.session.version} did not solve the LP relaxation ({res.status})"
             )
         return float(res.objective)
-    loop = exact.root_stage(problem, formulation, setup, time_limit, root_cuts=True)
+    loop = cut_loop.root_stage(problem, formulation, setup, time_limit, root_cuts=True)
     if loop.bound == -math.inf:
         raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
     # with pruned arcs the bound holds for allocations cheaper than the incumbent
     return float(min(loop.bound, loop.inc_cost))
+
+
+def assignment_bound(problem: Problem) -> float:
+    """Each task takes its cheapest distinct predecessor (agent or other task)."""
+    from scipy.optimize import linear_sum_assignment
+
+    n_t = problem.n_tasks
+    big = 1e9
+    pred = np.hstack([problem.agent_task_dist.T, problem.task_task_dist + big * np.eye(n_t)])
+    r, c = linear_sum_assignment(pred)
+    return float(pred[r, c].sum())

@@ -14,12 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from mrta_opt import worlds
+from mrta_opt.algorithms import method_specs, methods
 from mrta_opt.batch import Job, run_jobs
-from mrta_opt.datasets import Dataset, add_dataset_parser
+from mrta_opt.dataset_builder import add_dataset_parser
+from mrta_opt.datasets import Dataset
 from mrta_opt.errors import MrtaError, ProblemTooLargeError, SolverUnavailableError
 from mrta_opt.io import from_dict, load, save
 from mrta_opt.problem import Problem
-from mrta_opt.registry import method_specs, methods
 from mrta_opt.solution import Solution, Status
 from mrta_opt.solve import solve
 

@@ -1,35 +1,23 @@
-"""The method registry: every solver registers here; ``solve`` dispatches here.
+"""The method registry: every solver registers here.
 
 A method is a function ``f(problem, *, option=default, ...) -> MethodResult``.
 Its keyword-only parameters are its options: ``solve`` rejects any other
-option by name. Built-in methods live in modules listed in
-``_BUILTIN_MODULES``; they register themselves when first needed, so
-``import mrta_opt`` stays fast and heavy solvers load only on use.
+option by name. This module only holds registrations; the catalogue that
+loads the built-in methods (:mod:`mrta_opt.algorithms`) sits above it, so the
+registry imports no method.
 """
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from mrta_opt.errors import UnknownMethodError
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Status
 
-__all__ = ["MethodResult", "MethodSpec", "Solver", "get_method", "methods", "register_method"]
-
-# Modules that define the built-in methods (imported lazily, in this order).
-_BUILTIN_MODULES: tuple[str, ...] = (
-    "mrta_opt.greedy",
-    "mrta_opt.bruteforce",
-    "mrta_opt.cbba_method",
-    "mrta_opt.exact",
-    "mrta_opt.pyvrp_method",
-)
-
+__all__ = ["MethodResult", "MethodSpec", "Solver", "lookup", "register_method", "registered"]
 
 @dataclass(frozen=True)
 class MethodResult:
@@ -74,7 +62,6 @@ class MethodSpec:
 
 
 _REGISTRY: dict[str, MethodSpec] = {}
-_loaded = False
 
 
 def _options_of(func: Callable[..., Any]) -> dict[str, Any]:
@@ -117,38 +104,12 @@ def register_method(
     return decorate
 
 
-def _load_builtins() -> None:
-    global _loaded
-    if _loaded:
-        return
-    _loaded = True
-    for module in _BUILTIN_MODULES:
-        importlib.import_module(module)
+def registered() -> dict[str, MethodSpec]:
+    """A snapshot of the registrations so far (built-ins load through
+    :func:`mrta_opt.algorithms.method_specs`)."""
+    return dict(_REGISTRY)
 
 
-def methods() -> tuple[str, ...]:
-    """Names of all registered methods, sorted."""
-    _load_builtins()
-    return tuple(sorted(_REGISTRY))
-
-
-def method_specs() -> tuple[MethodSpec, ...]:
-    """All registered methods with their options and descriptions."""
-    _load_builtins()
-    return tuple(_REGISTRY[n] for n in sorted(_REGISTRY))
-
-
-def get_method(name: str) -> MethodSpec:
-    """The registered method ``name``.
-
-    Raises
-    ------
-    UnknownMethodError
-        Listing the available methods.
-    """
-    _load_builtins()
-    if not isinstance(name, str) or name not in _REGISTRY:
-        raise UnknownMethodError(
-            f"unknown method {name!r}; available methods: {', '.join(sorted(_REGISTRY))}"
-        )
-    return _REGISTRY[name]
+def lookup(name: str) -> MethodSpec | None:
+    """The registration of ``name``, or ``None``."""
+    return _REGISTRY.get(name) if isinstance(name, str) else None

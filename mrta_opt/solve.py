@@ -5,9 +5,10 @@ from __future__ import annotations
 import time
 from typing import Any
 
+from mrta_opt.algorithms import get_method
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
-from mrta_opt.registry import MethodResult, get_method
+from mrta_opt.registry import MethodResult
 from mrta_opt.solution import Solution
 
 __all__ = ["solve"]

@@ -9,7 +9,7 @@ import pytest
 
 import mrta_opt
 from mrta_opt import Problem, ProblemTooLargeError, Status
-from mrta_opt.greedy import sequential_greedy
+from mrta_opt.heuristics import sequential_greedy
 from mrta_opt.routing import insert_at, insertion_costs
 
 

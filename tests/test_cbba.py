@@ -8,10 +8,10 @@ import pytest
 
 import mrta_opt
 from mrta_opt import InvalidOptionError, Problem, Status, worlds
-from mrta_opt.bidders import as_greedy_score, make_bidder, mission_scale
-from mrta_opt.consensus import CbbaEngine
+from mrta_opt.bidders import make_bidder, mission_scale
+from mrta_opt.consensus import CbbaEngine, as_greedy_score
 from mrta_opt.errors import CommunicationGraphError
-from mrta_opt.greedy import sequential_greedy
+from mrta_opt.heuristics import sequential_greedy
 
 
 def _world(seed: int, capacity: str = "loose") -> Problem:

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from mrta_opt import Dataset, load, solve
-from mrta_opt.datasets import build_dataset, paper_problems
+from mrta_opt.dataset_builder import build_dataset, paper_problems
 from mrta_opt.worlds import random_problem
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,7 +57,7 @@ def test_corrupt_or_foreign_records_are_redone(tmp_path):
 SCRIPT = textwrap.dedent(
     """
     import sys
-    from mrta_opt.datasets import build_dataset
+    from mrta_opt.dataset_builder import build_dataset
     from mrta_opt.worlds import validation_set
     build_dataset("kill", validation_set(5, 40, seed=7, capacity="tight"),
                   cache_dir=sys.argv[1], workers=2, progress=False)

@@ -14,7 +14,7 @@ from mrta_opt.formulation import (
     separate_fractional,
     set_violation,
 )
-from mrta_opt.greedy import sequential_greedy
+from mrta_opt.heuristics import sequential_greedy
 from mrta_opt.worlds import random_problem
 
 

@@ -7,8 +7,8 @@ import pytest
 import mrta_opt
 from mrta_opt import Problem, solve
 from mrta_opt.backends import available_backends, to_cvxpy, to_pyomo, write_model
+from mrta_opt.cut_loop import LOAD_SLACK, capacity_tight, resolve_formulation
 from mrta_opt.errors import InvalidOptionError, SolverUnavailableError
-from mrta_opt.exact import LOAD_SLACK, capacity_tight, resolve_formulation
 from mrta_opt.formulation import FORMULATIONS
 from mrta_opt.worlds import random_problem
 

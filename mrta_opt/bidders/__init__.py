@@ -20,12 +20,12 @@ from __future__ import annotations
 from typing import Any
 
 from mrta_opt.bidders.base import (
+    AgentArrays,
     BaseBidder,
     Bidder,
     Bids,
     LocalView,
     as_bids,
-    as_greedy_score,
     bid_views,
     mission_scale,
 )
@@ -36,6 +36,7 @@ from mrta_opt.errors import InvalidOptionError
 __all__ = [
     "BIDDERS",
     "DEFAULT_BIDDER",
+    "AgentArrays",
     "BaseBidder",
     "Bidder",
     "Bids",
@@ -45,7 +46,6 @@ __all__ = [
     "TimeDiscountedBidder",
     "WarpedBidder",
     "as_bids",
-    "as_greedy_score",
     "available_bidders",
     "bid_views",
     "make_bidder",

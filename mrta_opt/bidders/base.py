@@ -15,27 +15,24 @@ it, and a bid only takes a task when it beats the winning bid.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_cost_table, insertion_costs, insertion_values, path_edges
-
-if TYPE_CHECKING:  # the engine imports this module; import its state lazily
-    from mrta_opt.consensus.state import AgentState
+from mrta_opt.routing import insertion_cost_table, insertion_costs
 
 __all__ = [
+    "AgentArrays",
     "BaseBidder",
     "Bidder",
     "Bids",
     "LocalView",
     "as_bids",
-    "as_greedy_score",
     "bid_views",
     "mission_scale",
 ]
@@ -87,6 +84,25 @@ def _as_array(x: Any) -> NDArray[np.float64]:
     return np.asarray(x, dtype=np.float64)
 
 
+class AgentArrays(Protocol):
+    """The per-agent arrays a :class:`LocalView` reads, one row per agent.
+
+    The consensus engine's :class:`~mrta_opt.consensus.state.AgentState`
+    provides them; bidders depend on this shape only, so they sit below the
+    engine in the package layers.
+    """
+
+    y: NDArray[np.float64]
+    z: NDArray[np.intp]
+    s: NDArray[np.float64]
+    bundle: NDArray[np.intp]
+    path: NDArray[np.intp]
+    length: NDArray[np.intp]
+    in_bundle: NDArray[np.bool_]
+    delta: NDArray[np.float64]
+    route_len: NDArray[np.float64]
+
+
 class LocalView:
     """Agent-local information for a batch of agents of one world.
 
@@ -120,7 +136,7 @@ class LocalView:
     def __init__(
         self,
         problem: Problem,
-        state: AgentState,
+        state: AgentArrays,
         agents: NDArray[np.intp],
         *,
         rows: NDArray[np.intp] | None = None,
@@ -329,60 +345,3 @@ def bid_views(bidder: Bidder, views: Sequence[LocalView]) -> list[Bids]:
     many = getattr(bidder, "bid_many", None)
     outs = many(views) if callable(many) else [bidder.bid(v) for v in views]
     return [as_bids(o, (v.n_agents, v.n_tasks)) for o, v in zip(outs, views)]
-
-
-def as_greedy_score(
-    bidder: Bidder,
-) -> Callable[[Problem, int, tuple[int, ...], NDArray[np.float64]], NDArray[np.float64]]:
-    """Wrap a bidder as a :func:`mrta_opt.greedy.sequential_greedy` score.
-
-    The greedy oracle then places the same bids as the bidder would in CBBA
-    for an agent whose bundle is its path and who knows of no other winner
-    (``y = 0``, ``z = -1``). That is exact for bidders whose bids depend only
-    on the agent's own path (the DMG bidders ``path_time`` and
-    ``time_discounted``); it ignores ``priority``.
-    """
-    # The last problem and its scale. Compared by identity with the object held
-    # here: an ``id()`` key could be reused by a later problem after the first is freed.
-    cache: list[Any] = [None, 0.0]
-
-    def score(
-        problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
-    ) -> NDArray[np.float64]:
-        if cache[0] is not problem:
-            cache[:] = [problem, mission_scale(problem)]
-        state = _single_agent_state(problem, agent, path, delta)
-        view = LocalView(problem, state, np.array([agent]), rows=np.array([0]), scale=cache[1])
-        return as_bids(bidder.bid(view), (1, problem.n_tasks)).values[0]
-
-    return score
-
-
-def _single_agent_state(
-    problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
-) -> AgentState:
-    """A one-row :class:`AgentState`: ``agent`` with ``path`` as bundle, no known winners."""
-    from mrta_opt.consensus.state import AgentState, route_lengths
-
-    n_t, cap = problem.n_tasks, problem.max_route_length
-    arr = np.full((1, max(cap, len(path))), -1, dtype=np.intp)
-    arr[0, : len(path)] = path
-    in_bundle = np.zeros((1, n_t), dtype=bool)
-    in_bundle[0, list(path)] = True
-    agents = np.array([agent])
-    inner, append = insertion_values(problem, arr[:, : len(path)], agents)
-    return AgentState(
-        y=np.zeros((1, n_t)),
-        z=np.full((1, n_t), -1, dtype=np.intp),
-        s=np.zeros((1, problem.n_agents)),
-        bundle=arr.copy(),
-        path=arr,
-        length=np.array([len(path)], dtype=np.intp),
-        in_bundle=in_bundle,
-        delta=np.asarray(delta, dtype=np.float64)[None, :].copy(),
-        inner=inner,
-        append=append,
-        blocked=np.where(in_bundle, np.inf, 0.0),
-        edges=path_edges(problem, arr, agents),
-        route_len=route_lengths(problem, arr[:, : len(path)], agents),
-    )

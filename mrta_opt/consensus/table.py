@@ -57,11 +57,12 @@ def outbids(
 
     Higher by more than ``eps`` wins; within ``eps`` the lower agent index
     wins. Against no holder (``who_b = -1``, ``y_b = 0``) a bid must exceed
-    ``eps``. Equal infinite bids tie too (their difference is nan).
+    ``eps``. Equal infinite bids tie too: the bids are compared through
+    ``y + eps``, never subtracted, so ``inf`` against ``inf`` is a tie
+    without an ``inf - inf``.
     """
-    diff = y_a - y_b
-    out = diff > eps
-    tie = (np.abs(diff) <= eps) | (y_a == y_b)
+    out = y_a > y_b + eps
+    tie = (y_a + eps >= y_b) & ~out
     if tie.any():
         out |= tie & (who_a < who_b) & (who_a >= 0) & (who_b >= 0)
     return out

@@ -1,4 +1,4 @@
-"""The ``milp`` method and :func:`lower_bound`: one formulation, any backend.
+"""The exact engine behind ``solve(p, "milp")`` and :func:`mrta_opt.lower_bound`.
 
 The cut loop (formulation ``"dfj"``):
 
@@ -17,8 +17,9 @@ exists, so a time limit returns a verified allocation with a bound and gap.
 tight -- at most ``ceil(N_t / N_a) + 2`` (:data:`LOAD_SLACK`): the DFJ root
 first, then the capacity-indexed model on the arcs reduced-cost fixing
 keeps -- and ``"dfj"`` otherwise, including capacities that bind only
-loosely (:func:`resolve_formulation`, :func:`root_stage`). :func:`lower_bound` lives
-in :mod:`mrta_opt.bounds` (light to import) and uses the same root.
+loosely (:func:`resolve_formulation`, :func:`root_stage`). The registered
+method is :mod:`mrta_opt.algorithms.milp`; :func:`mrta_opt.lower_bound`
+(:mod:`mrta_opt.bounds`) uses the same root.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ from typing import Any
 import numpy as np
 
 from mrta_opt.backends.base import Session, open_session, remaining
-from mrta_opt.bounds import RELAXATIONS, lower_bound
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.formulation import (
     FORMULATIONS,
@@ -43,27 +43,24 @@ from mrta_opt.formulation import (
 )
 from mrta_opt.formulation.decode import Decoded
 from mrta_opt.formulation.model import MilpModel
-from mrta_opt.greedy import sequential_greedy
-from mrta_opt.local_search import improve_routes
+from mrta_opt.heuristics.insertion import sequential_greedy
+from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.problem import Problem
-from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.routing import insertion_costs
-from mrta_opt.solution import Status
 
 __all__ = [
     "FORMULATION_CHOICES",
     "LOAD_SLACK",
-    "RELAXATIONS",
     "SolverSetup",
-    "assignment_bound",
     "capacity_tight",
     "check_options",
-    "lower_bound",
+    "info",
+    "mip_loop",
+    "proves",
     "repair",
     "resolve_formulation",
     "root_cut_loop",
     "root_stage",
-    "solve_milp",
     "start_loop",
 ]
 
@@ -269,7 +266,7 @@ def root_cut_loop(
         loop.root_cuts += len(sets)
 
 
-def _mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]:
+def mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]:
     """Solve, cut, repeat. Returns ``(proven, timed_out)``."""
     problem, model = loop.problem, loop.model
     L = problem.max_route_length
@@ -366,7 +363,7 @@ def start_loop(
     return loop
 
 
-def _info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
+def info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
     m = loop.model
     return {
         "solver": loop.session.version,
@@ -420,13 +417,13 @@ def root_stage(
         lp_setup = SolverSetup("highs", None, setup.threads, False)
         first = start_loop(problem, "dfj", lp_setup, time_limit)
         root_cut_loop(first)
-        if _proves(first):
+        if proves(first):
             return first
         return _restage(first, formulation, setup)
     if formulation == "load":
         first = start_loop(problem, "dfj", setup, time_limit)
         root_cut_loop(first)
-        if _proves(first):
+        if proves(first):
             return first  # the incumbent is already proven optimal
         loop = _restage(first, "load", setup)
         if root_cuts is not False:
@@ -438,102 +435,6 @@ def root_stage(
     return loop
 
 
-def _proves(loop: _Loop) -> bool:
+def proves(loop: _Loop) -> bool:
     """The bound meets the incumbent (relative tolerance 1e-6)."""
     return loop.bound >= loop.inc_cost - 1e-6 * max(1.0, abs(loop.inc_cost))
-
-
-@register_method("milp")
-def solve_milp(
-    problem: Problem,
-    *,
-    formulation: str = "auto",
-    backend: str = "highs",
-    solver: str | None = None,
-    time_limit: float | None = None,
-    mip_gap: float = 0.0,
-    threads: int | None = None,
-    root_cuts: bool | None = None,
-    warm_start: bool = True,
-    presolve: bool | None = None,
-) -> MethodResult:
-    """Exact MILP (a cut loop around the solver) on HiGHS, Pyomo, cvxpy or PuLP/CBC.
-
-    Parameters
-    ----------
-    problem : Problem
-        The instance.
-    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
-        Model variant (see :mod:`mrta_opt.formulation.build`). ``"auto"``
-        (default): ``"load"`` when the capacity is tight (at most
-        ``ceil(N_t / N_a) + 2``), else ``"dfj"`` (see
-        :func:`resolve_formulation`); ``info["formulation"]``
-        records the one used.
-    backend : {'highs', 'pyomo', 'cvxpy', 'pulp', 'scip'}
-        Modelling layer / solver interface.
-    solver : str, optional
-        Solver within the backend (pyomo: ``appsi_highs``, ``highs``, ``cbc``,
-        ``glpk``; cvxpy: ``HIGHS``, ``SCIP``, ``GLPK_MI``, ``CBC``; pulp:
-        ``CBC``, ``HiGHS``).
-    time_limit : float, optional
-        Seconds for the whole solve; the best incumbent is returned with
-        status ``time_limit``, a bound and a gap.
-    mip_gap : float
-        Relative gap at which the solver may stop (0: prove optimality).
-        With ``mip_gap > 0`` the status is ``feasible`` unless the gap closed.
-    threads : int, optional
-        Solver threads.
-    root_cuts : bool, optional
-        Run the LP cut loop at the root (default: for ``dfj`` and ``load``).
-    warm_start : bool
-        Give the solver the best known routes (greedy at first).
-    presolve : bool, optional
-        HiGHS presolve; default off for ``dfj``/``load`` (faster on these
-        models, measured), the solver's default otherwise.
-    """
-    formulation = resolve_formulation(problem, formulation, backend)
-    check_options(time_limit, mip_gap)
-    if problem.n_tasks == 0:
-        return MethodResult(
-            routes=[()] * problem.n_agents,
-            status=Status.OPTIMAL,
-            bound=0.0,
-            info={"formulation": formulation, "backend": backend, "rows": 0, "columns": 0},
-        )
-    if presolve is None and formulation in ("dfj", "load"):
-        presolve = False
-    t0 = time.perf_counter()
-    setup = SolverSetup(backend, solver, threads, presolve)
-    loop = root_stage(problem, formulation, setup, time_limit, root_cuts)
-    t1 = time.perf_counter()
-    loop.timings["root_lp"] = None if loop.bound == -math.inf else loop.bound
-    if _proves(loop):
-        proven = True  # the root bound meets the incumbent
-    else:
-        proven, _timed_out = _mip_loop(loop, float(mip_gap), warm_start)
-    loop.timings["root_s"] = t1 - t0
-    loop.timings["mip_s"] = time.perf_counter() - t1
-    cost = loop.inc_cost
-    bound = None if loop.bound == -math.inf else min(loop.bound, cost)
-    closed = bound is not None and cost - bound <= 1e-6 * max(1.0, abs(cost))
-    if (proven and mip_gap == 0) or closed:
-        status = Status.OPTIMAL
-        bound = cost if proven and mip_gap == 0 and bound is None else bound
-    elif proven:
-        status = Status.FEASIBLE
-    else:
-        status = Status.TIME_LIMIT
-    return MethodResult(
-        routes=loop.incumbent, status=status, bound=bound, info=_info(loop, formulation, backend)
-    )
-
-
-def assignment_bound(problem: Problem) -> float:
-    """Each task takes its cheapest distinct predecessor (agent or other task)."""
-    from scipy.optimize import linear_sum_assignment
-
-    n_t = problem.n_tasks
-    big = 1e9
-    pred = np.hstack([problem.agent_task_dist.T, problem.task_task_dist + big * np.eye(n_t)])
-    r, c = linear_sum_assignment(pred)
-    return float(pred[r, c].sum())

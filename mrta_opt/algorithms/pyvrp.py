@@ -84,7 +84,7 @@ def solve_pyvrp(
     bound = None
     status = Status.FEASIBLE
     if certify:
-        from mrta_opt.exact import lower_bound
+        from mrta_opt.bounds import lower_bound
 
         bound = lower_bound(problem, "lp+cuts")
         cost = problem.total_cost(routes)

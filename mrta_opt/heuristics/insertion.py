@@ -1,4 +1,5 @@
-"""Centralised sequential greedy insertion, the oracle CBBA reproduces under DMG.
+"""Sequential greedy insertion: the ``greedy`` method, the MILP's first incumbent and
+the oracle CBBA reproduces under DMG.
 
 Each step commits the (agent, task) pair of highest score among agents with
 room left and tasks not yet assigned, inserting the task where it adds the
@@ -15,10 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.problem import Problem
-from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.routing import insert_at, insertion_costs
 
-__all__ = ["ScoreFunction", "sequential_greedy", "solve_greedy"]
+__all__ = ["ScoreFunction", "sequential_greedy"]
 
 # score(problem, agent, path, delta) -> score per task (higher is better),
 # where delta[j] is the cheapest insertion cost of task j into path.
@@ -70,9 +70,3 @@ def sequential_greedy(
         delta[agent], position[agent] = row_delta[0], row_pos[0]
         scores[agent] = score(problem, agent, paths[agent], delta[agent])
     return tuple(paths)
-
-
-@register_method("greedy")
-def solve_greedy(problem: Problem) -> MethodResult:
-    """Centralised sequential greedy insertion (cheapest insertion first)."""
-    return MethodResult(routes=sequential_greedy(problem))
