@@ -58,7 +58,8 @@ def lower_bound(
     Raises
     ------
     InvalidOptionError
-        For an unknown relaxation or formulation, or a bad time limit.
+        For an unknown relaxation, formulation or backend, a solver that is
+        not a name, or a time limit that is not a finite number > 0.
 
     Examples
     --------
@@ -69,30 +70,34 @@ def lower_bound(
     """
     from mrta_opt import cut_loop
 
-    if relaxation not in RELAXATIONS:
+    if not isinstance(relaxation, str) or relaxation not in RELAXATIONS:
         raise InvalidOptionError(
             f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
         )
+    cut_loop.check_milp_options(
+        formulation=formulation, backend=backend, solver=solver, time_limit=time_limit
+    )
     formulation = cut_loop.resolve_formulation(problem, formulation, backend)
-    cut_loop.check_options(time_limit, 0.0)
     if problem.n_tasks == 0:
         return 0.0
+    # in mission units (as solve(p, "milp") does), so the bound is unit-free
+    unit, scale = cut_loop.normalise(problem)
     if relaxation == "assignment":
-        return assignment_bound(problem)
+        return assignment_bound(unit) * scale
     setup = cut_loop.SolverSetup(backend, solver)
     if relaxation == "lp":
-        loop = cut_loop.start_loop(problem, formulation, setup, time_limit)
+        loop = cut_loop.start_loop(unit, formulation, setup, time_limit)
         res = loop.session.solve(relax=True, time_limit=loop.left())
         if res.status != "optimal" or res.objective is None:
             raise MrtaError(
                 f"{loop.session.version} did not solve the LP relaxation ({res.status})"
             )
-        return float(res.objective)
-    loop = cut_loop.root_stage(problem, formulation, setup, time_limit, root_cuts=True)
+        return float(min(res.objective, loop.inc_cost)) * scale
+    loop = cut_loop.root_stage(unit, formulation, setup, time_limit, root_cuts=True)
     if loop.bound == -math.inf:
         raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
     # with pruned arcs the bound holds for allocations cheaper than the incumbent
-    return float(min(loop.bound, loop.inc_cost))
+    return float(min(loop.bound, loop.inc_cost)) * scale
 
 
 def assignment_bound(problem: Problem) -> float:
@@ -100,7 +105,10 @@ def assignment_bound(problem: Problem) -> float:
     from scipy.optimize import linear_sum_assignment
 
     n_t = problem.n_tasks
-    big = 1e9
+    if n_t == 0:
+        return 0.0
+    # a task is not its own predecessor: a cost above any allocation's (unit-free)
+    big = 2.0 * (problem.agent_task_dist.sum() + problem.task_task_dist.sum()) + 1.0
     pred = np.hstack([problem.agent_task_dist.T, problem.task_task_dist + big * np.eye(n_t)])
     r, c = linear_sum_assignment(pred)
     return float(pred[r, c].sum())

@@ -25,13 +25,14 @@ method is :mod:`mrta_opt.algorithms.milp`; :func:`mrta_opt.lower_bound`
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from mrta_opt.backends.base import Session, open_session, remaining
+from mrta_opt.backends.base import BACKENDS, Session, open_session, remaining
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.formulation import (
     FORMULATIONS,
@@ -51,12 +52,18 @@ from mrta_opt.routing import insertion_costs
 __all__ = [
     "FORMULATION_CHOICES",
     "LOAD_SLACK",
+    "MODEL_SCALE",
+    "OPTIMALITY_TOL",
     "SolverSetup",
     "capacity_tight",
+    "check_milp_options",
     "check_options",
     "info",
     "mip_loop",
+    "mission_scale",
+    "normalise",
     "proves",
+    "relative_gap",
     "repair",
     "resolve_formulation",
     "root_cut_loop",
@@ -73,6 +80,19 @@ Routes = tuple[tuple[int, ...], ...]
 #: tasks above ``ceil(N_t / N_a)``, the fewest per agent any allocation needs
 #: (see :func:`resolve_formulation` for the measurement behind it)
 LOAD_SLACK = 2
+
+#: relative gap at or below which an incumbent counts as proven optimal; every
+#: tolerance of the loop is relative to the incumbent's cost, never absolute
+OPTIMALITY_TOL = 1e-6
+
+#: the model is solved in units where the greedy start costs this much (see
+#: :func:`normalise`), so the solvers' absolute tolerances (HiGHS
+#: ``mip_abs_gap`` 1e-6, feasibility 1e-7) stay ~1e-9 of the objective at any
+#: coordinate scale
+MODEL_SCALE = 1000.0
+
+#: an offered allocation replaces the incumbent only when cheaper by this fraction
+_IMPROVE_TOL = 1e-12
 
 
 def resolve_formulation(problem: Problem, formulation: str, backend: str = "highs") -> str:
@@ -137,14 +157,119 @@ def capacity_tight(problem: Problem) -> bool:
     return problem.capacity <= -(-problem.n_tasks // problem.n_agents) + LOAD_SLACK
 
 
+def _is_real(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
+
+
 def check_options(time_limit: float | None, mip_gap: float) -> None:
-    """Raise :class:`InvalidOptionError` for a bad ``time_limit`` or ``mip_gap``."""
-    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0):
+    """Raise :class:`InvalidOptionError` for a bad ``time_limit`` or ``mip_gap``.
+
+    ``time_limit`` must be ``None`` or a finite number of seconds above 0
+    (not a bool); ``mip_gap`` a number in ``[0, 1)`` (not a bool).
+    """
+    if time_limit is not None and not (
+        _is_real(time_limit) and math.isfinite(time_limit) and time_limit > 0
+    ):
         raise InvalidOptionError(
-            f"time_limit must be a positive number of seconds, got {time_limit!r}"
+            "time_limit must be None (no limit) or a finite number of seconds > 0, "
+            f"got {time_limit!r}"
         )
-    if not (isinstance(mip_gap, (int, float)) and 0 <= mip_gap < 1):
-        raise InvalidOptionError(f"mip_gap must be in [0, 1), got {mip_gap!r}")
+    if not (_is_real(mip_gap) and math.isfinite(mip_gap) and 0 <= mip_gap < 1):
+        raise InvalidOptionError(f"mip_gap must be a number in [0, 1), got {mip_gap!r}")
+
+
+def check_milp_options(
+    *,
+    formulation: Any = "auto",
+    backend: Any = "highs",
+    solver: Any = None,
+    time_limit: Any = None,
+    mip_gap: Any = 0.0,
+    threads: Any = None,
+    root_cuts: Any = None,
+    warm_start: Any = True,
+    presolve: Any = None,
+) -> None:
+    """Check every option of ``solve(p, "milp", ...)`` before anything is built.
+
+    Parameters
+    ----------
+    formulation, backend, solver, time_limit, mip_gap, threads, root_cuts, warm_start, presolve
+        As for :func:`mrta_opt.algorithms.milp.solve_milp`.
+
+    Raises
+    ------
+    InvalidOptionError
+        Naming the option and the values it accepts.
+    """
+    if not isinstance(formulation, str) or formulation not in FORMULATION_CHOICES:
+        raise InvalidOptionError(
+            f"unknown formulation {formulation!r}; "
+            f"available formulations: {', '.join(FORMULATION_CHOICES)}"
+        )
+    if not isinstance(backend, str) or backend not in BACKENDS:
+        raise InvalidOptionError(
+            f"unknown backend {backend!r}; available backends: {', '.join(BACKENDS)}"
+        )
+    if solver is not None and not isinstance(solver, str):
+        raise InvalidOptionError(f"solver must be None or a solver name (str), got {solver!r}")
+    check_options(time_limit, mip_gap)
+    if threads is not None and not (
+        isinstance(threads, numbers.Integral)
+        and not isinstance(threads, (bool, np.bool_))
+        and threads >= 1
+    ):
+        raise InvalidOptionError(
+            f"threads must be None (the solver's default) or an integer >= 1, got {threads!r}"
+        )
+    for name, value, optional in (
+        ("root_cuts", root_cuts, True),
+        ("warm_start", warm_start, False),
+        ("presolve", presolve, True),
+    ):
+        if not (isinstance(value, bool) or (optional and value is None)):
+            accepted = "True, False or None" if optional else "True or False"
+            raise InvalidOptionError(f"{name} must be {accepted}, got {value!r}")
+
+
+def mission_scale(problem: Problem) -> float:
+    """The length unit the MILP is solved in: the greedy start costs :data:`MODEL_SCALE` in it.
+
+    Unit-free: scaling every coordinate by ``f`` scales the result by ``f``
+    (up to rounding), because the greedy start is computed on the problem
+    divided by its bounding-box diagonal. Falls back to the diagonal when
+    the greedy start costs nothing, and to 1 for a world that is one point.
+    """
+    points = np.vstack([problem.agents, problem.tasks])
+    diag = float(np.hypot(*(points.max(axis=0) - points.min(axis=0))))
+    if not (math.isfinite(diag) and diag > 0):
+        return 1.0
+    unit = Problem(problem.agents / diag, problem.tasks / diag, problem.capacity)
+    start = unit.total_cost(sequential_greedy(unit))
+    if not (math.isfinite(start) and start > 0):
+        return diag
+    return diag * start / MODEL_SCALE
+
+
+def normalise(problem: Problem) -> tuple[Problem, float]:
+    """``(problem / scale, scale)`` with ``scale = mission_scale(problem)``.
+
+    The routes of the normalised problem are routes of ``problem``; its
+    costs and bounds times ``scale`` are those of ``problem``.
+    """
+    scale = mission_scale(problem)
+    if scale == 1.0:
+        return problem, 1.0
+    return Problem(problem.agents / scale, problem.tasks / scale, problem.capacity), scale
+
+
+def relative_gap(cost: float, bound: float | None) -> float | None:
+    """``(cost - bound) / cost`` (0 when ``cost`` is 0), ``None`` without a bound."""
+    if bound is None or not math.isfinite(bound):
+        return None
+    if cost <= 0:
+        return 0.0 if bound >= cost else math.inf
+    return max(0.0, (cost - bound) / cost)
 
 
 def repair(problem: Problem, decoded: Decoded) -> Routes:
@@ -229,7 +354,7 @@ class _Loop:
 
     def offer(self, routes: Routes) -> None:
         cost = self.problem.total_cost(routes)
-        if cost < self.inc_cost - 1e-9:
+        if cost < self.inc_cost - _IMPROVE_TOL * abs(self.inc_cost):
             self.incumbent, self.inc_cost = routes, cost
 
 
@@ -255,7 +380,7 @@ def root_cut_loop(
         history.append(obj)
         if len(history) > stall_rounds:
             gain = history[-1] - history[-1 - stall_rounds]
-            if gain <= stall_tol * max(1.0, abs(obj)):
+            if gain <= stall_tol * abs(obj):
                 return
         sets = separate_fractional(loop.model, res.values)
         if not sets:
@@ -302,8 +427,9 @@ def mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]
         if dec.feasible:
             loop.offer(dec.routes)
             if res.status == "optimal":
-                if mip_gap == 0 and res.objective is not None:
-                    loop.bound = max(loop.bound, min(res.objective, loop.inc_cost))
+                # the bound is the solver's proven one (``res.bound``), never
+                # its objective: "optimal" under an absolute tolerance proves
+                # nothing relative (the caller checks the relative gap)
                 return True, False
             return False, True
         loop.offer(improve_routes(problem, repair(problem, dec)))
@@ -321,7 +447,7 @@ def prune_masks(loop: _Loop) -> tuple[np.ndarray, np.ndarray] | None:
     if res is None or res.reduced_costs is None or res.objective is None:
         return None
     model, rc = loop.model, res.reduced_costs
-    slack = loop.inc_cost - float(res.objective) + 1e-6 * max(1.0, abs(loop.inc_cost))
+    slack = loop.inc_cost - float(res.objective) + OPTIMALITY_TOL * abs(loop.inc_cost)
     starts = np.zeros(model.x_col.shape, dtype=bool)
     arcs = np.zeros(model.y_col.shape, dtype=bool)
     has_x, has_y = model.x_col >= 0, model.y_col >= 0
@@ -436,5 +562,5 @@ def root_stage(
 
 
 def proves(loop: _Loop) -> bool:
-    """The bound meets the incumbent (relative tolerance 1e-6)."""
-    return loop.bound >= loop.inc_cost - 1e-6 * max(1.0, abs(loop.inc_cost))
+    """The bound meets the incumbent (relative tolerance :data:`OPTIMALITY_TOL`)."""
+    return loop.bound >= loop.inc_cost - OPTIMALITY_TOL * abs(loop.inc_cost)

@@ -16,9 +16,13 @@ from mrta_opt.problem import Problem
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-__all__ = ["Solution", "Status", "normalize_routes"]
+__all__ = ["BOUND_TOL", "Solution", "Status", "normalize_routes"]
 
 Routes = tuple[tuple[int, ...], ...]
+
+#: relative slack by which a stored lower bound may exceed its solution's cost
+#: (solver round-off); more means the bound or the cost is wrong
+BOUND_TOL = 1e-6
 
 
 class Status(str, Enum):
@@ -152,7 +156,13 @@ class Solution:
         gap = None
         if bound is not None:
             bound = float(bound)
-            gap = 0.0 if cost <= 1e-12 else max(0.0, (cost - bound) / cost)
+            if not math.isfinite(bound):
+                raise InvalidSolutionError(f"bound must be a finite number, got {bound!r}")
+            if bound > cost * (1 + BOUND_TOL):
+                raise InvalidSolutionError(
+                    f"lower bound {bound!r} exceeds the cost of the routes {cost!r}"
+                )
+            gap = 0.0 if cost <= 0 else max(0.0, (cost - bound) / cost)
         return cls(routes=clean, cost=cost, status=Status(status), bound=bound, gap=gap, **fields)
 
     # -- checks -----------------------------------------------------------
@@ -163,15 +173,31 @@ class Solution:
         ------
         InvalidSolutionError
             Naming what is wrong: wrong number of routes, a task missing,
-            visited twice or out of range, capacity exceeded, or a stored
-            cost that differs from the cost of the routes.
+            visited twice or out of range, capacity exceeded, a stored
+            cost that differs (relatively, by more than ``rel_tol``) from the
+            cost of the routes, a bound above the cost (beyond
+            :data:`BOUND_TOL`) or not finite, a gap outside ``[0, 1]``, or
+            negative iterations or messages.
         """
         check_routes(problem, normalize_routes(self.routes))
         actual = problem.total_cost(self.routes)
-        if not math.isclose(actual, self.cost, rel_tol=rel_tol, abs_tol=1e-9):
+        # relative only: an absolute slack would excuse any cost at small scales
+        if not math.isclose(actual, self.cost, rel_tol=rel_tol, abs_tol=0.0):
             raise InvalidSolutionError(
                 f"stored cost {self.cost!r} differs from the cost of the routes {actual!r}"
             )
+        if self.bound is not None and not (
+            math.isfinite(self.bound) and self.bound <= actual * (1 + BOUND_TOL)
+        ):
+            raise InvalidSolutionError(
+                f"lower bound {self.bound!r} is not a finite number at most the cost {actual!r}"
+            )
+        if self.gap is not None and not (math.isfinite(self.gap) and 0 <= self.gap <= 1):
+            raise InvalidSolutionError(f"gap {self.gap!r} is not a number in [0, 1]")
+        for name in ("iterations", "messages"):
+            value = getattr(self, name)
+            if value is not None and value < 0:
+                raise InvalidSolutionError(f"{name} {value!r} is negative")
 
     def percent_optimality(self, optimal_cost: float) -> float:
         """Percent optimality ``eta = 100 * D* / D_hat``.
@@ -183,7 +209,7 @@ class Solution:
         """
         if optimal_cost < 0 or not math.isfinite(optimal_cost):
             raise ValueError(f"optimal_cost must be finite and >= 0, got {optimal_cost}")
-        if self.cost <= 1e-12:
+        if self.cost <= 0:
             return 100.0
         return 100.0 * optimal_cost / self.cost
 

@@ -6,10 +6,13 @@ import math
 import time
 
 from mrta_opt.cut_loop import (
+    OPTIMALITY_TOL,
     SolverSetup,
-    check_options,
+    check_milp_options,
     mip_loop,
+    normalise,
     proves,
+    relative_gap,
     resolve_formulation,
     root_stage,
 )
@@ -54,13 +57,18 @@ def solve_milp(
         ``glpk``; cvxpy: ``HIGHS``, ``SCIP``, ``GLPK_MI``, ``CBC``; pulp:
         ``CBC``, ``HiGHS``).
     time_limit : float, optional
-        Seconds for the whole solve; the best incumbent is returned with
-        status ``time_limit``, a bound and a gap.
+        Seconds (finite, > 0) for the whole solve; the best incumbent is
+        returned with status ``time_limit``, a bound and a gap.
     mip_gap : float
-        Relative gap at which the solver may stop (0: prove optimality).
-        With ``mip_gap > 0`` the status is ``feasible`` unless the gap closed.
+        Relative gap in ``[0, 1)`` at which the solver may stop (0: prove
+        optimality). The status is ``optimal`` only when the proven relative
+        gap ``(cost - bound) / cost`` is at most
+        :data:`~mrta_opt.cut_loop.OPTIMALITY_TOL` (1e-6), at any scale of
+        the coordinates (the model is solved in mission units, see
+        :func:`~mrta_opt.cut_loop.normalise`); a run that stopped at
+        ``mip_gap`` without closing the gap is ``feasible``.
     threads : int, optional
-        Solver threads.
+        Solver threads, an integer >= 1.
     root_cuts : bool, optional
         Run the LP cut loop at the root (default: for ``dfj`` and ``load``).
     warm_start : bool
@@ -68,9 +76,25 @@ def solve_milp(
     presolve : bool, optional
         HiGHS presolve; default off for ``dfj``/``load`` (faster on these
         models, measured), the solver's default otherwise.
+
+    Raises
+    ------
+    InvalidOptionError
+        For any option of the wrong type or out of range, naming the option
+        and the values it accepts (:func:`~mrta_opt.cut_loop.check_milp_options`).
     """
+    check_milp_options(
+        formulation=formulation,
+        backend=backend,
+        solver=solver,
+        time_limit=time_limit,
+        mip_gap=mip_gap,
+        threads=threads,
+        root_cuts=root_cuts,
+        warm_start=warm_start,
+        presolve=presolve,
+    )
     formulation = resolve_formulation(problem, formulation, backend)
-    check_options(time_limit, mip_gap)
     if problem.n_tasks == 0:
         return MethodResult(
             routes=[()] * problem.n_agents,
@@ -81,25 +105,31 @@ def solve_milp(
     if presolve is None and formulation in ("dfj", "load"):
         presolve = False
     t0 = time.perf_counter()
+    # solve in units of the mission (see cut_loop.normalise): the same world
+    # at any scale gives the same model, so the same routes and status
+    unit, scale = normalise(problem)
     setup = SolverSetup(backend, solver, threads, presolve)
-    loop = root_stage(problem, formulation, setup, time_limit, root_cuts)
+    loop = root_stage(unit, formulation, setup, time_limit, root_cuts)
     t1 = time.perf_counter()
-    loop.timings["root_lp"] = None if loop.bound == -math.inf else loop.bound
+    loop.timings["root_lp"] = None if loop.bound == -math.inf else loop.bound * scale
     if proves(loop):
         proven = True  # the root bound meets the incumbent
     else:
         proven, _timed_out = mip_loop(loop, float(mip_gap), warm_start)
     loop.timings["root_s"] = t1 - t0
     loop.timings["mip_s"] = time.perf_counter() - t1
-    cost = loop.inc_cost
-    bound = None if loop.bound == -math.inf else min(loop.bound, cost)
-    closed = bound is not None and cost - bound <= 1e-6 * max(1.0, abs(cost))
-    if (proven and mip_gap == 0) or closed:
-        status = Status.OPTIMAL
-        bound = cost if proven and mip_gap == 0 and bound is None else bound
+    cost = problem.total_cost(loop.incumbent)
+    bound = None if loop.bound == -math.inf else min(loop.bound * scale, cost)
+    gap = relative_gap(cost, bound)
+    if gap is not None and gap <= OPTIMALITY_TOL:
+        status = Status.OPTIMAL  # a proven relative gap, whatever the solver said
     elif proven:
-        status = Status.FEASIBLE
+        status = Status.FEASIBLE  # stopped at mip_gap (or a solver claim the bound does not prove)
     else:
         status = Status.TIME_LIMIT
     info = loop_info(loop, formulation, backend)
+    info["scale"] = scale
+    for key in ("lp_bound", "root_bound"):
+        if info.get(key) is not None:
+            info[key] = info[key] * scale
     return MethodResult(routes=loop.incumbent, status=status, bound=bound, info=info)
