@@ -15,6 +15,7 @@ from mrta_opt.consensus import CbbaEngine
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import (
     DataFormatError,
+    InvalidBidError,
     InvalidOptionError,
     InvalidProblemError,
     InvalidSolutionError,
@@ -35,6 +36,7 @@ __all__ = [
     "CbbaEngine",
     "DataFormatError",
     "Dataset",
+    "InvalidBidError",
     "InvalidOptionError",
     "InvalidProblemError",
     "InvalidSolutionError",

@@ -40,3 +40,7 @@ class DataFormatError(MrtaError, ValueError):
 
 class CommunicationGraphError(MrtaError, ValueError):
     """A communication graph is malformed or disconnected."""
+
+
+class InvalidBidError(MrtaError, ValueError):
+    """A bidder returned bids that are not real numbers or ``+inf`` (NaN, ``-inf``, complex)."""

@@ -26,6 +26,7 @@ from mrta_opt.bidders.base import (
     Bids,
     LocalView,
     as_bids,
+    bid_scale,
     bid_views,
     mission_scale,
 )
@@ -47,6 +48,7 @@ __all__ = [
     "WarpedBidder",
     "as_bids",
     "available_bidders",
+    "bid_scale",
     "bid_views",
     "make_bidder",
     "mission_scale",

@@ -15,6 +15,7 @@ it, and a bid only takes a task when it beats the winning bid.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -23,6 +24,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from mrta_opt.errors import InvalidBidError
 from mrta_opt.problem import Problem
 from mrta_opt.routing import insertion_cost_table, insertion_costs
 
@@ -33,7 +35,10 @@ __all__ = [
     "Bids",
     "LocalView",
     "as_bids",
+    "bid_scale",
     "bid_views",
+    "check_bids",
+    "length_margin",
     "mission_scale",
 ]
 
@@ -46,6 +51,38 @@ def mission_scale(problem: Problem) -> float:
     """
     pts = np.vstack([problem.agents, problem.tasks])
     return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+
+
+def length_margin(scale: float) -> float:
+    """The positive margin the distance bidders add to their constant: ``min(1, scale)``.
+
+    It keeps bids positive when every point coincides (``scale = 0``: 1). On
+    worlds whose scale is at least 1 it is the historical ``+1``; below, it
+    shrinks with the world (``scale``), so a small world's bids are not
+    swamped by an absolute constant and the auction does not depend on the
+    units.
+    """
+    return 1.0 if not scale > 0 else min(1.0, float(scale))
+
+
+def bid_scale(bidder: object, scale: float) -> float:
+    """The size of ``bidder``'s bids on a world of mission scale ``scale``.
+
+    The engine's tie tolerance is ``tie_eps * bid_scale(bidder, scale)``. A
+    bidder states it with an optional method ``bid_scale(scale)``: the distance
+    bidders bid lengths and return ``scale`` (1 when it is 0), which makes
+    the tolerance relative to the mission scale. Without the method the
+    tolerance is absolute (``1``), right for bids that are not lengths.
+    """
+    own = getattr(bidder, "bid_scale", None)
+    if own is None:
+        return 1.0
+    value = float(own(scale))
+    if not (math.isfinite(value) and value > 0):
+        raise InvalidBidError(
+            f"{_who(bidder)}: bid_scale({scale!r}) returned {value!r}, expected a positive number"
+        )
+    return value
 
 
 @dataclass(frozen=True)
@@ -66,22 +103,124 @@ class Bids:
     priority: NDArray[np.float64] | None = None
 
 
-def as_bids(out: Bids | ArrayLike, shape: tuple[int, int]) -> Bids:
-    """Normalise a bidder's return value (``Bids``, ndarray, tensor) to ``Bids``."""
+def as_bids(
+    out: Bids | ArrayLike,
+    shape: tuple[int, int],
+    *,
+    bidder: object = None,
+    in_bundle: NDArray[np.bool_] | None = None,
+    check: bool = True,
+) -> Bids:
+    """Normalise a bidder's return value (``Bids``, ndarray, tensor) to checked ``Bids``.
+
+    Parameters
+    ----------
+    out : Bids or array_like
+        What the bidder returned.
+    shape : tuple of int
+        The expected ``(agents, tasks)`` shape.
+    bidder : object, optional
+        The bidder, named in the error message.
+    in_bundle : ndarray of bool, optional
+        The rows' bundle membership: ``-inf`` is allowed only on tasks
+        already in the agent's own bundle (a bid there is never used).
+        Without it, ``-inf`` is allowed anywhere.
+    check : bool, optional
+        Check the values for NaN and ``-inf`` (default). The consensus
+        engine passes ``False`` and checks, in Phase 1, the rows whose
+        top-priority task fails to outbid (a NaN is always the top of
+        ``argmax``), which costs nothing on the common path.
+
+    Returns
+    -------
+    Bids
+        ``values`` (and ``priority``) as float64 arrays of ``shape``.
+
+    Raises
+    ------
+    InvalidBidError
+        For a wrong shape, non-numeric or complex bids, NaN, or ``-inf`` on a
+        task outside the bundle. ``+inf`` is a legal claim.
+    """
     if not isinstance(out, Bids):
-        out = Bids(_as_array(out))
-    values = _as_array(out.values)
-    priority = None if out.priority is None else _as_array(out.priority)
+        out = Bids(_as_array(out, "bids", bidder))
+    values = _as_array(out.values, "bids", bidder)
+    priority = None if out.priority is None else _as_array(out.priority, "priority", bidder)
     for name, arr in (("bids", values), ("priority", priority)):
         if arr is not None and arr.shape != shape:
-            raise ValueError(f"bidder returned {name} of shape {arr.shape}, expected {shape}")
+            raise InvalidBidError(
+                f"{_who(bidder)} returned {name} of shape {arr.shape}, expected {shape}"
+            )
+    if check:
+        # One reduction per array: NaN propagates through min, -inf is its minimum.
+        lo = values.min(initial=np.inf) if in_bundle is None else _min_outside(values, in_bundle)
+        if not lo > -np.inf:
+            check_bids(values, in_bundle, bidder)
+        if priority is not None and np.isnan(priority.min(initial=np.inf)):
+            check_bids(priority, None, bidder, name="priority")
     return Bids(values, priority)
 
 
-def _as_array(x: Any) -> NDArray[np.float64]:
+def _min_outside(values: NDArray[np.float64], in_bundle: NDArray[np.bool_]) -> float:
+    if values.size == 0:
+        return np.inf
+    return float(np.where(in_bundle, np.inf, values).min())
+
+
+def _who(bidder: object) -> str:
+    if bidder is None:
+        return "bidder"
+    if isinstance(bidder, str):
+        return bidder
+    name = getattr(bidder, "name", None)
+    return f"bidder {name!r} ({type(bidder).__name__})"
+
+
+def check_bids(
+    arr: NDArray[np.float64],
+    in_bundle: NDArray[np.bool_] | None,
+    bidder: object = None,
+    *,
+    name: str = "bids",
+) -> None:
+    """Raise :class:`InvalidBidError` if ``arr`` holds NaN, or ``-inf`` outside the bundle.
+
+    Parameters
+    ----------
+    arr : ndarray, shape (m, n_tasks)
+        Bids (or priorities, ``name="priority"``, where only NaN is wrong).
+    in_bundle : ndarray of bool or None
+        Bundle membership of the rows; entries there are never used and not
+        checked. ``None``: every entry is checked, ``-inf`` allowed.
+    bidder : object, optional
+        Named in the message.
+    name : str
+        What ``arr`` is, for the message.
+    """
+    nan = np.isnan(arr)
+    neg = np.isneginf(arr) if name == "bids" and in_bundle is not None else np.zeros_like(nan)
+    if in_bundle is not None:
+        nan, neg = nan & ~in_bundle, neg & ~in_bundle
+    if not (nan.any() or neg.any()):
+        return
+    bad, what = (nan, "NaN") if nan.any() else (neg, "-inf")
+    where = np.argwhere(bad)[:5].tolist()
+    raise InvalidBidError(
+        f"{_who(bidder)} returned {what} {name} at (row, task) {where}; bids must be "
+        "real numbers or +inf (-inf only on tasks already in the bundle): the bidder is broken"
+    )
+
+
+def _as_array(x: Any, name: str = "bids", bidder: object = None) -> NDArray[np.float64]:
     if hasattr(x, "detach"):  # torch tensors
         x = x.detach().cpu().numpy()
-    return np.asarray(x, dtype=np.float64)
+    arr = x if isinstance(x, np.ndarray) else np.asarray(x)
+    if arr.dtype.kind not in "fiu":
+        raise InvalidBidError(
+            f"{_who(bidder)} returned {name} of dtype {arr.dtype} ({type(x).__name__}); "
+            "bids must be real numbers"
+        )
+    return arr if arr.dtype == np.float64 else arr.astype(np.float64)
 
 
 class AgentArrays(Protocol):
@@ -309,6 +448,13 @@ class Bidder(Protocol):
         insertion (for the agents that inserted); ``False``: bids are
         computed once per round and reused while the bundle fills, as in
         the reference paper's Algorithm 1.
+
+    Notes
+    -----
+    A bidder may also define ``bid_scale(scale) -> float``, the size of its
+    bids on a world of mission scale ``scale``; the engine's tie tolerance is
+    ``tie_eps`` times it (see :func:`bid_scale`). Without it the tolerance
+    is absolute.
     """
 
     name: str
@@ -344,4 +490,7 @@ def bid_views(bidder: Bidder, views: Sequence[LocalView]) -> list[Bids]:
     bidder defines it (e.g. a torch module batching worlds), else one call per view."""
     many = getattr(bidder, "bid_many", None)
     outs = many(views) if callable(many) else [bidder.bid(v) for v in views]
-    return [as_bids(o, (v.n_agents, v.n_tasks)) for o, v in zip(outs, views)]
+    return [
+        as_bids(o, (v.n_agents, v.n_tasks), bidder=bidder, in_bundle=v.in_bundle)
+        for o, v in zip(outs, views)
+    ]

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mrta_opt.bidders.base import BaseBidder, Bids, LocalView
+from mrta_opt.bidders.base import BaseBidder, Bids, LocalView, length_margin
 
 __all__ = ["PathTimeBidder", "TimeDiscountedBidder"]
 
@@ -28,7 +28,9 @@ class PathTimeBidder(BaseBidder):
     Parameters
     ----------
     reward : float, optional
-        ``R``. Default ``(capacity + 1) * scale + 1``, above any arrival time.
+        ``R``. Default ``(capacity + 1) * scale + min(1, scale)`` (1 when the
+        scale is 0), above any arrival time and proportional to the world
+        below scale 1 (see :func:`~mrta_opt.bidders.base.length_margin`).
     """
 
     name = "path_time"
@@ -39,8 +41,15 @@ class PathTimeBidder(BaseBidder):
 
     def bid(self, view: LocalView) -> Bids:
         """``R`` minus the arrival time at each task appended to the path."""
-        r = (view.capacity + 1) * view.scale + 1.0 if self.reward is None else float(self.reward)
+        if self.reward is None:
+            r = (view.capacity + 1) * view.scale + length_margin(view.scale)
+        else:
+            r = float(self.reward)
         return Bids(r - (view.route_length[:, None] + view.dist_from_end))
+
+    def bid_scale(self, scale: float) -> float:
+        """Bids are lengths: ties are relative to the mission scale (1 if it is 0)."""
+        return scale if scale > 0 else 1.0
 
 
 class TimeDiscountedBidder(BaseBidder):

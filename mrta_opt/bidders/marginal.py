@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import BaseBidder, Bids, LocalView
+from mrta_opt.bidders.base import BaseBidder, Bids, LocalView, length_margin
 
 __all__ = ["MarginalBidder", "WarpedBidder"]
 
@@ -27,8 +27,11 @@ class MarginalBidder(BaseBidder):
     Parameters
     ----------
     reward : float, optional
-        ``C``. Default ``2 * scale + 1`` (``scale`` the mission diagonal), which
-        keeps every bid positive since no insertion adds more than ``2 * scale``.
+        ``C``. Default ``2 * scale + min(1, scale)`` (``scale`` the mission
+        diagonal; 1 when it is 0), which keeps every bid positive since no
+        insertion adds more than ``2 * scale``: ``2 * scale + 1`` on worlds of
+        scale at least 1, ``3 * scale`` on smaller ones, so the bids scale
+        with the world (see :func:`~mrta_opt.bidders.base.length_margin`).
     """
 
     name = "marginal"
@@ -38,8 +41,15 @@ class MarginalBidder(BaseBidder):
         self.reward = reward
 
     def _score(self, view: LocalView) -> NDArray[np.float64]:
-        c = 2.0 * view.scale + 1.0 if self.reward is None else float(self.reward)
+        if self.reward is None:
+            c = 2.0 * view.scale + length_margin(view.scale)
+        else:
+            c = float(self.reward)
         return c - view.delta
+
+    def bid_scale(self, scale: float) -> float:
+        """Bids are lengths: ties are relative to the mission scale (1 if it is 0)."""
+        return scale if scale > 0 else 1.0
 
     def bid(self, view: LocalView) -> Bids:
         """``C - delta`` for every task (``-inf`` for tasks on the path)."""

@@ -21,7 +21,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mrta_opt.bidders import Bidder, Bids, LocalView, as_bids, make_bidder, mission_scale
+from mrta_opt.bidders import (
+    Bidder,
+    Bids,
+    LocalView,
+    as_bids,
+    bid_scale,
+    make_bidder,
+    mission_scale,
+)
 from mrta_opt.consensus.allocation import bundle_owners, final_routes
 from mrta_opt.consensus.graphs import CommGraph, GraphSpec, communication_graph
 from mrta_opt.consensus.phase1 import build_bundles
@@ -97,7 +105,11 @@ class CbbaEngine:
     seed : int, optional
         Seed of the message-loss draws.
     tie_eps : float
-        Bids within this of each other tie; ties go to the lower agent index.
+        Bids within ``tie_eps * bid_scale(bidder, mission_scale)`` of each other
+        tie; ties go to the lower agent index. For the distance bidders
+        (``warped``, ``marginal``, ``path_time``) this is relative to the
+        mission scale, so results do not depend on the units; for other
+        bidders it is absolute unless they define ``bid_scale``.
     patience : int, optional
         Quiet rounds needed to declare convergence; default the graph's
         diameter (at least 1), the rounds news needs to cross the network.
@@ -145,7 +157,13 @@ class CbbaEngine:
 
     # -- lifecycle --------------------------------------------------------
     def reset(self, problem: Problem) -> CbbaEngine:
-        """Start over on ``problem`` (empty bundles, round 0); returns ``self``."""
+        """Start over on ``problem`` (empty bundles, round 0); returns ``self``.
+
+        The tie tolerance used on this world is ``eps = tie_eps *
+        bid_scale(bidder, scale)``: relative to the mission scale for the
+        distance bidders, so the same world in other units runs the same
+        auction (see :func:`~mrta_opt.bidders.bid_scale`).
+        """
         self._problem = problem
         self.graph: CommGraph = communication_graph(
             self.graph_spec, problem, comm_range=self.comm_range
@@ -153,6 +171,7 @@ class CbbaEngine:
         self.patience = self._patience_opt or max(1, self.graph.diameter)
         self.state = AgentState.empty(problem)
         self.scale = mission_scale(problem)
+        self.eps = self.tie_eps * bid_scale(self.bidder, self.scale)
         self.round = 0
         self.messages = 0
         self.delivered = 0
@@ -205,22 +224,24 @@ class CbbaEngine:
         """
         p, s = self.problem, self.state
         n_a, n_t = p.n_agents, p.n_tasks
-        fixed = None if bids is None else as_bids(bids, (n_a, n_t))
+        fixed = None
+        if bids is not None:
+            fixed = as_bids(bids, (n_a, n_t), bidder="bids given to CbbaEngine.step", check=False)
         y0, z0, b0 = s.y.copy(), s.z.copy(), s.bundle.copy()
         self.round += 1
         added = build_bundles(
-            p, s, self.bidder, round_=self.round, scale=self.scale, eps=self.tie_eps, fixed=fixed
+            p, s, self.bidder, round_=self.round, scale=self.scale, eps=self.eps, fixed=fixed
         )
         sent = self.graph.n_directed_edges
         if self._fast:
             delivered = sent
-            exchange_complete(s, float(self.round), self.tie_eps)
+            exchange_complete(s, float(self.round), self.eps)
         else:
             mask = self.graph.adjacency.copy()
             if self.drop_prob > 0:
                 mask &= self._rng.random(mask.shape) >= self.drop_prob
             delivered = int(mask.sum())
-            exchange(s, self.graph.neighbours, mask, float(self.round), self.tie_eps)
+            exchange(s, self.graph.neighbours, mask, float(self.round), self.eps)
         released = release_outbid(p, s, self.release_reset)
         changed = (s.y != y0).any(axis=1) | (s.z != z0).any(axis=1) | (s.bundle != b0).any(axis=1)
         self.messages += sent

@@ -43,7 +43,10 @@ def as_greedy_score(
             cache[:] = [problem, mission_scale(problem)]
         state = _single_agent_state(problem, agent, path, delta)
         view = LocalView(problem, state, np.array([agent]), rows=np.array([0]), scale=cache[1])
-        return as_bids(bidder.bid(view), (1, problem.n_tasks)).values[0]
+        bids = as_bids(
+            bidder.bid(view), (1, problem.n_tasks), bidder=bidder, in_bundle=state.in_bundle
+        )
+        return bids.values[0]
 
     return score
 

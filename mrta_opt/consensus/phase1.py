@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import Bidder, Bids, LocalView, as_bids
+from mrta_opt.bidders.base import Bidder, Bids, LocalView, as_bids, check_bids
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import outbids
 from mrta_opt.problem import Problem
@@ -30,8 +30,21 @@ def _ask(
     scale: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     view = LocalView(problem, state, rows, round=round_, step=step, scale=scale, live=True)
-    bids = as_bids(bidder.bid(view), (rows.size, problem.n_tasks))
+    # values are checked lazily in build_bundles (rows whose top task fails to outbid)
+    bids = as_bids(bidder.bid(view), (rows.size, problem.n_tasks), bidder=bidder, check=False)
     return bids.values, bids.values if bids.priority is None else bids.priority
+
+
+def _check(
+    vals: NDArray[np.float64],
+    prio: NDArray[np.float64],
+    in_bundle: NDArray[np.bool_],
+    bidder: Bidder | None,
+) -> None:
+    who = "bids given to CbbaEngine.step" if bidder is None else bidder
+    check_bids(vals, in_bundle, who)
+    if prio is not vals:
+        check_bids(prio, in_bundle, who, name="priority")
 
 
 def build_bundles(
@@ -81,6 +94,9 @@ def build_bundles(
         if not ok.all():
             rest = np.flatnonzero(~ok)
             rr = rows[rest]
+            # A NaN anywhere in a priority row is its argmax, so a NaN or -inf bid
+            # that matters always lands here: check only these rows.
+            _check(vals[rest], prio[rest], state.in_bundle[rr], bidder if fixed is None else None)
             h = outbids(vals[rest], rr[:, None], state.y[rr], state.z[rr], eps)
             h &= ~state.in_bundle[rr]
             can = h.any(axis=1)
