@@ -8,6 +8,8 @@ world at once as an atomic JSON record and, on a restart, solves only the rest.
 from __future__ import annotations
 
 import json
+import numbers
+import re
 import time
 from collections.abc import Sequence
 from contextlib import closing
@@ -17,12 +19,26 @@ from typing import Any
 from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.datasets import Dataset
-from mrta_opt.errors import DataFormatError
+from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError
 from mrta_opt.io import atomic_write_text, from_dict, load, save, to_dict
 from mrta_opt.problem import Problem
-from mrta_opt.solution import Solution
+from mrta_opt.solution import Solution, Status
 
-__all__ = ["PAPER_SETS", "add_dataset_parser", "build_dataset", "paper_problems"]
+__all__ = [
+    "PAPER_SETS",
+    "add_dataset_parser",
+    "build_dataset",
+    "check_build_options",
+    "check_dataset_name",
+    "paper_problems",
+    "record_serves",
+]
+
+#: a dataset name: letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")
+
+#: options that change how fast a record is made, never how strong it is
+_SPEED_ONLY = ("threads",)
 
 PAPER_SETS: tuple[str, ...] = (
     "paper-training",
@@ -43,20 +59,114 @@ def paper_problems(name: str, n_worlds: int = 1000, capacity: Any = "loose") -> 
     raise DataFormatError(f"unknown paper set {name!r}; known sets: {', '.join(PAPER_SETS)}")
 
 
+def check_dataset_name(name: Any) -> str:
+    """``name`` if it is a plain dataset name, else :class:`InvalidOptionError`.
+
+    A plain name is letters, digits, ``.``, ``_`` and ``-`` (at most 200),
+    starting with a letter or digit: no path separators, no ``..``, so the
+    cache folder and the dataset file stay inside ``cache_dir``.
+    """
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise InvalidOptionError(
+            f"dataset name {name!r} is not a plain name: use letters, digits, '.', '_' and '-', "
+            "starting with a letter or digit (no path separators)"
+        )
+    return name
+
+
+def check_build_options(method: Any, options: dict[str, Any]) -> None:
+    """Check the method and its options of a build before any record is read.
+
+    Raises
+    ------
+    UnknownMethodError
+        If ``method`` is not registered.
+    InvalidOptionError
+        For an option the method does not take, or (``milp``) a bad value.
+    """
+    from mrta_opt.algorithms import get_method
+
+    if not isinstance(method, str):
+        raise InvalidOptionError(f"method must be a method name (str), got {method!r}")
+    spec = get_method(method)
+    if not isinstance(options, dict):
+        raise InvalidOptionError(f"options must be a dict of option values, got {options!r}")
+    unknown = sorted(set(options) - set(spec.options))
+    if unknown:
+        raise InvalidOptionError(
+            f"method {method!r} does not take option(s) {', '.join(map(str, unknown))}; "
+            f"its options are: {', '.join(sorted(spec.options)) or 'none'}"
+        )
+    if method == "milp":
+        from mrta_opt.cut_loop import check_milp_options
+
+        check_milp_options(**options)
+
+
+def _plain(options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` as they read back from JSON (so stored and asked options compare)."""
+    return json.loads(json.dumps(options, allow_nan=False, default=str))
+
+
+def record_serves(
+    solution: Solution, solved_with: Any, method: str, options: dict[str, Any]
+) -> bool:
+    """Whether a cached record is at least as strong as the request ``(method, options)``.
+
+    A proven optimum of ``method`` serves any request of ``method``. Any other
+    record serves only a request whose options (``threads`` aside) equal the
+    ones it was solved with (``solved_with``, the record's ``"request"``),
+    except for ``time_limit``: a record made under a limit serves only a
+    request with a limit no longer than it; one made without a limit serves
+    any limit. A record whose options are unknown (written before records
+    kept them) serves only as a proven optimum.
+    """
+    if solution.method != method:
+        return False
+    if solution.status == Status.OPTIMAL:
+        return True
+    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
+        return False
+    had = solved_with.get("options")
+    if not isinstance(had, dict):
+        return False
+    want = _plain(options)
+    rest = ("time_limit", *_SPEED_ONLY)
+    if {k: v for k, v in had.items() if k not in rest} != {
+        k: v for k, v in want.items() if k not in rest
+    }:
+        return False
+    had_limit, want_limit = had.get("time_limit"), want.get("time_limit")
+    if had_limit is None:
+        return True
+    return want_limit is not None and want_limit <= had_limit
+
+
 def _record_path(cache: Any, index: int) -> Any:
     return cache / "worlds" / f"{index:06d}.json"
 
 
-def _read_record(path: Any, problem: Problem) -> Solution | None:
-    """A finished world from the cache, or ``None`` if missing, corrupt or for another world."""
+def _read_record(path: Any, problem: Problem) -> tuple[Solution, Any] | None:
+    """A finished world from the cache and the request it was solved for.
+
+    ``None`` if the record is missing, unreadable, corrupt in any way (not
+    JSON, ``null``, a list, nested too deeply, a bad solution) or for
+    another world: such a world is solved again.
+    """
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-        if doc.get("problem") != to_dict(problem)["problem"]:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return None
+    try:
+        doc = json.loads(text)
+        if not isinstance(doc, dict) or doc.get("problem") != to_dict(problem)["problem"]:
             return None
         sol = from_dict(doc, where=str(path))
-    except (OSError, ValueError, DataFormatError):
+    except (ValueError, RecursionError, DataFormatError):
         return None
-    return sol if isinstance(sol, Solution) else None
+    if not isinstance(sol, Solution):
+        return None
+    return sol, doc.get("request")
 
 
 def build_dataset(
@@ -81,10 +191,17 @@ def build_dataset(
     files and solves only the rest. When all worlds are done the whole set
     is saved as ``<cache_dir>/<name>.json`` (the project's dataset format).
 
+    A cached record is used only when it is at least as strong as this
+    request (:func:`record_serves`): a proven optimum serves any request, a
+    time-limited incumbent does not serve a request for an optimum or for a
+    longer limit. Other records are solved again and overwritten. The
+    name, method and options are checked before the cache is read.
+
     Parameters
     ----------
     name : str
-        Dataset name (cache folder and file name).
+        Dataset name (cache folder and file name): a plain name
+        (:func:`check_dataset_name`).
     problems : sequence of Problem, optional
         The worlds. Default: the paper set ``paper_set`` (or ``name``).
     paper_set : str, optional
@@ -111,22 +228,51 @@ def build_dataset(
     -------
     Dataset
         With ``optimal_costs`` (``None`` where not proven), the solutions under
-        ``method``, and metadata on how it was built (``solved_now``, ``from_cache``).
+        ``method``, and metadata on how it was built (``solved_now``,
+        ``from_cache``, and ``solved_with``: each distinct method and options
+        the records were solved with, and how many worlds).
+
+    Raises
+    ------
+    InvalidOptionError
+        For a name that is not plain, a bad option, ``n_worlds`` or
+        ``workers`` below 1, or a world that is not a Problem.
+    UnknownMethodError
+        For an unknown method.
     """
     from tqdm.auto import tqdm
 
+    # everything is checked before a record is read or a world solved
+    check_dataset_name(name)
+    if options is not None and not isinstance(options, dict):
+        raise InvalidOptionError(f"options must be a dict of option values, got {options!r}")
     options = dict(options or {})
     if method == "milp":
         options.setdefault("threads", 1)
+    check_build_options(method, options)
+    for what, value in (("n_worlds", n_worlds), ("workers", workers)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+            raise InvalidOptionError(f"{what} must be an integer >= 1, got {value!r}")
     generated = problems is None
     if problems is None:
         problems = paper_problems(paper_set or name, n_worlds, capacity)
     problems = list(problems)
+    for k, p in enumerate(problems):
+        if not isinstance(p, Problem):
+            raise InvalidOptionError(f"world {k} is a {type(p).__name__}, not a Problem")
     cache = Path(cache_dir) / name
     (cache / "worlds").mkdir(parents=True, exist_ok=True)
-    results: list[Solution | None] = [
-        _read_record(_record_path(cache, k), p) for k, p in enumerate(problems)
-    ]
+    request = {"method": method, "options": _plain(options)}
+    results: list[Solution | None] = []
+    solved_with: list[Any] = []
+    for k, p in enumerate(problems):
+        record = _read_record(_record_path(cache, k), p)
+        if record is not None and record_serves(record[0], record[1], method, options):
+            results.append(record[0])
+            solved_with.append(record[1])
+        else:  # missing, corrupt, or weaker than this request: solve it
+            results.append(None)
+            solved_with.append(request)
     todo = [k for k, s in enumerate(results) if s is None]
     from_cache = len(problems) - len(todo)
     start = time.perf_counter()
@@ -137,12 +283,17 @@ def build_dataset(
         for done in finished:
             index = todo[done.index]
             assert done.solution is not None
-            doc = to_dict(done.solution, problems[index])
+            doc = {**to_dict(done.solution, problems[index]), "request": request}
             atomic_write_text(_record_path(cache, index), json.dumps(doc, allow_nan=False))
             results[index] = done.solution
             bar.update()
     elapsed = time.perf_counter() - start
     solutions = [s for s in results if s is not None]
+    groups: dict[str, dict[str, Any]] = {}
+    for used in solved_with:
+        used = used if isinstance(used, dict) else {"method": method, "options": None}
+        key = json.dumps(used, sort_keys=True, default=str)
+        groups.setdefault(key, {**used, "worlds": 0})["worlds"] += 1
     dataset = Dataset(
         name=name,
         problems=problems,
@@ -151,6 +302,9 @@ def build_dataset(
         metadata={
             "method": method,
             "options": options,
+            # what the records were actually solved with (cached ones included;
+            # options None: a record from before records kept them)
+            "solved_with": list(groups.values()),
             "paper_set": (paper_set or name) if generated else None,
             "capacity": capacity if generated else None,
             "n_worlds": len(problems),
@@ -192,16 +346,27 @@ def add_dataset_parser(subparsers: Any) -> None:
 def _cmd_dataset_build(args: Any) -> int:
     capacity: Any = int(args.capacity) if str(args.capacity).isdigit() else args.capacity
     options: dict[str, Any] = {}
-    if args.time_limit:
+    if args.time_limit is not None:  # 0 or below is an error, not "no limit"
         options["time_limit"] = args.time_limit
-    if args.formulation:
+    if args.formulation is not None:
         options["formulation"] = args.formulation
+    for flag, value in (("--worlds", args.worlds), ("--workers", args.workers)):
+        if value < 1:
+            raise InvalidOptionError(f"{flag} must be an integer >= 1, got {value}")
+    check_build_options("milp", {"threads": 1, **options})
     names = [args.name]
     if args.name == "paper-validation":
         names = [f"paper-validation-{n}" for n in (5, 10, 15, 20)]
+    names = [n if args.capacity == "loose" or args.input else f"{n}-{args.capacity}" for n in names]
+    for n in names:
+        check_dataset_name(n)
     problems = None
     if args.input:
         obj = load(args.input)
+        if isinstance(obj, Solution):
+            raise MrtaError(
+                f"{args.input}: holds a solution; give a problem or dataset file to build from"
+            )
         problems = obj.problems if isinstance(obj, Dataset) else [obj]
     client = None
     if args.scheduler:
@@ -211,9 +376,9 @@ def _cmd_dataset_build(args: Any) -> int:
     try:
         for name in names:
             ds = build_dataset(
-                name if args.capacity == "loose" or args.input else f"{name}-{args.capacity}",
+                name,
                 problems,
-                paper_set=None if args.input else name,
+                paper_set=None if args.input else _paper_name(name, args),
                 cache_dir=args.cache,
                 n_worlds=args.worlds,
                 capacity=capacity,
@@ -234,3 +399,11 @@ def _cmd_dataset_build(args: Any) -> int:
         if client is not None:
             client.close()
     return 0
+
+
+def _paper_name(name: str, args: Any) -> str:
+    """The paper set behind a dataset name that may carry a ``-<capacity>`` suffix."""
+    suffix = f"-{args.capacity}"
+    if args.capacity != "loose" and name.endswith(suffix):
+        return name[: -len(suffix)]
+    return name

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -14,9 +15,17 @@ import numpy as np
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, MrtaError
 from mrta_opt.problem import Problem
-from mrta_opt.solution import Solution, Status, normalize_routes
+from mrta_opt.solution import BOUND_TOL, Solution, Status, normalize_routes
 
-__all__ = ["SCHEMA_VERSION", "atomic_write_text", "from_dict", "load", "save", "to_dict"]
+__all__ = [
+    "SCHEMA_VERSION",
+    "atomic_write_text",
+    "from_dict",
+    "load",
+    "loads",
+    "save",
+    "to_dict",
+]
 
 FORMAT = "mrta-opt"
 SCHEMA_VERSION = 1
@@ -88,9 +97,23 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
+def _target(path: Path) -> Path:
+    """Where writing ``path`` lands: a symlink (chain) resolves to its final target."""
+    if path.is_symlink():
+        return Path(os.path.realpath(path))
+    return path
+
+
 def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file and rename."""
-    path = Path(path)
+    """Write ``text`` to ``path`` via a temporary file and rename.
+
+    A symlink at ``path`` is kept: the text goes, atomically, to the file it
+    points to (the temporary file is made next to that target). A folder at
+    ``path`` is refused with :class:`DataFormatError`.
+    """
+    path = _target(Path(path))
+    if path.is_dir():
+        raise DataFormatError(f"{path}: is a folder; give a file name to write to")
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     umask = os.umask(0)
@@ -115,9 +138,18 @@ def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None
     obj : Problem, Solution or Dataset
         What to save.
     path : path-like
-        Destination; parent folders are created.
+        Destination; parent folders are created. The file is written to a
+        temporary file in the same folder and renamed over the destination,
+        so a reader never sees half a file. If ``path`` is a symlink, the
+        link is kept and its target is replaced atomically (the write goes
+        through the link, as ``open(path, "w")`` would).
     problem : Problem, optional
         For a solution: embed its problem so that ``load`` verifies the pair.
+
+    Raises
+    ------
+    DataFormatError
+        If ``path`` is an existing folder.
     """
     doc = to_dict(obj, problem)
     atomic_write_text(path, json.dumps(doc, default=_json_default, allow_nan=False))
@@ -130,20 +162,41 @@ def _field(doc: dict[str, Any], key: str, where: str) -> Any:
     return doc[key]
 
 
-def _opt_number(value: Any, name: str, where: str, integer: bool = False) -> Any:
+def _opt_number(
+    value: Any, name: str, where: str, integer: bool = False, minimum: float | None = None
+) -> Any:
     if value is None:
         return None
     ok = isinstance(value, int) if integer else isinstance(value, (int, float))
     if isinstance(value, bool) or not ok or (not integer and not math.isfinite(value)):
         raise DataFormatError(f"{where}: field {name!r} must be a number, got {value!r}")
+    if minimum is not None and value < minimum:
+        raise DataFormatError(f"{where}: field {name!r} must be >= {minimum:g}, got {value!r}")
+    return value
+
+
+def _points(value: Any, name: str, where: str) -> list[list[float]]:
+    """A list of ``[x, y]`` pairs of numbers, exactly as the format writes them."""
+    if not isinstance(value, list):
+        raise DataFormatError(f"{where}: {name} must be a list of [x, y] pairs")
+    for k, row in enumerate(value):
+        if not (isinstance(row, list) and len(row) == 2):
+            raise DataFormatError(
+                f"{where}: {name} must have shape (n, 2): entry {k} is {str(row)[:40]}"
+            )
+        for v in row:
+            if isinstance(v, bool) or not isinstance(v, (int, float)):
+                raise DataFormatError(f"{where}: {name} entry {k} holds {v!r}, not a number")
+            if isinstance(v, int) and abs(v) > sys.float_info.max:
+                raise DataFormatError(f"{where}: {name} entry {k} holds {v!r}, too large")
     return value
 
 
 def _parse_problem(doc: Any, where: str) -> Problem:
     try:
         return Problem(
-            _field(doc, "agents", where),
-            _field(doc, "tasks", where),
+            _points(_field(doc, "agents", where), "agents", where),
+            _points(_field(doc, "tasks", where), "tasks", where),
             _field(doc, "capacity", where),
         )
     except DataFormatError:
@@ -163,19 +216,29 @@ def _parse_solution(doc: Any, where: str, problem: Problem | None) -> Solution:
     cost = _opt_number(_field(doc, "cost", where), "cost", where)
     if cost is None:
         raise DataFormatError(f"{where}: field 'cost' must be a number")
+    if cost < 0:
+        raise DataFormatError(f"{where}: field 'cost' must be >= 0, got {cost!r}")
     info = doc.get("info") or {}
     if not isinstance(info, dict):
         raise DataFormatError(f"{where}: field 'info' must be an object")
+    method = doc.get("method", "")
+    if not isinstance(method, str):
+        raise DataFormatError(f"{where}: field 'method' must be a string, got {method!r}")
+    bound = _opt_number(doc.get("bound"), "bound", where)
+    gap = _opt_number(doc.get("gap"), "gap", where, minimum=0)
+    _check_bound(float(cost), bound, gap, where)
     sol = Solution(
         routes=routes,
         cost=float(cost),
         status=status,
-        method=str(doc.get("method", "")),
-        bound=_opt_number(doc.get("bound"), "bound", where),
-        gap=_opt_number(doc.get("gap"), "gap", where),
-        iterations=_opt_number(doc.get("iterations"), "iterations", where, integer=True),
-        messages=_opt_number(doc.get("messages"), "messages", where, integer=True),
-        runtime_s=float(_opt_number(doc.get("runtime_s", 0.0), "runtime_s", where) or 0.0),
+        method=method,
+        bound=bound,
+        gap=gap,
+        iterations=_opt_number(doc.get("iterations"), "iterations", where, True, 0),
+        messages=_opt_number(doc.get("messages"), "messages", where, True, 0),
+        runtime_s=float(
+            _opt_number(doc.get("runtime_s", 0.0), "runtime_s", where, minimum=0) or 0.0
+        ),
         info=info,
     )
     if problem is not None:
@@ -186,12 +249,30 @@ def _parse_solution(doc: Any, where: str, problem: Problem | None) -> Solution:
     return sol
 
 
+def _check_bound(cost: float, bound: float | None, gap: float | None, where: str) -> None:
+    """A stored bound is a lower bound (<= cost) and the gap is the one it gives."""
+    if bound is not None and bound > cost * (1 + BOUND_TOL):
+        raise DataFormatError(f"{where}: lower bound {bound!r} is above the cost {cost!r}")
+    if gap is None:
+        return
+    if gap > 1:
+        raise DataFormatError(f"{where}: field 'gap' must be in [0, 1], got {gap!r}")
+    if bound is None:
+        raise DataFormatError(f"{where}: a gap ({gap!r}) needs a bound; 'bound' is null")
+    want = 0.0 if cost <= 0 else max(0.0, (cost - bound) / cost)
+    if abs(gap - want) > 1e-9 + 1e-6 * want:
+        raise DataFormatError(
+            f"{where}: gap {gap!r} does not match cost {cost!r} and bound {bound!r} "
+            f"(expected {want!r})"
+        )
+
+
 def from_dict(doc: Any, where: str = "document") -> Saveable:
     """Decode a JSON document produced by :func:`to_dict`; validates everything."""
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise DataFormatError(f"{where}: not an mrta-opt JSON document (no 'format': 'mrta-opt')")
     version = doc.get("schema_version")
-    if version != SCHEMA_VERSION:
+    if type(version) is not int or version != SCHEMA_VERSION:  # not True, not 1.0
         raise DataFormatError(
             f"{where}: schema version {version!r} is not supported (this mrta-opt reads "
             f"version {SCHEMA_VERSION})"
@@ -209,13 +290,17 @@ def from_dict(doc: Any, where: str = "document") -> Saveable:
         if not isinstance(raw, list):
             raise DataFormatError(f"{where}: 'problems' must be a list")
         problems = [_parse_problem(p, f"{where}: problem {k}") for k, p in enumerate(raw)]
-        costs = doc.get("optimal_costs") or [None] * len(problems)
+        costs = doc.get("optimal_costs")
+        if costs is None or costs == []:
+            costs = [None] * len(problems)
         if not isinstance(costs, list) or len(costs) != len(problems):
             raise DataFormatError(f"{where}: 'optimal_costs' must list one entry per problem")
         costs = [
-            _opt_number(c, "optimal_costs", f"{where}: problem {k}") for k, c in enumerate(costs)
+            _opt_number(c, "optimal_costs", f"{where}: problem {k}", minimum=0)
+            for k, c in enumerate(costs)
         ]
-        sols_doc = doc.get("solutions") or {}
+        sols_doc = doc.get("solutions")
+        sols_doc = {} if sols_doc is None else sols_doc
         if not isinstance(sols_doc, dict):
             raise DataFormatError(f"{where}: 'solutions' must be an object keyed by method")
         solutions: dict[str, list[Solution | None]] = {}
@@ -228,14 +313,23 @@ def from_dict(doc: Any, where: str = "document") -> Saveable:
                 None if s is None else _parse_solution(s, f"{where}: {method} solution {k}", p)
                 for k, (s, p) in enumerate(zip(sols, problems))
             ]
-        metadata = doc.get("metadata") or {}
-        return Dataset(
-            name=str(doc.get("name", "")),
-            problems=problems,
-            optimal_costs=costs,
-            solutions=solutions,
-            metadata=metadata if isinstance(metadata, dict) else {},
-        )
+        metadata = doc.get("metadata")
+        metadata = {} if metadata is None else metadata
+        if not isinstance(metadata, dict):
+            raise DataFormatError(f"{where}: 'metadata' must be an object")
+        name = doc.get("name", "")
+        if not isinstance(name, str):
+            raise DataFormatError(f"{where}: 'name' must be a string, got {name!r}")
+        try:
+            return Dataset(
+                name=name,
+                problems=problems,
+                optimal_costs=costs,
+                solutions=solutions,
+                metadata=metadata,
+            )
+        except DataFormatError as exc:
+            raise DataFormatError(f"{where}: {exc}") from None
     raise DataFormatError(f"{where}: unknown kind {kind!r} (expected problem, solution or dataset)")
 
 
@@ -255,8 +349,25 @@ def load(path: str | os.PathLike[str]) -> Saveable:
         raise
     except (OSError, UnicodeDecodeError) as exc:
         raise DataFormatError(f"{path}: cannot read: {exc}") from None
+    return loads(text, where=str(path))
+
+
+def loads(text: str, where: str = "document") -> Saveable:
+    """Decode the JSON text of a problem, solution or dataset (see :func:`load`).
+
+    Raises
+    ------
+    DataFormatError
+        On corrupt JSON (nesting too deep included) or a document that
+        :func:`from_dict` rejects.
+    """
     try:
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise DataFormatError(f"{path}: corrupt JSON: {exc}") from None
-    return from_dict(doc, where=str(path))
+        raise DataFormatError(f"{where}: corrupt JSON: {exc}") from None
+    except RecursionError:
+        raise DataFormatError(f"{where}: corrupt JSON: nested too deeply") from None
+    try:
+        return from_dict(doc, where=where)
+    except RecursionError:
+        raise DataFormatError(f"{where}: corrupt document: nested too deeply") from None
