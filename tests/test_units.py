@@ -94,12 +94,15 @@ def test_milp_other_backends_unit_free(backend):
 def test_baselines_unit_free(method):
     for p in small_worlds():
         same_everywhere(p, method)
+    if method == "greedy":
+        same_everywhere(worlds.random_problem(5, 15, seed=3, capacity="tight"), method)
 
 
-@pytest.mark.xfail(strict=False, reason="cbba units: part B (absolute tie eps, warped C)")
 def test_cbba_unit_free():
-    for p in small_worlds():
+    # needs part B's relative tie eps and scale-free warped reward (commit 1c503a3)
+    for p in [*small_worlds(), worlds.random_problem(5, 15, seed=3, capacity="tight")]:
         same_everywhere(p, "cbba")
+        same_everywhere(p, "cbba", graph="line")
 
 
 @pytest.mark.parametrize("relaxation", ("assignment", "lp", "lp+cuts"))
