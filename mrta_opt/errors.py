@@ -44,3 +44,7 @@ class CommunicationGraphError(MrtaError, ValueError):
 
 class InvalidBidError(MrtaError, ValueError):
     """A bidder returned bids that are not real numbers or ``+inf`` (NaN, ``-inf``, complex)."""
+
+
+class InvalidGraphError(CommunicationGraphError, InvalidOptionError):
+    """A ``graph`` option is malformed: unknown name, wrong shape, type or entries."""

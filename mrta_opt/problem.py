@@ -10,17 +10,41 @@ from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.errors import InvalidProblemError
 
-__all__ = ["Problem"]
+__all__ = ["MAX_COORDINATE", "Problem"]
+
+
+#: Largest absolute coordinate accepted. Differences are then at most 2e150 and
+#: squared distances 8e300, below the float maximum (1.8e308), so every pairwise
+#: distance, route length and bid is finite.
+MAX_COORDINATE = 1e150
 
 
 def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.float64]:
     try:
-        arr = np.array(value, dtype=np.float64)
+        raw = value if isinstance(value, np.ndarray) else np.asarray(value)
     except (TypeError, ValueError) as exc:
         raise InvalidProblemError(
             f"{name} must have shape (n, 2) of numbers (x, y): {exc}"
         ) from None
-    if arr.size == 0 and allow_empty:
+    if raw.dtype.kind == "O":
+        flat = raw.ravel().tolist()
+        if not all(
+            isinstance(x, (int, float, np.integer, np.floating))
+            and not isinstance(x, (bool, np.bool_))
+            for x in flat
+        ):
+            kinds = sorted({type(x).__name__ for x in flat})
+            raise InvalidProblemError(
+                f"{name} must have shape (n, 2) of real numbers (x, y); got values of type "
+                f"{', '.join(kinds)}"
+            )
+    elif raw.dtype.kind not in "fiu":
+        raise InvalidProblemError(
+            f"{name} must have shape (n, 2) of real numbers (x, y); got {raw.dtype} values "
+            "(strings, booleans, bytes and complex numbers are not coordinates)"
+        )
+    arr = np.array(raw, dtype=np.float64)
+    if arr.shape == (0,) and allow_empty:
         arr = arr.reshape(0, 2)
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise InvalidProblemError(f"{name} must have shape (n, 2), got shape {arr.shape}")
@@ -31,6 +55,13 @@ def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.flo
         rows = np.flatnonzero(bad)[:5].tolist()
         raise InvalidProblemError(
             f"{name} must have finite coordinates; rows {rows} contain NaN or inf"
+        )
+    big = (np.abs(arr) > MAX_COORDINATE).any(axis=1)
+    if big.any():
+        rows = np.flatnonzero(big)[:5].tolist()
+        raise InvalidProblemError(
+            f"{name} coordinates must lie within +-{MAX_COORDINATE:g} so that every distance "
+            f"is finite; rows {rows} exceed it"
         )
     arr.setflags(write=False)
     return arr
@@ -67,8 +98,11 @@ class Problem:
     Raises
     ------
     InvalidProblemError
-        On wrong shapes, non-finite coordinates, a capacity that is not a
-        positive integer, or ``n_agents * capacity < n_tasks`` (infeasible).
+        On wrong shapes, coordinates that are not real numbers (strings,
+        booleans, bytes, complex), non-finite coordinates or coordinates
+        beyond ``MAX_COORDINATE`` (1e150, so every distance is finite), a
+        capacity that is not a positive integer, or ``n_agents * capacity <
+        n_tasks`` (infeasible).
 
     Examples
     --------

@@ -13,7 +13,7 @@ from typing import Literal
 import numpy as np
 
 from mrta_opt.errors import InvalidProblemError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import MAX_COORDINATE, Problem
 
 __all__ = [
     "PAPER_SIDE_RANGE",
@@ -89,8 +89,15 @@ def random_problem(
         raise InvalidProblemError(
             f"need n_agents >= 1 and n_tasks >= 0, got {n_agents} and {n_tasks}"
         )
-    if not (math.isfinite(side) and side > 0):
-        raise InvalidProblemError(f"side must be a positive finite number, got {side!r}")
+    if (
+        isinstance(side, (bool, np.bool_))
+        or not isinstance(side, (int, float, np.integer, np.floating))
+        or not (math.isfinite(side) and 0 < side <= MAX_COORDINATE)
+    ):
+        raise InvalidProblemError(
+            f"side must be a positive number at most {MAX_COORDINATE:g} (the coordinate "
+            f"limit that keeps every distance finite), got {side!r}"
+        )
     rng = _rng(seed)
     return _uniform_world(rng, n_agents, n_tasks, side, capacity)
 

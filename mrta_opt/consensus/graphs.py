@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any, Union
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.errors import CommunicationGraphError
+from mrta_opt.errors import CommunicationGraphError, InvalidGraphError, InvalidOptionError
 from mrta_opt.problem import Problem
 
 if TYPE_CHECKING:  # networkx is imported on first use (it takes ~85 ms)
@@ -71,7 +71,7 @@ def _from_adjacency(adj: NDArray[np.bool_], name: str) -> CommGraph:
     adj = adj.copy()
     np.fill_diagonal(adj, False)
     if not np.array_equal(adj, adj.T):
-        raise CommunicationGraphError("communication graph must be undirected (symmetric)")
+        raise InvalidGraphError("communication graph must be undirected (symmetric)")
     if adj.sum() == n * (n - 1):  # complete: no graph search needed
         nbrs = np.array([np.delete(np.arange(n), i) for i in range(n)], dtype=np.intp)
         nbrs = nbrs.reshape(n, n - 1)
@@ -101,13 +101,45 @@ def _from_adjacency(adj: NDArray[np.bool_], name: str) -> CommGraph:
 
 
 def _min_connecting_range(points: NDArray[np.float64]) -> float:
-    import networkx as nx
+    """Longest edge of the Euclidean minimum spanning tree (Prim, O(n^2)).
 
-    if len(points) < 2:
+    Coincident points are joined by zero-length edges (a graph library that
+    reads zero weights as missing edges loses them), so coincident agents
+    give range 0 instead of an error.
+    """
+    n = len(points)
+    if n < 2:
         return 0.0
     d = np.linalg.norm(points[:, None] - points[None], axis=2)
-    tree = nx.minimum_spanning_tree(nx.from_numpy_array(d))
-    return float(max(w for _, _, w in tree.edges(data="weight")))
+    best = d[0].copy()
+    done = np.zeros(n, dtype=bool)
+    done[0] = True
+    longest = 0.0
+    for _ in range(n - 1):
+        k = int(np.argmin(np.where(done, np.inf, best)))
+        longest = max(longest, float(best[k]))
+        done[k] = True
+        np.minimum(best, d[k], out=best)
+    return longest
+
+
+def _as_adjacency(spec: Any, n: int) -> NDArray[np.bool_]:
+    adj = np.asarray(spec)
+    if adj.shape != (n, n):
+        raise InvalidGraphError(f"adjacency matrix must have shape ({n}, {n}), got {adj.shape}")
+    if adj.dtype.kind == "b":
+        return adj
+    if adj.dtype.kind not in "iuf":
+        raise InvalidGraphError(
+            f"adjacency matrix must hold booleans or 0/1 numbers, got {adj.dtype} values"
+        )
+    ok = np.isin(adj, (0, 1))
+    if not ok.all():
+        i, k = np.argwhere(~ok)[0].tolist()
+        raise InvalidGraphError(
+            f"adjacency matrix must hold booleans or 0/1 numbers; entry ({i}, {k}) is {adj[i, k]!r}"
+        )
+    return adj.astype(bool)
 
 
 def communication_graph(
@@ -131,7 +163,11 @@ def communication_graph(
     Raises
     ------
     CommunicationGraphError
-        For a disconnected graph, wrong nodes or shape, or an unknown name.
+        For a disconnected graph; its subclass ``InvalidGraphError`` (also an
+        ``InvalidOptionError``) for wrong nodes, shape or entries (an
+        adjacency matrix holds booleans or 0/1 numbers) or an unknown name.
+    InvalidOptionError
+        For a ``comm_range`` that is not a finite number >= 0.
     """
     import networkx as nx
 
@@ -145,27 +181,35 @@ def communication_graph(
             adj = nx.to_numpy_array(g(n - 1 if name == "star" else n), nodelist=range(n)) > 0
         elif name == "geometric":
             pts = problem.agents
-            r = _min_connecting_range(pts) if comm_range is None else float(comm_range)
+            r = _min_connecting_range(pts) if comm_range is None else _as_range(comm_range)
             d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
             adj = d <= r * (1 + 1e-12)
         else:
-            raise CommunicationGraphError(
+            raise InvalidGraphError(
                 f"unknown graph {name!r}; use one of {', '.join(GRAPH_NAMES)}, "
                 "a networkx.Graph or an adjacency matrix"
             )
         return _from_adjacency(np.asarray(adj, dtype=bool), name)
     if isinstance(spec, nx.Graph):
         if set(spec.nodes) != set(range(n)):
-            raise CommunicationGraphError(
+            raise InvalidGraphError(
                 f"graph nodes must be the agents 0..{n - 1}; got {len(spec)} nodes"
             )
         if spec.is_directed():
-            raise CommunicationGraphError("communication graph must be undirected")
+            raise InvalidGraphError("communication graph must be undirected")
         adj = nx.to_numpy_array(spec, nodelist=range(n)) > 0
         return _from_adjacency(adj, str(spec.graph.get("name") or "custom"))
-    adj = np.asarray(spec)
-    if adj.shape != (n, n):
-        raise CommunicationGraphError(
-            f"adjacency matrix must have shape ({n}, {n}), got {adj.shape}"
+    return _from_adjacency(_as_adjacency(spec, n), "custom")
+
+
+def _as_range(comm_range: Any) -> float:
+    if (
+        isinstance(comm_range, (bool, np.bool_))
+        or not isinstance(comm_range, (int, float, np.integer, np.floating))
+        or not (np.isfinite(comm_range) and comm_range >= 0)
+    ):
+        raise InvalidOptionError(
+            f"comm_range must be None (the smallest connecting radius) or a finite "
+            f"number >= 0, got {comm_range!r}"
         )
-    return _from_adjacency(adj.astype(bool), "custom")
+    return float(comm_range)
