@@ -10,14 +10,33 @@ registry imports no method.
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Mapping, Sequence
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
+from dataclasses import replace as replace_spec
 from typing import Any, Protocol
 
+import numpy as np
+
+from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Status
 
-__all__ = ["MethodResult", "MethodSpec", "Solver", "lookup", "register_method", "registered"]
+__all__ = [
+    "MethodResult",
+    "MethodSpec",
+    "Solver",
+    "check_bool",
+    "check_choice",
+    "check_int",
+    "check_number",
+    "lookup",
+    "register_method",
+    "registered",
+    "set_thread_safety",
+]
+
 
 @dataclass(frozen=True)
 class MethodResult:
@@ -53,15 +72,152 @@ class Solver(Protocol):
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """A registered method: its name, callable, option defaults and summary."""
+    """A registered method: its name, callable, option defaults and summary.
+
+    ``thread_safe`` says whether two solves may run at once in one process:
+    ``True``, ``False``, or a function of the options (e.g. a backend that
+    is not thread-safe). ``solve`` runs the solves that are not one at a
+    time per method (:meth:`lock_for`).
+    """
 
     name: str
     func: Solver
     options: dict[str, Any]
     description: str
+    thread_safe: bool | Callable[[Mapping[str, Any]], bool] = True
+
+    def is_thread_safe(self, options: Mapping[str, Any]) -> bool:
+        """Whether a solve with ``options`` may run alongside other solves."""
+        rule = self.thread_safe
+        return bool(rule(options) if callable(rule) else rule)
+
+    def lock_for(self, options: Mapping[str, Any]) -> AbstractContextManager[Any]:
+        """The lock a solve with ``options`` holds: this method's, or none if thread-safe."""
+        if self.is_thread_safe(options):
+            return nullcontext()
+        with _LOCKS_GUARD:
+            return _LOCKS.setdefault(self.name, threading.RLock())
 
 
 _REGISTRY: dict[str, MethodSpec] = {}
+_LOCKS: dict[str, threading.RLock] = {}
+_LOCKS_GUARD = threading.Lock()
+
+
+# -- option checks shared by the methods ---------------------------------------------
+def _bad(where: str, name: str, value: Any, accepted: str) -> InvalidOptionError:
+    prefix = f"{where}: " if where else ""
+    return InvalidOptionError(f"{prefix}option {name}={value!r} is invalid; accepted: {accepted}")
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def check_int(
+    where: str, name: str, value: Any, *, minimum: int | None = None, allow_none: bool = False
+) -> int | None:
+    """``value`` as an int, or :class:`InvalidOptionError` naming the option.
+
+    Booleans, floats (even ``2.0``) and strings are rejected.
+
+    Parameters
+    ----------
+    where : str
+        The method (or command) the option belongs to, for the message.
+    name : str
+        The option's name.
+    value : object
+        What was given.
+    minimum : int, optional
+        Smallest accepted value.
+    allow_none : bool
+        Accept ``None`` (returned as is).
+
+    Returns
+    -------
+    int or None
+    """
+    if value is None and allow_none:
+        return None
+    ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+    if not ok or (minimum is not None and value < minimum):
+        accepted = "an integer" + (f" >= {minimum}" if minimum is not None else "")
+        raise _bad(where, name, value, accepted + (" or None" if allow_none else ""))
+    return int(value)
+
+
+def check_number(
+    where: str,
+    name: str,
+    value: Any,
+    *,
+    low: float = -np.inf,
+    high: float = np.inf,
+    low_open: bool = False,
+    high_open: bool = False,
+    allow_none: bool = False,
+    allow_inf: bool = False,
+) -> float | None:
+    """``value`` as a float within ``[low, high]`` (ends open as asked), else
+    :class:`InvalidOptionError` naming the option and the accepted range.
+
+    Booleans, strings, NaN and (unless ``allow_inf``) infinities are rejected.
+
+    Parameters
+    ----------
+    where, name : str
+        Method and option, for the message.
+    value : object
+        What was given.
+    low, high : float
+        The accepted range.
+    low_open, high_open : bool
+        Exclude the end.
+    allow_none : bool
+        Accept ``None`` (returned as is).
+    allow_inf : bool
+        Accept ``+-inf`` when the range holds it.
+
+    Returns
+    -------
+    float or None
+    """
+    if value is None and allow_none:
+        return None
+    ok = _is_real(value) and not np.isnan(value)
+    if ok:
+        v = float(value)
+        ok = (allow_inf or np.isfinite(v)) and (v > low if low_open else v >= low)
+        ok = ok and (v < high if high_open else v <= high)
+    if not ok:
+        kind = "a number" if allow_inf else "a finite number"
+        if np.isinf(high) and not np.isinf(low):
+            accepted = f"{kind} {'>' if low_open else '>='} {low:g}"
+        elif np.isinf(low) and np.isinf(high):
+            accepted = kind
+        else:
+            lo, hi = "(" if low_open else "[", ")" if high_open else "]"
+            accepted = f"{kind} in {lo}{low:g}, {high:g}{hi}"
+        accepted += " or None" if allow_none else ""
+        raise _bad(where, name, value, accepted)
+    return float(value)
+
+
+def check_bool(where: str, name: str, value: Any) -> bool:
+    """``value`` if it is a bool (``True``/``False``), else :class:`InvalidOptionError`."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise _bad(where, name, value, "True or False")
+    return bool(value)
+
+
+def check_choice(where: str, name: str, value: Any, choices: Sequence[Any]) -> Any:
+    """``value`` if it is one of ``choices``, else :class:`InvalidOptionError` listing them."""
+    if not isinstance(value, (str, type(None))) or value not in choices:
+        raise _bad(where, name, value, "one of " + ", ".join(repr(c) for c in choices))
+    return value
 
 
 def _options_of(func: Callable[..., Any]) -> dict[str, Any]:
@@ -80,7 +236,11 @@ def _options_of(func: Callable[..., Any]) -> dict[str, Any]:
 
 
 def register_method(
-    name: str, *, description: str = "", replace: bool = False
+    name: str,
+    *,
+    description: str = "",
+    replace: bool = False,
+    thread_safe: bool | Callable[[Mapping[str, Any]], bool] = True,
 ) -> Callable[[Callable[..., MethodResult]], Callable[..., MethodResult]]:
     """Register a solver function under ``name`` (decorator).
 
@@ -92,13 +252,17 @@ def register_method(
         One line shown by ``mrta-opt methods``; defaults to the docstring's first line.
     replace : bool, optional
         Allow overriding an existing registration.
+    thread_safe : bool or callable, optional
+        Whether solves may run concurrently in one process (default ``True``),
+        or a function of the options deciding it; ``solve`` serialises the
+        others per method.
     """
 
     def decorate(func: Callable[..., MethodResult]) -> Callable[..., MethodResult]:
         if name in _REGISTRY and not replace and _REGISTRY[name].func is not func:
             raise ValueError(f"method {name!r} is already registered")
         doc = description or (inspect.getdoc(func) or "").split("\n", 1)[0]
-        _REGISTRY[name] = MethodSpec(name, func, _options_of(func), doc)
+        _REGISTRY[name] = MethodSpec(name, func, _options_of(func), doc, thread_safe)
         return func
 
     return decorate
@@ -108,6 +272,12 @@ def registered() -> dict[str, MethodSpec]:
     """A snapshot of the registrations so far (built-ins load through
     :func:`mrta_opt.algorithms.method_specs`)."""
     return dict(_REGISTRY)
+
+
+def set_thread_safety(name: str, thread_safe: bool | Callable[[Mapping[str, Any]], bool]) -> None:
+    """Declare whether the registered method ``name`` may solve concurrently."""
+    spec = _REGISTRY[name]
+    _REGISTRY[name] = replace_spec(spec, thread_safe=thread_safe)
 
 
 def lookup(name: str) -> MethodSpec | None:

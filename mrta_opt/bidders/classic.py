@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from mrta_opt.bidders.base import BaseBidder, Bids, LocalView, length_margin
+from mrta_opt.registry import check_bool, check_number
 
 __all__ = ["PathTimeBidder", "TimeDiscountedBidder"]
 
@@ -37,7 +38,7 @@ class PathTimeBidder(BaseBidder):
     recompute = True
 
     def __init__(self, reward: float | None = None) -> None:
-        self.reward = reward
+        self.reward = check_number(self.name, "reward", reward, allow_none=True)
 
     def bid(self, view: LocalView) -> Bids:
         """``R`` minus the arrival time at each task appended to the path."""
@@ -79,11 +80,9 @@ class TimeDiscountedBidder(BaseBidder):
     recompute = True
 
     def __init__(self, half_life: float = 1.0, reward: float = 100.0, warp: bool = True) -> None:
-        if not half_life > 0:
-            raise ValueError(f"half_life must be positive, got {half_life}")
-        self.half_life = half_life
-        self.reward = reward
-        self.warp = warp
+        self.half_life = check_number(self.name, "half_life", half_life, low=0.0, low_open=True)
+        self.reward = check_number(self.name, "reward", reward)
+        self.warp = check_bool(self.name, "warp", warp)
 
     def bid(self, view: LocalView) -> Bids:
         """Best-position marginal gain for every task."""

@@ -12,6 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.bidders.base import BaseBidder, Bids, LocalView, length_margin
+from mrta_opt.registry import check_number
 
 __all__ = ["MarginalBidder", "WarpedBidder"]
 
@@ -38,7 +39,7 @@ class MarginalBidder(BaseBidder):
     recompute = True
 
     def __init__(self, reward: float | None = None) -> None:
-        self.reward = reward
+        self.reward = check_number(self.name, "reward", reward, allow_none=True)
 
     def _score(self, view: LocalView) -> NDArray[np.float64]:
         if self.reward is None:

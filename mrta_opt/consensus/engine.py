@@ -38,6 +38,7 @@ from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import DEFAULT_EPS
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
+from mrta_opt.registry import check_choice, check_int, check_number
 from mrta_opt.solution import Status
 
 __all__ = ["CbbaEngine", "CbbaResult", "StepResult"]
@@ -137,20 +138,27 @@ class CbbaEngine:
         release_reset: str = "own",
         bidder_options: dict[str, Any] | None = None,
     ) -> None:
-        if not 0.0 <= float(drop_prob) < 1.0:
-            raise InvalidOptionError(f"drop_prob must be in [0, 1), got {drop_prob!r}")
-        if not float(tie_eps) >= 0.0:
-            raise InvalidOptionError(f"tie_eps must be >= 0, got {tie_eps!r}")
-        if patience is not None and (not isinstance(patience, (int, np.integer)) or patience < 1):
-            raise InvalidOptionError(f"patience must be a positive integer, got {patience!r}")
+        w = "cbba"
+        drop_prob = check_number(w, "drop_prob", drop_prob, low=0.0, high=1.0, high_open=True)
+        tie_eps = check_number(w, "tie_eps", tie_eps, low=0.0)
+        patience = check_int(w, "patience", patience, minimum=1, allow_none=True)
+        seed = check_int(w, "seed", seed, minimum=0, allow_none=True)
+        if comm_range is not None:
+            comm_range = check_number(w, "comm_range", comm_range, low=0.0)
+        release_reset = check_choice(w, "release_reset", release_reset, ("own", "all"))
+        if bidder_options is not None and not (
+            isinstance(bidder_options, dict) and all(isinstance(k, str) for k in bidder_options)
+        ):
+            raise InvalidOptionError(
+                f"cbba: option bidder_options={bidder_options!r} is invalid; accepted: None "
+                "or a dict of the named bidder's constructor options"
+            )
         self.bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
         self.graph_spec = graph
         self.drop_prob = float(drop_prob)
         self.seed = seed
         self.tie_eps = float(tie_eps)
         self.comm_range = comm_range
-        if release_reset not in ("own", "all"):
-            raise InvalidOptionError(f"release_reset must be 'own' or 'all', got {release_reset!r}")
         self.release_reset = release_reset
         self._patience_opt = patience
         self._problem: Problem | None = None
@@ -272,10 +280,7 @@ class CbbaEngine:
         A capped run has status ``not_converged`` and routes made valid as
         described in :mod:`mrta_opt.consensus.allocation`.
         """
-        if not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
-            raise InvalidOptionError(
-                f"max_iterations must be a positive integer, got {max_iterations!r}"
-            )
+        check_int("cbba", "max_iterations", max_iterations, minimum=1)
         while not self.converged and self.round < max_iterations:
             self.step()
         return self.result()
