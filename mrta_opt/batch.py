@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -15,7 +17,10 @@ from typing import Any
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution
 
-__all__ = ["Job", "JobResult", "limit_threads", "run_jobs"]
+__all__ = ["Job", "JobResult", "exit_with_parent", "limit_threads", "run_jobs"]
+
+#: seconds between a pool worker's checks that the process that made the pool lives
+PARENT_POLL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,59 @@ def limit_threads() -> None:
         os.environ.setdefault(var, "1")
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
+
+
+def _parent_alive(pid: int, first_ppid: int) -> bool:
+    if os.getppid() != first_ppid:  # reparented: the parent (or forkserver) is gone
+        return False
+    if pid == first_ppid:
+        return True
+    try:  # forkserver / spawn helpers: also watch the process that made the pool
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _watch_parent(pid: int, first_ppid: int, interval: float) -> None:
+    while _parent_alive(pid, first_ppid):
+        time.sleep(interval)
+    os._exit(70)  # the parent died (e.g. SIGKILL): nobody will read our results
+
+
+def exit_with_parent(parent_pid: int, interval: float = PARENT_POLL_S) -> None:
+    """Make this process exit when ``parent_pid`` dies (pool workers call it at start).
+
+    A daemon thread checks every ``interval`` seconds whether this process
+    was reparented (``os.getppid()`` changed) or ``parent_pid`` is gone, and
+    then ends the process with ``os._exit``. A pool's workers otherwise
+    outlive a parent killed with SIGKILL, blocked forever on their task
+    queue. Portable: it needs only ``os.getppid`` and ``os.kill(pid, 0)``.
+
+    Parameters
+    ----------
+    parent_pid : int
+        The process that owns this worker's pool.
+    interval : float
+        Seconds between checks.
+    """
+    first_ppid = os.getppid()
+    if not _parent_alive(parent_pid, first_ppid):
+        os._exit(70)
+    watcher = threading.Thread(
+        target=_watch_parent,
+        args=(parent_pid, first_ppid, interval),
+        name="mrta-opt-parent-watchdog",
+        daemon=True,
+    )
+    watcher.start()
+
+
+def _init_worker(parent_pid: int) -> None:
+    limit_threads()
+    exit_with_parent(parent_pid)
 
 
 def _run(index: int, job: Job, skip: tuple[type[BaseException], ...]) -> JobResult:
@@ -77,7 +135,9 @@ def run_jobs(
         What to solve; ``JobResult.index`` refers to this sequence.
     executor : concurrent.futures.Executor or distributed.Client, optional
         Where to solve. Default: this process when ``workers <= 1``, else a
-        local process pool of ``workers`` processes (one BLAS/torch thread each).
+        local process pool of ``workers`` processes (one BLAS/torch thread
+        each) whose workers exit when this process dies, even by SIGKILL
+        (:func:`exit_with_parent`).
     workers : int
         Size of the default pool.
     skip : tuple of exception types
@@ -99,7 +159,9 @@ def run_jobs(
         return
     own_pool = None
     if executor is None:
-        own_pool = ProcessPoolExecutor(max_workers=workers, initializer=limit_threads)
+        own_pool = ProcessPoolExecutor(
+            max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),)
+        )
         executor = own_pool
     try:
         if isinstance(executor, Executor):

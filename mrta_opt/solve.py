@@ -38,6 +38,12 @@ def solve(problem: Problem, method: str, **options: Any) -> Solution:
         If ``method`` is not registered.
     InvalidOptionError
         If an option is not one the method takes.
+
+    Notes
+    -----
+    Safe to call from several threads. Solves of a method registered as not
+    thread-safe (``milp`` with ``backend="pyomo"``) run one at a time; the
+    time spent waiting for another such solve is not part of ``runtime_s``.
     """
     if not isinstance(problem, Problem):
         raise TypeError(f"solve expects a mrta_opt.Problem, got {type(problem).__name__}")
@@ -49,9 +55,10 @@ def solve(problem: Problem, method: str, **options: Any) -> Solution:
             f"method {method!r} does not take option(s) {', '.join(unknown)}; "
             f"its options are: {allowed}"
         )
-    start = time.perf_counter()
-    result = spec.func(problem, **options)
-    runtime = time.perf_counter() - start
+    with spec.lock_for(options):  # methods that are not thread-safe run one at a time
+        start = time.perf_counter()
+        result = spec.func(problem, **options)
+        runtime = time.perf_counter() - start
     if not isinstance(result, MethodResult):
         raise TypeError(f"method {method!r} returned {type(result).__name__}, not MethodResult")
     solution = Solution.from_routes(

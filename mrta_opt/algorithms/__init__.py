@@ -21,11 +21,13 @@ from __future__ import annotations
 
 import importlib
 import threading
+from collections.abc import Mapping
+from typing import Any
 
 from mrta_opt.errors import UnknownMethodError
-from mrta_opt.registry import MethodSpec, lookup, registered
+from mrta_opt.registry import MethodSpec, lookup, registered, set_thread_safety
 
-__all__ = ["BUILTIN_MODULES", "get_method", "method_specs", "methods"]
+__all__ = ["BUILTIN_MODULES", "NOT_THREAD_SAFE_BACKENDS", "get_method", "method_specs", "methods"]
 
 #: modules defining the built-in methods (imported lazily, in this order)
 BUILTIN_MODULES: tuple[str, ...] = (
@@ -35,6 +37,9 @@ BUILTIN_MODULES: tuple[str, ...] = (
     "mrta_opt.algorithms.milp",
     "mrta_opt.algorithms.pyvrp",
 )
+
+#: milp backends whose solves ``solve`` runs one at a time (see docs/design.md, Concurrency)
+NOT_THREAD_SAFE_BACKENDS = frozenset({"pyomo"})
 
 _lock = threading.RLock()
 _loaded = False
@@ -50,7 +55,16 @@ def _load_builtins() -> None:
             return
         for module in BUILTIN_MODULES:
             importlib.import_module(module)
+        spec = lookup("milp")
+        if spec is not None and spec.thread_safe is True:
+            set_thread_safety("milp", _milp_thread_safe)
         _loaded = True  # only once every module has registered
+
+
+def _milp_thread_safe(options: Mapping[str, Any]) -> bool:
+    """Pyomo's model and solver plugins are process-global: 4 threads deadlock."""
+    backend = options.get("backend")  # any value: milp itself rejects bad ones
+    return not (isinstance(backend, str) and backend in NOT_THREAD_SAFE_BACKENDS)
 
 
 def methods() -> tuple[str, ...]:
