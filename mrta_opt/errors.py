@@ -46,5 +46,9 @@ class InvalidBidError(MrtaError, ValueError):
     """A bidder returned bids that are not real numbers or ``+inf`` (NaN, ``-inf``, complex)."""
 
 
+class ModelFormatError(DataFormatError):
+    """A trained-model file is missing, corrupt, or of another architecture or observation."""
+
+
 class InvalidGraphError(CommunicationGraphError, InvalidOptionError):
     """A ``graph`` option is malformed: unknown name, wrong shape, type or entries."""

@@ -32,6 +32,7 @@ from mrta_opt.bidders.base import (
 )
 from mrta_opt.bidders.classic import PathTimeBidder, TimeDiscountedBidder
 from mrta_opt.bidders.marginal import MarginalBidder, WarpedBidder
+from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.errors import InvalidOptionError
 
 __all__ = [
@@ -52,6 +53,7 @@ __all__ = [
     "bid_views",
     "make_bidder",
     "mission_scale",
+    "shipped_models",
 ]
 
 BIDDERS: dict[str, type[BaseBidder]] = {
@@ -64,8 +66,8 @@ DEFAULT_BIDDER = "warped"
 
 
 def available_bidders() -> tuple[str, ...]:
-    """Names accepted by :func:`make_bidder`."""
-    return tuple(BIDDERS)
+    """Names accepted by :func:`make_bidder`: the classic bidders, then the shipped models."""
+    return (*BIDDERS, *(n for n in shipped_models() if n not in BIDDERS))
 
 
 def make_bidder(spec: str | Bidder | None = None, **options: Any) -> Bidder:
@@ -89,10 +91,29 @@ def make_bidder(spec: str | Bidder | None = None, **options: Any) -> Bidder:
             raise InvalidOptionError("bidder_options only apply to a bidder given by name")
         return spec
     if spec not in BIDDERS:
+        if spec in shipped_models() or spec.endswith(".pt"):
+            return _neural(spec, options)
         raise InvalidOptionError(
-            f"unknown bidder {spec!r}; available bidders: {', '.join(BIDDERS)}"
+            f"unknown bidder {spec!r}; available bidders: {', '.join(available_bidders())}, "
+            "or a path to a trained model (.pt)"
         )
     try:
         return BIDDERS[spec](**options)
     except (TypeError, ValueError) as exc:
         raise InvalidOptionError(f"bad options for bidder {spec!r}: {exc}") from None
+
+
+def _neural(spec: str, options: dict[str, Any]) -> Bidder:
+    """A trained bidder by shipped name or path (imports torch only here)."""
+    unknown = sorted(set(options) - {"warp", "residual"})
+    if unknown:
+        raise InvalidOptionError(
+            f"bad options for bidder {spec!r}: {', '.join(unknown)}; a trained bidder takes "
+            "warp and residual (True or False)"
+        )
+    for key, value in options.items():
+        if not isinstance(value, bool):
+            raise InvalidOptionError(f"bidder option {key} must be True or False, got {value!r}")
+    from mrta_opt.bidders.neural.store import load_bidder
+
+    return load_bidder(spec, **options)

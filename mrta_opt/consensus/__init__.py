@@ -9,6 +9,7 @@ to convergence (``run``); ``solve(problem, "cbba")`` uses it.
 from mrta_opt.consensus.allocation import final_routes
 from mrta_opt.consensus.engine import CbbaEngine, CbbaResult, StepResult
 from mrta_opt.consensus.graphs import CommGraph, communication_graph
+from mrta_opt.consensus.lockstep import step_many
 from mrta_opt.consensus.oracle import as_greedy_score
 from mrta_opt.consensus.state import NO_AGENT, AgentState
 from mrta_opt.consensus.table import LEAVE, RESET, UPDATE, outbids, table_action, table_case
@@ -27,6 +28,7 @@ __all__ = [
     "communication_graph",
     "final_routes",
     "outbids",
+    "step_many",
     "table_action",
     "table_case",
 ]

@@ -15,6 +15,7 @@ over the communication graph, then release of outbid tasks).
 
 from __future__ import annotations
 
+from collections.abc import Generator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -32,7 +33,7 @@ from mrta_opt.bidders import (
 )
 from mrta_opt.consensus.allocation import bundle_owners, final_routes
 from mrta_opt.consensus.graphs import CommGraph, GraphSpec, communication_graph
-from mrta_opt.consensus.phase1 import build_bundles
+from mrta_opt.consensus.phase1 import bundle_steps, drive
 from mrta_opt.consensus.phase2 import exchange, exchange_complete, release_outbid
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import DEFAULT_EPS
@@ -56,6 +57,8 @@ class StepResult:
         Agents whose ``y``, ``z`` or bundle differ from the start of the round.
     added, released : ndarray of int, shape (n_agents,)
         Tasks each agent took in Phase 1 / dropped when outbid in Phase 2.
+    picks : ndarray of int, shape (n_agents, capacity)
+        The tasks each agent took in Phase 1, in the order taken (``-1`` padded).
     messages, delivered : int
         Messages sent and received this round.
     assignment : ndarray of int, shape (n_tasks,)
@@ -72,6 +75,7 @@ class StepResult:
     changed: NDArray[np.bool_]
     added: NDArray[np.intp]
     released: NDArray[np.intp]
+    picks: NDArray[np.intp]
     messages: int
     delivered: int
     assignment: NDArray[np.intp]
@@ -230,6 +234,20 @@ class CbbaEngine:
             policy's actions, computed from :meth:`observe`); they are not
             recomputed after insertions.
         """
+        return drive(self.step_requests(bids), self.bidder.bid)
+
+    def step_requests(
+        self, bids: Bids | ArrayLike | None = None
+    ) -> Generator[LocalView, Bids | ArrayLike, StepResult]:
+        """One round as a coroutine: yields every bid request, receives its bids.
+
+        ``step()`` answers the requests with the engine's bidder; a caller
+        can answer them itself, e.g. :func:`~mrta_opt.consensus.step_many`
+        answers the requests of many engines in one batch. Each request is
+        the :class:`~mrta_opt.bidders.LocalView` a bidder would get, and the
+        answer anything a bidder may return. The generator's return value
+        (``StopIteration.value``) is the round's :class:`StepResult`.
+        """
         p, s = self.problem, self.state
         n_a, n_t = p.n_agents, p.n_tasks
         fixed = None
@@ -237,9 +255,11 @@ class CbbaEngine:
             fixed = as_bids(bids, (n_a, n_t), bidder="bids given to CbbaEngine.step", check=False)
         y0, z0, b0 = s.y.copy(), s.z.copy(), s.bundle.copy()
         self.round += 1
-        added = build_bundles(
-            p, s, self.bidder, round_=self.round, scale=self.scale, eps=self.eps, fixed=fixed
-        )
+        added, picks = yield from bundle_steps(
+            p, s, round_=self.round, scale=self.scale, eps=self.eps, fixed=fixed,
+            recompute=fixed is None and bool(self.bidder.recompute),
+            who=self.bidder if fixed is None else "bids given to CbbaEngine.step",
+        )  # fmt: skip
         sent = self.graph.n_directed_edges
         if self._fast:
             delivered = sent
@@ -263,6 +283,7 @@ class CbbaEngine:
             changed=changed,
             added=added,
             released=released,
+            picks=picks,
             messages=sent,
             delivered=delivered,
             assignment=owner,

@@ -9,29 +9,34 @@ whose bidder recomputes are asked again for the rows that just inserted.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Generator
+from typing import Any
+
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.bidders.base import Bidder, Bids, LocalView, as_bids, check_bids
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import outbids
 from mrta_opt.problem import Problem
 
-__all__ = ["build_bundles"]
+__all__ = ["build_bundles", "bundle_steps", "drive"]
 
 
 def _ask(
-    bidder: Bidder,
     problem: Problem,
     state: AgentState,
     rows: NDArray[np.intp],
     round_: int,
     step: int,
     scale: float,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    who: object,
+) -> Generator[LocalView, Bids | ArrayLike, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Yield the request's view, receive the bids; return ``(values, priority)``."""
     view = LocalView(problem, state, rows, round=round_, step=step, scale=scale, live=True)
-    # values are checked lazily in build_bundles (rows whose top task fails to outbid)
-    bids = as_bids(bidder.bid(view), (rows.size, problem.n_tasks), bidder=bidder, check=False)
+    out = yield view
+    # values are checked lazily in bundle_steps (rows whose top task fails to outbid)
+    bids = as_bids(out, (rows.size, problem.n_tasks), bidder=who, check=False)
     return bids.values, bids.values if bids.priority is None else bids.priority
 
 
@@ -39,12 +44,23 @@ def _check(
     vals: NDArray[np.float64],
     prio: NDArray[np.float64],
     in_bundle: NDArray[np.bool_],
-    bidder: Bidder | None,
+    who: object,
 ) -> None:
-    who = "bids given to CbbaEngine.step" if bidder is None else bidder
     check_bids(vals, in_bundle, who)
     if prio is not vals:
         check_bids(prio, in_bundle, who, name="priority")
+
+
+def drive(
+    steps: Generator[LocalView, Bids | ArrayLike, Any], answer: Callable[[LocalView], Any]
+) -> Any:
+    """Run a request coroutine to its end, answering each request with ``answer``."""
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(answer(request))
+    except StopIteration as stop:
+        return stop.value
 
 
 def build_bundles(
@@ -68,19 +84,53 @@ def build_bundles(
         the bidder for this round (never recomputed): externally supplied
         actions, e.g. from a training policy.
     """
+    recompute = fixed is None and bidder is not None and bool(bidder.recompute)
+    who = bidder if fixed is None else "bids given to CbbaEngine.step"
+    steps = bundle_steps(
+        problem, state, round_=round_, scale=scale, eps=eps, fixed=fixed, recompute=recompute,
+        who=who,
+    )  # fmt: skip
+    answer = bidder.bid if bidder is not None else None
+    return drive(steps, answer)[0]  # type: ignore[arg-type]
+
+
+def bundle_steps(
+    problem: Problem,
+    state: AgentState,
+    *,
+    round_: int,
+    scale: float,
+    eps: float,
+    fixed: Bids | None = None,
+    recompute: bool = True,
+    who: object = None,
+) -> Generator[LocalView, Bids | ArrayLike, tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """Phase 1 as a coroutine: yields each bid request's LocalView and receives its bids.
+
+    The caller answers every request (a bidder's ``bid``, or a policy
+    answering many worlds' requests in one batch). Without ``fixed`` the
+    first request covers every agent with room; with ``recompute`` the
+    agents that just inserted are asked again after each insertion.
+
+    Returns
+    -------
+    added : ndarray of int, shape (n_agents,)
+        Tasks each agent took.
+    picks : ndarray of int, shape (n_agents, capacity)
+        The tasks taken, in the order taken, padded with ``-1``.
+    """
     n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
     added = np.zeros(n_a, dtype=np.intp)
+    picks = np.full((n_a, cap), -1, dtype=np.intp)
     rows = np.flatnonzero(state.length < cap)
     if rows.size == 0 or n_t == 0:
-        return added
+        return added, picks
     if fixed is not None:
         vals = fixed.values[rows]
         prio = vals if fixed.priority is None else fixed.priority[rows]
         recompute = False
     else:
-        assert bidder is not None
-        vals, prio = _ask(bidder, problem, state, rows, round_, 0, scale)
-        recompute = bool(bidder.recompute)
+        vals, prio = yield from _ask(problem, state, rows, round_, 0, scale, who)
     step = 0
     while rows.size:
         # The highest-priority task outbids in most rows: test only that one
@@ -96,7 +146,7 @@ def build_bundles(
             rr = rows[rest]
             # A NaN anywhere in a priority row is its argmax, so a NaN or -inf bid
             # that matters always lands here: check only these rows.
-            _check(vals[rest], prio[rest], state.in_bundle[rr], bidder if fixed is None else None)
+            _check(vals[rest], prio[rest], state.in_bundle[rr], who)
             h = outbids(vals[rest], rr[:, None], state.y[rr], state.z[rr], eps)
             h &= ~state.in_bundle[rr]
             can = h.any(axis=1)
@@ -119,12 +169,12 @@ def build_bundles(
         state.y[rows, tasks] = bid
         state.z[rows, tasks] = rows
         state.insert(problem, rows, tasks)
+        picks[rows, added[rows]] = tasks
         added[rows] += 1
         step += 1
         room = state.length[rows] < cap
         if not room.all():
             rows, vals, prio = rows[room], vals[room], prio[room]
         if recompute and rows.size:
-            assert bidder is not None
-            vals, prio = _ask(bidder, problem, state, rows, round_, step, scale)
-    return added
+            vals, prio = yield from _ask(problem, state, rows, round_, step, scale, who)
+    return added, picks

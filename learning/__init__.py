@@ -1,0 +1,13 @@
+"""Training neural bidders for CBBA: PPO under centralised training, decentralised execution.
+
+The runtime (:mod:`mrta_opt`) never imports this package. It drives the same
+:class:`~mrta_opt.CbbaEngine` as ``solve(p, "cbba")``:
+
+- :mod:`learning.data`: training worlds with their MILP optima, train / held-out split;
+- :mod:`learning.rewards`: the shaped reward ``w_D r_D + w_C r_C + w_A r_A``;
+- :mod:`learning.env`: a batch of worlds stepped round by round (PettingZoo
+  ParallelEnv conventions), all agents' requests answered in one call;
+- :mod:`learning.policy`: the actor (a bid network and its sampling), the critic;
+- :mod:`learning.ppo`: rollouts, GAE and the clipped PPO update;
+- :mod:`learning.train`: ``python -m learning.train --config learning/configs/lstm.toml``.
+"""

@@ -1,0 +1,148 @@
+"""The training environment: a batch of worlds on the same CBBA engine, round by round.
+
+Each world is a :class:`~mrta_opt.CbbaEngine` (the very engine of
+``solve(p, "cbba")``; no CBBA rule is copied here). An environment step is one
+consensus round of every unfinished world. Within a round the engines run in
+lockstep (:func:`mrta_opt.consensus.step_many`): every bundle-building
+request of every world at the same point is answered by one call, so a
+policy runs one batched forward pass for all agents of all worlds.
+
+The shapes follow PettingZoo's ParallelEnv for each world: agents are named
+``agent_0 ... agent_{n-1}``, rewards and flags are dicts keyed by agent (the
+reward is the team's), :meth:`VecCbbaEnv.state` gives the critic's global
+state, and :meth:`VecCbbaEnv.observations` each agent's local view.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from learning.data import TrainingWorld
+from learning.rewards import Measures, RewardWeights, measure, reward
+from mrta_opt.bidders.base import Bids, LocalView
+from mrta_opt.bidders.neural.observation import Observation, observe
+from mrta_opt.consensus import CbbaEngine, StepResult, step_many
+
+__all__ = ["RoundOutcome", "VecCbbaEnv", "global_state"]
+
+Answer = Callable[[list[tuple[int, LocalView]]], list[Bids]]
+
+
+def global_state(engine: CbbaEngine, m: Measures) -> NDArray[np.float64]:
+    """The critic's view of one world before a round (:data:`learning.policy.GLOBAL_FEATURES`)."""
+    p, s = engine.problem, engine.state
+    n_t = max(p.n_tasks, 1)
+    count = s.in_bundle.sum(axis=0)
+    cap = p.max_route_length
+    return np.array([
+        m.eta, m.coverage, m.agreement,
+        float((count > 1).mean()) if p.n_tasks else 0.0,
+        float((count == 0).mean()) if p.n_tasks else 0.0,
+        min(engine.round, 30) / 10.0,
+        p.n_agents / 20.0, p.n_tasks / 80.0,
+        p.n_tasks / (p.n_agents * cap), float(s.length.mean()) / cap,
+        n_t / (p.n_agents * 10.0),
+    ])  # fmt: skip
+
+
+@dataclass(frozen=True)
+class RoundOutcome:
+    """What one environment step did to one world."""
+
+    world: int
+    reward: float
+    terms: tuple[float, float, float]
+    measures: Measures
+    done: bool
+    truncated: bool
+    step: StepResult
+
+
+class VecCbbaEnv:
+    """A batch of training worlds stepped one consensus round at a time.
+
+    Parameters
+    ----------
+    worlds : sequence of TrainingWorld
+        Worlds with their optimum and optimal owners (the trainer's knowledge).
+    make_engine : callable
+        ``make_engine() -> CbbaEngine`` (bidder, graph, message loss).
+    weights : RewardWeights
+    max_rounds : int
+        Rounds after which a world is truncated.
+    """
+
+    def __init__(
+        self,
+        worlds: Sequence[TrainingWorld],
+        make_engine: Callable[[], CbbaEngine],
+        weights: RewardWeights,
+        max_rounds: int = 30,
+    ) -> None:
+        self.worlds = list(worlds)
+        self.make_engine = make_engine
+        self.weights = weights
+        self.max_rounds = max_rounds
+        self.engines: list[CbbaEngine] = []
+        self.measures: list[Measures] = []
+        self.done: NDArray[np.bool_] = np.zeros(0, dtype=bool)
+
+    # -- PettingZoo-style names ----------------------------------------------
+    @staticmethod
+    def agent_names(n_agents: int) -> list[str]:
+        """``possible_agents`` of a world with ``n_agents`` agents."""
+        return [f"agent_{i}" for i in range(n_agents)]
+
+    def reset(self, seed: int | None = None) -> tuple[list[dict[str, Observation]], list[dict]]:
+        """Start every world at round 0; returns each world's observations and infos."""
+        self.engines = [self.make_engine().reset(w.problem) for w in self.worlds]
+        self.measures = [
+            measure(w.problem, e.state, w.optimum, w.owner)
+            for w, e in zip(self.worlds, self.engines)
+        ]
+        self.done = np.zeros(len(self.worlds), dtype=bool)
+        return [self.observations(k) for k in range(len(self.worlds))], [{} for _ in self.worlds]
+
+    def observations(self, k: int) -> dict[str, Observation]:
+        """Each agent's local observation in world ``k`` (its own view only)."""
+        engine = self.engines[k]
+        names = self.agent_names(engine.problem.n_agents)
+        return {name: observe(engine.observe([i])) for i, name in enumerate(names)}
+
+    def state(self) -> NDArray[np.float64]:
+        """Global state of every world, ``(n_worlds, G)`` (the critic's input)."""
+        return np.stack([global_state(e, m) for e, m in zip(self.engines, self.measures)])
+
+    @property
+    def active(self) -> NDArray[np.intp]:
+        """Worlds still running."""
+        return np.flatnonzero(~self.done)
+
+    def step(self, answer: Answer) -> list[RoundOutcome]:
+        """One round of every active world, requests answered by ``answer``.
+
+        ``answer`` receives ``(world index, LocalView)`` pairs and returns one
+        :class:`~mrta_opt.bidders.Bids` per pair.
+        """
+        active = self.active
+        engines = [self.engines[k] for k in active]
+        results = step_many(engines, lambda reqs: answer([(int(active[j]), v) for j, v in reqs]))
+        out = []
+        for k, res in zip(active, results):
+            w = self.worlds[k]
+            after = measure(w.problem, self.engines[k].state, w.optimum, w.owner)
+            r, r_d, r_c, r_a = reward(self.measures[k], after, self.weights)
+            self.measures[k] = after
+            truncated = not res.converged and self.engines[k].round >= self.max_rounds
+            done = res.converged or truncated
+            self.done[k] = done
+            out.append(RoundOutcome(int(k), r, (r_d, r_c, r_a), after, done, truncated, res))
+        return out
+
+    def final_etas(self) -> NDArray[np.float64]:
+        """``D* / D`` of every world's current valid allocation."""
+        return np.array([m.eta for m in self.measures])

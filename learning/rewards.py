@@ -1,0 +1,83 @@
+"""The shaped team reward: ``r = w_D r_D + w_C r_C + w_A r_A``, each term in [-1, 1].
+
+After every consensus round ``t`` the trainer (which knows the MILP optimum)
+measures the team's allocation:
+
+- ``eta(t) = D* / D(t)``, where ``D(t)`` is the cost of the valid allocation
+  the engine would return if stopped now (conflicts resolved, unclaimed tasks
+  inserted cheapest-first: :func:`mrta_opt.consensus.final_routes`);
+- ``coverage(t)``: the share of tasks held by exactly one bundle;
+- ``agreement(t)``: the share of tasks held by exactly one bundle, that of
+  the agent the optimal allocation gives them to.
+
+Each reward term is the change of one measure over the round, so it lies in
+[-1, 1] and the episode's terms telescope: with ``gamma = 1`` the return is
+the final measures minus the initial ones, and the initial ones (before any
+bid) do not depend on the policy. The weights are non-negative and sum to 1,
+so ``r`` lies in [-1, 1] too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mrta_opt.consensus import AgentState, final_routes
+from mrta_opt.problem import Problem
+
+__all__ = ["Measures", "RewardWeights", "measure", "reward"]
+
+
+@dataclass(frozen=True)
+class Measures:
+    """What the trainer measures after a round (all in [0, 1])."""
+
+    eta: float
+    coverage: float
+    agreement: float
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """``w_D``, ``w_C``, ``w_A``: non-negative, summing to 1."""
+
+    distance: float = 0.8
+    coverage: float = 0.05
+    agreement: float = 0.15
+
+    def __post_init__(self) -> None:
+        w = (self.distance, self.coverage, self.agreement)
+        if min(w) < 0 or abs(sum(w) - 1.0) > 1e-9:
+            raise ValueError(f"reward weights must be >= 0 and sum to 1, got {w}")
+
+
+def measure(
+    problem: Problem, state: AgentState, optimum: float, owner: np.ndarray
+) -> Measures:
+    """``eta``, coverage and agreement of the engine state ``state``."""
+    n_t = problem.n_tasks
+    if n_t == 0:
+        return Measures(1.0, 1.0, 1.0)
+    routes, _ = final_routes(problem, state)
+    cost = problem.total_cost(routes)
+    eta = 1.0 if cost <= 0 else min(1.0, optimum / cost)
+    count = state.in_bundle.sum(axis=0)
+    single = count == 1
+    holder = np.argmax(state.in_bundle, axis=0)
+    return Measures(
+        eta=float(eta),
+        coverage=float(single.mean()),
+        agreement=float((single & (holder == owner)).mean()),
+    )
+
+
+def reward(
+    before: Measures, after: Measures, weights: RewardWeights
+) -> tuple[float, float, float, float]:
+    """The round's reward and its three terms ``(r, r_D, r_C, r_A)``."""
+    r_d = after.eta - before.eta
+    r_c = after.coverage - before.coverage
+    r_a = after.agreement - before.agreement
+    r = weights.distance * r_d + weights.coverage * r_c + weights.agreement * r_a
+    return r, r_d, r_c, r_a

@@ -1,0 +1,203 @@
+"""``NeuralBidder``: a bid network inside the CBBA engine, through the Bidder protocol.
+
+The network runs once per agent and consensus round, on the round's first
+request (as the reference paper's Algorithm 1 computes its bids), and gives a
+correction ``g_ij`` per task. Within the round the classic part is recomputed
+after every insertion, as the warped bidder does. Residual form (default)::
+
+    u_ij = (C - delta_ij) + S * g_ij          S: the mission scale
+
+so an untrained network (last layer zero) bids exactly the classic ``warped``
+score. Paper form (``residual=False``): ``u_ij = S * (3 + g_ij)``, the
+network's output is the bid (up to that fixed affine map, which keeps an
+untrained bid positive), fixed for the round. With ``warp=True`` (default)
+the bid placed is ``min(u_ij, last bid in my bundle)``, which keeps CBBA
+convergent; the task to take is chosen by the unwarped ``u``, as the classic
+warped bidder does.
+
+The correction is a ratchet: within a run an agent's ``g_ij`` is the least
+the network has given it so far, so a learned term can lower an agent's
+interest in a task but never escalate it round after round (two agents
+raising each other's bids is the oscillation that stops a learned CBBA from
+converging). An untrained network (``g = 0``) is unaffected.
+
+Each network evaluation is one torch call for all agents asked, under
+``torch.inference_mode``, with one intra-op thread by default. A recurrent
+network keeps a state per (agent, task), advanced once per round and
+cleared by ``reset`` (the engine calls it on every new world).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from mrta_opt.bidders.base import BaseBidder, Bids, LocalView
+from mrta_opt.bidders.marginal import WarpedBidder
+from mrta_opt.bidders.neural.nets import BidNet
+from mrta_opt.bidders.neural.observation import observe
+
+__all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
+
+#: the paper form's bid is ``S * (PAPER_OFFSET + g)``
+PAPER_OFFSET = 3.0
+
+State = tuple[torch.Tensor, torch.Tensor] | None
+
+
+def learned_bids(
+    score: NDArray[np.float64],
+    last_bid: NDArray[np.float64],
+    scale: float,
+    g: NDArray[np.float64],
+    *,
+    residual: bool = True,
+    warp: bool = True,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The bids placed and the learned score ``u`` from the network's output ``g``.
+
+    Parameters
+    ----------
+    score : ndarray, shape (m, n_tasks)
+        The classic unwarped score ``C - delta`` (``-inf`` on the bundle).
+    last_bid : ndarray, shape (m,)
+        Each agent's bid on the last task of its bundle (``inf`` if empty).
+    scale : float
+        The mission scale ``S``.
+    g : ndarray, shape (m, n_tasks)
+        The network's output.
+
+    Returns
+    -------
+    values, priority : ndarray, shape (m, n_tasks)
+        The bids (warped if ``warp``) and the unwarped score ``u`` that picks
+        the task to take; ``-inf`` where ``score`` is.
+    """
+    s = scale if scale > 0 else 1.0
+    u = score + s * g if residual else s * (PAPER_OFFSET + g)
+    u = np.where(np.isneginf(score), -np.inf, u)
+    values = np.minimum(u, last_bid[:, None]) if warp else u
+    return values, u
+
+
+def run_net(
+    net: BidNet,
+    features: NDArray[np.float32],
+    real: NDArray[np.bool_],
+    state: State = None,
+) -> tuple[NDArray[np.float64], State]:
+    """One forward pass on stacked features ``(B, N, F)``; ``g`` as float64 ``(B, N)``."""
+    g, new = net(torch.from_numpy(features), torch.from_numpy(real), state)
+    return g.double().numpy(), new
+
+
+class NeuralBidder(BaseBidder):
+    """A :class:`~mrta_opt.bidders.Bidder` whose score is corrected (or made) by a network.
+
+    Parameters
+    ----------
+    net : BidNet
+        The network (see :mod:`mrta_opt.bidders.neural.nets`).
+    residual : bool
+        Correct the classic warped score (default) or bid the network's output.
+    warp : bool
+        Cap each new bid at the agent's last bid (keeps CBBA convergent).
+    name : str, optional
+        For reports; default ``"neural-<arch>"``.
+    threads : int or None
+        torch intra-op threads while bidding (default 1; ``None``: leave as is).
+    metadata : dict, optional
+        The model's JSON record (architecture, training, evaluation).
+    """
+
+    recompute = True
+
+    def __init__(
+        self,
+        net: BidNet,
+        *,
+        residual: bool = True,
+        warp: bool = True,
+        name: str | None = None,
+        threads: int | None = 1,
+        metadata: dict[str, Any] | None = None,
+    ) -> None:
+        if not isinstance(net, BidNet):
+            raise TypeError(f"net must be a BidNet, got {type(net).__name__}")
+        for opt, value in (("residual", residual), ("warp", warp)):
+            if not isinstance(value, bool):
+                raise TypeError(f"{opt} must be True or False, got {value!r}")
+        self.net = net.eval()
+        self.residual = residual
+        self.warp = warp
+        self.name = name or f"neural-{net.arch}"
+        self.threads = threads
+        self.metadata = dict(metadata or {})
+        self._classic = WarpedBidder()
+        self._g: NDArray[np.float64] | None = None
+        self._state: State = None
+
+    def __repr__(self) -> str:
+        return (
+            f"NeuralBidder(name={self.name!r}, arch={self.net.arch!r}, "
+            f"residual={self.residual}, warp={self.warp})"
+        )
+
+    def reset(self, n_agents: int, n_tasks: int) -> None:
+        """Clear the round's corrections and the recurrent state for a new world."""
+        self._g = np.full((n_agents, n_tasks), np.inf)
+        self._state = self.net.initial_state(n_agents, n_tasks) if self.net.recurrent else None
+
+    def _evaluate(self, view: LocalView) -> None:
+        """Run the network on the view's agents; store their corrections (and state)."""
+        obs = observe(view)
+        rows = view.agents
+        state = None
+        if self._state is not None:
+            idx = torch.from_numpy(rows)
+            state = (self._state[0][idx], self._state[1][idx])
+        previous = torch.get_num_threads()
+        if self.threads is not None and previous != self.threads:
+            torch.set_num_threads(self.threads)
+        try:
+            with torch.inference_mode():
+                g, new = run_net(self.net, obs.features, obs.real, state)
+            if new is not None and self._state is not None:
+                self._state[0][idx], self._state[1][idx] = new
+        finally:
+            if self.threads is not None and previous != self.threads:
+                torch.set_num_threads(previous)
+        assert self._g is not None
+        self._g[rows] = np.minimum(self._g[rows], g)
+
+    def bid(self, view: LocalView) -> Bids:
+        """Bids of the view's agents; the network runs on a round's first request."""
+        if self._g is None or self._g.shape != (view.timestamps.shape[1], view.n_tasks):
+            self.reset(view.timestamps.shape[1], view.n_tasks)
+        if view.n_tasks and view.n_agents and view.step == 0:
+            self._evaluate(view)
+        assert self._g is not None
+        base = self._classic.bid(view)
+        assert base.priority is not None
+        values, priority = learned_bids(
+            base.priority,
+            view.last_bid,
+            view.scale,
+            self._g[view.agents],
+            residual=self.residual,
+            warp=self.warp,
+        )
+        return Bids(values, priority)
+
+    def corrections(self, view: LocalView) -> NDArray[np.float64]:
+        """The network's output ``g`` for the view's agents (without changing any state)."""
+        obs = observe(view)
+        with torch.inference_mode():
+            state = None
+            if self._state is not None:
+                idx = torch.from_numpy(view.agents)
+                state = (self._state[0][idx], self._state[1][idx])
+            return run_net(self.net, obs.features, obs.real, state)[0]

@@ -1,0 +1,300 @@
+"""The bid networks: NAM, LSTM, Set Transformer and the Set-Transformer+LSTM hybrid.
+
+Every network maps features ``x`` of shape ``(B, N, F)`` (``B`` agent views,
+``N`` tasks, padded) with a mask ``real`` of shape ``(B, N)`` to one output
+per task, ``(B, N)``, and a recurrent state (``None`` for feed-forward nets)::
+
+    g, state = net(x, real, state)
+
+The last layer of every network starts at zero, so an untrained network
+outputs 0 everywhere: a residual bidder then bids exactly the classic bid.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+__all__ = [
+    "ARCHITECTURES",
+    "BidNet",
+    "HybridNet",
+    "LstmNet",
+    "NamNet",
+    "SetTransformerNet",
+    "build_net",
+]
+
+State = tuple[Tensor, Tensor] | None
+
+
+class BidNet(nn.Module):
+    """Base class: ``forward(x, real, state) -> (g, state)``.
+
+    Attributes
+    ----------
+    recurrent : bool
+        Whether the network carries a state from one call to the next.
+    arch : str
+        The architecture name (a key of :data:`ARCHITECTURES`).
+    config : dict
+        Constructor arguments, stored with trained weights.
+    """
+
+    recurrent = False
+    arch = "base"
+
+    def __init__(self, **config: Any) -> None:
+        super().__init__()
+        self.config = dict(config)
+
+    def initial_state(self, batch: int, n_tasks: int) -> State:
+        """The state before the first call (``None`` for feed-forward nets)."""
+        return None
+
+
+def _zero(layer: nn.Linear) -> nn.Linear:
+    nn.init.zeros_(layer.weight)
+    nn.init.zeros_(layer.bias)
+    return layer
+
+
+def _mlp(n_in: int, hidden: int, n_out: int, layers: int = 2) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    width = n_in
+    for _ in range(layers):
+        mods += [nn.Linear(width, hidden), nn.ReLU()]
+        width = hidden
+    mods.append(_zero(nn.Linear(width, n_out)))
+    return nn.Sequential(*mods)
+
+
+class NamNet(BidNet):
+    """Neural Additive Model: one small network per feature, outputs summed.
+
+    ``g(x) = b + sum_f h_f(x_f)``. :meth:`contributions` returns the
+    per-feature terms ``h_f(x_f)`` to read out or plot.
+
+    Parameters
+    ----------
+    n_features : int
+        ``F``.
+    hidden : int
+        Units per layer of each feature network.
+    unit : {'relu', 'exu'}
+        First-layer units: ReLU, or ExU (``relu(exp(w) * (x - b))``, Agarwal
+        et al. 2021), which fits sharper shape functions.
+    """
+
+    arch = "nam"
+
+    def __init__(self, n_features: int, hidden: int = 16, unit: str = "relu") -> None:
+        super().__init__(n_features=n_features, hidden=hidden, unit=unit)
+        if unit not in ("relu", "exu"):
+            raise ValueError(f"unit must be 'relu' or 'exu', got {unit!r}")
+        self.unit = unit
+        f, h = n_features, hidden
+        self.w1 = nn.Parameter(torch.empty(f, h))
+        self.b1 = nn.Parameter(torch.empty(f, h))
+        self.w2 = nn.Parameter(torch.empty(f, h, h))
+        self.b2 = nn.Parameter(torch.zeros(f, h))
+        self.w3 = nn.Parameter(torch.zeros(f, h))  # zero: the untrained model outputs 0
+        self.bias = nn.Parameter(torch.zeros(()))
+        with torch.no_grad():
+            if unit == "exu":
+                self.w1.normal_(1.0, 0.5)
+                self.b1.normal_(0.0, 0.5)
+            else:
+                self.w1.normal_(0.0, 1.0)
+                self.b1.uniform_(-1.0, 1.0)
+            nn.init.kaiming_uniform_(self.w2.view(f * h, h))
+
+    def contributions(self, x: Tensor) -> Tensor:
+        """Per-feature terms ``h_f(x_f)``, shape ``(..., F)``."""
+        if self.unit == "exu":
+            h = torch.relu(torch.exp(self.w1) * (x.unsqueeze(-1) - self.b1)).clamp(max=1.0)
+        else:
+            h = torch.relu(x.unsqueeze(-1) * self.w1 + self.b1)
+        h = torch.relu(torch.einsum("...fh,fhk->...fk", h, self.w2) + self.b2)
+        return (h * self.w3).sum(-1)
+
+    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
+        """``(B, N, F) -> (B, N)``."""
+        g = self.contributions(x).sum(-1) + self.bias
+        return g.masked_fill(~real, 0.0), None
+
+
+class LstmNet(BidNet):
+    """A hidden state per (agent, task), carried from call to call, then an MLP head.
+
+    Each call encodes the features, advances an LSTM cell per task, and reads
+    the bid correction from the new hidden state and the features.
+
+    Parameters
+    ----------
+    n_features : int
+    hidden : int
+        Width of the encoder, the LSTM state and the head.
+    """
+
+    recurrent = True
+    arch = "lstm"
+
+    def __init__(self, n_features: int, hidden: int = 64) -> None:
+        super().__init__(n_features=n_features, hidden=hidden)
+        self.hidden = hidden
+        self.encode = nn.Sequential(nn.Linear(n_features, hidden), nn.ReLU())
+        self.cell = nn.LSTMCell(hidden, hidden)
+        self.head = _mlp(hidden + n_features, hidden, 1, layers=1)
+
+    def initial_state(self, batch: int, n_tasks: int) -> State:
+        zeros = torch.zeros(batch, n_tasks, self.hidden)
+        return zeros, zeros.clone()
+
+    def step(self, e: Tensor, x: Tensor, real: Tensor, state: State) -> tuple[Tensor, State]:
+        """Advance the cell on encoded inputs ``e`` ``(B, N, H)``."""
+        b, n, _ = e.shape
+        if state is None:
+            state = self.initial_state(b, n)
+        flat = (state[0].reshape(b * n, -1), state[1].reshape(b * n, -1))
+        h, c = self.cell(e.reshape(b * n, -1), flat)
+        h, c = h.view(b, n, -1), c.view(b, n, -1)
+        g = self.head(torch.cat([h, x], dim=-1)).squeeze(-1)
+        return g.masked_fill(~real, 0.0), (h, c)
+
+    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
+        """``(B, N, F) -> (B, N)`` and the new state."""
+        return self.step(self.encode(x), x, real, state)
+
+
+class _SetBlock(nn.Module):
+    """Pre-norm multi-head self-attention over the tasks plus a feed-forward (SAB)."""
+
+    def __init__(self, width: int, heads: int) -> None:
+        super().__init__()
+        self.norm1 = nn.LayerNorm(width)
+        self.attn = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.norm2 = nn.LayerNorm(width)
+        self.ff = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
+
+    def forward(self, h: Tensor, pad: Tensor) -> Tensor:
+        a = self.norm1(h)
+        h = h + self.attn(a, a, a, key_padding_mask=pad, need_weights=False)[0]
+        return h + self.ff(self.norm2(h))
+
+
+class _InducedBlock(nn.Module):
+    """ISAB: attention through ``m`` inducing points, ``O(N m)`` instead of ``O(N^2)``."""
+
+    def __init__(self, width: int, heads: int, inducing: int) -> None:
+        super().__init__()
+        self.points = nn.Parameter(torch.randn(1, inducing, width) * 0.1)
+        self.norm_q = nn.LayerNorm(width)
+        self.norm_h = nn.LayerNorm(width)
+        self.pool = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.back = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.norm2 = nn.LayerNorm(width)
+        self.ff = nn.Sequential(nn.Linear(width, 2 * width), nn.ReLU(), nn.Linear(2 * width, width))
+
+    def forward(self, h: Tensor, pad: Tensor) -> Tensor:
+        a = self.norm_h(h)
+        q = self.norm_q(self.points.expand(h.shape[0], -1, -1))
+        summary = self.pool(q, a, a, key_padding_mask=pad, need_weights=False)[0]
+        h = h + self.back(a, summary, summary, need_weights=False)[0]
+        return h + self.ff(self.norm2(h))
+
+
+class SetTransformerNet(BidNet):
+    """Attention across the tasks of one agent's view (SAB or ISAB blocks).
+
+    Parameters
+    ----------
+    n_features : int
+    hidden : int
+        Model width.
+    heads : int
+        Attention heads.
+    blocks : int
+        Attention blocks.
+    inducing : int
+        Inducing points per block (ISAB); 0 for full self-attention (SAB).
+    """
+
+    arch = "set_transformer"
+
+    def __init__(
+        self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2, inducing: int = 0
+    ) -> None:
+        super().__init__(
+            n_features=n_features, hidden=hidden, heads=heads, blocks=blocks, inducing=inducing
+        )
+        self.embed = nn.Linear(n_features, hidden)
+        self.blocks = nn.ModuleList(
+            _InducedBlock(hidden, heads, inducing) if inducing else _SetBlock(hidden, heads)
+            for _ in range(blocks)
+        )
+        self.norm = nn.LayerNorm(hidden)
+        self.head = _mlp(hidden + n_features, hidden, 1, layers=1)
+
+    def encode(self, x: Tensor, real: Tensor) -> Tensor:
+        """Contextual task embeddings ``(B, N, H)``."""
+        pad = ~real
+        # a view with no real task would make attention all-masked (nan): unmask its padding
+        empty = pad.all(dim=1, keepdim=True)
+        pad = pad & ~empty
+        h = self.embed(x)
+        for block in self.blocks:
+            h = block(h, pad)
+        return self.norm(h)
+
+    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
+        """``(B, N, F) -> (B, N)``."""
+        g = self.head(torch.cat([self.encode(x, real), x], dim=-1)).squeeze(-1)
+        return g.masked_fill(~real, 0.0), None
+
+
+class HybridNet(BidNet):
+    """A Set Transformer encoder followed by the per-task LSTM of :class:`LstmNet`."""
+
+    recurrent = True
+    arch = "hybrid"
+
+    def __init__(
+        self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2, inducing: int = 0
+    ) -> None:
+        super().__init__(
+            n_features=n_features, hidden=hidden, heads=heads, blocks=blocks, inducing=inducing
+        )
+        self.encoder = SetTransformerNet(n_features, hidden, heads, blocks, inducing)
+        self.lstm = LstmNet(n_features, hidden)
+        del self.encoder.head  # only the encoder is used
+
+    def initial_state(self, batch: int, n_tasks: int) -> State:
+        return self.lstm.initial_state(batch, n_tasks)
+
+    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
+        """``(B, N, F) -> (B, N)`` and the new state."""
+        return self.lstm.step(self.encoder.encode(x, real), x, real, state)
+
+
+ARCHITECTURES: dict[str, type[BidNet]] = {
+    "nam": NamNet,
+    "lstm": LstmNet,
+    "set_transformer": SetTransformerNet,
+    "hybrid": HybridNet,
+}
+
+
+def build_net(arch: str, n_features: int, **sizes: Any) -> BidNet:
+    """A network of architecture ``arch`` (a key of :data:`ARCHITECTURES`).
+
+    Raises
+    ------
+    ValueError
+        For an unknown architecture, naming the known ones.
+    """
+    if arch not in ARCHITECTURES:
+        raise ValueError(f"unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}")
+    return ARCHITECTURES[arch](n_features, **sizes)

@@ -1,0 +1,217 @@
+"""The observation ``Phi``: per (agent, task) features from the agent's LocalView only.
+
+``observe(view)`` returns an ``(agents, tasks, F)`` float32 array, computed in
+numpy, and two masks: ``real`` (the task exists; padding when views of
+several worlds are stacked) and ``open`` (the agent may bid on it: not in its
+bundle). Every length is divided by the mission scale (the diagonal of the
+area every agent knows), every count by a size the agent knows, so one model
+serves any workspace and swarm size. Nothing is read but the agent's own
+``y``, ``z``, bundle, path, start, and the public task positions; the number
+of agents is known from the length of the agent's own timestamp vector.
+
+The version string :data:`OBS_VERSION` is stored with every trained model;
+changing a feature means a new version.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mrta_opt.bidders.base import LocalView
+from mrta_opt.bidders.marginal import WarpedBidder
+
+__all__ = ["FEATURES", "N_FEATURES", "OBS_VERSION", "Observation", "observe", "observe_many"]
+
+OBS_VERSION = "phi-v1"
+
+#: feature names, in column order
+FEATURES: tuple[str, ...] = (
+    "insertion_cost",  # cheapest insertion cost of the task into my path
+    "dist_from_start",  # distance from my start to the task
+    "dist_from_end",  # distance from the end of my path to the task
+    "route_length",  # length of my current path
+    "bundle_fill",  # tasks in my bundle / capacity
+    "capacity_left",  # (capacity - bundle) / capacity
+    "load_factor",  # N_t / (N_u * capacity): how tight capacity is
+    "winning_bid",  # the winning bid I know of (0: none)
+    "winner_me",  # 1 if I believe I win the task
+    "winner_other",  # 1 if I believe another agent wins it
+    "winner_none",  # 1 if nobody is known to hold it
+    "margin",  # my classic (unwarped) score minus the winning bid
+    "position_regret",  # second-cheapest minus cheapest insertion position of the task
+    "choice_regret",  # my insertion cost of the task minus my cheapest other task's
+    "nearest_task",  # distance to the nearest other task
+    "neighbours_free",  # share of the task's 3 nearest tasks nobody holds
+    "neighbours_mine",  # share of the task's 3 nearest tasks I hold
+    "dist_to_centroid",  # distance from the task to the centroid of all tasks
+    "unclaimed_share",  # share of all tasks nobody is known to hold
+    "round",  # consensus round / 10
+    "warped_bid",  # the classic warped bid min(C - delta, last bid)
+)
+N_FEATURES = len(FEATURES)
+_NEIGHBOURS = 3
+_CLIP = 4.0  # lengths beyond 4 diagonals (the inf of tasks on the path) are clipped
+
+
+class Observation:
+    """Features and masks of a batch of agents.
+
+    Attributes
+    ----------
+    features : ndarray, float32, shape (m, n_tasks, F)
+    real : ndarray of bool, shape (m, n_tasks)
+        The task exists (False only in padding).
+    open : ndarray of bool, shape (m, n_tasks)
+        The agent may bid on the task (real and not in its bundle).
+    score : ndarray, shape (m, n_tasks)
+        The classic unwarped score ``C - delta`` (``-inf`` on the bundle), the
+        base a residual bidder corrects.
+    last_bid : ndarray, shape (m,)
+        The agent's bid on the last task of its bundle (``inf`` if empty).
+    scale : float
+        The mission scale the features are divided by.
+    """
+
+    __slots__ = ("features", "last_bid", "open", "real", "scale", "score")
+
+    def __init__(
+        self,
+        features: NDArray[np.float32],
+        real: NDArray[np.bool_],
+        open_: NDArray[np.bool_],
+        score: NDArray[np.float64],
+        last_bid: NDArray[np.float64],
+        scale: float,
+    ) -> None:
+        self.features = features
+        self.real = real
+        self.open = open_
+        self.score = score
+        self.last_bid = last_bid
+        self.scale = scale
+
+
+# the last world's (task_dist array, neighbour table), replaced as one tuple (thread-safe)
+_neighbour_cache: list[tuple[object, NDArray[np.intp]]] = []
+
+
+def _neighbour_table(task_dist: NDArray[np.float64]) -> NDArray[np.intp]:
+    """Indices of each task's nearest other tasks, ``(n_tasks, k)`` (k may be 0).
+
+    The last world's table is kept, compared by the identity of its
+    (read-only, cached) distance matrix."""
+    cached = _neighbour_cache[0] if _neighbour_cache else None
+    if cached is not None and cached[0] is task_dist:
+        return cached[1]
+    n = task_dist.shape[0]
+    k = min(_NEIGHBOURS, n - 1)
+    if k <= 0:
+        return np.zeros((n, 0), dtype=np.intp)
+    d = task_dist + np.diag(np.full(n, np.inf))
+    table = np.argpartition(d, k - 1, axis=1)[:, :k]
+    _neighbour_cache[:] = [(task_dist, table)]
+    return table
+
+
+def observe(view: LocalView, reward: float | None = None) -> Observation:
+    """``Phi`` for every agent of ``view`` (see :data:`FEATURES`).
+
+    Parameters
+    ----------
+    view : LocalView
+        The agents' local information.
+    reward : float, optional
+        ``C`` of the classic score; default that of the warped bidder, whose
+        own bids (:class:`~mrta_opt.bidders.WarpedBidder`) are the base.
+    """
+    m, n = view.n_agents, view.n_tasks
+    s = view.scale if view.scale > 0 else 1.0
+    real = np.ones((m, n), dtype=bool)
+    feats = np.zeros((m, n, N_FEATURES), dtype=np.float32)
+    if n == 0 or m == 0:
+        empty = np.zeros((m, n))
+        return Observation(feats, real, real.copy(), empty, np.full(m, np.inf), s)
+    base = WarpedBidder(reward).bid(view)
+    open_ = ~view.in_bundle
+    delta = view.delta
+    assert base.priority is not None
+    score = np.where(open_, base.priority, -np.inf)
+    warped = np.where(open_, base.values, -np.inf)
+    last = view.last_bid
+    y, z = view.y, view.z
+    me = view.agents[:, None]
+    length = view.length.astype(np.float64)
+    cap = float(view.capacity)
+    n_agents = view.timestamps.shape[1]
+
+    def put(name: str, value: NDArray[np.float64] | float) -> None:
+        feats[:, :, FEATURES.index(name)] = value
+
+    put("insertion_cost", np.where(open_, np.minimum(delta / s, _CLIP), 0.0))
+    put("dist_from_start", view.dist_to_tasks / s)
+    put("dist_from_end", view.dist_from_end / s)
+    put("route_length", (view.route_length / s)[:, None])
+    put("bundle_fill", (length / cap)[:, None])
+    put("capacity_left", ((cap - length) / cap)[:, None])
+    put("load_factor", n / (n_agents * cap))
+    put("winning_bid", np.clip(y / s, -_CLIP, _CLIP))
+    none = z < 0
+    mine = z == me
+    put("winner_me", mine)
+    put("winner_other", ~none & ~mine)
+    put("winner_none", none)
+    put("margin", np.where(open_, np.clip((score - y) / s, -_CLIP, _CLIP), 0.0))
+    table = view.insertion_table()  # (m, width + 1, n)
+    if table.shape[1] >= 2:
+        two = np.partition(table, 1, axis=1)[:, :2, :]
+        regret = np.where(np.isfinite(two[:, 1]), two[:, 1] - two[:, 0], 0.0)
+        put("position_regret", np.where(open_, np.minimum(regret / s, _CLIP), 0.0))
+    if n > 1:
+        low = np.partition(np.where(open_, delta, np.inf), 1, axis=1)[:, :2]
+        other = np.where(delta <= low[:, :1], low[:, 1:2], low[:, :1])  # best among the others
+        regret = np.where(np.isfinite(other), delta - other, _CLIP * s)
+        put("choice_regret", np.where(open_, np.clip(regret / s, -_CLIP, _CLIP), 0.0))
+    tdist = view.task_dist
+    if n > 1:
+        nn = _neighbour_table(tdist)
+        put("nearest_task", (tdist[np.arange(n), nn[:, 0]] / s)[None, :])
+        put("neighbours_free", none[:, nn].mean(axis=2))
+        put("neighbours_mine", mine[:, nn].mean(axis=2))
+    centroid = view.tasks.mean(axis=0)
+    put("dist_to_centroid", (np.linalg.norm(view.tasks - centroid, axis=1) / s)[None, :])
+    put("unclaimed_share", none.mean(axis=1)[:, None])
+    put("round", min(view.round, 30) / 10.0)
+    put("warped_bid", np.where(open_, np.clip(warped / s, -_CLIP, _CLIP), 0.0))
+    return Observation(feats, real, open_, score, last, s)
+
+
+def observe_many(
+    views: Sequence[LocalView], reward: float | None = None
+) -> tuple[list[Observation], NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_]]:
+    """``Phi`` of views of several worlds, stacked and padded to the most tasks.
+
+    Returns
+    -------
+    observations : list of Observation
+        One per view.
+    features : ndarray, float32, shape (sum of agents, max tasks, F)
+    real, open : ndarray of bool, shape (sum of agents, max tasks)
+        Padding is neither real nor open.
+    """
+    obs = [observe(v, reward) for v in views]
+    rows = sum(o.features.shape[0] for o in obs)
+    width = max((o.features.shape[1] for o in obs), default=0)
+    feats = np.zeros((rows, width, N_FEATURES), dtype=np.float32)
+    real = np.zeros((rows, width), dtype=bool)
+    open_ = np.zeros((rows, width), dtype=bool)
+    r = 0
+    for o in obs:
+        m, n = o.real.shape
+        feats[r : r + m, :n] = o.features
+        real[r : r + m, :n] = o.real
+        open_[r : r + m, :n] = o.open
+        r += m
+    return obs, feats, real, open_

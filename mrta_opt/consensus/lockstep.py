@@ -1,0 +1,58 @@
+"""Many engines in lockstep: one round of each, their bid requests answered in batches.
+
+Every engine's round is a request coroutine (:meth:`CbbaEngine.step_requests`).
+:func:`step_many` advances all of them together: at each point it collects the
+pending request of every engine and hands them to one ``answer`` call, so a
+neural bidder evaluates all agents of all worlds in one forward pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from mrta_opt.bidders.base import LocalView
+from mrta_opt.consensus.engine import CbbaEngine, StepResult
+
+__all__ = ["step_many"]
+
+
+def step_many(
+    engines: Sequence[CbbaEngine],
+    answer: Callable[[list[tuple[int, LocalView]]], Sequence[Any]],
+) -> list[StepResult]:
+    """Run one round of every engine, answering their requests in batches.
+
+    Parameters
+    ----------
+    engines : sequence of CbbaEngine
+        Engines already ``reset``; each runs exactly one round.
+    answer : callable
+        ``answer([(engine index, view), ...]) -> [bids, ...]``, one answer
+        per request, anything a bidder may return.
+
+    Returns
+    -------
+    list of StepResult
+        One per engine, in order.
+    """
+    gens = [e.step_requests() for e in engines]
+    results: list[StepResult | None] = [None] * len(gens)
+    pending: dict[int, LocalView] = {}
+    for k, gen in enumerate(gens):
+        try:
+            pending[k] = next(gen)
+        except StopIteration as stop:
+            results[k] = stop.value
+    while pending:
+        keys = list(pending)
+        outs = answer([(k, pending[k]) for k in keys])
+        if len(outs) != len(keys):
+            raise ValueError(f"answer returned {len(outs)} bids for {len(keys)} requests")
+        pending = {}
+        for k, out in zip(keys, outs):
+            try:
+                pending[k] = gens[k].send(out)
+            except StopIteration as stop:
+                results[k] = stop.value
+    return [r for r in results if r is not None]
