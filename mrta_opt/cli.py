@@ -17,11 +17,16 @@ from mrta_opt import worlds
 from mrta_opt.algorithms import method_specs, methods
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.dataset_builder import add_dataset_parser
-from mrta_opt.datasets import Dataset
-from mrta_opt.errors import MrtaError, ProblemTooLargeError, SolverUnavailableError
+from mrta_opt.datasets import Dataset, reference_cost
+from mrta_opt.errors import (
+    InvalidOptionError,
+    MrtaError,
+    ProblemTooLargeError,
+    SolverUnavailableError,
+)
 from mrta_opt.io import from_dict, load, save
 from mrta_opt.problem import Problem
-from mrta_opt.solution import Solution, Status
+from mrta_opt.solution import Solution
 from mrta_opt.solve import solve
 
 __all__ = ["build_parser", "compare", "default_worlds", "main"]
@@ -124,24 +129,19 @@ def compare(
 def reference_costs(
     dataset: Dataset, solutions: dict[str, list[Solution | None]]
 ) -> tuple[list[float | None], list[str]]:
-    """Per world: the known optimum, else a proven optimum found now, else the best cost."""
+    """Per world: the lowest of the stored optimum and every cost found in this run.
+
+    Its kind is ``"optimal"`` when a proven optimum (stored, or a solution
+    with status ``optimal``) attains it, else ``"best"`` (see
+    :func:`mrta_opt.datasets.reference_cost`). Every eta against it is at
+    most 100, and a fresh proven optimum is never ranked below a stored one.
+    """
     refs: list[float | None] = []
     kinds: list[str] = []
     for k in range(len(dataset)):
-        sols = [s[k] for s in solutions.values() if s[k] is not None]
-        proven = [s.cost for s in sols if s.status == Status.OPTIMAL]
-        if dataset.optimal_costs[k] is not None:
-            refs.append(dataset.optimal_costs[k])
-            kinds.append("optimal")
-        elif proven:
-            refs.append(min(proven))
-            kinds.append("optimal")
-        elif sols:
-            refs.append(min(s.cost for s in sols))
-            kinds.append("best")
-        else:
-            refs.append(None)
-            kinds.append("none")
+        ref, kind = reference_cost(dataset.optimal_costs[k], (s[k] for s in solutions.values()))
+        refs.append(ref)
+        kinds.append(kind)
     return refs, kinds
 
 
@@ -174,7 +174,7 @@ def summary_table(
         if not done:
             rows.append([m, f"0/{len(sols)}", "-", "-", "-", "-", "-", "-", "skipped"])
             continue
-        eta = [s.percent_optimality(r) for s, r in done]
+        eta = [min(100.0, s.percent_optimality(r)) for s, r in done]  # r <= s.cost
         times = [s.runtime_s for s, _ in done]
         iters = [s.iterations for s, _ in done if s.iterations is not None]
         statuses: dict[str, int] = {}
@@ -196,26 +196,61 @@ def summary_table(
     return rows, headers, ref_name
 
 
+def _chosen_methods(text: str | None) -> list[str]:
+    """``--methods``: known names, at least one, no repeats; default the compare set."""
+    available = set(methods())
+    if text is None:
+        return [m for m in DEFAULT_COMPARE_METHODS if m in available]
+    chosen = [m.strip() for m in text.split(",") if m.strip()]
+    if not chosen:
+        raise MrtaError(
+            f"--methods {text!r} names no method; give a comma-separated list of: "
+            f"{', '.join(sorted(available))}"
+        )
+    for m in chosen:
+        if m not in available:
+            raise MrtaError(
+                f"unknown method {m!r} in --methods; available methods: "
+                f"{', '.join(sorted(available))}"
+            )
+    if len(set(chosen)) != len(chosen):
+        raise MrtaError(f"--methods {text!r} names a method twice")
+    return chosen
+
+
+def _method_options(
+    pairs: Sequence[tuple[str, Any]], chosen: Sequence[str]
+) -> dict[str, dict[str, Any]]:
+    """``-O METHOD.KEY=VALUE``: the method must be in the run and take the option."""
+    specs = {spec.name: spec for spec in method_specs()}
+    opts: dict[str, dict[str, Any]] = {}
+    for key, value in pairs:
+        method, dot, name = key.partition(".")
+        if not dot or not method or not name:
+            raise InvalidOptionError(f"compare options are METHOD.KEY=VALUE, got {key!r}")
+        if method not in chosen:
+            where = "an unknown method" if method not in specs else "a method not in this run"
+            raise InvalidOptionError(
+                f"-O {key}: {method!r} is {where}; the run's methods are: {', '.join(chosen)}"
+            )
+        allowed = specs[method].options
+        if name not in allowed:
+            raise InvalidOptionError(
+                f"-O {key}: method {method!r} does not take option {name!r}; its options "
+                f"are: {', '.join(sorted(allowed)) or 'none'}"
+            )
+        opts.setdefault(method, {})[name] = value
+    return opts
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
     dataset = _read_problems(args.files) if args.files else default_worlds()
-    available = set(methods())
-    if args.methods:
-        chosen = [m.strip() for m in args.methods.split(",") if m.strip()]
-        for m in chosen:
-            if m not in available:
-                raise MrtaError(
-                    f"unknown method {m!r}; available methods: {', '.join(sorted(available))}"
-                )
-    else:
-        chosen = [m for m in DEFAULT_COMPARE_METHODS if m in available]
-    opts: dict[str, dict[str, Any]] = {}
-    for key, value in args.option or []:
-        method, dot, name = key.partition(".")
-        if not dot:
-            raise MrtaError(f"compare options are METHOD.KEY=VALUE, got {key!r}")
-        opts.setdefault(method, {})[name] = value
+    chosen = _chosen_methods(args.methods)
+    opts = _method_options(args.option or [], chosen)
+    if args.jobs < 1:
+        raise MrtaError(f"--jobs must be an integer >= 1, got {args.jobs}")
     solutions, skipped = compare(
         dataset, chosen, opts, progress=None if not args.quiet else False, workers=args.jobs
     )
@@ -251,6 +286,10 @@ def _cmd_methods(args: argparse.Namespace) -> int:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
+    for flag, value, low in (("--worlds", args.worlds, 1), ("--agents", args.agents, 1),
+                             ("--tasks", args.tasks, 0), ("--seed", args.seed, 0)):  # fmt: skip
+        if value is not None and value < low:
+            raise MrtaError(f"{flag} must be an integer >= {low}, got {value}")
     if args.paper == "training":
         problems = worlds.training_set(
             args.worlds,

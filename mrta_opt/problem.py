@@ -21,7 +21,9 @@ MAX_COORDINATE = 1e150
 
 def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.float64]:
     try:
-        raw = value if isinstance(value, np.ndarray) else np.asarray(value)
+        # Lists are read element by element (as objects): numpy would turn a bool
+        # among ints into an int, and a numeric string into a string array.
+        raw = value if isinstance(value, np.ndarray) else np.asarray(value, dtype=object)
     except (TypeError, ValueError) as exc:
         raise InvalidProblemError(
             f"{name} must have shape (n, 2) of numbers (x, y): {exc}"
@@ -43,7 +45,12 @@ def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.flo
             f"{name} must have shape (n, 2) of real numbers (x, y); got {raw.dtype} values "
             "(strings, booleans, bytes and complex numbers are not coordinates)"
         )
-    arr = np.array(raw, dtype=np.float64)
+    try:
+        arr = np.array(raw, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        raise InvalidProblemError(
+            f"{name} must have shape (n, 2) of numbers (x, y): {exc}"
+        ) from None
     if arr.shape == (0,) and allow_empty:
         arr = arr.reshape(0, 2)
     if arr.ndim != 2 or arr.shape[1] != 2:

@@ -114,7 +114,7 @@ def test_pool_workers_exit_when_the_build_is_sigkilled(tmp_path):
         assert len(children) >= 2, "the build never started its pool"
         os.kill(proc.pid, signal.SIGKILL)  # the parent only, not its process group
         proc.wait()
-        gone, alive = psutil.wait_procs(children, timeout=5)
+        _, alive = psutil.wait_procs(children, timeout=5)
         assert not alive, f"workers outlived their SIGKILLed parent: {alive}"
     finally:
         try:

@@ -126,18 +126,21 @@ def _min_connecting_range(points: NDArray[np.float64]) -> float:
 def _as_adjacency(spec: Any, n: int) -> NDArray[np.bool_]:
     adj = np.asarray(spec)
     if adj.shape != (n, n):
-        raise InvalidGraphError(f"adjacency matrix must have shape ({n}, {n}), got {adj.shape}")
+        raise InvalidGraphError(
+            f"graph: adjacency matrix must have shape ({n}, {n}), got {adj.shape}"
+        )
     if adj.dtype.kind == "b":
         return adj
     if adj.dtype.kind not in "iuf":
         raise InvalidGraphError(
-            f"adjacency matrix must hold booleans or 0/1 numbers, got {adj.dtype} values"
+            f"graph: adjacency matrix must hold booleans or 0/1 numbers, got {adj.dtype} values"
         )
     ok = np.isin(adj, (0, 1))
     if not ok.all():
         i, k = np.argwhere(~ok)[0].tolist()
         raise InvalidGraphError(
-            f"adjacency matrix must hold booleans or 0/1 numbers; entry ({i}, {k}) is {adj[i, k]!r}"
+            "graph: adjacency matrix must hold booleans or 0/1 numbers; "
+            f"entry ({i}, {k}) is {adj[i, k]!r}"
         )
     return adj.astype(bool)
 
