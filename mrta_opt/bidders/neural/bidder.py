@@ -146,6 +146,10 @@ class NeuralBidder(BaseBidder):
             f"residual={self.residual}, warp={self.warp})"
         )
 
+    def bid_scale(self, scale: float) -> float:
+        """Bids are lengths (the classic score plus ``S g``): ties are relative to the scale."""
+        return self._classic.bid_scale(scale)
+
     def reset(self, n_agents: int, n_tasks: int) -> None:
         """Clear the round's corrections and the recurrent state for a new world."""
         self._g = np.full((n_agents, n_tasks), np.inf)

@@ -9,6 +9,7 @@ evaluation table. Shipped models live in ``mrta_opt/models/``;
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from pathlib import Path
@@ -143,6 +144,13 @@ def load_net(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
     return net.eval(), doc
 
 
+@functools.lru_cache(maxsize=16)
+def _load_cached(path: str, stamp: int) -> tuple[BidNet, dict[str, Any]]:
+    """``load_net`` once per file version: a network is only read, never changed, by
+    the bidders that share it (each bidder keeps its own per-world state)."""
+    return load_net(path)
+
+
 def load_bidder(
     spec: str | os.PathLike[str], *, warp: bool | None = None, residual: bool | None = None
 ) -> NeuralBidder:
@@ -157,7 +165,11 @@ def load_bidder(
     """
     shipped = shipped_models()
     path = shipped[spec] if isinstance(spec, str) and spec in shipped else Path(spec)
-    net, doc = load_net(path)
+    try:
+        stamp = Path(path).stat().st_mtime_ns
+    except OSError:
+        stamp = -1  # load_net names the problem
+    net, doc = _load_cached(str(Path(path).resolve()), stamp)
     name = str(spec) if isinstance(spec, str) and spec in shipped else Path(path).stem
     return NeuralBidder(
         net,

@@ -1,0 +1,170 @@
+"""Learned bidders against classic CBBA and the optimum, on the same worlds.
+
+Tables (each printed with the command that produced it):
+
+1. Paper validation worlds, loose capacity (``paper-validation-<n>.json``) and
+   tight capacity (``paper-validation-<n>-tight.json``, ``L_t = ceil(N_t/N_u)+1``),
+   solved datasets from ``mrta-opt dataset build`` in ``--datasets``. eta is
+   ``100 D*/D`` against each world's proven optimum; unproven worlds are
+   counted and left out. Methods: every shipped (or ``--bidders``) learned
+   bidder with warping on and off, ``warped``, ``time_discounted`` and
+   ``greedy``. Columns: median and p10 eta, p95 rounds, not-converged runs,
+   median ms per solve.
+2. Generalisation to 50 agents x 200 tasks (loose): eta against the
+   ``lp+cuts`` lower bound (so a lower bound on the true eta).
+3. Message loss: ring graph, ``drop_prob=0.2``, 10 agents.
+
+Solves run in a process pool of ``--workers`` (one torch / BLAS thread each),
+so the ms column is per solve on one thread, with the pool's neighbour busy.
+
+Usage::
+
+    python benchmarks/bench_learned.py --datasets mrta-datasets [--worlds 1000]
+        [--tight-worlds 300] [--bidders lstm,nam] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import mrta_opt
+from mrta_opt import worlds
+from mrta_opt.batch import Job, run_jobs
+from mrta_opt.bidders import shipped_models
+
+SWARMS = (5, 10, 15, 20)
+
+
+def _methods(bidders: list[str]) -> list[tuple[str, str, dict[str, Any]]]:
+    out: list[tuple[str, str, dict[str, Any]]] = []
+    for b in bidders:
+        out.append((f"cbba/{b}", "cbba", {"bidder": b}))
+        out.append((f"cbba/{b} nowarp", "cbba", {"bidder": b, "bidder_options": {"warp": False}}))
+    out += [
+        ("cbba/warped", "cbba", {"bidder": "warped"}),
+        ("cbba/time_discounted", "cbba", {"bidder": "time_discounted"}),
+        ("greedy", "greedy", {}),
+    ]
+    return out
+
+
+def _run(problems: list, methods: list, workers: int, extra: dict[str, Any] | None = None):
+    jobs, keys = [], []
+    for label, method, opts in methods:
+        o = dict(opts)
+        if method == "cbba":
+            o.setdefault("max_iterations", 100)
+            o.update(extra or {})
+        for k, p in enumerate(problems):
+            jobs.append(Job(p, method, o))
+            keys.append((label, k))
+    out: dict[str, list] = {label: [None] * len(problems) for label, _, _ in methods}
+    for res in run_jobs(jobs, workers=workers):
+        label, k = keys[res.index]
+        out[label][k] = res.solution
+    return out
+
+
+def _row(label: str, sols: list, ref: list[float | None]) -> list[Any]:
+    eta = [s.percent_optimality(r) for s, r in zip(sols, ref) if r is not None]
+    rounds = [s.iterations for s in sols if s.iterations is not None]
+    nc = sum(s.status == "not_converged" for s in sols)
+    ms = [1000 * s.runtime_s for s in sols]
+    return [
+        label,
+        f"{np.median(eta):.2f}",
+        f"{np.percentile(eta, 10):.2f}",
+        f"{np.percentile(rounds, 95):.0f}" if rounds else "-",
+        nc if rounds else "-",
+        f"{np.median(ms):.1f}",
+    ]
+
+
+def _print(title: str, rows: list[list[Any]]) -> None:
+    from tabulate import tabulate
+
+    print(f"\n## {title}\n")
+    header = ["method", "eta med", "eta p10", "rounds p95", "not conv", "ms med"]
+    print(tabulate(rows, headers=header, tablefmt="github"))
+
+
+def validation_tables(args: argparse.Namespace, methods: list) -> None:
+    for capacity, n_worlds in (("loose", args.worlds), ("tight", args.tight_worlds)):
+        if n_worlds <= 0:
+            continue
+        for n_a in args.sizes:
+            suffix = "" if capacity == "loose" else "-tight"
+            path = Path(args.datasets) / f"paper-validation-{n_a}{suffix}.json"
+            if not path.exists():
+                print(f"\n(skipped: {path} missing; build it with `mrta-opt dataset build`)")
+                continue
+            ds = mrta_opt.load(path)
+            problems, ref = ds.problems[:n_worlds], list(ds.optimal_costs[:n_worlds])
+            unproven = sum(r is None for r in ref)
+            t0 = time.perf_counter()
+            sols = _run(problems, methods, args.workers)
+            rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+            _print(
+                f"{n_a} agents, {capacity} capacity: {len(problems)} worlds of {path.name}, "
+                f"{unproven} without a proven optimum (left out of eta), "
+                f"{time.perf_counter() - t0:.0f} s",
+                rows,
+            )
+
+
+def large_table(args: argparse.Namespace, methods: list) -> None:
+    n_a, n_t = 50, 200
+    problems = [worlds.random_problem(n_a, n_t, seed=50_000 + k, side=100.0)
+                for k in range(args.large)]  # fmt: skip
+    ref = [mrta_opt.lower_bound(p, "lp+cuts", time_limit=120) for p in problems]
+    sols = _run(problems, methods, args.workers)
+    rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+    _print(f"Generalisation: {n_a} x {n_t}, loose, {args.large} worlds; eta against the "
+           "lp+cuts lower bound (a lower bound on the true eta)", rows)  # fmt: skip
+
+
+def loss_table(args: argparse.Namespace, methods: list) -> None:
+    path = Path(args.datasets) / "paper-validation-10.json"
+    if not path.exists():
+        return
+    ds = mrta_opt.load(path)
+    n = min(args.loss_worlds, len(ds))
+    problems, ref = ds.problems[:n], list(ds.optimal_costs[:n])
+    sols = _run(problems, methods, args.workers, {"graph": "ring", "drop_prob": 0.2, "seed": 0})
+    rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+    _print(f"Message loss: 10 agents, ring graph, drop_prob=0.2, {n} worlds", rows)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--datasets", default="mrta-datasets", help="solved validation datasets")
+    ap.add_argument("--worlds", type=int, default=1000, help="loose worlds per swarm size")
+    ap.add_argument("--tight-worlds", type=int, default=300, help="tight worlds per size")
+    ap.add_argument("--sizes", default="5,10,15,20", help="swarm sizes")
+    ap.add_argument("--bidders", help="learned bidders (default: every shipped model)")
+    ap.add_argument("--large", type=int, default=5, help="50 x 200 worlds (0: skip)")
+    ap.add_argument("--loss-worlds", type=int, default=300, help="worlds of the message-loss row")
+    ap.add_argument("--workers", type=int, default=2, help="process-pool size")
+    args = ap.parse_args(argv)
+    args.sizes = tuple(int(s) for s in args.sizes.split(","))
+    bidders = args.bidders.split(",") if args.bidders else list(shipped_models())
+    print("command: python " + " ".join(sys.argv))
+    print(f"learned bidders: {', '.join(bidders) or 'none shipped'}")
+    methods = _methods(bidders)
+    validation_tables(args, methods)
+    if args.large:
+        large_table(args, methods)
+    if args.loss_worlds:
+        loss_table(args, methods)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
