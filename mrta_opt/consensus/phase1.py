@@ -144,13 +144,18 @@ def bundle_steps(
         if not ok.all():
             rest = np.flatnonzero(~ok)
             rr = rows[rest]
-            # A NaN anywhere in a priority row is its argmax, so a NaN or -inf bid
-            # that matters always lands here: check only these rows.
-            _check(vals[rest], prio[rest], state.in_bundle[rr], who)
+            # A NaN anywhere in a priority row is its argmax, so a NaN bid always
+            # lands here as the row's top task: test only those (O(rows)).
+            if np.isnan(bid[rest]).any() or np.isnan(prio[rest, tasks[rest]]).any():
+                _check(vals[rest], prio[rest], state.in_bundle[rr], who)
             h = outbids(vals[rest], rr[:, None], state.y[rr], state.z[rr], eps)
             h &= ~state.in_bundle[rr]
             can = h.any(axis=1)
             if not can.all():
+                # Agents that stop bidding this round: their whole rows must be
+                # real numbers or +inf (-inf only on their own bundle).
+                stop = rest[~can]
+                _check(vals[stop], prio[stop], state.in_bundle[rows[stop]], who)
                 if not can.any() and not ok.any():
                     break
                 keep = ok.copy()
