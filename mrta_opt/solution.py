@@ -71,15 +71,18 @@ def check_routes(problem: Problem, routes: Routes) -> None:
         )
     seen: dict[int, int] = {}
     for a, route in enumerate(routes):
-        if len(route) > problem.max_route_length:
-            raise InvalidSolutionError(
-                f"agent {a} does {len(route)} tasks, above capacity {problem.capacity}"
-            )
+        # a task that does not exist first: a route naming task 999 is wrong about
+        # the task, whatever its length
         for t in route:
             if not 0 <= t < problem.n_tasks:
                 raise InvalidSolutionError(
                     f"agent {a} visits task {t}, out of range for {problem.n_tasks} tasks"
                 )
+        if len(route) > problem.max_route_length:
+            raise InvalidSolutionError(
+                f"agent {a} does {len(route)} tasks, above capacity {problem.capacity}"
+            )
+        for t in route:
             if t in seen:
                 who = "twice by agent" if seen[t] == a else f"by agents {seen[t]} and"
                 raise InvalidSolutionError(f"task {t} is visited {who} {a}")

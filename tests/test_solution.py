@@ -83,3 +83,9 @@ def test_plot_draws_routes(problem):
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_an_unknown_task_is_named_before_capacity():
+    p = Problem([[0, 0]], [[1, 0], [2, 0], [3, 0]], capacity=3)
+    with pytest.raises(InvalidSolutionError, match="task 999, out of range"):
+        Solution.from_routes(p, [[0, 1, 2, 999]])

@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 
 from mrta_opt.backends.base import require
+from mrta_opt.cut_loop import OPTIMALITY_TOL, relative_gap
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import (
@@ -155,8 +156,9 @@ def solve_pyvrp(
     if certify:
         from mrta_opt.bounds import lower_bound
 
-        bound = lower_bound(problem, "lp+cuts")
+        # a bound above the cost is solver noise: the cost is the tightest bound then
+        bound = min(lower_bound(problem, "lp+cuts"), problem.total_cost(routes))
         cost = problem.total_cost(routes)
-        if cost - bound <= 1e-6 * max(1.0, cost):
+        if relative_gap(cost, bound) <= OPTIMALITY_TOL:
             status = Status.OPTIMAL
     return MethodResult(routes=routes, status=status, bound=bound, info=info)

@@ -1,0 +1,85 @@
+"""Training curves: held-out eta against PPO updates, mean ± std over seeds.
+
+``python -m learning.curves RUNS_DIR -o docs/figures/training-curves.png``
+reads every ``RUNS_DIR/<arch>-s<seed>/eval.csv`` and draws one line per
+architecture (the mean over its seeds, with a ±1 std band where there are
+several), beside the untrained start (warped CBBA) as a dashed line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import re
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["load_curves", "main", "plot_curves"]
+
+
+def load_curves(runs: Path) -> dict[str, dict[int, list[float]]]:
+    """``{arch: {seed: [(update, mean_eta), ...]}}`` from every run folder."""
+    out: dict[str, dict[int, list[tuple[int, float]]]] = defaultdict(dict)
+    for folder in sorted(runs.iterdir()):
+        m = re.fullmatch(r"(.+)-s(\d+)", folder.name)
+        path = folder / "eval.csv"
+        if not m or not path.is_file():
+            continue
+        with path.open(encoding="utf-8") as fh:
+            rows = [(int(r["update"]), float(r["mean_eta"])) for r in csv.DictReader(fh)]
+        out[m.group(1)][int(m.group(2))] = sorted(dict(rows).items())
+    return dict(out)
+
+
+def plot_curves(curves: dict, path: Path) -> None:
+    """Mean ± std of held-out eta per architecture against updates."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    start = None
+    for arch, seeds in sorted(curves.items()):
+        common = sorted(set.intersection(*(set(u for u, _ in s) for s in seeds.values())))
+        if not common:
+            continue
+        table = np.array([[dict(s)[u] for u in common] for s in seeds.values()])
+        mean, std = table.mean(axis=0), table.std(axis=0)
+        line = ax.plot(common, mean, label=f"{arch} ({len(seeds)} seed{'s' * (len(seeds) > 1)})")
+        if len(seeds) > 1:
+            ax.fill_between(common, mean - std, mean + std, alpha=0.2, color=line[0].get_color())
+        start = mean[0] if common[0] == 0 else start
+    if start is not None:
+        ax.axhline(start, ls="--", color="grey", lw=1, label="untrained = warped CBBA")
+    ax.set_xlabel("PPO update")
+    ax.set_ylabel("held-out mean eta (%)")
+    ax.set_title("Learned bidders: held-out optimality during training")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learning.curves", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("runs", type=Path)
+    ap.add_argument("-o", "--output", type=Path, default=Path("training-curves.png"))
+    args = ap.parse_args(argv)
+    curves = load_curves(args.runs)
+    if not curves:
+        print(f"no run with an eval.csv under {args.runs}", file=sys.stderr)
+        return 1
+    plot_curves(curves, args.output)
+    print(f"wrote {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,46 @@
+"""Every shipped learned bidder loads safely, solves, and reproduces its recorded check row."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+import mrta_opt
+from learning.ship import check_worlds
+from mrta_opt.bidders import available_bidders, shipped_models
+from mrta_opt.bidders.neural import OBS_VERSION, model_record
+
+SHIPPED = shipped_models()
+
+
+def test_models_are_shipped():
+    assert SHIPPED, "mrta_opt/models/ holds no trained bidder"
+    assert set(SHIPPED) <= set(available_bidders())
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_model_loads_and_solves(name):
+    path = SHIPPED[name]
+    torch.load(path, weights_only=True)  # a plain state dict, no pickled code
+    record = model_record(path)
+    assert record["obs_version"] == OBS_VERSION
+    for key in ("training", "evaluation", "check"):
+        assert key in record, key
+    p = mrta_opt.worlds.random_problem(8, 30, seed=5, capacity="tight")
+    s = mrta_opt.solve(p, "cbba", bidder=name)
+    s.verify(p)
+    assert s.info["bidder"] == name
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_model_reproduces_its_check_row(name):
+    rows = json.loads(SHIPPED[name].with_suffix(".json").read_text())["check"]["rows"]
+    problems = check_worlds()
+    assert len(rows) == len(problems) == 20
+    for p, row in zip(problems, rows):
+        s = mrta_opt.solve(p, "cbba", bidder=name)
+        assert s.cost == pytest.approx(row["cost"], rel=1e-9, abs=0)
+        assert s.percent_optimality(row["optimum"]) == pytest.approx(row["eta"], abs=1e-9)
+        assert s.iterations == row["iterations"]
