@@ -24,7 +24,7 @@ from mrta_opt.errors import (
     SolverUnavailableError,
     UnknownMethodError,
 )
-from mrta_opt.io import load, save
+from mrta_opt.io import SolvedInstance, load, save
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, Solver, register_method
 from mrta_opt.solution import Solution, Status
@@ -45,6 +45,7 @@ __all__ = [
     "Problem",
     "ProblemTooLargeError",
     "Solution",
+    "SolvedInstance",
     "Solver",
     "SolverUnavailableError",
     "Status",

@@ -20,7 +20,7 @@ from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError
-from mrta_opt.io import atomic_write_text, from_dict, load, save, to_dict
+from mrta_opt.io import SolvedInstance, atomic_write_text, from_dict, load, save, to_dict
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution, Status
 
@@ -363,7 +363,7 @@ def _cmd_dataset_build(args: Any) -> int:
     problems = None
     if args.input:
         obj = load(args.input)
-        if isinstance(obj, Solution):
+        if isinstance(obj, (Solution, SolvedInstance)):
             raise MrtaError(
                 f"{args.input}: holds a solution; give a problem or dataset file to build from"
             )

@@ -8,7 +8,7 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from mrta_opt.solution import BOUND_TOL, Solution, Status, normalize_routes
 
 __all__ = [
     "SCHEMA_VERSION",
+    "SolvedInstance",
     "atomic_write_text",
     "from_dict",
     "load",
@@ -30,7 +31,31 @@ __all__ = [
 FORMAT = "mrta-opt"
 SCHEMA_VERSION = 1
 
-Saveable = Problem | Solution | Dataset
+
+
+class SolvedInstance(NamedTuple):
+    """A problem and its solution, as :func:`load` returns a file that holds both.
+
+    A named tuple, so ``problem, solution = mrta_opt.load(path)`` works;
+    ``save(instance, path)`` writes it back. Other attributes read through
+    to the solution (``instance.cost``, ``instance.routes``), so code that
+    treated the loaded object as a solution keeps working.
+    """
+
+    problem: Problem
+    solution: Solution
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return getattr(self.solution, name)
+
+    def plot(self, ax: Any = None, **kwargs: Any) -> Any:
+        """The solution's route plot (see :meth:`Solution.plot`)."""
+        return self.solution.plot(self.problem, ax=ax, **kwargs)
+
+
+Saveable = Problem | Solution | Dataset | SolvedInstance
 
 
 # -- encoding --------------------------------------------------------------
@@ -56,9 +81,14 @@ def _solution_dict(s: Solution) -> dict[str, Any]:
 def to_dict(obj: Saveable, problem: Problem | None = None) -> dict[str, Any]:
     """The JSON document (as a dict) for a problem, solution or dataset.
 
-    A solution may carry its ``problem``, so that loading can verify it.
+    A solution may carry its ``problem``, so that loading can verify it; a
+    :class:`SolvedInstance` always does.
     """
     head: dict[str, Any] = {"format": FORMAT, "schema_version": SCHEMA_VERSION}
+    if isinstance(obj, SolvedInstance):
+        if problem is not None and problem != obj.problem:
+            raise ValueError("a SolvedInstance carries its own problem; do not pass another")
+        obj, problem = obj.solution, obj.problem
     if isinstance(obj, Problem):
         return {**head, "kind": "problem", "problem": _problem_dict(obj)}
     if isinstance(obj, Solution):
@@ -80,7 +110,9 @@ def to_dict(obj: Saveable, problem: Problem | None = None) -> dict[str, Any]:
                 for m, sols in obj.solutions.items()
             },
         }
-    raise TypeError(f"cannot save {type(obj).__name__}; expected Problem, Solution or Dataset")
+    raise TypeError(
+        f"cannot save {type(obj).__name__}; expected Problem, Solution, SolvedInstance or Dataset"
+    )
 
 
 def _json_default(value: Any) -> Any:
@@ -135,8 +167,8 @@ def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None
 
     Parameters
     ----------
-    obj : Problem, Solution or Dataset
-        What to save.
+    obj : Problem, Solution, SolvedInstance or Dataset
+        What to save (a ``SolvedInstance`` saves its solution with its problem).
     path : path-like
         Destination; parent folders are created. The file is written to a
         temporary file in the same folder and renamed over the destination,
@@ -267,8 +299,13 @@ def _check_bound(cost: float, bound: float | None, gap: float | None, where: str
         )
 
 
-def from_dict(doc: Any, where: str = "document") -> Saveable:
-    """Decode a JSON document produced by :func:`to_dict`; validates everything."""
+def from_dict(doc: Any, where: str = "document") -> Problem | Solution | Dataset:
+    """Decode a JSON document produced by :func:`to_dict`; validates everything.
+
+    The low-level decoder: a solution document comes back as its
+    :class:`Solution` (verified against its problem where it holds one).
+    :func:`load` and :func:`loads` return a :class:`SolvedInstance` then.
+    """
     if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise DataFormatError(f"{where}: not an mrta-opt JSON document (no 'format': 'mrta-opt')")
     version = doc.get("schema_version")
@@ -336,6 +373,11 @@ def from_dict(doc: Any, where: str = "document") -> Saveable:
 def load(path: str | os.PathLike[str]) -> Saveable:
     """Load a problem, solution or dataset saved by :func:`save`.
 
+    A solution saved with its problem (``save(s, path, problem=p)``, as
+    ``mrta-opt solve -o`` writes) loads as ``SolvedInstance(problem,
+    solution)``: ``p, s = load(path)``. A solution saved alone loads as a
+    :class:`Solution`.
+
     Raises
     ------
     DataFormatError
@@ -368,6 +410,11 @@ def loads(text: str, where: str = "document") -> Saveable:
     except RecursionError:
         raise DataFormatError(f"{where}: corrupt JSON: nested too deeply") from None
     try:
-        return from_dict(doc, where=where)
+        obj = from_dict(doc, where=where)
     except RecursionError:
         raise DataFormatError(f"{where}: corrupt document: nested too deeply") from None
+    if isinstance(obj, Solution) and doc.get("problem") is not None:
+        problem = from_dict({**doc, "kind": "problem"}, where=where)
+        assert isinstance(problem, Problem)
+        return SolvedInstance(problem, obj)
+    return obj

@@ -33,7 +33,7 @@ from mrta_opt.dataset_builder import (
 )
 from mrta_opt.datasets import check_optimal_cost, reference_cost
 from mrta_opt.errors import InvalidSolutionError, UnknownMethodError
-from mrta_opt.io import from_dict, loads, to_dict
+from mrta_opt.io import SolvedInstance, from_dict, loads, to_dict
 from mrta_opt.solution import Status
 
 DEEP = "[" * 100_000 + "]" * 100_000
@@ -191,9 +191,10 @@ def test_fuzz_any_field_any_value_is_valid_or_a_format_error(where, value):
         obj = loads(text)
     except DataFormatError:
         return
-    assert isinstance(obj, (Problem, Solution, Dataset))
-    if isinstance(obj, Solution) and doc.get("problem") is not None:
-        obj.verify(from_dict({**doc, "kind": "problem"}))
+    assert isinstance(obj, (Problem, Solution, Dataset, SolvedInstance))
+    if isinstance(obj, SolvedInstance):
+        obj.solution.verify(obj.problem)
+        assert obj.problem == from_dict({**doc, "kind": "problem"})
 
 
 # -- datasets: optimal costs ---------------------------------------------------------

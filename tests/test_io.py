@@ -7,7 +7,7 @@ import json
 import pytest
 
 import mrta_opt
-from mrta_opt import DataFormatError, Dataset, Problem, Solution
+from mrta_opt import DataFormatError, Dataset, Problem
 from mrta_opt.io import from_dict, to_dict
 
 
@@ -30,9 +30,13 @@ def test_solution_round_trip(tmp_path, problem):
     path = tmp_path / "s.json"
     mrta_opt.save(s, path, problem=problem)
     back = mrta_opt.load(path)
-    assert isinstance(back, Solution)
-    assert back == s  # every field but info compared; cost exact
-    back.verify(problem)
+    assert isinstance(back, mrta_opt.SolvedInstance)  # the problem is kept
+    p, sol = back
+    assert p == problem and sol == s  # every field but info compared; cost exact
+    assert back.cost == s.cost and back.status == s.status  # reads through to the solution
+    sol.verify(p)
+    mrta_opt.save(back, tmp_path / "again.json")
+    assert mrta_opt.load(tmp_path / "again.json") == back
     mrta_opt.save(s, path)  # without its problem
     assert mrta_opt.load(path) == s
 
