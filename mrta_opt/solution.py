@@ -6,6 +6,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import Enum
+from itertools import pairwise
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -16,7 +17,7 @@ from mrta_opt.problem import Problem
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-__all__ = ["BOUND_TOL", "Solution", "Status", "normalize_routes"]
+__all__ = ["BOUND_TOL", "Solution", "Status", "agent_color", "normalize_routes"]
 
 Routes = tuple[tuple[int, ...], ...]
 
@@ -238,22 +239,131 @@ class Solution:
         parts.append(f"runtime={self.runtime_s:.3f}s")
         return " ".join(parts)
 
-    def plot(self, problem: Problem, ax: Axes | None = None, title: str | None = None) -> Axes:
-        """Draw agents, tasks and routes with matplotlib; returns the axes."""
+    def plot(
+        self,
+        problem: Problem,
+        ax: Axes | None = None,
+        title: str | None = None,
+        *,
+        labels: bool | str = False,
+        arrows: bool = True,
+        legend: bool | None = None,
+    ) -> Axes:
+        """Draw agents, tasks and routes with matplotlib; returns the axes.
+
+        Each agent's route is drawn in its own colour (neighbouring agents get
+        clearly different hues), with arrows in the order the tasks are done.
+
+        Parameters
+        ----------
+        problem : Problem
+            The problem the routes belong to.
+        ax : matplotlib Axes, optional
+            Where to draw; a new 6 x 6 inch figure by default.
+        title : str, optional
+            Default: method and cost.
+        labels : bool or {'agents', 'tasks'}
+            Write agent numbers (``a0``, ...) and task numbers beside the
+            markers: ``True`` both, or only the one named.
+        arrows : bool
+            Arrow heads on every leg, showing the route order.
+        legend : bool, optional
+            One entry per agent (its task count and route length), plus
+            tasks; default on up to 12 agents.
+
+        Save the figure with ``ax.figure.savefig("routes.png", dpi=150)``.
+        """
         import matplotlib.pyplot as plt
+        from matplotlib.lines import Line2D
 
         if ax is None:
             _, ax = plt.subplots(figsize=(6, 6))
-        colors = plt.get_cmap("tab20")
         tasks, agents = problem.tasks, problem.agents
+        show_agents = labels is True or labels == "agents"
+        show_tasks = labels is True or labels == "tasks"
+        if legend is None:
+            legend = problem.n_agents <= 12
+        handles = []
         if problem.n_tasks:
-            ax.scatter(tasks[:, 0], tasks[:, 1], c="0.3", s=18, marker="o", label="tasks", zorder=3)
+            ax.scatter(tasks[:, 0], tasks[:, 1], c="0.35", s=18, marker="o", zorder=3)
+            handles.append(
+                Line2D([], [], ls="", marker="o", color="0.35", markersize=5, label="task")
+            )
         for a, route in enumerate(self.routes):
-            color = colors(a % 20)
-            ax.scatter(*agents[a], color=color, s=70, marker="s", edgecolor="k", zorder=4)
+            color = agent_color(a)
+            ax.scatter(*agents[a], color=color, s=80, marker="s", edgecolor="k", zorder=4)
+            length = 0.0
             if route:
                 pts = np.vstack([agents[a][None, :], tasks[list(route)]])
-                ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=1.5, zorder=2)
+                length = float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum())
+                ax.plot(pts[:, 0], pts[:, 1], "-", color=color, lw=1.6, zorder=2)
+                if arrows:
+                    for p0, p1 in pairwise(pts):
+                        ax.annotate(
+                            "",
+                            xy=(float(p1[0]), float(p1[1])),
+                            xytext=(float(p0[0]), float(p0[1])),
+                            arrowprops={
+                                "arrowstyle": "-|>",
+                                "color": color,
+                                "lw": 1.2,
+                                "shrinkA": 4,
+                                "shrinkB": 4,
+                                "mutation_scale": 11,
+                            },
+                            zorder=2,
+                        )
+            if show_agents:
+                ax.annotate(
+                    f"a{a}",
+                    agents[a],
+                    textcoords="offset points",
+                    xytext=(5, 5),
+                    fontsize=8,
+                    fontweight="bold",
+                    color=color,
+                )
+            handles.append(
+                Line2D(
+                    [],
+                    [],
+                    color=color,
+                    marker="s",
+                    markeredgecolor="k",
+                    lw=1.6,
+                    label=f"agent {a}: {len(route)} tasks, {length:.1f}",
+                )
+            )
+        if show_tasks:
+            for j, (x, y) in enumerate(tasks):
+                ax.annotate(
+                    str(j), (x, y), textcoords="offset points", xytext=(3, -9), fontsize=7
+                )
+        if legend and handles:
+            ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.85)
         ax.set_aspect("equal")
+        ax.set_xlabel("x")
+        ax.set_ylabel("y")
         ax.set_title(title or f"{self.method or 'solution'}: cost {self.cost:.2f}")
         return ax
+
+
+#: tab20 reordered so that neighbouring agents never share a hue: the ten dark
+#: shades first, then the ten light ones
+_TAB20_ORDER = (0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 1, 3, 5, 7, 9, 11, 13, 15, 17, 19)
+
+
+def agent_color(a: int) -> tuple[float, float, float, float]:
+    """The colour of agent ``a`` in route plots: distinct hues for neighbours.
+
+    Agents 0-9 get tab10's ten hues, 10-19 their light shades; beyond 20
+    the hue steps by the golden ratio, so neighbours still differ.
+    """
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import hsv_to_rgb
+
+    if a < 20:
+        return tuple(plt.get_cmap("tab20")(_TAB20_ORDER[a]))  # type: ignore[return-value]
+    h = (a * 0.6180339887498949) % 1.0
+    r, g, b = hsv_to_rgb((h, 0.75, 0.85))
+    return (float(r), float(g), float(b), 1.0)
