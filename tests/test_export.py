@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 import mrta_opt
@@ -76,3 +77,98 @@ def test_native_models_are_complete():
     assert "RELAXATION" in m.mrta_warning
     _, v = to_cvxpy(WORLDS[1], "dfj", cut_loop=True)
     assert "RELAXATION" in v["warning"]
+
+
+# -- solved instances, VRPLIB, CSV ----------------------------------------------------
+def test_solved_instance_file_loads_as_both_and_plots(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    p = WORLDS[2]
+    s = mrta_opt.solve(p, "milp")
+    mrta_opt.save(s, tmp_path / "s.json", problem=p)
+    back = mrta_opt.load(tmp_path / "s.json")
+    assert isinstance(back, mrta_opt.SolvedInstance)
+    problem, solution = back
+    assert problem == p and solution == s
+    ax = back.plot(labels=True)
+    assert ax.get_legend() is not None and ax.get_xlabel() == "x"
+    assert len(ax.texts) == p.n_agents + p.n_tasks + p.n_tasks  # labels + one arrow per leg
+
+
+@pytest.mark.parametrize("capacity", ["tight", None, 4])
+def test_vrplib_round_trip_and_pyvrp_reads_it(tmp_path, capacity):
+    import pyvrp
+
+    from mrta_opt.export import read_vrplib, write_vrplib
+
+    p = random_problem(3, 9, seed=4, capacity=capacity)
+    s = mrta_opt.solve(p, "milp")
+    vrp, sol = write_vrplib(mrta_opt.SolvedInstance(p, s), tmp_path / "w.vrp")
+    back = read_vrplib(vrp, sol)
+    assert back.problem == p and back.solution.routes == s.routes
+    assert read_vrplib(vrp) == p
+    # PyVRP reads the open multi-depot instance and the solution, route k on vehicle k
+    data = pyvrp.read(vrp, round_func="exact")
+    assert data.num_depots == 3 and data.num_clients == 9 and data.num_vehicles == 3
+    ps = pyvrp.read_solution(sol, data)
+    assert ps.is_feasible()
+    assert abs(ps.distance() / 1000 - s.cost) < 1e-2
+
+
+def test_vrplib_import_of_a_plain_cvrp_instance(tmp_path):
+    from mrta_opt.errors import DataFormatError
+    from mrta_opt.export import read_vrplib
+
+    text = """NAME: tiny
+TYPE: CVRP
+DIMENSION: 5
+VEHICLES: 2
+CAPACITY: 20
+EDGE_WEIGHT_TYPE: EUC_2D
+NODE_COORD_SECTION
+1 0 0
+2 1 0
+3 2 0
+4 0 3
+5 0 4
+DEMAND_SECTION
+1 0
+2 10
+3 10
+4 10
+5 10
+DEPOT_SECTION
+1
+-1
+EOF
+"""
+    (tmp_path / "tiny.vrp").write_text(text)
+    p = read_vrplib(tmp_path / "tiny.vrp")
+    assert p.n_agents == 2 and p.n_tasks == 4 and p.capacity == 2
+    assert np.allclose(p.agents, 0.0)
+    assert math.isclose(mrta_opt.solve(p, "milp").cost, 2.0 + 4.0)  # open routes
+    (tmp_path / "bad.vrp").write_text(text.replace("5 10\nDEPOT", "5 7\nDEPOT"))
+    with pytest.raises(DataFormatError, match="demands differ"):
+        read_vrplib(tmp_path / "bad.vrp")
+
+
+def test_routes_csv(tmp_path):
+    import csv
+
+    from mrta_opt.export import read_routes_csv, write_routes_csv
+
+    p = WORLDS[0]
+    s = mrta_opt.solve(p, "milp")
+    write_routes_csv(s, tmp_path / "r.csv", problem=p)
+    with open(tmp_path / "r.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ["agent", "order", "task", "x", "y"]
+    assert len(rows) == p.n_agents + p.n_tasks
+    back = read_routes_csv(tmp_path / "r.csv")
+    assert tuple(tuple(back[a]) for a in range(p.n_agents)) == s.routes
+    first = next(r for r in rows if r["order"] == "1")
+    j = int(first["task"])
+    assert math.isclose(float(first["x"]), p.tasks[j, 0])
+    with pytest.raises(ValueError, match="needs a solution"):
+        write_routes_csv(p, tmp_path / "x.csv")
