@@ -11,7 +11,9 @@ from mrta_opt.consensus.table import DEFAULT_EPS
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 
-__all__ = ["solve_cbba"]
+__all__ = ["DEFAULT_IMPROVE", "solve_cbba"]
+
+DEFAULT_IMPROVE = "none"  # see benchmarks/bench_improve.py and the README
 
 
 @register_method("cbba")
@@ -28,6 +30,8 @@ def solve_cbba(
     tie_eps: float = DEFAULT_EPS,
     release_reset: str = "own",
     bidder_options: dict[str, Any] | None = None,
+    improve: str = DEFAULT_IMPROVE,
+    improve_rounds: int = 100,
 ) -> MethodResult:
     """Decentralised CBBA auction-consensus (bid-warped marginal distance by default).
 
@@ -58,6 +62,14 @@ def solve_cbba(
         Which released tasks an outbid agent forgets (see :class:`CbbaEngine`).
     bidder_options : dict, optional
         Options of a bidder given by name (e.g. ``{"half_life": 0.5}``).
+    improve : {"none", "route", "trade"}
+        Phase 3 after consensus (:mod:`mrta_opt.consensus.trading`):
+        ``"route"``, each agent re-orders its own route (no messages);
+        ``"trade"``, re-ordering plus relocate / swap / 2-opt* trades between
+        neighbours of ``graph`` until no neighbour pair has an improving move.
+        Its rounds and messages are counted in ``iterations`` and ``messages``.
+    improve_rounds : int
+        Round cap of Phase 3.
 
     Returns
     -------
@@ -75,6 +87,8 @@ def solve_cbba(
         comm_range=comm_range,
         release_reset=release_reset,
         bidder_options=bidder_options,
+        improve=improve,
+        improve_rounds=improve_rounds,
     )
     result = engine.reset(problem).run(max_iterations)
     return MethodResult(

@@ -3,7 +3,9 @@
 The engine owns CBBA's state and rules and knows nothing about how bids are
 computed: bidders (:mod:`mrta_opt.bidders`) do that from each agent's local
 view. :class:`CbbaEngine` is driven round by round (``reset``/``step``) or
-to convergence (``run``); ``solve(problem, "cbba")`` uses it.
+to convergence (``run``); ``solve(problem, "cbba")`` uses it. Phase 3
+(:mod:`~mrta_opt.consensus.trading`, ``improve="route" | "trade"``) improves
+the agreed allocation by route re-ordering and neighbour trades.
 """
 
 from mrta_opt.consensus.allocation import final_routes
@@ -13,8 +15,10 @@ from mrta_opt.consensus.lockstep import step_many
 from mrta_opt.consensus.oracle import as_greedy_score
 from mrta_opt.consensus.state import NO_AGENT, AgentState
 from mrta_opt.consensus.table import LEAVE, RESET, UPDATE, outbids, table_action, table_case
+from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, TradeRecord, reorder_route
 
 __all__ = [
+    "IMPROVE_MODES",
     "LEAVE",
     "NO_AGENT",
     "RESET",
@@ -23,11 +27,14 @@ __all__ = [
     "CbbaEngine",
     "CbbaResult",
     "CommGraph",
+    "Improver",
     "StepResult",
+    "TradeRecord",
     "as_greedy_score",
     "communication_graph",
     "final_routes",
     "outbids",
+    "reorder_route",
     "step_many",
     "table_action",
     "table_case",

@@ -11,6 +11,18 @@
 ``run`` wraps that loop. A round is Phase 1 (every agent builds its
 bundle from its own view) then Phase 2 (one synchronous message exchange
 over the communication graph, then release of outbid tasks).
+
+With ``improve="route"`` or ``"trade"`` a run goes on with Phase 3
+(:mod:`mrta_opt.consensus.trading`) once consensus has converged (or has
+been ended by ``run``'s cap or :meth:`CbbaEngine.start_improvement`): agents
+re-order their routes and trade tasks with their neighbours, one round per
+``step()``, until a local optimum or ``improve_rounds``. A Phase-3 round makes
+no bid requests; ``engine.done`` tells when the whole run is over::
+
+    engine = CbbaEngine(improve="trade")
+    engine.reset(problem)
+    while not engine.done and engine.round < 200:
+        engine.step()
 """
 
 from __future__ import annotations
@@ -37,6 +49,7 @@ from mrta_opt.consensus.phase1 import bundle_steps, drive
 from mrta_opt.consensus.phase2 import exchange, exchange_complete, release_outbid
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import DEFAULT_EPS
+from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, TradeRecord
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import check_choice, check_int, check_number
@@ -69,6 +82,17 @@ class StepResult:
         Every agent holds the same ``y`` and ``z``.
     converged : bool
         Nothing changed for ``patience`` rounds and the agents agree.
+    phase : {"consensus", "improve"}
+        Which phase the round belongs to. A Phase-3 round fills ``changed``
+        (routes that changed), ``added``/``released`` (tasks gained/given
+        away), ``messages``/``delivered`` and ``assignment`` (the decided
+        routes' owners, ``n_conflicts`` 0); ``picks`` is all ``-1``.
+    trades : tuple of TradeRecord
+        Trades committed this round (Phase 3).
+    cost : float or None
+        Total distance of the allocation at the end of a Phase-3 round.
+    improve_done : bool
+        Phase 3 has reached a local optimum (a quiet round).
     """
 
     round: int
@@ -82,6 +106,10 @@ class StepResult:
     n_conflicts: int
     agreed: bool
     converged: bool
+    phase: str = "consensus"
+    trades: tuple[TradeRecord, ...] = ()
+    cost: float | None = None
+    improve_done: bool = False
 
 
 @dataclass(frozen=True)
@@ -127,6 +155,12 @@ class CbbaEngine:
         :func:`~mrta_opt.consensus.phase2.release_outbid`.
     bidder_options : dict, optional
         Constructor options of a bidder given by name.
+    improve : {"none", "route", "trade"}
+        Phase 3 after consensus (:mod:`mrta_opt.consensus.trading`): nothing
+        (default: the consensus routes, exactly), each agent re-orders its own
+        route, or re-orders and trades tasks with its neighbours.
+    improve_rounds : int
+        Round cap of Phase 3 (default 100).
     """
 
     def __init__(
@@ -141,8 +175,12 @@ class CbbaEngine:
         comm_range: float | None = None,
         release_reset: str = "own",
         bidder_options: dict[str, Any] | None = None,
+        improve: str = "none",
+        improve_rounds: int = 100,
     ) -> None:
         w = "cbba"
+        improve = check_choice(w, "improve", improve, IMPROVE_MODES)
+        improve_rounds = check_int(w, "improve_rounds", improve_rounds, minimum=1)
         drop_prob = check_number(w, "drop_prob", drop_prob, low=0.0, high=1.0, high_open=True)
         tie_eps = check_number(w, "tie_eps", tie_eps, low=0.0)
         patience = check_int(w, "patience", patience, minimum=1, allow_none=True)
@@ -165,7 +203,10 @@ class CbbaEngine:
         self.comm_range = comm_range
         self.release_reset = release_reset
         self._patience_opt = patience
+        self.improve = improve
+        self.improve_rounds = int(improve_rounds)
         self._problem: Problem | None = None
+        self._improver: Improver | None = None
 
     # -- lifecycle --------------------------------------------------------
     def reset(self, problem: Problem) -> CbbaEngine:
@@ -191,6 +232,10 @@ class CbbaEngine:
         self.converged = False
         self.history: list[StepResult] = []
         self._rng = np.random.default_rng(self.seed)
+        self._improver = None
+        self._consensus_info: dict[str, Any] = {}
+        self.consensus_rounds = 0
+        self.consensus_messages = 0
         self._fast = self.graph.is_complete and self.drop_prob == 0.0
         self.bidder.reset(problem.n_agents, problem.n_tasks)
         return self
@@ -223,9 +268,91 @@ class CbbaEngine:
         s = self.state
         return tuple(tuple(int(t) for t in s.path[i, : s.length[i]]) for i in range(s.length.size))
 
+    # -- phase 3 -----------------------------------------------------------------
+    @property
+    def improving(self) -> bool:
+        """Phase 3 has started: ``step()`` runs trading rounds."""
+        return self._improver is not None
+
+    @property
+    def improver(self) -> Improver | None:
+        """The Phase-3 state (routes, caches, trades), once started."""
+        return self._improver
+
+    @property
+    def done(self) -> bool:
+        """The run is over: consensus converged and Phase 3 (if any) at its end.
+
+        Phase 3 ends at a local optimum or after ``improve_rounds`` rounds.
+        Without ``improve`` this is ``converged``.
+        """
+        if self.improve == "none":
+            return self.converged
+        imp = self._improver
+        return imp is not None and (imp.quiet or imp.rounds >= self.improve_rounds)
+
+    def start_improvement(self) -> None:
+        """End consensus now and start Phase 3 on its valid allocation.
+
+        Called by ``run`` after consensus converged or was capped, and by
+        ``step`` after convergence; call it yourself to cap consensus when
+        driving ``step``. Does nothing when Phase 3 has started or
+        ``improve="none"``.
+        """
+        if self._improver is not None or self.improve == "none":
+            return
+        routes, info = final_routes(self.problem, self.state)
+        self._consensus_info = info
+        self.consensus_rounds = self.round
+        self.consensus_messages = self.messages
+        self._improver = Improver(
+            self.problem, self.graph, routes, self.improve, self._rng, self.drop_prob, self.scale
+        )
+
+    def _improve_step(self) -> StepResult:
+        imp = self._improver
+        assert imp is not None
+        p = self.problem
+        before = [list(r) for r in imp.routes]
+        rep = imp.round()
+        self.round += 1
+        self.messages += rep.messages
+        self.delivered += rep.delivered
+        n_a = p.n_agents
+        added = np.zeros(n_a, dtype=np.intp)
+        released = np.zeros(n_a, dtype=np.intp)
+        owner = np.full(p.n_tasks, -1, dtype=np.intp)
+        for a, (old, new) in enumerate(zip(before, imp.routes)):
+            added[a] = len(set(new) - set(old))
+            released[a] = len(set(old) - set(new))
+            owner[new] = a
+        result = StepResult(
+            round=self.round,
+            changed=np.array([old != new for old, new in zip(before, imp.routes)], dtype=bool),
+            added=added,
+            released=released,
+            picks=np.full((n_a, p.max_route_length), -1, dtype=np.intp),
+            messages=rep.messages,
+            delivered=rep.delivered,
+            assignment=owner,
+            n_conflicts=0,
+            agreed=self.agreed(),
+            converged=self.converged,
+            phase="improve",
+            trades=tuple(rep.trades),
+            cost=imp.cost(),
+            improve_done=imp.quiet,
+        )
+        self.history.append(result)
+        return result
+
     # -- one round -----------------------------------------------------------
     def step(self, bids: Bids | ArrayLike | None = None) -> StepResult:
-        """Run one round: Phase 1 for every agent, then Phase 2.
+        """Run one round: Phase 1 for every agent, then Phase 2; or a Phase-3 round.
+
+        Once consensus has converged (or :meth:`start_improvement` was
+        called) with ``improve`` set, a step is one round of Phase 3 instead
+        (no bid requests; ``bids`` is ignored).
 
         Parameters
         ----------
@@ -246,8 +373,12 @@ class CbbaEngine:
         answers the requests of many engines in one batch. Each request is
         the :class:`~mrta_opt.bidders.LocalView` a bidder would get, and the
         answer anything a bidder may return. The generator's return value
-        (``StopIteration.value``) is the round's :class:`StepResult`.
+        (``StopIteration.value``) is the round's :class:`StepResult`. A
+        Phase-3 round yields no request: the coroutine returns at once.
         """
+        if self.improve != "none" and (self.converged or self._improver is not None):
+            self.start_improvement()
+            return self._improve_step()
         p, s = self.problem, self.state
         n_a, n_t = p.n_agents, p.n_tasks
         fixed = None
@@ -299,16 +430,44 @@ class CbbaEngine:
         """Step until converged or ``max_iterations`` rounds; return valid routes.
 
         A capped run has status ``not_converged`` and routes made valid as
-        described in :mod:`mrta_opt.consensus.allocation`.
+        described in :mod:`mrta_opt.consensus.allocation`. With ``improve``
+        set, Phase 3 then runs on those routes until a local optimum or
+        ``improve_rounds`` more rounds.
         """
         check_int("cbba", "max_iterations", max_iterations, minimum=1)
-        while not self.converged and self.round < max_iterations:
+        while not self.converged and self.round < max_iterations and self._improver is None:
             self.step()
+        if self.improve != "none":
+            self.start_improvement()
+            imp = self._improver
+            assert imp is not None
+            while not imp.quiet and imp.rounds < self.improve_rounds:
+                self.step()
         return self.result()
 
     def result(self) -> CbbaResult:
-        """Valid routes from the current state, with status and accounting."""
-        routes, info = final_routes(self.problem, self.state)
+        """Valid routes from the current state, with status and accounting.
+
+        After Phase 3 has started, the routes are its current (decided)
+        allocation; ``info`` adds ``improve_status`` (``"local_optimum"`` or
+        ``"round_cap"``: stopped before a quiet round), ``improve_rounds``,
+        ``improve_messages``, ``trades``, ``consensus_rounds``,
+        ``consensus_messages`` and ``cost_before_improve``. ``iterations``
+        and ``messages`` count both phases. The status is ``feasible`` only
+        when consensus converged and Phase 3 (if any) reached its local
+        optimum, else ``not_converged``.
+        """
+        imp = self._improver
+        if imp is None:
+            routes, info = final_routes(self.problem, self.state)
+        else:
+            routes = tuple(tuple(r) for r in imp.routes)
+            info = dict(self._consensus_info)
+            info.update(
+                imp.info(),
+                consensus_rounds=self.consensus_rounds,
+                consensus_messages=self.consensus_messages,
+            )
         info.update(
             bidder=self.bidder.name,
             graph=self.graph.name,
@@ -317,12 +476,16 @@ class CbbaEngine:
             delivered=self.delivered,
             converged=self.converged,
             rounds_to_agreement=self._last_change_round(),
+            improve=self.improve,
         )
-        status = Status.FEASIBLE if self.converged else Status.NOT_CONVERGED
+        ok = self.converged and (imp is None or imp.quiet)
+        if self.improve != "none" and imp is None:
+            ok = False  # consensus only so far: Phase 3 has not run
+        status = Status.FEASIBLE if ok else Status.NOT_CONVERGED
         return CbbaResult(routes, status, self.round, self.messages, info)
 
     def _last_change_round(self) -> int:
         for r in reversed(self.history):
-            if r.changed.any():
+            if r.phase == "consensus" and r.changed.any():
                 return r.round
         return 0
