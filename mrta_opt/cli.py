@@ -282,6 +282,11 @@ def _cmd_methods(args: argparse.Namespace) -> int:
     for spec in method_specs():
         opts = ", ".join(f"{k}={v!r}" for k, v in spec.options.items()) or "no options"
         print(f"{spec.name:14s} {spec.description}\n{'':14s} options: {opts}")
+    from mrta_opt.bidders import BIDDERS, shipped_models
+
+    learned = ", ".join(shipped_models()) or "none shipped"
+    print(f"\ncbba bidders:  classic: {', '.join(BIDDERS)}; learned: {learned}; "
+          "or a path to a trained model (.pt)")  # fmt: skip
     return 0
 
 

@@ -200,8 +200,13 @@ def _opt_number(
     if value is None:
         return None
     ok = isinstance(value, int) if integer else isinstance(value, (int, float))
-    if isinstance(value, bool) or not ok or (not integer and not math.isfinite(value)):
-        raise DataFormatError(f"{where}: field {name!r} must be a number, got {value!r}")
+    if ok and not integer:
+        try:
+            ok = math.isfinite(value)
+        except OverflowError:  # an int too large for a float
+            ok = False
+    if isinstance(value, bool) or not ok:
+        raise DataFormatError(f"{where}: field {name!r} must be a number, got {value!r:.60}")
     if minimum is not None and value < minimum:
         raise DataFormatError(f"{where}: field {name!r} must be >= {minimum:g}, got {value!r}")
     return value

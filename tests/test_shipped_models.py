@@ -44,3 +44,12 @@ def test_shipped_model_reproduces_its_check_row(name):
         assert s.cost == pytest.approx(row["cost"], rel=1e-9, abs=0)
         assert s.percent_optimality(row["optimum"]) == pytest.approx(row["eta"], abs=1e-9)
         assert s.iterations == row["iterations"]
+
+
+def test_cli_methods_lists_the_shipped_bidders(capsys):
+    from mrta_opt.cli import main
+
+    assert main(["methods"]) == 0
+    out = capsys.readouterr().out
+    for name in SHIPPED:
+        assert name in out.split("learned:")[1]
