@@ -204,23 +204,40 @@ def _local_search_order(problem: Problem, agent: int, route: Route, tol: float) 
                 if delta < -tol:
                     p[i : k + 1] = p[i : k + 1][::-1]
                     improved = True
-        for seg in (1, 2, 3):  # or-opt: move p[i:i+seg] elsewhere
+        for seg in (1, 2, 3):  # or-opt: move p[i:i+seg] elsewhere, either way round
             i = 0
             while i + seg <= n:
-                s = p[i : i + seg]
-                rest = p[:i] + p[i + seg :]
-                base = _route_cost(problem, agent, p)
-                best, best_r = base - tol, None
-                for q in range(len(rest) + 1):
-                    if q == i:
-                        continue
-                    for piece in (s, s[::-1]):
-                        cand = rest[:q] + piece + rest[q:]
-                        c = _route_cost(problem, agent, cand)
-                        if c < best:
-                            best, best_r = c, cand
-                if best_r is not None:
-                    p = best_r
+                f, last = p[i], p[i + seg - 1]
+                before = dat[f] if i == 0 else dtt[p[i - 1], f]
+                if i + seg < n:
+                    after = p[i + seg]
+                    bridge = dat[after] if i == 0 else dtt[p[i - 1], after]
+                    save = before + dtt[last, after] - bridge
+                else:
+                    save = before
+                rest = np.array(p[:i] + p[i + seg :], dtype=np.intp)
+                old = np.zeros(rest.size + 1)
+                if rest.size:
+                    old[0] = dat[rest[0]]
+                    old[1:-1] = dtt[rest[:-1], rest[1:]]
+                best, move = save - tol, None
+                for a, b in ((f, last), (last, f)):
+                    into = np.empty(rest.size + 1)
+                    into[0] = dat[a]
+                    into[1:] = dtt[rest, a]
+                    out = np.zeros(rest.size + 1)
+                    out[:-1] = dtt[b, rest]
+                    ins = into + out - old
+                    if a == f:
+                        ins[i] = np.inf  # the segment's own place
+                    q = int(np.argmin(ins))
+                    if ins[q] < best:
+                        best, move = float(ins[q]), (q, a == f)
+                if move is not None:
+                    q, forward = move
+                    piece = p[i : i + seg] if forward else p[i : i + seg][::-1]
+                    rest_l = p[:i] + p[i + seg :]
+                    p = rest_l[:q] + piece + rest_l[q:]
                     improved = True
                 i += 1
     return p
