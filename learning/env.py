@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,7 +28,7 @@ from mrta_opt.bidders.base import Bids, LocalView
 from mrta_opt.bidders.neural.observation import Observation, observe
 from mrta_opt.consensus import CbbaEngine, StepResult, step_many
 
-__all__ = ["RoundOutcome", "VecCbbaEnv", "global_state"]
+__all__ = ["CbbaParallelEnv", "RoundOutcome", "VecCbbaEnv", "global_state"]
 
 Answer = Callable[[list[tuple[int, LocalView]]], list[Bids]]
 
@@ -146,3 +147,58 @@ class VecCbbaEnv:
     def final_etas(self) -> NDArray[np.float64]:
         """``D* / D`` of every world's current valid allocation."""
         return np.array([m.eta for m in self.measures])
+
+
+class CbbaParallelEnv:
+    """One world as a PettingZoo ``ParallelEnv``: an action is a round's bids per agent.
+
+    This is the reference paper's interface (Algorithm 1: each agent's bids
+    are computed once per round, before its bundle loop) and the shape other
+    multi-agent libraries expect; :class:`VecCbbaEnv` is what the trainer uses.
+
+    ``step(actions)`` takes ``{agent name: bids of shape (n_tasks,)}`` (agents
+    left out keep the engine's own bidder's bids) and returns
+    ``(observations, rewards, terminations, truncations, infos)``, each keyed
+    by agent; the reward is the team's.
+    """
+
+    metadata: ClassVar[dict[str, str]] = {"name": "mrta_cbba_v0"}
+
+    def __init__(self, world: TrainingWorld, make_engine: Callable[[], CbbaEngine],
+                 weights: RewardWeights, max_rounds: int = 30) -> None:  # fmt: skip
+        self._vec = VecCbbaEnv([world], make_engine, weights, max_rounds)
+        self.possible_agents = VecCbbaEnv.agent_names(world.problem.n_agents)
+        self.agents: list[str] = []
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        """``(observations, infos)`` at round 0."""
+        obs, _ = self._vec.reset(seed)
+        self.agents = list(self.possible_agents)
+        return obs[0], {a: {} for a in self.agents}
+
+    def state(self) -> NDArray[np.float64]:
+        """The critic's global state of the world."""
+        return self._vec.state()[0]
+
+    def step(self, actions: dict[str, NDArray[np.float64]]):
+        """One consensus round with the given bids."""
+        engine = self._vec.engines[0]
+        default = engine.bidder.bid(engine.observe())
+        values = np.array(getattr(default, "values", default), dtype=np.float64)
+        for i, name in enumerate(self.possible_agents):
+            if name in actions:
+                values[i] = np.asarray(actions[name], dtype=np.float64)
+
+        def answer(requests: list[tuple[int, LocalView]]) -> list[Bids]:
+            return [Bids(values[v.agents]) for _, v in requests]
+
+        (out,) = self._vec.step(answer)
+        obs = self._vec.observations(0)
+        names = self.possible_agents
+        rewards = {a: out.reward for a in names}
+        terms = {a: out.done and not out.truncated for a in names}
+        truncs = {a: out.truncated for a in names}
+        infos = {a: {"eta": out.measures.eta, "round": out.step.round} for a in names}
+        if out.done:
+            self.agents = []
+        return obs, rewards, terms, truncs, infos

@@ -187,3 +187,23 @@ def test_config_files_load_and_bad_keys_are_named(tmp_path):
         load_config(bad)
     with pytest.raises(ValueError, match="arch"):
         TrainConfig(arch="gru")
+
+
+def test_parallel_env_follows_pettingzoo_shapes():
+    from learning.env import CbbaParallelEnv
+
+    w = _world(worlds.random_problem(3, 8, seed=4, capacity="tight"))
+    env = CbbaParallelEnv(w, lambda: CbbaEngine("warped"), RewardWeights())
+    obs, infos = env.reset(seed=0)
+    assert env.agents == env.possible_agents == ["agent_0", "agent_1", "agent_2"]
+    assert set(obs) == set(infos) == set(env.agents)
+    assert env.state().shape == (11,)
+    total = 0.0
+    for _ in range(30):
+        bids = {a: 100.0 - o.features[0, :, 0] for a, o in obs.items()}  # cheapest first
+        obs, rewards, terms, truncs, infos = env.step(bids)
+        assert set(rewards) == set(env.possible_agents)
+        total += rewards["agent_0"]
+        if all(terms.values()) or all(truncs.values()):
+            break
+    assert env.agents == [] and -1.0 <= total <= 1.0
