@@ -259,6 +259,17 @@ def _policy_name(c: Any) -> str:
     return "none" if c is None else str(c)
 
 
+def _file_policy(stored: Any, name: str, p: Problem) -> str:
+    """A file's capacity policy: the dataset's record, its ``-tight`` name, or the capacity."""
+    if stored is not None:
+        return _policy_name(stored)
+    if name.endswith("-tight"):
+        return "tight"
+    if p.capacity is None or p.capacity >= p.n_tasks:
+        return "loose"
+    return str(p.capacity)
+
+
 def study_worlds(cfg: StudyConfig) -> list[_World]:
     """Every world of the study, in block order, with stored optima where known."""
     from mrta_opt import worlds as gen
@@ -278,8 +289,10 @@ def study_worlds(cfg: StudyConfig) -> list[_World]:
                 else:
                     raise MrtaError(f"{path}: holds a solution alone; give problem/dataset files")
                 block = Path(path).stem
+                meta = obj.metadata if isinstance(obj, Dataset) else {}
                 for k, (p, o) in enumerate(zip(probs[: ws.worlds], opts)):
-                    out.append(_World(f"{block}/{k}", block, p, _policy_name(p.capacity), o))
+                    policy = _file_policy(meta.get("capacity"), block, p)
+                    out.append(_World(f"{block}/{k}", block, p, policy, o))
             continue
         for cap in ws.capacity:
             if ws.source == "training":
@@ -344,7 +357,7 @@ def _read_rows(path: Path) -> list[dict[str, Any]]:
 
 
 def _progress(total: int, show: bool | None) -> Any:
-    from tqdm.auto import tqdm
+    from tqdm import tqdm  # a terminal bar (tqdm.auto wants ipywidgets inside notebooks)
 
     if show is None:
         show = sys.stderr.isatty()
@@ -681,7 +694,7 @@ def plot_eta_boxes(
     title = "Optimality against swarm size"
     ax.set_title(title + (f" ({capacity} capacity)" if capacity else ""))
     if handles:
-        ax.legend([h for h, _ in handles], [v for _, v in handles], fontsize=8, loc="lower left")
+        ax.legend([h for h, _ in handles], [v for _, v in handles], fontsize=8, loc="best")
     ax.grid(axis="y", alpha=0.3)
     return ax
 
