@@ -113,6 +113,15 @@ def test_pair_moves_match_enumeration(capacity):
             assert want == 0.0
 
 
+@pytest.mark.parametrize("improve", ["route", "trade"])
+def test_zero_tasks_and_one_agent(improve):
+    for p in (mrta_opt.Problem([[0, 0], [1, 1]], np.zeros((0, 2))),
+              mrta_opt.Problem([[0, 0]], [[1, 1], [2, 0], [0, 3]])):  # fmt: skip
+        s = mrta_opt.solve(p, "cbba", improve=improve, graph="ring" if p.n_agents > 2 else None)
+        assert s.info["improve_status"] == "local_optimum"
+        _valid(p, s.routes)
+
+
 def test_options_are_checked():
     p = worlds.random_problem(3, 5, seed=0)
     with pytest.raises(InvalidOptionError, match="improve"):
@@ -237,7 +246,7 @@ def test_each_agent_trades_at_most_once_per_round():
 
 def test_route_mode_reorders_without_messages():
     for seed in range(6):
-        p = worlds.random_problem(4, 12, seed=seed, capacity="loose")
+        p = worlds.random_problem(4, 12, seed=seed, capacity=6)
         base = mrta_opt.solve(p, "cbba")
         s = mrta_opt.solve(p, "cbba", improve="route")
         assert s.messages == base.messages and s.iterations == base.iterations + 1

@@ -282,6 +282,9 @@ def best_pair_moves(
     lo->hi, relocate hi->lo, swap, tails, then by position.
     """
     n_e = len(lo)
+    if problem.n_tasks == 0 or n_e == 0:
+        none = np.zeros(n_e, dtype=np.intp)
+        return np.full(n_e, -np.inf), none, none.copy(), none.copy()
     n_a = problem.n_agents
     cap = problem.max_route_length
     w = 1 + max(max(map(len, routes_lo), default=0), max(map(len, routes_hi), default=0))
