@@ -13,7 +13,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from mrta_opt import worlds
+from mrta_opt import __version__, worlds
 from mrta_opt.algorithms import method_specs, methods
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.dataset_builder import add_dataset_parser
@@ -24,7 +24,7 @@ from mrta_opt.errors import (
     ProblemTooLargeError,
     SolverUnavailableError,
 )
-from mrta_opt.io import from_dict, load, save
+from mrta_opt.io import SolvedInstance, from_dict, load, save
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution
 from mrta_opt.solve import solve
@@ -72,8 +72,8 @@ def _read_problems(paths: Sequence[str]) -> Dataset:
     names = []
     for path in paths:
         obj = load(path)
-        if isinstance(obj, Problem):
-            problems.append(obj)
+        if isinstance(obj, (Problem, SolvedInstance)):
+            problems.append(obj if isinstance(obj, Problem) else obj.problem)
             optimal.append(None)
         elif isinstance(obj, Dataset):
             problems.extend(obj.problems)
@@ -243,6 +243,26 @@ def _method_options(
     return opts
 
 
+def _percent_header(kinds: Sequence[str]) -> str:
+    """What "% of optimal" means in the table, and which reference it is on these worlds."""
+    n, proven = len(kinds), sum(k == "optimal" for k in kinds)
+    if proven == n:
+        which = f"D* is the proven optimum on all {n} worlds"
+    else:
+        which = (
+            f"D* is the proven optimum on {proven} of {n} worlds and the best cost found by any "
+            f"method on the other {n - proven} (columns say 'best')"
+        )
+    return f'"% of optimal" = 100 D*/D_hat per world (D_hat: the method\'s cost); {which}'
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The full command that ran, as a shell line."""
+    import shlex
+
+    return shlex.join(["mrta-opt", *getattr(args, "argv", sys.argv[1:])])
+
+
 def _cmd_compare(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
@@ -255,22 +275,43 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         dataset, chosen, opts, progress=None if not args.quiet else False, workers=args.jobs
     )
     rows, headers, _ = summary_table(dataset, solutions)
+    refs, kinds = reference_costs(dataset, solutions)
     print(
         f"{len(dataset)} worlds ({dataset.name or 'embedded default set'}), methods: "
         f"{', '.join(chosen)}"
     )
+    print(_percent_header(kinds))
+    covered = {m: sum(s is not None for s in sols) for m, sols in solutions.items()}
+    most = max(covered.values(), default=0)
+    fewer = [m for m, n in covered.items() if n < most]
+    for row in rows:
+        if row[0] in fewer:
+            row[0] = f"{row[0]} *"
     print(tabulate(rows, headers=headers, floatfmt=".3f"))
+    if fewer:
+        counts = ", ".join(f"{m}: {covered[m]}" for m in fewer)
+        print(
+            f"* covers fewer worlds than the other rows ({counts} of {most}): its medians are "
+            "over a different, smaller set of worlds"
+        )
     for m, why in skipped.items():
         if why:
             print(f"{m}: skipped {len(why)} world(s): {why[0]}")
     if args.output:
-        refs, kinds = reference_costs(dataset, solutions)
         out = Dataset(
             name=dataset.name or "default_worlds",
             problems=dataset.problems,
             optimal_costs=[r if k == "optimal" else None for r, k in zip(refs, kinds)],
             solutions=solutions,
-            metadata={**dataset.metadata, "command": "mrta-opt compare"},
+            metadata={
+                **dataset.metadata,
+                "command": _command_line(args),
+                "methods": chosen,
+                "options": opts,
+                "jobs": args.jobs,
+                "files": list(args.files),
+                "version": __version__,
+            },
         )
         save(out, args.output)
         print(f"wrote {args.output}")
@@ -332,6 +373,10 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 def _cmd_solve(args: argparse.Namespace) -> int:
     obj = load(args.file)
     opts = dict(args.option or [])
+    if isinstance(obj, SolvedInstance):  # a solved file: solve its problem again
+        print(f"{args.file}: holds a {obj.solution.method or 'stored'} solution "
+              f"(cost {obj.solution.cost:.4f}); solving its problem")  # fmt: skip
+        obj = obj.problem
     if isinstance(obj, Problem):
         sol = solve(obj, args.method, **opts)
         print(sol.summary())
@@ -350,15 +395,86 @@ def _cmd_solve(args: argparse.Namespace) -> int:
             save(obj, args.output)
             print(f"wrote {args.output}")
         return 0
-    raise MrtaError(f"{args.file}: holds a solution; give a problem or dataset file")
+    raise MrtaError(
+        f"{args.file}: holds a solution without its problem; give a problem, dataset or "
+        "solved-instance file"
+    )
+
+
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows ``(default: X)`` where an option has a real default its help does not name."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS):
+            return text
+        return super()._get_help_string(action) or text
+
+
+class _Parser(argparse.ArgumentParser):
+    """Every (sub)command's parser shows its defaults in ``--help``."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)
+
+
+def _export_target(args: argparse.Namespace, suffix: str) -> Path:
+    return Path(args.output) if args.output else Path(args.file).with_suffix(suffix)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from mrta_opt.export import write_routes_csv, write_vrplib
+
+    obj = load(args.file)
+    if isinstance(obj, Dataset):
+        raise MrtaError(f"{args.file}: holds a dataset; export one problem or solved file")
+    if not isinstance(obj, (Problem, SolvedInstance)):
+        raise MrtaError(f"{args.file}: holds a solution without its problem; nothing to export")
+    if args.to in ("mps", "lp"):
+        from mrta_opt.backends import write_model
+
+        problem = obj if isinstance(obj, Problem) else obj.problem
+        out = _export_target(args, f".{args.to}")
+        write_model(problem, out, args.formulation, cut_loop=args.cut_loop)
+        written = [out]
+    elif args.to == "vrplib":
+        written = write_vrplib(obj, _export_target(args, ".vrp"))
+    else:
+        if isinstance(obj, Problem):
+            raise MrtaError(
+                f"{args.file}: holds a problem only; a CSV of routes needs a solved file "
+                f"(mrta-opt solve {args.file} --method milp -o solved.json)"
+            )
+        written = [write_routes_csv(obj, _export_target(args, ".csv"))]
+    print("wrote " + ", ".join(str(w) for w in written))
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    obj = load(args.file)
+    if not isinstance(obj, SolvedInstance):
+        raise MrtaError(
+            f"{args.file}: a route plot needs a solved file, a problem with its solution "
+            f"(mrta-opt solve WORLD.json --method milp -o solved.json)"
+        )
+    ax = obj.plot(labels=args.labels or False)
+    out = _export_target(args, ".png")
+    ax.figure.savefig(out, dpi=args.dpi, bbox_inches="tight")
+    print(f"wrote {out}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mrta-opt``."""
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mrta-opt", description="Multi-robot task allocation (min-sum ST-SR-TA)."
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("methods", help="list registered methods and their options")
     p.set_defaults(func=_cmd_methods)
@@ -384,7 +500,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_generate)
 
     p = sub.add_parser("solve", help="solve a problem (or every problem of a dataset)")
-    p.add_argument("file", help="problem or dataset JSON")
+    p.add_argument("file", help="problem, dataset or solved-instance JSON")
     p.add_argument("--method", required=True, help="method name (see `mrta-opt methods`)")
     p.add_argument(
         "-O",
@@ -421,12 +537,43 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_compare)
 
     add_dataset_parser(sub)  # `mrta-opt dataset build`
+
+    from mrta_opt.studies import add_study_parser
+
+    add_study_parser(sub)  # `mrta-opt study`
+
+    p = sub.add_parser("export", help="write a problem or solved file as MPS, LP, VRPLIB or CSV")
+    p.add_argument("file", help="problem or solved-instance JSON")
+    p.add_argument("--to", required=True, choices=["mps", "lp", "vrplib", "csv"], help="format")
+    p.add_argument("-o", "--output", help="file to write (default: FILE with the format's suffix)")
+    p.add_argument(
+        "--formulation",
+        default="flow",
+        choices=["flow", "mtz", "load", "dfj"],
+        help="mps/lp: the complete model to write (dfj: every subset's row, small worlds only)",
+    )
+    p.add_argument(
+        "--cut-loop",
+        action="store_true",
+        help="mps/lp with dfj: WITHOUT subtour rows, a relaxation that needs a cut loop",
+    )
+    p.set_defaults(func=_cmd_export)
+
+    p = sub.add_parser("plot", help="draw the routes of a solved file as a PNG")
+    p.add_argument("file", help="solved-instance JSON (mrta-opt solve ... -o)")
+    p.add_argument("-o", "--output", help="PNG to write (default: FILE with .png)")
+    p.add_argument(
+        "--labels", choices=["agents", "tasks"], nargs="?", const=True, help="number the markers"
+    )
+    p.add_argument("--dpi", type=int, default=150, help="resolution")
+    p.set_defaults(func=_cmd_plot)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``mrta-opt``; returns the exit status."""
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # recorded by compare and study
     try:
         return int(args.func(args))
     except (MrtaError, FileNotFoundError) as exc:

@@ -863,12 +863,9 @@ def _csv_list(text: str, kind: type = str) -> list[Any]:
 
 def add_study_parser(sub: Any) -> None:
     """Add ``mrta-opt study`` to the CLI's subparsers."""
-    import argparse
-
     p = sub.add_parser(
         "study",
         help="methods x worlds -> results table (CSV + Parquet) and figures in one folder",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description=(
             "Run a study from CONFIG.toml, or from flags (ignored where the config sets them). "
             "Writes results.csv, results.parquet, study.json and PNG figures into --output; "
@@ -889,10 +886,11 @@ def add_study_parser(sub: Any) -> None:
         "-O",
         "--option",
         action="append",
-        default=[],
         help="METHOD.KEY=VALUE (a JSON list sweeps it: cbba.drop_prob=[0,0.1,0.3])",
     )
-    p.add_argument("-j", "--jobs", type=int, default=None, help="worker processes")
+    p.add_argument(
+        "-j", "--jobs", type=int, default=None, help="worker processes (default: the config's, 1)"
+    )
     p.add_argument("--scheduler", help="address of a Dask scheduler (instead of local workers)")
     p.add_argument("--no-figures", action="store_true", help="write the table only")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -902,7 +900,7 @@ def add_study_parser(sub: Any) -> None:
 def config_from_flags(args: Any) -> StudyConfig:
     """The study that the flags of ``mrta-opt study`` (without a config) describe."""
     methods = {m: MethodEntry(m) for m in _csv_list(args.methods)}
-    for text in args.option:
+    for text in args.option or []:
         key, sep, raw = text.partition("=")
         method, dot, name = key.partition(".")
         if not sep or not dot:

@@ -172,3 +172,30 @@ def test_routes_csv(tmp_path):
     assert math.isclose(float(first["x"]), p.tasks[j, 0])
     with pytest.raises(ValueError, match="needs a solution"):
         write_routes_csv(p, tmp_path / "x.csv")
+
+
+# -- command line ---------------------------------------------------------------------
+def test_cli_solve_export_and_plot_a_solved_file(tmp_path, capsys):
+    from mrta_opt.cli import main
+
+    world = tmp_path / "w.json"
+    mrta_opt.save(WORLDS[1], world)
+    solved = tmp_path / "solved.json"
+    assert main(["solve", str(world), "--method", "milp", "-o", str(solved)]) == 0
+    assert isinstance(mrta_opt.load(solved), mrta_opt.SolvedInstance)
+    # solve accepts the solved file (its problem is solved again)
+    assert main(["solve", str(solved), "--method", "greedy"]) == 0
+    assert "solving its problem" in capsys.readouterr().out
+    for fmt, suffix in (("mps", ".mps"), ("lp", ".lp"), ("vrplib", ".vrp"), ("csv", ".csv")):
+        assert main(["export", str(solved), "--to", fmt]) == 0, fmt
+        assert solved.with_suffix(suffix).stat().st_size > 0
+    assert solved.with_suffix(".sol").exists()  # the VRPLIB solution beside the instance
+    assert math.isclose(_solve_file(solved.with_suffix(".mps")), OPTIMA[1], rel_tol=1e-6)
+    assert main(["export", str(world), "--to", "lp", "--formulation", "dfj", "--cut-loop",
+                 "-o", str(tmp_path / "relax.lp")]) == 0  # fmt: skip
+    assert "RELAXATION" in (tmp_path / "relax.lp").read_text()
+    assert main(["export", str(world), "--to", "csv"]) == 2
+    assert "needs a solved file" in capsys.readouterr().err
+    assert main(["plot", str(solved), "--labels", "-o", str(tmp_path / "r.png")]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 5000
+    assert main(["plot", str(world)]) == 2

@@ -154,3 +154,66 @@ def test_config_from_toml_and_errors(tmp_path):
         run_study(StudyConfig(methods=[MethodEntry("nope")], out_dir=str(tmp_path)))
     with pytest.raises(InvalidOptionError, match="unknown study setting"):
         StudyConfig.from_dict({"wrlds": []})
+
+
+# -- command line ---------------------------------------------------------------------
+def test_cli_study_from_flags_writes_one_folder(tmp_path, capsys):
+    from mrta_opt.cli import main
+
+    out = tmp_path / "s"
+    argv = ["study", "--methods", "greedy,cbba,bruteforce", "--agents", "2,3", "--worlds", "2",
+            "--capacity", "loose", "-O", "cbba.drop_prob=[0,0.2]", "-O", "cbba.seed=1",
+            "-o", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert text.count("done validation-") == 2 * 4  # not a terminal: a line per block
+    assert "median eta" in text
+    table = load_table(out)
+    assert len(table) == 4 * 4 and (out / "eta-vs-loss.png").exists()
+    meta = json.loads((out / "study.json").read_text())
+    assert meta["command"].startswith("mrta-opt study --methods greedy,cbba,bruteforce")
+    assert main(argv) == 0  # again: everything resumed
+    assert "16 row(s) already done, 0 to run" in capsys.readouterr().out
+    assert main(["study", "--methods", "greedy", "-O", "cbba.seed=1", "-o", str(out)]) == 2
+    cfg = tmp_path / "s.toml"
+    cfg.write_text('[[worlds]]\nagents = [2]\nworlds = 1\n[[methods]]\nmethod = "greedy"\n')
+    assert main(["study", str(cfg), "-o", str(tmp_path / "t"), "--no-figures"]) == 0
+    assert not list((tmp_path / "t").glob("*.png"))
+
+
+def test_cli_compare_explains_percent_flags_partial_rows_records_command(tmp_path, capsys):
+    from mrta_opt import save, worlds
+    from mrta_opt.cli import main
+    from mrta_opt.datasets import Dataset
+    from mrta_opt.io import load
+
+    problems = [worlds.random_problem(2, 5, seed=1), worlds.random_problem(2, 12, seed=2)]
+    save(Dataset("two", problems), tmp_path / "two.json")
+    res = tmp_path / "res.json"
+    argv = ["compare", str(tmp_path / "two.json"), "--methods", "greedy,bruteforce", "-q",
+            "-o", str(res)]  # fmt: skip
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert '"% of optimal" = 100 D*/D_hat' in out
+    assert "proven optimum on 1 of 2 worlds" in out  # bruteforce skips the 12-task world
+    assert "bruteforce *" in out and "covers fewer worlds" in out
+    meta = load(res).metadata
+    assert meta["command"] == "mrta-opt " + " ".join(argv)
+    assert meta["methods"] == ["greedy", "bruteforce"] and meta["options"] == {}
+    assert main(["compare", "--methods", "greedy", "-O", "milp.time_limit=1"]) == 2
+    assert "not in this run" in capsys.readouterr().err
+
+
+def test_cli_version_and_defaults_in_help(capsys):
+    from mrta_opt import __version__
+    from mrta_opt.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.strip() == f"mrta-opt {__version__}"
+    with pytest.raises(SystemExit):
+        main(["generate", "--help"])
+    assert "(default: 50.0)" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main(["export", "--help"])
+    assert "(default: flow)" in capsys.readouterr().out
