@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     MODELS.mkdir(exist_ok=True)
     dst = MODELS / f"{args.name}.pt"
     shutil.copyfile(src, dst)
+    shutil.copyfile(args.run_dir / "best.json", dst.with_suffix(".json"))  # loadable meanwhile
     check = []
     for p in check_worlds():
         s = mrta_opt.solve(p, "cbba", bidder=str(dst))
