@@ -142,3 +142,18 @@ def test_light_imports(module):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_training_package_is_a_dag_above_the_runtime():
+    """``learning`` has no cycle of its own, and no ``mrta_opt`` module imports it."""
+    cycle = _cycle(_graph("learning"))
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+    for module, path in _modules(PACKAGE).items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and not node.level:
+                names = [node.module or ""]
+            assert not any(n.split(".")[0] == "learning" for n in names), module
