@@ -97,6 +97,14 @@ def exit_with_parent(parent_pid: int, interval: float = PARENT_POLL_S) -> None:
     watcher.start()
 
 
+def _pool_context() -> Any:
+    """The start method of local pools: forkserver where the platform has it, else spawn."""
+    import multiprocessing
+
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
 def _init_worker(parent_pid: int) -> None:
     limit_threads()
     exit_with_parent(parent_pid)
@@ -159,9 +167,14 @@ def run_jobs(
         return
     own_pool = None
     if executor is None:
+        # Workers start from a fresh forkserver, not a fork of this process: a
+        # forked child inherits the solvers' thread pools (HiGHS, torch's OpenMP)
+        # in whatever state they are and can deadlock on its first solve; a
+        # study after a milp solve in the same script hung that way.
         own_pool = ProcessPoolExecutor(
-            max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),)
-        )
+            max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),),
+            mp_context=_pool_context(),
+        )  # fmt: skip
         executor = own_pool
     try:
         if isinstance(executor, Executor):

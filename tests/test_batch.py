@@ -49,3 +49,23 @@ def test_parallel_compare_equals_sequential():
     par, _ = compare(ds, ["greedy", "cbba"], progress=False, workers=2)
     for m in seq:
         assert [s.routes for s in seq[m]] == [s.routes for s in par[m]]
+
+
+def test_pool_after_a_solve_in_the_parent_does_not_hang():
+    """A forked worker inherited HiGHS's thread pool mid-state and deadlocked."""
+    import subprocess
+    import sys
+
+    code = (
+        "import mrta_opt\n"
+        "from mrta_opt import worlds\n"
+        "from mrta_opt.batch import Job, run_jobs\n"
+        "ps = [worlds.random_problem(3, 8, seed=k) for k in range(4)]\n"
+        "mrta_opt.solve(ps[0], 'milp')\n"
+        "mrta_opt.lower_bound(ps[0], 'lp+cuts')\n"
+        "done = list(run_jobs([Job(p, 'milp') for p in ps], workers=2))\n"
+        "print(len(done))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120, check=True)  # fmt: skip
+    assert out.stdout.strip() == "4"

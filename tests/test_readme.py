@@ -31,6 +31,9 @@ def test_readme_commands_parse(command):
     from mrta_opt.cli import build_parser
 
     args = command.split()[1:]
-    if "--help" in args:
+    if "--help" in args or "--version" in args:  # both print and exit by design
+        with pytest.raises(SystemExit) as exit_:
+            build_parser().parse_args(args)
+        assert exit_.value.code == 0
         return
     build_parser().parse_args(args)
