@@ -105,10 +105,15 @@ def test_local_view_holds_only_the_agents_own_rows():
 
 
 def test_registry_and_errors():
-    assert available_bidders() == ("warped", "marginal", "time_discounted", "path_time")
+    from mrta_opt.bidders import shipped_models
+
+    # the classic bidders, then the shipped learned ones (issue 9 made "lstm" a real name)
+    assert available_bidders() == (
+        "warped", "marginal", "time_discounted", "path_time", *shipped_models()
+    )  # fmt: skip
     assert make_bidder().name == "warped"
     with pytest.raises(InvalidOptionError, match="available bidders"):
-        make_bidder("lstm")
+        make_bidder("no-such-bidder")
     with pytest.raises(InvalidOptionError, match="bidder must be"):
         make_bidder(42)  # type: ignore[arg-type]
     with pytest.raises(InvalidOptionError, match="only apply"):
