@@ -195,13 +195,3 @@ class NeuralBidder(BaseBidder):
             warp=self.warp,
         )
         return Bids(values, priority)
-
-    def corrections(self, view: LocalView) -> NDArray[np.float64]:
-        """The network's output ``g`` for the view's agents (without changing any state)."""
-        obs = observe(view)
-        with torch.inference_mode():
-            state = None
-            if self._state is not None:
-                idx = torch.from_numpy(view.agents)
-                state = (self._state[0][idx], self._state[1][idx])
-            return run_net(self.net, obs.features, obs.real, state)[0]
