@@ -18,7 +18,9 @@ class TrainConfig:
 
     Network
         ``arch`` (nam, lstm, set_transformer, hybrid), ``net`` (its sizes),
-        ``residual`` (correct the warped bid, or bid the output), ``warp``.
+        ``residual`` (correct the warped bid, or bid the output), ``warp``,
+        ``obs_version`` (``"phi-v1"``, the agent's own information, or
+        ``"phi-v2"``, which also reads the team's start positions).
     Data
         ``datasets`` (names, see :mod:`learning.data`), ``data_dir`` (where
         solved datasets are cached), ``held_out`` (share of each set kept for
@@ -45,6 +47,7 @@ class TrainConfig:
     net: dict[str, Any] = field(default_factory=dict)
     residual: bool = True
     warp: bool = True
+    obs_version: str = "phi-v1"
     datasets: list[str] = field(default_factory=lambda: ["paper-training", "paper-training-tight"])
     data_dir: str = "mrta-datasets"
     held_out: float = 0.1
@@ -83,6 +86,9 @@ class TrainConfig:
 
         if self.arch not in ARCHITECTURES:
             raise ValueError(f"arch must be one of {', '.join(ARCHITECTURES)}, got {self.arch!r}")
+        from mrta_opt.bidders.neural.observation import features_of
+
+        features_of(self.obs_version)  # names the known versions if unknown
         if self.baseline not in ("group", "critic"):
             raise ValueError(f"baseline must be 'group' or 'critic', got {self.baseline!r}")
         if self.baseline == "group" and self.rollouts_per_world < 2:

@@ -33,6 +33,8 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "paper-training-tight": lambda: worlds.training_set(1000, capacity="tight"),
     "train-10": lambda: worlds.validation_set(10, 300, seed=_SEED + 10),
     "train-10-tight": lambda: worlds.validation_set(10, 300, seed=_SEED + 10, capacity="tight"),
+    "train-15-tight": lambda: worlds.validation_set(15, 150, seed=_SEED + 15, capacity="tight"),
+    "train-20": lambda: worlds.validation_set(20, 150, seed=_SEED + 20),
     "train-20-tight": lambda: worlds.validation_set(20, 150, seed=_SEED + 20, capacity="tight"),
 }
 

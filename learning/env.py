@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from learning.data import TrainingWorld
 from learning.rewards import Measures, RewardWeights, measure, reward
 from mrta_opt.bidders.base import Bids, LocalView
-from mrta_opt.bidders.neural.observation import Observation, observe
+from mrta_opt.bidders.neural.observation import OBS_VERSION, Observation, observe
 from mrta_opt.consensus import CbbaEngine, StepResult, step_many
 
 __all__ = ["CbbaParallelEnv", "RoundOutcome", "VecCbbaEnv", "global_state"]
@@ -112,7 +112,8 @@ class VecCbbaEnv:
         """Each agent's local observation in world ``k`` (its own view only)."""
         engine = self.engines[k]
         names = self.agent_names(engine.problem.n_agents)
-        return {name: observe(engine.observe([i])) for i, name in enumerate(names)}
+        version = getattr(engine.bidder, "obs_version", OBS_VERSION)
+        return {name: observe(engine.observe([i]), version=version) for i, name in enumerate(names)}
 
     def state(self) -> NDArray[np.float64]:
         """Global state of every world, ``(n_worlds, G)`` (the critic's input)."""

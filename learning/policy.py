@@ -35,7 +35,7 @@ from torch import Tensor, nn
 
 from mrta_opt.bidders.base import Bids, LocalView
 from mrta_opt.bidders.marginal import WarpedBidder
-from mrta_opt.bidders.neural import BidNet, learned_bids, observe_many, run_net
+from mrta_opt.bidders.neural import OBS_VERSION, BidNet, learned_bids, observe_many, run_net
 from mrta_opt.bidders.neural.bidder import PAPER_OFFSET
 from mrta_opt.consensus.table import outbids
 
@@ -57,13 +57,16 @@ class Actor(nn.Module):
         Initial temperature, in mission diagonals.
     learn_tau : bool
         Whether the temperature is trained.
+    obs_version : str
+        The observation the network reads.
     """
 
     def __init__(self, net: BidNet, *, residual: bool = True, tau: float = 0.05,
-                 learn_tau: bool = True) -> None:  # fmt: skip
+                 learn_tau: bool = True, obs_version: str = OBS_VERSION) -> None:  # fmt: skip
         super().__init__()
         self.net = net
         self.residual = residual
+        self.obs_version = obs_version
         self.log_tau = nn.Parameter(torch.tensor(math.log(tau)), requires_grad=learn_tau)
 
     def scores(self, base: Tensor, g: Tensor) -> Tensor:
@@ -156,7 +159,7 @@ class RolloutPolicy:
     def _evaluate(self, requests: list[tuple[int, LocalView]]) -> None:
         """One forward pass for the round's first requests of every world."""
         views = [v for _, v in requests]
-        obs, feats, real, _ = observe_many(views)
+        obs, feats, real, _ = observe_many(views, version=self.actor.obs_version)
         net = self.actor.net
         state = None
         if net.recurrent:

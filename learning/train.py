@@ -29,7 +29,13 @@ from learning.data import TrainingWorld, load_worlds, split
 from learning.policy import Actor, Critic
 from learning.ppo import collect, ppo_update
 from learning.rewards import RewardWeights
-from mrta_opt.bidders.neural import N_FEATURES, NeuralBidder, build_net, save_model
+from mrta_opt.bidders.neural import (
+    OBS_VERSION,
+    NeuralBidder,
+    build_net,
+    features_of,
+    save_model,
+)
 from mrta_opt.consensus import CbbaEngine
 
 __all__ = ["evaluate", "main", "train"]
@@ -44,14 +50,19 @@ EVAL_FIELDS = ("update", "mean_eta", "median_eta", "p10_eta", "p95_rounds", "not
 
 
 def evaluate(
-    net: Any, worlds: list[TrainingWorld], *, residual: bool = True, warp: bool = True
+    net: Any,
+    worlds: list[TrainingWorld],
+    *,
+    residual: bool = True,
+    warp: bool = True,
+    obs_version: str = OBS_VERSION,
 ) -> dict[str, float]:
     """The deterministic bidder (what ships) on ``worlds``: eta and rounds.
 
     Runs the real :class:`~mrta_opt.bidders.neural.NeuralBidder` inside the
     engine, exactly as ``solve(p, "cbba", bidder=...)`` does.
     """
-    bidder = NeuralBidder(net, residual=residual, warp=warp)
+    bidder = NeuralBidder(net, residual=residual, warp=warp, obs_version=obs_version)
     etas, rounds, capped = [], [], 0
     engine = CbbaEngine(bidder)
     for w in worlds:
@@ -151,8 +162,9 @@ def train(
     train_worlds, held = split(sets, cfg.held_out)
     pick = np.random.default_rng(12345).permutation(len(held))[: cfg.eval_worlds]
     eval_worlds = [held[i] for i in sorted(pick)]
-    net = build_net(cfg.arch, N_FEATURES, **cfg.net)
-    actor = Actor(net, residual=cfg.residual, tau=cfg.tau, learn_tau=cfg.learn_tau)
+    net = build_net(cfg.arch, len(features_of(cfg.obs_version)), **cfg.net)
+    actor = Actor(net, residual=cfg.residual, tau=cfg.tau, learn_tau=cfg.learn_tau,
+                  obs_version=cfg.obs_version)  # fmt: skip
     critic = Critic()
     opt = torch.optim.Adam([
         {"params": [p for p in actor.parameters() if p.requires_grad], "lr": cfg.lr},
@@ -175,7 +187,8 @@ def train(
             (run_dir / name).unlink(missing_ok=True)
 
     def make_engine() -> CbbaEngine:
-        return CbbaEngine(NeuralBidder(net, residual=cfg.residual, warp=cfg.warp))
+        return CbbaEngine(NeuralBidder(net, residual=cfg.residual, warp=cfg.warp,
+                                       obs_version=cfg.obs_version))  # fmt: skip
 
     def checkpoint(update: int, wall: float) -> None:
         tmp = ckpt.with_suffix(".tmp")
@@ -189,7 +202,8 @@ def train(
 
     def run_eval(update: int) -> dict[str, float]:
         nonlocal best
-        row = evaluate(net, eval_worlds, residual=cfg.residual, warp=cfg.warp)
+        row = evaluate(net, eval_worlds, residual=cfg.residual, warp=cfg.warp,
+                       obs_version=cfg.obs_version)  # fmt: skip
         _append_csv(run_dir / "eval.csv", EVAL_FIELDS, {"update": update, **row})
         if writer is not None:
             for k, v in row.items():
@@ -207,7 +221,7 @@ def train(
                 "held_out_eval": row,
             }  # fmt: skip
             save_model(net, run_dir / "best.pt", residual=cfg.residual, warp=cfg.warp,
-                       record=record)  # fmt: skip
+                       obs_version=cfg.obs_version, record=record)  # fmt: skip
         return row
 
     writer = _writer(run_dir)

@@ -248,7 +248,8 @@ class LocalView:
     Every array has one row per agent in ``agents`` and is computed on first
     access (a bidder pays only for what it reads). Nothing about other agents
     is exposed except what consensus put into the agent's own ``y``, ``z``
-    and timestamps.
+    and timestamps, and (in :attr:`team_dist_to_tasks`) the team's start
+    positions.
 
     Attributes
     ----------
@@ -334,6 +335,15 @@ class LocalView:
     def dist_to_tasks(self) -> NDArray[np.float64]:
         """Distance from each agent's start to every task, ``(m, n_tasks)``."""
         return self._problem.agent_task_dist[self.agents]
+
+    @property
+    def team_dist_to_tasks(self) -> NDArray[np.float64]:
+        """Distance from *every* agent's start to every task, ``(N_u, n_tasks)``.
+
+        Public team knowledge (the start positions), more than the reference
+        paper's agents know: read only by observation ``phi-v2``.
+        """
+        return self._problem.agent_task_dist
 
     # -- the agent's own CBBA state ---------------------------------------
     @cached_property

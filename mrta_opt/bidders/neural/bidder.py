@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from mrta_opt.bidders.base import BaseBidder, Bids, LocalView
 from mrta_opt.bidders.marginal import WarpedBidder
 from mrta_opt.bidders.neural.nets import BidNet
-from mrta_opt.bidders.neural.observation import observe
+from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of, observe
 
 __all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
 
@@ -111,6 +111,9 @@ class NeuralBidder(BaseBidder):
         torch intra-op threads while bidding (default 1; ``None``: leave as is).
     metadata : dict, optional
         The model's JSON record (architecture, training, evaluation).
+    obs_version : str
+        The observation the network reads (``"phi-v1"``, default, or
+        ``"phi-v2"``; see :mod:`mrta_opt.bidders.neural.observation`).
     """
 
     recompute = True
@@ -124,9 +127,16 @@ class NeuralBidder(BaseBidder):
         name: str | None = None,
         threads: int | None = 1,
         metadata: dict[str, Any] | None = None,
+        obs_version: str = OBS_VERSION,
     ) -> None:
         if not isinstance(net, BidNet):
             raise TypeError(f"net must be a BidNet, got {type(net).__name__}")
+        n_features = len(features_of(obs_version))
+        if net.config.get("n_features") != n_features:
+            raise ValueError(
+                f"the network reads {net.config.get('n_features')} features, "
+                f"observation {obs_version!r} has {n_features}"
+            )
         for opt, value in (("residual", residual), ("warp", warp)):
             if not isinstance(value, bool):
                 raise TypeError(f"{opt} must be True or False, got {value!r}")
@@ -136,6 +146,7 @@ class NeuralBidder(BaseBidder):
         self.name = name or f"neural-{net.arch}"
         self.threads = threads
         self.metadata = dict(metadata or {})
+        self.obs_version = obs_version
         self._classic = WarpedBidder()
         self._g: NDArray[np.float64] | None = None
         self._state: State = None
@@ -143,7 +154,7 @@ class NeuralBidder(BaseBidder):
     def __repr__(self) -> str:
         return (
             f"NeuralBidder(name={self.name!r}, arch={self.net.arch!r}, "
-            f"residual={self.residual}, warp={self.warp})"
+            f"residual={self.residual}, warp={self.warp}, obs_version={self.obs_version!r})"
         )
 
     def bid_scale(self, scale: float) -> float:
@@ -157,7 +168,7 @@ class NeuralBidder(BaseBidder):
 
     def _evaluate(self, view: LocalView) -> None:
         """Run the network on the view's agents; store their corrections (and state)."""
-        obs = observe(view)
+        obs = observe(view, version=self.obs_version)
         rows = view.agents
         state = None
         if self._state is not None:

@@ -9,13 +9,23 @@ serves any workspace and swarm size. Nothing is read but the agent's own
 ``y``, ``z``, bundle, path, start, and the public task positions; the number
 of agents is known from the length of the agent's own timestamp vector.
 
-The version string :data:`OBS_VERSION` is stored with every trained model;
-changing a feature means a new version.
+Two versions, stored with every trained model (changing a feature means a
+new version):
+
+``phi-v1`` (:data:`OBS_VERSION`, the default)
+    The reference paper's information model: the agent's own state and the
+    task positions. No other agent's position.
+``phi-v2`` (:data:`TEAM_OBS_VERSION`)
+    ``phi-v1`` plus :data:`TEAM_FEATURES`, which read every agent's *start*
+    position (:attr:`LocalView.team_dist_to_tasks`): public team knowledge in
+    many deployments, but more than the paper's agents know. Nothing
+    about other agents' current bundles or routes is read beyond consensus.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,11 +33,23 @@ from numpy.typing import NDArray
 from mrta_opt.bidders.base import LocalView
 from mrta_opt.bidders.marginal import WarpedBidder
 
-__all__ = ["FEATURES", "N_FEATURES", "OBS_VERSION", "Observation", "observe", "observe_many"]
+__all__ = [
+    "FEATURES",
+    "N_FEATURES",
+    "OBS_VERSION",
+    "OBS_VERSIONS",
+    "TEAM_FEATURES",
+    "TEAM_OBS_VERSION",
+    "Observation",
+    "features_of",
+    "observe",
+    "observe_many",
+]
 
 OBS_VERSION = "phi-v1"
+TEAM_OBS_VERSION = "phi-v2"
 
-#: feature names, in column order
+#: feature names of ``phi-v1``, in column order
 FEATURES: tuple[str, ...] = (
     "insertion_cost",  # cheapest insertion cost of the task into my path
     "dist_from_start",  # distance from my start to the task
@@ -52,6 +74,37 @@ FEATURES: tuple[str, ...] = (
     "warped_bid",  # the classic warped bid min(C - delta, last bid)
 )
 N_FEATURES = len(FEATURES)
+
+#: the columns ``phi-v2`` adds after ``phi-v1``'s: they read the team's start positions
+TEAM_FEATURES: tuple[str, ...] = (
+    "start_rank",  # share of the other agents whose start is nearer the task than mine
+    "start_regret",  # nearest other agent's start-to-task distance minus mine
+    "winner_start_gap",  # the believed winner's start-to-task distance minus mine (0: none / me)
+)
+
+#: observation version -> its feature names
+OBS_VERSIONS: dict[str, tuple[str, ...]] = {
+    OBS_VERSION: FEATURES,
+    TEAM_OBS_VERSION: FEATURES + TEAM_FEATURES,
+}
+
+
+def features_of(version: str) -> tuple[str, ...]:
+    """The feature names of observation ``version``.
+
+    Raises
+    ------
+    ValueError
+        For an unknown version, naming the known ones.
+    """
+    try:
+        return OBS_VERSIONS[version]
+    except (KeyError, TypeError):
+        raise ValueError(
+            f"unknown observation version {version!r}; known: {', '.join(OBS_VERSIONS)}"
+        ) from None
+
+
 _NEIGHBOURS = 3
 _CLIP = 4.0  # lengths beyond 4 diagonals (the inf of tasks on the path) are clipped
 
@@ -116,8 +169,10 @@ def _neighbour_table(task_dist: NDArray[np.float64]) -> NDArray[np.intp]:
     return table
 
 
-def observe(view: LocalView, reward: float | None = None) -> Observation:
-    """``Phi`` for every agent of ``view`` (see :data:`FEATURES`).
+def observe(
+    view: LocalView, reward: float | None = None, version: str = OBS_VERSION
+) -> Observation:
+    """``Phi`` for every agent of ``view`` (see :data:`OBS_VERSIONS`).
 
     Parameters
     ----------
@@ -126,11 +181,14 @@ def observe(view: LocalView, reward: float | None = None) -> Observation:
     reward : float, optional
         ``C`` of the classic score; default that of the warped bidder, whose
         own bids (:class:`~mrta_opt.bidders.WarpedBidder`) are the base.
+    version : str
+        ``"phi-v1"`` (default) or ``"phi-v2"`` (adds :data:`TEAM_FEATURES`).
     """
+    names = features_of(version)
     m, n = view.n_agents, view.n_tasks
     s = view.scale if view.scale > 0 else 1.0
     real = np.ones((m, n), dtype=bool)
-    feats = np.zeros((m, n, N_FEATURES), dtype=np.float32)
+    feats = np.zeros((m, n, len(names)), dtype=np.float32)
     if n == 0 or m == 0:
         empty = np.zeros((m, n))
         return Observation(feats, real, real.copy(), empty, np.full(m, np.inf), s)
@@ -148,7 +206,7 @@ def observe(view: LocalView, reward: float | None = None) -> Observation:
     n_agents = view.timestamps.shape[1]
 
     def put(name: str, value: NDArray[np.float64] | float) -> None:
-        feats[:, :, FEATURES.index(name)] = value
+        feats[:, :, names.index(name)] = value
 
     put("insertion_cost", np.where(open_, np.minimum(delta / s, _CLIP), 0.0))
     put("dist_from_start", view.dist_to_tasks / s)
@@ -185,11 +243,36 @@ def observe(view: LocalView, reward: float | None = None) -> Observation:
     put("unclaimed_share", none.mean(axis=1)[:, None])
     put("round", min(view.round, 30) / 10.0)
     put("warped_bid", np.where(open_, np.clip(warped / s, -_CLIP, _CLIP), 0.0))
+    if version == TEAM_OBS_VERSION:
+        _team_features(view, put, z, mine | none, s)
     return Observation(feats, real, open_, score, last, s)
 
 
+def _team_features(
+    view: LocalView,
+    put: Callable[[str, NDArray[Any]], None],
+    z: NDArray[np.intp],
+    not_other: NDArray[np.bool_],
+    s: float,
+) -> None:
+    """:data:`TEAM_FEATURES` from the team's start-to-task distances."""
+    team = view.team_dist_to_tasks  # (N_u, n)
+    n_agents = team.shape[0]
+    mine = team[view.agents]  # (m, n)
+    if n_agents < 2:
+        return
+    closer = (team[None, :, :] < mine[:, None, :]).sum(axis=1)
+    put("start_rank", closer / (n_agents - 1))
+    low = np.partition(team, 1, axis=0)[:2]  # the two nearest starts of each task
+    nearest_other = np.where(mine <= low[0][None, :], low[1][None, :], low[0][None, :])
+    put("start_regret", np.clip((nearest_other - mine) / s, -_CLIP, _CLIP))
+    winner = np.where(not_other, view.agents[:, None], z)
+    gap = np.take_along_axis(team, winner, axis=0) - mine
+    put("winner_start_gap", np.clip(gap / s, -_CLIP, _CLIP))
+
+
 def observe_many(
-    views: Sequence[LocalView], reward: float | None = None
+    views: Sequence[LocalView], reward: float | None = None, version: str = OBS_VERSION
 ) -> tuple[list[Observation], NDArray[np.float32], NDArray[np.bool_], NDArray[np.bool_]]:
     """``Phi`` of views of several worlds, stacked and padded to the most tasks.
 
@@ -201,10 +284,10 @@ def observe_many(
     real, open : ndarray of bool, shape (sum of agents, max tasks)
         Padding is neither real nor open.
     """
-    obs = [observe(v, reward) for v in views]
+    obs = [observe(v, reward, version) for v in views]
     rows = sum(o.features.shape[0] for o in obs)
     width = max((o.features.shape[1] for o in obs), default=0)
-    feats = np.zeros((rows, width, N_FEATURES), dtype=np.float32)
+    feats = np.zeros((rows, width, len(features_of(version))), dtype=np.float32)
     real = np.zeros((rows, width), dtype=bool)
     open_ = np.zeros((rows, width), dtype=bool)
     r = 0

@@ -19,7 +19,7 @@ import torch
 
 from mrta_opt.bidders.neural.bidder import NeuralBidder
 from mrta_opt.bidders.neural.nets import ARCHITECTURES, BidNet, build_net
-from mrta_opt.bidders.neural.observation import FEATURES, OBS_VERSION
+from mrta_opt.bidders.neural.observation import OBS_VERSION, OBS_VERSIONS, features_of
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.errors import ModelFormatError
 
@@ -44,15 +44,19 @@ def save_model(
     *,
     residual: bool = True,
     warp: bool = True,
+    obs_version: str = OBS_VERSION,
     record: dict[str, Any] | None = None,
 ) -> tuple[Path, Path]:
     """Write ``net``'s weights and its JSON record; returns both paths.
 
     Parameters
     ----------
+    obs_version : str
+        The observation the network reads.
     record : dict, optional
         Extra fields (training config, data, seeds, commit, evaluation).
     """
+    names = features_of(obs_version)
     pt, js = _paths(path)
     pt.parent.mkdir(parents=True, exist_ok=True)
     doc = {
@@ -60,8 +64,8 @@ def save_model(
         "format_version": FORMAT_VERSION,
         "arch": net.arch,
         "net_config": net.config,
-        "obs_version": OBS_VERSION,
-        "features": list(FEATURES),
+        "obs_version": obs_version,
+        "features": list(names),
         "residual": residual,
         "warp": warp,
         **(record or {}),
@@ -101,10 +105,11 @@ def model_record(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ModelFormatError(
             f"{js}: unknown architecture {doc.get('arch')!r}; known: {', '.join(ARCHITECTURES)}"
         )
-    if doc.get("obs_version") != OBS_VERSION:
+    if not isinstance(doc.get("obs_version"), str) or doc["obs_version"] not in OBS_VERSIONS:
         raise ModelFormatError(
             f"{js}: observation version {doc.get('obs_version')!r}, this code computes "
-            f"{OBS_VERSION!r}; retrain the model or use a matching mrta-opt version"
+            f"{', '.join(map(repr, OBS_VERSIONS))}; retrain the model or use a matching "
+            "mrta-opt version"
         )
     if not isinstance(doc.get("net_config"), dict):
         raise ModelFormatError(f"{js}: net_config must be an object")
@@ -122,9 +127,11 @@ def load_net(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
     pt, _ = _paths(path)
     doc = model_record(pt)
     config = dict(doc["net_config"])
-    n_features = config.pop("n_features", len(FEATURES))
-    if n_features != len(FEATURES):
-        raise ModelFormatError(f"{pt}: {n_features} features, {OBS_VERSION} has {len(FEATURES)}")
+    version = doc["obs_version"]
+    expected = len(features_of(version))
+    n_features = config.pop("n_features", expected)
+    if n_features != expected:
+        raise ModelFormatError(f"{pt}: {n_features} features, {version} has {expected}")
     try:
         net = build_net(doc["arch"], n_features, **config)
     except (TypeError, ValueError) as exc:
@@ -144,8 +151,18 @@ def load_net(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
     return net.eval(), doc
 
 
+def _stamp(pt: Path, js: Path) -> tuple[int, int, bytes]:
+    """What identifies a model's version: the weight file's time and size, the record's text
+    (a record edited within one timestamp tick is still read again)."""
+    try:
+        st = pt.stat()
+        return st.st_mtime_ns, st.st_size, js.read_bytes()
+    except OSError:
+        return -1, -1, b""  # load_net names the problem
+
+
 @functools.lru_cache(maxsize=16)
-def _load_cached(path: str, stamp: int) -> tuple[BidNet, dict[str, Any]]:
+def _load_cached(path: str, stamp: tuple[int, int, bytes]) -> tuple[BidNet, dict[str, Any]]:
     """``load_net`` once per file version: a network is only read, never changed, by
     the bidders that share it (each bidder keeps its own per-world state)."""
     return load_net(path)
@@ -165,11 +182,8 @@ def load_bidder(
     """
     shipped = shipped_models()
     path = shipped[spec] if isinstance(spec, str) and spec in shipped else Path(spec)
-    try:
-        stamp = Path(path).stat().st_mtime_ns
-    except OSError:
-        stamp = -1  # load_net names the problem
-    net, doc = _load_cached(str(Path(path).resolve()), stamp)
+    pt, js = _paths(path)
+    net, doc = _load_cached(str(pt.resolve()), _stamp(pt, js))
     name = str(spec) if isinstance(spec, str) and spec in shipped else Path(path).stem
     return NeuralBidder(
         net,
@@ -177,4 +191,5 @@ def load_bidder(
         warp=doc["warp"] if warp is None else warp,
         name=name,
         metadata=doc,
+        obs_version=doc["obs_version"],
     )
