@@ -13,6 +13,11 @@ Tables (each printed with the command that produced it):
 2. Generalisation to 50 agents x 200 tasks (loose): eta against the
    ``lp+cuts`` lower bound (so a lower bound on the true eta).
 3. Message loss: ring graph, ``drop_prob=0.2``, 10 agents.
+4. Speed: 20 agents x 80 tasks, every method solved in this process on one
+   thread (torch and BLAS), methods interleaved world by world, median ms.
+
+Every CBBA row is consensus alone (``improve="none"``): the Phase-3 trade is
+measured by ``benchmarks/bench_improve.py``.
 
 Solves run in a process pool of ``--workers`` (one torch / BLAS thread each),
 so the ms column is per solve on one thread, with the pool's neighbour busy.
@@ -60,6 +65,7 @@ def _run(problems: list, methods: list, workers: int, extra: dict[str, Any] | No
         o = dict(opts)
         if method == "cbba":
             o.setdefault("max_iterations", 100)
+            o.setdefault("improve", "none")
             o.update(extra or {})
         for k, p in enumerate(problems):
             jobs.append(Job(p, method, o))
@@ -141,6 +147,31 @@ def loss_table(args: argparse.Namespace, methods: list) -> None:
     _print(f"Message loss: 10 agents, ring graph, drop_prob=0.2, {n} worlds", rows)
 
 
+def speed_table(args: argparse.Namespace, methods: list) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    problems = [worlds.random_problem(20, 80, seed=80_000 + k, capacity=cap)
+                for k in range(args.speed_worlds) for cap in ("loose", "tight")]  # fmt: skip
+    ms: dict[str, list[float]] = {label: [] for label, _, _ in methods}
+    for p in problems[:2]:  # warm-up: model loading, caches
+        for _, method, opts in methods:
+            mrta_opt.solve(p, method, **opts)
+    for p in problems:
+        for label, method, opts in methods:
+            o = dict(opts, improve="none") if method == "cbba" else opts
+            t0 = time.perf_counter()
+            mrta_opt.solve(p, method, **o)
+            ms[label].append(1000 * (time.perf_counter() - t0))
+    base = np.median(ms["cbba/warped"])
+    print(f"\n## Speed: 20 x 80, {len(problems)} worlds (half loose, half tight), one thread, "
+          "interleaved\n")  # fmt: skip
+    print("| method | ms median | ms p90 | x warped |\n|---|---|---|---|")
+    for label, values in ms.items():
+        med = np.median(values)
+        print(f"| {label} | {med:.1f} | {np.percentile(values, 90):.1f} | {med / base:.2f} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -152,6 +183,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--large", type=int, default=5, help="50 x 200 worlds (0: skip)")
     ap.add_argument("--loss-worlds", type=int, default=300, help="worlds of the message-loss row")
     ap.add_argument("--workers", type=int, default=2, help="process-pool size")
+    ap.add_argument("--speed-worlds", type=int, default=20,
+                    help="20 x 80 worlds per capacity in the speed table (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
     args.sizes = tuple(int(s) for s in args.sizes.split(","))
     bidders = args.bidders.split(",") if args.bidders else list(shipped_models())
@@ -163,6 +196,8 @@ def main(argv: list[str] | None = None) -> int:
         large_table(args, methods)
     if args.loss_worlds:
         loss_table(args, methods)
+    if args.speed_worlds:
+        speed_table(args, methods)
     return 0
 
 
