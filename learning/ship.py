@@ -9,6 +9,8 @@ held-out evaluation it was selected on) plus
   (loose and tight, 5 to 20 agents), beside warped CBBA on the same worlds;
 - ``check``: the costs and eta on 20 fixed validation worlds, which the test
   suite reproduces exactly (inference is deterministic).
+
+Both measure consensus alone (``improve="none"``): the bidder, not Phase 3.
 """
 
 from __future__ import annotations
@@ -50,7 +52,8 @@ def evaluation_table(bidder: str, datasets: Path, n_worlds: int, workers: int) -
             ds = mrta_opt.load(path)
             probs, ref = ds.problems[:n_worlds], ds.optimal_costs[:n_worlds]
             for label in (bidder, "warped"):
-                jobs = [Job(p, "cbba", {"bidder": label, "max_iterations": 100}) for p in probs]
+                opts = {"bidder": label, "max_iterations": 100, "improve": "none"}
+                jobs = [Job(p, "cbba", opts) for p in probs]
                 sols: list[Any] = [None] * len(jobs)
                 for res in run_jobs(jobs, workers=workers):
                     sols[res.index] = res.solution
@@ -85,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     shutil.copyfile(args.run_dir / "best.json", dst.with_suffix(".json"))  # loadable meanwhile
     check = []
     for p in check_worlds():
-        s = mrta_opt.solve(p, "cbba", bidder=str(dst))
+        s = mrta_opt.solve(p, "cbba", bidder=str(dst), improve="none")
         opt = mrta_opt.solve(p, "milp")
         check.append({"cost": s.cost, "optimum": opt.cost, "eta": s.percent_optimality(opt.cost),
                       "iterations": s.iterations})  # fmt: skip

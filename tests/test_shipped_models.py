@@ -29,7 +29,7 @@ def test_shipped_model_loads_and_solves(name):
     for key in ("training", "evaluation", "check"):
         assert key in record, key
     p = mrta_opt.worlds.random_problem(8, 30, seed=5, capacity="tight")
-    s = mrta_opt.solve(p, "cbba", bidder=name)
+    s = mrta_opt.solve(p, "cbba", bidder=name, improve="none")
     s.verify(p)
     assert s.info["bidder"] == name
 
@@ -40,7 +40,7 @@ def test_shipped_model_reproduces_its_check_row(name):
     problems = check_worlds()
     assert len(rows) == len(problems) == 20
     for p, row in zip(problems, rows):
-        s = mrta_opt.solve(p, "cbba", bidder=name)
+        s = mrta_opt.solve(p, "cbba", bidder=name, improve="none")
         assert s.cost == pytest.approx(row["cost"], rel=1e-9, abs=0)
         assert s.percent_optimality(row["optimum"]) == pytest.approx(row["eta"], abs=1e-9)
         assert s.iterations == row["iterations"]
