@@ -10,7 +10,7 @@ import torch
 import mrta_opt
 from learning.ship import check_worlds
 from mrta_opt.bidders import available_bidders, shipped_models
-from mrta_opt.bidders.neural import OBS_VERSION, model_record
+from mrta_opt.bidders.neural import OBS_VERSIONS, model_record
 
 SHIPPED = shipped_models()
 
@@ -25,7 +25,7 @@ def test_shipped_model_loads_and_solves(name):
     path = SHIPPED[name]
     torch.load(path, weights_only=True)  # a plain state dict, no pickled code
     record = model_record(path)
-    assert record["obs_version"] == OBS_VERSION
+    assert record["obs_version"] in OBS_VERSIONS
     for key in ("training", "evaluation", "check"):
         assert key in record, key
     p = mrta_opt.worlds.random_problem(8, 30, seed=5, capacity="tight")
