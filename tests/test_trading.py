@@ -11,6 +11,8 @@ import mrta_opt
 from mrta_opt import worlds
 from mrta_opt.consensus import CbbaEngine, step_many
 from mrta_opt.consensus.trading import (
+    MOVE_KINDS,
+    apply_move,
     best_pair_moves,
     held_karp,
     reorder_route,
@@ -27,24 +29,53 @@ def _valid(problem, routes):
 
 
 def _best_pair_gain(problem, a, b, ra, rb):
-    """Largest decrease of the pair's distance over the move set, by enumeration."""
+    """Largest decrease of the pair's distance over the move set, by enumeration.
+
+    Relocation of segments of 1-3 tasks (either way round) to any position of
+    the other route, swap in place, SWAP* (each task to any position of the
+    other route without its partner), 2-opt* (tails, each received tail
+    forward or reversed), cross-exchange of segments of 1-2 tasks
+    (orientation kept).
+    """
     L = problem.max_route_length
+    ra, rb = tuple(ra), tuple(rb)
     base = problem.route_cost(a, ra) + problem.route_cost(b, rb)
     outs = []
     for src, dst, rs, rd in ((a, b, ra, rb), (b, a, rb, ra)):
-        if len(rd) < L:
-            for q, t in enumerate(rs):
-                left = rs[:q] + rs[q + 1 :]
-                for p in range(len(rd) + 1):
-                    new = (*rd[:p], t, *rd[p:])
-                    outs.append(problem.route_cost(src, left) + problem.route_cost(dst, new))
+        for seg in (1, 2, 3):
+            if len(rd) + seg > L:
+                continue
+            for q in range(len(rs) - seg + 1):
+                left = rs[:q] + rs[q + seg :]
+                for piece in {rs[q : q + seg], rs[q : q + seg][::-1]}:
+                    for p in range(len(rd) + 1):
+                        new = (*rd[:p], *piece, *rd[p:])
+                        outs.append(problem.route_cost(src, left) + problem.route_cost(dst, new))
     for q, p in itertools.product(range(len(ra)), range(len(rb))):
         na, nb = list(ra), list(rb)
         na[q], nb[p] = rb[p], ra[q]
         outs.append(problem.route_cost(a, na) + problem.route_cost(b, nb))
+        sa, sb = ra[:q] + ra[q + 1 :], rb[:p] + rb[p + 1 :]  # SWAP*
+        best_a = min(problem.route_cost(a, (*sa[:i], rb[p], *sa[i:])) for i in range(len(sa) + 1))
+        best_b = min(problem.route_cost(b, (*sb[:i], ra[q], *sb[i:])) for i in range(len(sb) + 1))
+        outs.append(best_a + best_b)
     for i, j in itertools.product(range(len(ra) + 1), range(len(rb) + 1)):
         na, nb = ra[:i] + rb[j:], rb[:j] + ra[i:]
         if (i, j) != (len(ra), len(rb)) and len(na) <= L and len(nb) <= L:
+            outs.append(problem.route_cost(a, na) + problem.route_cost(b, nb))
+            for ta, tb in (
+                (rb[j:][::-1], ra[i:][::-1]),
+                (rb[j:][::-1], ra[i:]),
+                (rb[j:], ra[i:][::-1]),
+            ):
+                na, nb = ra[:i] + ta, rb[:j] + tb  # tails, reversed
+                outs.append(problem.route_cost(a, na) + problem.route_cost(b, nb))
+    for la, lb in ((1, 2), (2, 1), (2, 2)):  # cross-exchange
+        if len(ra) - la + lb > L or len(rb) - lb + la > L:
+            continue
+        for i, j in itertools.product(range(len(ra) - la + 1), range(len(rb) - lb + 1)):
+            na = ra[:i] + rb[j : j + lb] + ra[i + la :]
+            nb = rb[:j] + ra[i : i + la] + rb[j + lb :]
             outs.append(problem.route_cost(a, na) + problem.route_cost(b, nb))
     return base - min(outs, default=base)
 
@@ -111,6 +142,48 @@ def test_pair_moves_match_enumeration(capacity):
             assert gain[0] == pytest.approx(want, abs=1e-9)
         else:
             assert want == 0.0
+
+
+def test_apply_move_realises_the_gain_of_every_kind():
+    """The move returned is the one whose gain is reported, for every kind."""
+    rng = np.random.default_rng(11)
+    seen = set()
+    for seed in range(300):
+        cap = ("loose", "tight", 4, 5)[seed % 4]
+        n_t = int(rng.integers(2, 12 if cap in ("loose", "tight") else 2 * cap + 1))
+        p = worlds.random_problem(2, n_t, seed=seed, capacity=cap)
+        L = p.max_route_length
+        tasks = [int(t) for t in rng.permutation(p.n_tasks)]
+        cut = int(rng.integers(max(0, p.n_tasks - L), min(L, p.n_tasks) + 1))
+        ra, rb = tuple(tasks[:cut]), tuple(tasks[cut:])
+        gain, *move = best_pair_moves(p, np.array([0]), np.array([1]), [ra], [rb])
+        if not np.isfinite(gain[0]):
+            continue
+        kind = int(move[0][0])
+        seen.add(MOVE_KINDS[kind])
+        na, nb = apply_move(ra, rb, *(int(c[0]) for c in move))
+        _valid(p, [na, nb])
+        before = p.route_cost(0, ra) + p.route_cost(1, rb)
+        assert before - p.route_cost(0, na) - p.route_cost(1, nb) == pytest.approx(
+            gain[0], abs=1e-9
+        ), MOVE_KINDS[kind]
+    assert seen >= {"relocate", "tails", "swap*", "segment", "cross"}, seen
+
+
+def test_pair_moves_do_not_depend_on_the_batch():
+    """Both sides of a pair evaluate it in different batches: results must be bit-identical."""
+    p = worlds.random_problem(8, 40, seed=5, capacity="loose")
+    rng = np.random.default_rng(3)
+    owner = rng.integers(0, 8, size=40)
+    routes = [tuple(int(t) for t in np.nonzero(owner == a)[0]) for a in range(8)]
+    routes[2] = routes[2] + routes[3]  # one long route: a wider group
+    routes[3] = ()
+    pairs = list(itertools.combinations(range(8), 2))
+    lo, hi = np.array(pairs).T
+    every = best_pair_moves(p, lo, hi, [routes[a] for a in lo], [routes[b] for b in hi])
+    for e, (a, b) in enumerate(pairs):
+        one = best_pair_moves(p, np.array([a]), np.array([b]), [routes[a]], [routes[b]])
+        assert [c[0] for c in one] == [c[e] for c in every]
 
 
 @pytest.mark.parametrize("improve", ["route", "trade"])

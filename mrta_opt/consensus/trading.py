@@ -15,18 +15,35 @@ graph until no neighbour pair has an improving move.
 
 Move set (between the routes of two neighbours ``i`` and ``k``)
 ----------------------------------------------------------------
+Every move uses only the two routes and the two starts (the pair exchanged
+them), and keeps each route within ``L_t`` tasks:
+
 - **relocate**: a task leaves one route and is inserted where it adds least
-  into the other, which must have room (``< L_t`` tasks);
+  into the other;
+- **segment relocation**: 2 or 3 consecutive tasks leave one route and enter
+  the other as a block, either way round, at any position;
 - **swap**: one task of each route trade places;
+- **SWAP\\***: one task of each route leaves it and enters the other route
+  where it adds least (Vidal's SWAP*: the three cheapest
+  insertion positions of every task into the whole partner route are enough,
+  because removing the partner's task changes only the two positions beside
+  it; here prefix and suffix minima over the positions do the same);
+- **cross-exchange**: segments of 1-2 tasks of each route trade places
+  (lengths (1, 2), (2, 1), (2, 2); (1, 1) is the swap);
 - **2-opt\\***: the routes exchange their tails after a cut in each
-  (``P[:a] + Q[b:]`` and ``Q[:b] + P[a:]``, capacity held), which includes
-  handing a whole tail to the other agent.
+  (``P[:a] + Q[b:]`` and ``Q[:b] + P[a:]``), which includes handing a whole
+  tail to the other agent; as the routes are open, either received tail may
+  also be taken reversed (it then starts at the other route's last task).
 
 A move is taken only when it lowers the pair's total distance by more than
 ``tol`` (``1e-9`` times the mission scale), evaluated with the rest of both
 routes in order. The two new routes are then re-ordered as in ``route``
 (which never lengthens them). Both sides of a pair evaluate it in the same
-canonical order (lower agent first), so they compute bit-identical gains.
+canonical order (lower agent first), by a computation that does not depend
+on which other pairs are evaluated beside it, so they compute bit-identical
+gains. :func:`best_pair_moves` evaluates the whole move set for many pairs
+at once with numpy (pairs grouped by route length), :func:`apply_move`
+applies one; :data:`MOVE_KINDS` names the kinds.
 
 What an agent knows
 -------------------
@@ -119,10 +136,22 @@ __all__ = [
 
 IMPROVE_MODES = ("none", "route", "trade")
 HELD_KARP_MAX = 10
-MOVE_KINDS = ("relocate", "relocate", "swap", "tails")  # kinds 0-3 (0: lo->hi, 1: hi->lo)
+# kinds 0-8 of best_pair_moves / apply_move (0, 5: lo->hi; 1, 6: hi->lo; 8: tails reversed)
+MOVE_KINDS = (
+    "relocate",
+    "relocate",
+    "swap",
+    "tails",
+    "swap*",
+    "segment",
+    "segment",
+    "cross",
+    "tails-reversed",
+)
 TOL = 1e-9  # relative to the mission scale
 
 Route = list[int]
+Move = tuple[float, int, int, int, int, int]  # gain, kind, x, y, u, v
 
 
 # -- route re-ordering (local, no messages) -----------------------------------
@@ -265,6 +294,88 @@ def reorder_route(problem: Problem, agent: int, route: Route, tol: float = 0.0) 
 
 
 # -- the pair move set, vectorised over pairs ------------------------------------
+@dataclass
+class _Side:
+    """Per-position quantities of one route of each pair, padded to width ``W``.
+
+    ``R``: tasks (0 in padding); ``pn``: node before each position (the agent,
+    or ``n_agents + task``); ``leg[q]``: length of the edge into position ``q``
+    (0 past the end); ``save[l][q]``: decrease of the route's length when its
+    segment ``q .. q+l-1`` is cut out and the gap bridged (``-inf`` where the
+    segment does not fit); ``bridge1[q]``: the bridge over position ``q``.
+    """
+
+    R: NDArray[np.intp]
+    pn: NDArray[np.intp]
+    ln: NDArray[np.intp]
+    leg: NDArray[np.float64]
+    bridge1: NDArray[np.float64]
+    save: dict[int, NDArray[np.float64]]
+
+
+def _side(routes, start: NDArray[np.intp], W: int, dn: NDArray[np.float64], n_a: int) -> _Side:
+    n_e = len(routes)
+    R = np.zeros((n_e, W), dtype=np.intp)
+    for e, r in enumerate(routes):
+        R[e, : len(r)] = r
+    ln = np.array([len(r) for r in routes], dtype=np.intp)
+    pos = np.arange(W)
+    pn = np.empty((n_e, W), dtype=np.intp)
+    pn[:, 0] = start
+    pn[:, 1:] = n_a + R[:, :-1]
+    leg = np.where(pos[None] < ln[:, None], dn[pn, R], 0.0)
+    save, bridge1 = {}, None
+    for seg in (1, 2, 3):
+        nxt = np.zeros_like(R)
+        nxt[:, :-seg] = R[:, seg:]
+        leg_after = np.zeros_like(leg)
+        leg_after[:, :-seg] = leg[:, seg:]
+        bridge = np.where(pos[None] + seg < ln[:, None], dn[pn, nxt], 0.0)
+        fits = pos[None] + seg <= ln[:, None]
+        save[seg] = np.where(fits, leg + leg_after - bridge, -np.inf)
+        if seg == 1:
+            bridge1 = bridge
+    return _Side(R, pn, ln, leg, bridge1, save)
+
+
+def _insert_without(
+    ins: NDArray[np.float64],
+    into: NDArray[np.float64],
+    dd: NDArray[np.float64],
+    D: _Side,
+    w: int,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Cheapest insertion of each source task ``s`` into ``D`` with ``D[r]`` removed.
+
+    ``ins[e, s, p]``: cost of inserting ``s`` into the whole ``D`` at position
+    ``p`` (``inf`` where impossible). Removing ``D[r]`` changes only positions
+    ``r`` and ``r + 1``, which merge into the gap ``r``; every other position
+    costs what it did (Vidal's SWAP* precomputation). So the answer is the
+    gap or the cheapest position before ``r`` or after ``r + 1`` (prefix and
+    suffix minima). Returns the cost ``[e, s, r]`` and the gap's cost.
+    """
+    n_e, n_s = ins.shape[:2]
+    pre = np.full((n_e, n_s, w), np.inf)  # pre[r] = min(ins[:r])
+    pre[:, :, 1:] = np.minimum.accumulate(ins[:, :, : w - 1], axis=2)
+    suf = np.full((n_e, n_s, w + 2), np.inf)  # suf[r] = min(ins[r:])
+    suf[:, :, :w] = np.minimum.accumulate(ins[:, :, ::-1], axis=2)[:, :, ::-1]
+    has_next = np.arange(w)[None] + 1 < D.ln[:, None]  # (e, r)
+    gap = into[:, :n_s, :w] + np.where(
+        has_next[:, None, :], dd[:, :n_s, 1 : w + 1] - D.bridge1[:, None, :w], 0.0
+    )
+    return np.minimum(gap, np.minimum(pre, suf[:, :, 2:])), gap
+
+
+def _insert_position(ins_row: NDArray[np.float64], gap: float, r: int) -> int:
+    """Where :func:`_insert_without`'s cost is reached, in the route without ``D[r]``."""
+    rest = ins_row.copy()
+    rest[r : r + 2] = np.inf
+    p = int(np.argmin(rest))
+    if gap <= rest[p]:
+        return r
+    return p if p < r else p - 1
+
+
 def best_pair_moves(
     problem: Problem,
     lo: NDArray[np.intp],
@@ -272,86 +383,156 @@ def best_pair_moves(
     routes_lo: list[tuple[int, ...]],
     routes_hi: list[tuple[int, ...]],
     dn: NDArray[np.float64] | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-    """Best relocate / swap / 2-opt* move of each pair ``(lo[e], hi[e])``.
+) -> tuple[NDArray[np.float64], ...]:
+    """Best move of the move set for each pair ``(lo[e], hi[e])``.
 
     ``dn`` is :func:`node_distances` of the problem (computed when omitted).
-    Returns ``(gain, kind, x, y)`` per pair: the decrease of the pair's total
-    distance (``-inf`` when no move is possible) and the move (see
-    :func:`apply_move`). Ties go to the first move in the order relocate
-    lo->hi, relocate hi->lo, swap, tails, then by position.
+    Returns ``(gain, kind, x, y, u, v)`` per pair: the decrease of the pair's
+    total distance (``-inf`` when no move is possible) and the move (see
+    :func:`apply_move`). Ties go to the first move in the order of
+    :data:`MOVE_KINDS` (segment relocation by length 2, 3 and forward before
+    reversed, cross-exchange by lengths (1, 2), (2, 1), (2, 2), reversed
+    tails both, ``p``'s, ``q``'s), then by ``x``, then ``y``. A pair's result
+    does not depend on the other pairs of the call.
     """
     n_e = len(lo)
+    out = (np.full(n_e, -np.inf), *(np.zeros(n_e, dtype=np.intp) for _ in range(5)))
     if problem.n_tasks == 0 or n_e == 0:
-        none = np.zeros(n_e, dtype=np.intp)
-        return np.full(n_e, -np.inf), none, none.copy(), none.copy()
-    n_a = problem.n_agents
-    cap = problem.max_route_length
-    w = 1 + max(max(map(len, routes_lo), default=0), max(map(len, routes_hi), default=0))
-    # every route has a free slot: position ``len`` is the end
-    P = np.full((n_e, w), -1, dtype=np.intp)
-    Q = np.full((n_e, w), -1, dtype=np.intp)
-    for e in range(n_e):
-        P[e, : len(routes_lo[e])] = routes_lo[e]
-        Q[e, : len(routes_hi[e])] = routes_hi[e]
-    m = np.array([len(r) for r in routes_lo], dtype=np.intp)
-    n = np.array([len(r) for r in routes_hi], dtype=np.intp)
+        return out
     if dn is None:
         dn = node_distances(problem)
+    # pairs are evaluated in groups of similar width (padding does not change a
+    # result: every entry is computed on its own, ties are broken by index)
+    width = np.array([1 + max(len(a), len(b)) for a, b in zip(routes_lo, routes_hi)])
+    group = np.searchsorted(_WIDTHS, width)
+    for g in np.unique(group):
+        sel = np.nonzero(group == g)[0]
+        res = _pair_moves(
+            problem, lo[sel], hi[sel], [routes_lo[e] for e in sel], [routes_hi[e] for e in sel], dn
+        )
+        for o, r in zip(out, res):
+            o[sel] = r
+    return out
+
+
+_WIDTHS = np.array([4, 6, 8, 11, 16, 23, 32, 45, 64, 90, 128])
+
+
+def _pair_moves(problem, lo, hi, routes_lo, routes_hi, dn):
+    """:func:`best_pair_moves` on one group of pairs (padded to their widest)."""
+    n_e = len(lo)
+    n_a = problem.n_agents
+    cap = problem.max_route_length
+    # grid width: every route has a free slot, position ``len`` is the end;
+    # W pads the per-position arrays so that segments of 3 can look past it
+    w = 1 + max(max(map(len, routes_lo), default=0), max(map(len, routes_hi), default=0))
+    W = w + 3
     dtt = problem.task_task_dist
-    pos = np.arange(w)
+    P = _side(routes_lo, lo, W, dn, n_a)
+    Q = _side(routes_hi, hi, W, dn, n_a)
+    m, n = P.ln[:, None, None], Q.ln[:, None, None]
+    # I_pq[e, s, d]: node before Q's position d -> P[s]; I_qp likewise; D_pq: P[s] -> Q[d]
+    I_pq = dn[Q.pn[:, None, :], P.R[:, :, None]]
+    I_qp = dn[P.pn[:, None, :], Q.R[:, :, None]]
+    D_pq = dtt[P.R[:, :, None], Q.R[:, None, :]]
+    D_qp = D_pq.transpose(0, 2, 1)
+    gx = np.arange(w)[None, :, None]  # first grid index
+    gy = np.arange(w)[None, None, :]  # second grid index
 
-    def prep(R: NDArray[np.intp], a: NDArray[np.intp], ln: NDArray[np.intp]):
-        Rs = np.where(R >= 0, R, 0)
-        pn = np.empty((n_e, w), dtype=np.intp)  # node before position q
-        pn[:, 0] = a
-        pn[:, 1:] = n_a + Rs[:, :-1]
-        valid = pos[None] < ln[:, None]
-        leg = np.where(valid, dn[pn, Rs], 0.0)
-        nxt = np.zeros_like(Rs)
-        nxt[:, :-1] = Rs[:, 1:]
-        has_next = pos[None] + 1 < ln[:, None]
-        leg_next = np.zeros_like(leg)
-        leg_next[:, :-1] = leg[:, 1:]
-        bridge = np.where(has_next, dn[pn, nxt], 0.0)
-        save = np.where(valid, leg + leg_next - bridge, -np.inf)  # removing position q
-        return Rs, pn, leg, nxt, has_next, leg_next, save
+    def segments(S: _Side, D: _Side, into, dd, ns, nd):
+        """Gains of moving S[s : s+l] (l = 1, 2, 3, both ways) into D at position p."""
+        before = np.arange(W)[None, None, :] < D.ln[:, None, None]
+        tail = np.where(before, dd - D.leg[:, None, :], 0.0)[:, :, :w]
+        head = into[:, :, :w]
+        out = []
+        for seg in (1, 2, 3):
+            ok = (gx + seg <= ns) & (gy <= nd) & (nd + seg <= cap)
+            save = S.save[seg][:, :w, None]
+            ways = ((0, seg - 1),) if seg == 1 else ((0, seg - 1), (seg - 1, 0))
+            for first, last in ways:
+                ins = head[:, first : first + w] + tail[:, last : last + w]
+                out.append(np.where(ok, save - ins, -np.inf))
+        return out  # [l1, l2 fwd, l2 rev, l3 fwd, l3 rev]
 
-    Ps, pp, lp, np_, hnp, lnp, sp = prep(P, lo, m)
-    Qs, pq, lq, nq, hnq, lnq, sq = prep(Q, hi, n)
-    # into_q[e, q, p]: distance from the node before Q's position p to P[q]; and vice versa
-    into_q = dn[pq[:, None, :], Ps[:, :, None]]  # (e, q, p)
-    into_p = dn[pp[:, :, None], Qs[:, None, :]]  # (e, q, p)
-    d_pq = dtt[Ps[:, :, None], Qs[:, None, :]]  # P[q] -> Q[p]
-    pos_q = pos[None, None, :]
-    pos_p = pos[None, :, None]
-    m3, n3 = m[:, None, None], n[:, None, None]
-    # relocate P[q] into Q at p (Q must have room)
-    ins_q = into_q + np.where(pos_q < n3, d_pq - lq[:, None, :], 0.0)
-    ok = (pos_p < m3) & (pos_q <= n3) & (n3 < cap)
-    rel_pq = np.where(ok, sp[:, :, None] - ins_q, -np.inf)
-    # relocate Q[p] into P at q: rel_qp[e, p, q] (p: task index in Q, q: position in P)
-    ins_p = into_p + np.where(pos_p < m3, d_pq - lp[:, :, None], 0.0)  # (e, q, p)
-    ok = (pos_q < n3) & (pos_p <= m3) & (m3 < cap)
-    rel_qp = np.where(ok, sq[:, None, :] - ins_p, -np.inf).transpose(0, 2, 1)
-    # swap P[q] <-> Q[p]
-    new_p = into_p + np.where(hnp[:, :, None], dtt[Qs[:, None, :], np_[:, :, None]], 0.0)
-    new_q = into_q + np.where(hnq[:, None, :], dtt[Ps[:, :, None], nq[:, None, :]], 0.0)
-    old = (lp + lnp)[:, :, None] + (lq + lnq)[:, None, :]
-    ok = (pos_p < m3) & (pos_q < n3)
-    swap = np.where(ok, old - new_p - new_q, -np.inf)
-    # tails: cut P at a (0..m) and Q at b (0..n)
-    new_t = np.where(pos_q < n3, into_p, 0.0) + np.where(pos_p < m3, into_q, 0.0)
-    old_t = lp[:, :, None] + lq[:, None, :]
-    ok = (pos_p <= m3) & (pos_q <= n3) & ~((pos_p == m3) & (pos_q == n3))
-    ok &= (pos_p + n3 - pos_q <= cap) & (pos_q + m3 - pos_p <= cap)
+    seg_pq = segments(P, Q, I_pq, D_pq, m, n)
+    seg_qp = segments(Q, P, I_qp, D_qp, n, m)
+    # swap*: the plain insertion cost of each task into the whole other route
+    tail_q = np.where(np.arange(W)[None, None, :] < n, D_pq - Q.leg[:, None, :], 0.0)
+    tail_p = np.where(np.arange(W)[None, None, :] < m, D_qp - P.leg[:, None, :], 0.0)
+    ins_pq = np.where((gy <= n) & (gx < m), I_pq[:, :w, :w] + tail_q[:, :w, :w], np.inf)
+    ins_qp = np.where((gy <= m) & (gx < n), I_qp[:, :w, :w] + tail_p[:, :w, :w], np.inf)
+    a_pq, gap_pq = _insert_without(ins_pq, I_pq, D_pq, Q, w)  # P[x] into Q - Q[y]: [e, x, y]
+    a_qp, gap_qp = _insert_without(ins_qp, I_qp, D_qp, P, w)  # Q[y] into P - P[x]: [e, y, x]
+    ok = (gx < m) & (gy < n)
+    sp, sq = P.save[1][:, :w, None], Q.save[1][:, None, :w]
+    swap_star = np.where(ok, sp + sq - a_pq - a_qp.transpose(0, 2, 1), -np.inf)
+    # cross-exchange P[x : x+a] <-> Q[y : y+b], orientation kept; (1, 1) is swap
+    Ipq, Iqp_t = I_pq[:, :w, :w], I_qp[:, :w, :w].transpose(0, 2, 1)
+    cross = {}
+    for a, b in ((1, 1), (1, 2), (2, 1), (2, 2)):
+        old = (P.leg[:, :w] + P.leg[:, a : a + w])[:, :, None] + (
+            Q.leg[:, :w] + Q.leg[:, b : b + w]
+        )[:, None, :]
+        back_p = np.where(gx + a < m, D_qp[:, b - 1 : b - 1 + w, a : a + w].transpose(0, 2, 1), 0.0)
+        back_q = np.where(gy + b < n, D_pq[:, a - 1 : a - 1 + w, b : b + w], 0.0)
+        ok = (gx + a <= m) & (gy + b <= n) & (m - a + b <= cap) & (n - b + a <= cap)
+        cross[a, b] = np.where(ok, old - Iqp_t - back_p - Ipq - back_q, -np.inf)
+    # tails: cut P at x (0..m) and Q at y (0..n)
+    new_t = np.where(gy < n, Iqp_t, 0.0) + np.where(gx < m, Ipq, 0.0)
+    old_t = P.leg[:, :w, None] + Q.leg[:, None, :w]
+    ok = (gx <= m) & (gy <= n) & ~((gx == m) & (gy == n))
+    ok &= (gx + n - gy <= cap) & (gy + m - gx <= cap)
     tails = np.where(ok, old_t - new_t, -np.inf)
-    allm = np.stack([rel_pq, rel_qp, swap, tails], axis=1).reshape(n_e, -1)
+    # tails, either reversed (the routes are open): P[:x] + Q[y:][::-1], Q[:y] + P[x:][::-1]
+    last_p = P.R[np.arange(n_e), np.maximum(P.ln - 1, 0)]
+    last_q = Q.R[np.arange(n_e), np.maximum(Q.ln - 1, 0)]
+    into_p = {  # the new tail of P: Q[y:] or reversed (it then starts at Q's last task)
+        0: np.where(gy < n, Iqp_t, 0.0),
+        1: np.where(gy < n, dn[P.pn[:, :w], last_q[:, None]][:, :, None], 0.0),
+    }
+    into_q = {
+        0: np.where(gx < m, Ipq, 0.0),
+        1: np.where(gx < m, dn[Q.pn[:, :w], last_p[:, None]][:, None, :], 0.0),
+    }
+    tails_rev = {
+        (ru, rv): np.where(ok, old_t - into_p[ru] - into_q[rv], -np.inf)
+        for ru, rv in ((1, 1), (1, 0), (0, 1))
+    }
+    # the slots, in tie order: (gains[e, x, y], kind, u, v); None: u, v from arrays
+    slots = [
+        (seg_pq[0], 0, 0, 0),
+        (seg_qp[0], 1, 0, 0),
+        (cross[1, 1], 2, 0, 0),
+        (tails, 3, 0, 0),
+        (swap_star, 4, None, None),
+        (seg_pq[1], 5, 2, 0),
+        (seg_pq[2], 5, 2, 1),
+        (seg_pq[3], 5, 3, 0),
+        (seg_pq[4], 5, 3, 1),
+        (seg_qp[1], 6, 2, 0),
+        (seg_qp[2], 6, 2, 1),
+        (seg_qp[3], 6, 3, 0),
+        (seg_qp[4], 6, 3, 1),
+        (cross[1, 2], 7, 1, 2),
+        (cross[2, 1], 7, 2, 1),
+        (cross[2, 2], 7, 2, 2),
+        (tails_rev[1, 1], 8, 1, 1),
+        (tails_rev[1, 0], 8, 1, 0),
+        (tails_rev[0, 1], 8, 0, 1),
+    ]
+    allm = np.stack([s[0] for s in slots], axis=1).reshape(n_e, -1)
     best = np.argmax(allm, axis=1)
     gain = allm[np.arange(n_e), best]
-    kind, rest = np.divmod(best, w * w)
+    slot, rest = np.divmod(best, w * w)
     x, y = np.divmod(rest, w)
-    return gain, kind, x, y
+    kind = np.array([s[1] for s in slots], dtype=np.intp)[slot]
+    u = np.array([s[2] or 0 for s in slots], dtype=np.intp)[slot]
+    v = np.array([s[3] or 0 for s in slots], dtype=np.intp)[slot]
+    for e in np.nonzero(kind == 4)[0]:  # swap*: where the two tasks go
+        i, j = x[e], y[e]
+        u[e] = _insert_position(ins_pq[e, i], gap_pq[e, i, j], j)
+        v[e] = _insert_position(ins_qp[e, j], gap_qp[e, j, i], i)
+    return gain, kind, x, y, u, v
 
 
 def node_distances(problem: Problem) -> NDArray[np.float64]:
@@ -360,13 +541,26 @@ def node_distances(problem: Problem) -> NDArray[np.float64]:
 
 
 def apply_move(
-    p: tuple[int, ...] | Route, q: tuple[int, ...] | Route, kind: int, x: int, y: int
+    p: tuple[int, ...] | Route,
+    q: tuple[int, ...] | Route,
+    kind: int,
+    x: int,
+    y: int,
+    u: int = 0,
+    v: int = 0,
 ) -> tuple[Route, Route]:
-    """The two routes after move ``(kind, x, y)`` of :func:`best_pair_moves`.
+    """The two routes after move ``(kind, x, y, u, v)`` of :func:`best_pair_moves`.
 
     kind 0: ``p[x]`` moves into ``q`` at position ``y``; kind 1: ``q[x]`` into
-    ``p`` at ``y``; kind 2: ``p[x]`` and ``q[y]`` swap; kind 3: tails after
-    cuts ``x`` in ``p`` and ``y`` in ``q`` are exchanged.
+    ``p`` at ``y``; kind 2: ``p[x]`` and ``q[y]`` swap places; kind 3: tails
+    after cuts ``x`` in ``p`` and ``y`` in ``q`` are exchanged; kind 4
+    (SWAP*): ``p[x]`` and ``q[y]`` leave their routes, ``p[x]`` enters the
+    shortened ``q`` at ``u`` and ``q[y]`` the shortened ``p`` at ``v``; kind 5:
+    the segment ``p[x : x+u]`` (reversed when ``v``) moves into ``q`` at ``y``;
+    kind 6: ``q[x : x+u]`` into ``p`` likewise; kind 7 (cross-exchange):
+    ``p[x : x+u]`` and ``q[y : y+v]`` trade places; kind 8: as kind 3, with
+    the tail that ``p`` receives reversed when ``u`` and the one ``q``
+    receives reversed when ``v``.
     """
     p, q = list(p), list(q)
     if kind == 0:
@@ -379,6 +573,19 @@ def apply_move(
         p[x], q[y] = q[y], p[x]
     elif kind == 3:
         p, q = p[:x] + q[y:], q[:y] + p[x:]
+    elif kind == 4:
+        tp, tq = p.pop(x), q.pop(y)
+        q.insert(u, tp)
+        p.insert(v, tq)
+    elif kind in (5, 6):
+        src, dst = (p, q) if kind == 5 else (q, p)
+        seg = src[x : x + u]
+        del src[x : x + u]
+        dst[y:y] = seg[::-1] if v else seg
+    elif kind == 7:
+        p, q = p[:x] + q[y : y + v] + p[x + u :], q[:y] + p[x : x + u] + q[y + v :]
+    elif kind == 8:
+        p, q = p[:x] + (q[y:][::-1] if u else q[y:]), q[:y] + (p[x:][::-1] if v else p[x:])
     else:
         raise ValueError(f"unknown move kind {kind}")
     return p, q
@@ -454,7 +661,7 @@ class Improver:
         self.doubt: list[tuple[int, int] | None] = [None] * n_a
         self.log: dict[int, tuple[bool, int, tuple[int, ...], int, tuple[int, ...]]] = {}
         self._next_tid = 0
-        self._memo: dict[tuple, tuple[float, int, int, int]] = {}
+        self._memo: dict[tuple, Move] = {}
         self._dn = node_distances(problem)
         self.acceptor_of: dict[int, int] = {}
         self.rounds = 0
@@ -487,12 +694,12 @@ class Improver:
     # -- pair evaluation -------------------------------------------------------------
     def _evaluate(
         self, pairs: list[tuple[int, tuple[int, ...], int, tuple[int, ...]]]
-    ) -> list[tuple[float, int, int, int]]:
+    ) -> list[Move]:
         """Best move of each ``(a, route_a, b, route_b)`` (memoised by content)."""
         keys = [(a, ra, b, rb) if a < b else (b, rb, a, ra) for a, ra, b, rb in pairs]
         todo = list(dict.fromkeys(k for k in keys if k not in self._memo))
         if todo:
-            gain, kind, x, y = best_pair_moves(
+            gain, *move = best_pair_moves(
                 self.problem,
                 np.array([k[0] for k in todo], dtype=np.intp),
                 np.array([k[2] for k in todo], dtype=np.intp),
@@ -501,7 +708,7 @@ class Improver:
                 self._dn,
             )
             for j, k in enumerate(todo):
-                self._memo[k] = (float(gain[j]), int(kind[j]), int(x[j]), int(y[j]))
+                self._memo[k] = (float(gain[j]), *(int(c[j]) for c in move))
         return [self._memo[k] for k in keys]
 
     def _rank(self, gain: float, a: int, b: int) -> tuple[float, int, int]:
@@ -574,7 +781,7 @@ class Improver:
             for k, (_, rk) in self.cache[i].items():
                 asks.append((i, mine, k, rk))
         found = self._evaluate(asks)
-        best: dict[int, tuple[tuple, int, tuple[float, int, int, int]]] = {}
+        best: dict[int, tuple[tuple, int, Move]] = {}
         for (i, _, k, _), mv in zip(asks, found):
             if mv[0] <= self.tol:
                 continue
@@ -590,7 +797,7 @@ class Improver:
 
     def _accept(
         self, proposals: dict[int, tuple[int, tuple, bool]], rep: RoundReport
-    ) -> dict[int, tuple[int, tuple[float, int, int, int]]]:
+    ) -> dict[int, tuple[int, Move]]:
         """Acceptors pick one received proposal each; returns {proposer: (acceptor, move)}."""
         inbox: dict[int, list[int]] = {}
         for i, (k, _, delivered) in proposals.items():
@@ -602,7 +809,7 @@ class Improver:
             for i in inbox[k]
         ]
         found = iter(self._evaluate(asks))
-        accepts: dict[int, tuple[int, tuple[float, int, int, int]]] = {}
+        accepts: dict[int, tuple[int, Move]] = {}
         for k in sorted(inbox):
             top = None
             for i in inbox[k]:
@@ -621,9 +828,7 @@ class Improver:
                 accepts[i] = (k, mv)
         return accepts
 
-    def _confirm(
-        self, accepts: dict[int, tuple[int, tuple[float, int, int, int]]], rep: RoundReport
-    ) -> None:
+    def _confirm(self, accepts: dict[int, tuple[int, Move]], rep: RoundReport) -> None:
         for i in sorted(accepts):
             k, mv = accepts[i]
             if i in self.acceptor_of:  # i accepted someone else: stay silent, trade aborted
@@ -643,10 +848,10 @@ class Improver:
                 if not self.reliable:
                     self.doubt[i] = (k, tid)
 
-    def _commit(self, i: int, k: int, mv: tuple[float, int, int, int], tid: int, rep) -> None:
-        gain, kind, x, y = mv
+    def _commit(self, i: int, k: int, mv: Move, tid: int, rep) -> None:
+        gain, kind, *where = mv
         lo, hi = min(i, k), max(i, k)
-        new_lo, new_hi = apply_move(self.routes[lo], self.routes[hi], kind, x, y)
+        new_lo, new_hi = apply_move(self.routes[lo], self.routes[hi], kind, *where)
         new_lo = reorder_route(self.problem, lo, new_lo, self.tol)
         new_hi = reorder_route(self.problem, hi, new_hi, self.tol)
         self.routes[lo], self.routes[hi] = new_lo, new_hi
