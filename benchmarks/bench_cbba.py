@@ -92,7 +92,7 @@ def quality_table(
                 if name == "greedy":
                     s = mrta_opt.solve(p, "greedy")
                 else:
-                    s = mrta_opt.solve(p, "cbba", bidder=name, max_iterations=100)
+                    s = mrta_opt.solve(p, "cbba", bidder=name, max_iterations=100, improve="none")
                     its.append(s.iterations)
                     nc += s.status == "not_converged"
                 eta.append(s.percent_optimality(opt))
@@ -130,9 +130,9 @@ def scaling_table(repeats: int, max_size: tuple[int, int]) -> None:
         c_ms, g_ms, its = [], [], []
         for k in range(repeats):
             p = worlds.random_problem(n_a, n_t, seed=1000 + k, capacity="loose")
-            mrta_opt.solve(p, "cbba")  # warm caches (distance matrices)
+            mrta_opt.solve(p, "cbba", improve="none")  # warm caches (distance matrices)
             t = time.perf_counter()
-            s = mrta_opt.solve(p, "cbba")
+            s = mrta_opt.solve(p, "cbba", improve="none")
             c_ms.append(1000 * (time.perf_counter() - t))
             its.append(s.iterations)
             t = time.perf_counter()
@@ -161,11 +161,11 @@ def graph_table(n_worlds: int) -> None:
     print("-" * len(header))
     for n_a in (10, 20):
         problems = worlds.validation_set(n_a, n_worlds)
-        base = [mrta_opt.solve(p, "cbba").routes for p in problems]
+        base = [mrta_opt.solve(p, "cbba", improve="none").routes for p in problems]
         for graph in ("complete", "line", "geometric"):
             its, msgs, diam, nc, same = [], [], [], 0, 0
             for p, b in zip(problems, base):
-                s = mrta_opt.solve(p, "cbba", graph=graph, max_iterations=1000)
+                s = mrta_opt.solve(p, "cbba", graph=graph, max_iterations=1000, improve="none")
                 its.append(s.iterations)
                 msgs.append(s.messages)
                 diam.append(s.info["diameter"])

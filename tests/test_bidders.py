@@ -139,7 +139,7 @@ class CountingBidder(BaseBidder):
 def test_non_recomputing_bidder_is_asked_once_per_round_for_all_agents():
     p = worlds.validation_set(5, 1)[0]
     bidder = CountingBidder()
-    s = mrta_opt.solve(p, "cbba", bidder=bidder)
+    s = mrta_opt.solve(p, "cbba", bidder=bidder, improve="none")
     assert len(bidder.calls) == s.iterations
     assert bidder.calls[0] == p.n_agents
     # A distance-only bid is static, so every task goes to its nearest agent.

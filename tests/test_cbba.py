@@ -85,7 +85,7 @@ def test_converged_allocation_is_conflict_free_and_complete(bidder, graph):
 
 def test_solve_reports_rounds_and_messages():
     p = worlds.validation_set(10, 1)[0]
-    s = mrta_opt.solve(p, "cbba")
+    s = mrta_opt.solve(p, "cbba", improve="none")
     s.verify(p)
     assert s.status is Status.FEASIBLE and s.method == "cbba"
     assert s.messages == s.iterations * p.n_agents * (p.n_agents - 1)
@@ -107,12 +107,12 @@ def test_marginal_oscillation_is_capped_and_warped_converges():
     problems = worlds.validation_set(5, 6)
     capped = 0
     for p in problems:
-        m = mrta_opt.solve(p, "cbba", bidder="marginal", max_iterations=30)
+        m = mrta_opt.solve(p, "cbba", bidder="marginal", max_iterations=30, improve="none")
         m.verify(p)  # valid even when capped
         if m.status is Status.NOT_CONVERGED:
             capped += 1
             assert m.iterations == 30
-        w = mrta_opt.solve(p, "cbba", bidder="warped", max_iterations=30)
+        w = mrta_opt.solve(p, "cbba", bidder="warped", max_iterations=30, improve="none")
         assert w.status is Status.FEASIBLE and w.iterations < 30
     assert capped >= 3
 
@@ -138,7 +138,7 @@ def test_capped_state_with_conflicts_is_repaired():
 # -- edge cases -------------------------------------------------------------------
 def test_one_agent_takes_everything_in_greedy_order():
     p = worlds.random_problem(1, 9, seed=2)
-    s = mrta_opt.solve(p, "cbba")
+    s = mrta_opt.solve(p, "cbba", improve="none")
     assert s.status is Status.FEASIBLE and s.messages == 0
     assert s.routes == mrta_opt.solve(p, "greedy").routes
 
@@ -160,7 +160,7 @@ def test_capacity_one():
 
 def test_zero_tasks():
     p = Problem([[0, 0], [1, 1]], np.zeros((0, 2)))
-    s = mrta_opt.solve(p, "cbba")
+    s = mrta_opt.solve(p, "cbba", improve="none")
     assert s.routes == ((), ()) and s.status is Status.FEASIBLE and s.iterations == 1
 
 
@@ -246,7 +246,7 @@ def test_step_api_reports_progress_and_matches_run():
         last = engine.step()
     assert last.converged and last.agreed and last.n_conflicts == 0
     assert (last.assignment >= 0).all() and not last.changed.any()
-    assert engine.result().routes == mrta_opt.solve(p, "cbba").routes
+    assert engine.result().routes == mrta_opt.solve(p, "cbba", improve="none").routes
     # reset reuses the engine from scratch
     engine.reset(p)
     assert engine.round == 0 and engine.state.length.sum() == 0

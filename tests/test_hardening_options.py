@@ -93,7 +93,7 @@ def test_broken_fixed_bids_raise(bad):
 def test_plus_inf_and_minus_inf_in_the_bundle_stay_legal():
     # +inf is a claim; -inf on a task already in the agent's bundle is never used.
     p = worlds.random_problem(3, 6, seed=2)
-    s = solve(p, "cbba", bidder=_BrokenBidder(np.inf, 0, 1))
+    s = solve(p, "cbba", bidder=_BrokenBidder(np.inf, 0, 1), improve="none")
     assert s.status == Status.FEASIBLE and 0 in s.routes[1]
 
 

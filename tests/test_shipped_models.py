@@ -40,7 +40,7 @@ def test_shipped_model_reproduces_its_check_row(name):
     problems = check_worlds()
     assert len(rows) == len(problems) == 20
     for p, row in zip(problems, rows):
-        s = mrta_opt.solve(p, "cbba", bidder=name)
+        s = mrta_opt.solve(p, "cbba", bidder=name, improve="none")  # rows are plain CBBA
         assert s.cost == pytest.approx(row["cost"], rel=1e-9, abs=0)
         assert s.percent_optimality(row["optimum"]) == pytest.approx(row["eta"], abs=1e-9)
         assert s.iterations == row["iterations"]

@@ -320,7 +320,7 @@ def test_each_agent_trades_at_most_once_per_round():
 def test_route_mode_reorders_without_messages():
     for seed in range(6):
         p = worlds.random_problem(4, 12, seed=seed, capacity=6)
-        base = mrta_opt.solve(p, "cbba")
+        base = mrta_opt.solve(p, "cbba", improve="none")
         s = mrta_opt.solve(p, "cbba", improve="route")
         assert s.messages == base.messages and s.iterations == base.iterations + 1
         assert s.info["improve_status"] == "local_optimum" and s.info["trades"] == 0
@@ -353,7 +353,7 @@ def test_capped_consensus_then_trading_is_valid():
 @pytest.mark.parametrize("bidder", ["warped", "path_time", "time_discounted"])
 def test_works_with_every_classic_bidder(bidder):
     p = worlds.random_problem(5, 15, seed=1, capacity="tight")
-    a = mrta_opt.solve(p, "cbba", bidder=bidder)
+    a = mrta_opt.solve(p, "cbba", bidder=bidder, improve="none")
     b = mrta_opt.solve(p, "cbba", bidder=bidder, improve="trade")
     assert b.cost <= a.cost + 1e-9
 

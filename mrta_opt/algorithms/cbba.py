@@ -13,7 +13,7 @@ from mrta_opt.registry import MethodResult, register_method
 
 __all__ = ["DEFAULT_IMPROVE", "solve_cbba"]
 
-DEFAULT_IMPROVE = "none"  # see benchmarks/bench_improve.py and the README
+DEFAULT_IMPROVE = "trade"  # solve-level only; CbbaEngine keeps "none" (see the README)
 
 
 @register_method("cbba")
@@ -62,12 +62,16 @@ def solve_cbba(
         Which released tasks an outbid agent forgets (see :class:`CbbaEngine`).
     bidder_options : dict, optional
         Options of a bidder given by name (e.g. ``{"half_life": 0.5}``).
-    improve : {"none", "route", "trade"}
+    improve : {"trade", "route", "none"}
         Phase 3 after consensus (:mod:`mrta_opt.consensus.trading`):
-        ``"route"``, each agent re-orders its own route (no messages);
-        ``"trade"``, re-ordering plus relocate / swap / 2-opt* trades between
-        neighbours of ``graph`` until no neighbour pair has an improving move.
-        Its rounds and messages are counted in ``iterations`` and ``messages``.
+        ``"trade"`` (default, :data:`DEFAULT_IMPROVE`), re-ordering plus
+        trades between neighbours of ``graph`` (relocation of 1-3 tasks,
+        swap, SWAP*, cross-exchange, 2-opt*) until no neighbour pair has an
+        improving move; ``"route"``, each agent re-orders its own route (no
+        messages); ``"none"``, plain CBBA (the routes, rounds and messages of
+        consensus alone, as :class:`~mrta_opt.consensus.CbbaEngine` gives by
+        default). Phase-3 rounds and messages are counted in ``iterations``
+        and ``messages`` (``info`` splits them).
     improve_rounds : int
         Round cap of Phase 3.
 
