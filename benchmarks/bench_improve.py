@@ -203,7 +203,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--tight-worlds",
         default=None,
-        help="worlds per size for tight capacity, e.g. '300,300,60,30' (default: --worlds)",
+        help="worlds per size for tight capacity, e.g. '300,300,60,0' (0 skips a size; "
+        "default: --worlds)",
     )
     parser.add_argument("--graph-worlds", type=int, default=100)
     parser.add_argument("--graph-sizes", default="10,20")
@@ -234,13 +235,15 @@ def main(argv: list[str] | None = None) -> None:
     for capacity in args.capacities.split(","):
         if capacity == "tight" and tight_n:
             for n_a in swarms:
+                if tight_n.get(n_a, args.worlds) == 0:  # 0: skip this size
+                    continue
                 quality_table(
                     capacity, (n_a,), tight_n.get(n_a, args.worlds), bidders, args.datasets,
                     args.cache,
                 )  # fmt: skip
         else:
             quality_table(capacity, swarms, args.worlds, bidders, args.datasets, args.cache)
-    if not args.no_graphs:
+    if not args.no_graphs and args.graph_worlds > 0:
         gs = tuple(int(n) for n in args.graph_sizes.split(",") if n)
         for capacity in args.capacities.split(","):
             graph_table(capacity, gs, args.graph_worlds, args.datasets, args.cache)
