@@ -120,8 +120,8 @@ def test_untrained_residual_bidder_is_warped_cbba(arch):
         n_a = (3, 5, 8)[k % 3]
         p = worlds.random_problem(n_a, 3 * n_a, seed=100 + k,
                                   capacity="tight" if k % 2 else "loose")  # fmt: skip
-        learned = mrta_opt.solve(p, "cbba", bidder=bidder)
-        warped = mrta_opt.solve(p, "cbba", bidder="warped")
+        learned = mrta_opt.solve(p, "cbba", bidder=bidder, improve="none")
+        warped = mrta_opt.solve(p, "cbba", bidder="warped", improve="none")
         assert learned.routes == warped.routes
         assert learned.iterations == warped.iterations
 

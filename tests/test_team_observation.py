@@ -81,8 +81,8 @@ def test_untrained_team_bidder_is_warped_cbba():
     for k in range(8):
         p = worlds.random_problem(3 + k, 12 + 2 * k, seed=300 + k,
                                   capacity="tight" if k % 2 else "loose")  # fmt: skip
-        learned = mrta_opt.solve(p, "cbba", bidder=bidder)
-        warped = mrta_opt.solve(p, "cbba", bidder="warped")
+        learned = mrta_opt.solve(p, "cbba", bidder=bidder, improve="none")
+        warped = mrta_opt.solve(p, "cbba", bidder="warped", improve="none")
         assert learned.routes == warped.routes and learned.iterations == warped.iterations
 
 
