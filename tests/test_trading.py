@@ -9,11 +9,12 @@ import pytest
 
 import mrta_opt
 from mrta_opt import worlds
-from mrta_opt.consensus import CbbaEngine, step_many
+from mrta_opt.consensus import CbbaEngine, step_many, trading
 from mrta_opt.consensus.trading import (
     MOVE_KINDS,
     apply_move,
     best_pair_moves,
+    candidate_moves,
     held_karp,
     reorder_route,
 )
@@ -82,6 +83,40 @@ def _best_pair_gain(problem, a, b, ra, rb):
 
 def _optimal_order_cost(problem, agent, route):
     return min(problem.route_cost(agent, perm) for perm in itertools.permutations(route))
+
+
+def _best_reordered_gain(problem, a, b, ra, rb, scale):
+    """Largest gain of the re-ordered candidates (what trading claims at the end).
+
+    The candidates are the moves of the ``REORDER_POOL`` largest raw gains
+    down to the floor, the first ``REORDER_CANDIDATES`` distinct task sets;
+    each is scored with both new routes in their best order (Held-Karp, itself
+    checked against enumeration) where they are at most ``REORDER_MAX_LEN``.
+    """
+    floor = -trading.REORDER_FLOOR * scale
+    cands = candidate_moves(
+        problem, np.array([a]), np.array([b]), [tuple(ra)], [tuple(rb)], trading.REORDER_POOL,
+        floor=floor,
+    )[0]  # fmt: skip
+    base = problem.route_cost(a, ra) + problem.route_cost(b, rb)
+    seen, best = set(), -np.inf
+    for mv in cands:
+        na, nb = apply_move(ra, rb, *mv[1:])
+        if (frozenset(na), frozenset(nb)) in seen:
+            continue
+        seen.add((frozenset(na), frozenset(nb)))
+        if max(len(na), len(nb)) <= trading.REORDER_MAX_LEN:
+            new = sum(
+                held_karp(problem.agent_task_dist[g, list(r)],
+                          problem.task_task_dist[np.ix_(r, r)])[0] if r else 0.0
+                for g, r in ((a, na), (b, nb))
+            )  # fmt: skip
+            best = max(best, base - new)
+        else:
+            best = max(best, mv[0])
+        if len(seen) >= trading.REORDER_CANDIDATES:
+            break
+    return best
 
 
 def _run(problem, graph="complete", drop_prob=0.0, seed=0, improve="trade", **kw):
@@ -184,6 +219,14 @@ def test_pair_moves_do_not_depend_on_the_batch():
     for e, (a, b) in enumerate(pairs):
         one = best_pair_moves(p, np.array([a]), np.array([b]), [routes[a]], [routes[b]])
         assert [c[0] for c in one] == [c[e] for c in every]
+    # the candidates scored on re-ordered routes likewise, the first being the best
+    cands = candidate_moves(p, lo, hi, [routes[a] for a in lo], [routes[b] for b in hi], 12)
+    for e, (a, b) in enumerate(pairs):
+        one = candidate_moves(p, np.array([a]), np.array([b]), [routes[a]], [routes[b]], 12)[0]
+        assert one == cands[e]
+        if one:
+            assert one[0] == (every[0][e], *(int(c[e]) for c in every[1:]))
+            assert all(x[0] >= y[0] for x, y in itertools.pairwise(one))
 
 
 @pytest.mark.parametrize("improve", ["route", "trade"])
@@ -249,6 +292,8 @@ def test_termination_is_a_local_optimum_of_the_move_set(graph, drop_prob):
         adj = engine.graph.adjacency
         for a, b in zip(*np.nonzero(np.triu(adj))):
             assert _best_pair_gain(p, a, b, routes[a], routes[b]) <= TOL, (a, b)
+            gain = _best_reordered_gain(p, a, b, routes[a], routes[b], engine.scale)
+            assert gain <= TOL, (a, b)
         for a, r in enumerate(routes):  # every route in its best order
             assert p.route_cost(a, r) <= _optimal_order_cost(p, a, r) + TOL
         imp = engine.improver

@@ -35,15 +35,28 @@ them), and keeps each route within ``L_t`` tasks:
   tail to the other agent; as the routes are open, either received tail may
   also be taken reversed (it then starts at the other route's last task).
 
-A move is taken only when it lowers the pair's total distance by more than
-``tol`` (``1e-9`` times the mission scale), evaluated with the rest of both
-routes in order. The two new routes are then re-ordered as in ``route``
-(which never lengthens them). Both sides of a pair evaluate it in the same
-canonical order (lower agent first), by a computation that does not depend
-on which other pairs are evaluated beside it, so they compute bit-identical
-gains. :func:`best_pair_moves` evaluates the whole move set for many pairs
-at once with numpy (pairs grouped by route length), :func:`apply_move`
-applies one; :data:`MOVE_KINDS` names the kinds.
+Moves are evaluated on re-ordered routes: for each pair, the moves of the
+:data:`REORDER_POOL` largest raw gains (the gain with the rest of both routes
+kept in order) down to ``-REORDER_FLOOR`` mission-scale units are taken in
+that order, and the first :data:`REORDER_CANDIDATES` of them that leave
+distinct task sets are scored by their gain once both new routes are
+re-ordered as in ``route`` (Held-Karp; a candidate with a new route longer
+than :data:`REORDER_MAX_LEN` keeps its raw gain). The pair's move is the
+candidate of the largest score (ties: the larger raw gain). Re-ordering never
+lengthens a route, so the score is at least the raw gain, and a move of
+slightly negative raw gain can turn improving. A move is taken only when its
+score exceeds ``tol`` (``1e-9`` times the mission scale); the two new routes
+are then re-ordered exactly as they were scored, so the pair's distance falls
+by the score (by at least the raw gain where a route is longer). On the
+tuning worlds (validation worlds 100-159 and generated ones) this adds
+0.15-0.5 % at 15-20 agents for about 10 ms at 20 x 80.
+
+Both sides of a pair evaluate it in the same canonical order (lower agent
+first), by a computation that does not depend on which other pairs are
+evaluated beside it, so they compute bit-identical gains.
+:func:`best_pair_moves` evaluates the whole move set for many pairs at once
+with numpy (pairs grouped by route length), :func:`apply_move` applies one;
+:data:`MOVE_KINDS` names the kinds.
 
 What an agent knows
 -------------------
@@ -129,6 +142,7 @@ __all__ = [
     "TradeRecord",
     "apply_move",
     "best_pair_moves",
+    "candidate_moves",
     "held_karp",
     "node_distances",
     "reorder_route",
@@ -149,6 +163,11 @@ MOVE_KINDS = (
     "tails-reversed",
 )
 TOL = 1e-9  # relative to the mission scale
+# moves evaluated on re-ordered routes (see the module docstring; 0 turns it off):
+REORDER_CANDIDATES = 3  # distinct candidate moves per pair
+REORDER_POOL = 12  # ... taken from the 12 largest raw gains
+REORDER_FLOOR = 0.05  # ... down to -0.05 mission-scale units (scale = greedy cost / 1000)
+REORDER_MAX_LEN = 7  # new routes longer than this keep their raw gain
 
 Route = list[int]
 Move = tuple[float, int, int, int, int, int]  # gain, kind, x, y, u, v
@@ -272,22 +291,36 @@ def _local_search_order(problem: Problem, agent: int, route: Route, tol: float) 
     return p
 
 
-def reorder_route(problem: Problem, agent: int, route: Route, tol: float = 0.0) -> Route:
+def reorder_route(
+    problem: Problem,
+    agent: int,
+    route: Route,
+    tol: float = 0.0,
+    memo: dict[tuple[int, frozenset[int]], tuple[int, ...]] | None = None,
+) -> Route:
     """``route`` re-ordered: exact up to :data:`HELD_KARP_MAX` tasks, 2-opt/or-opt beyond.
 
     The input order is kept unless the new one is shorter by more than ``tol``,
-    so re-ordering never lengthens a route.
+    so re-ordering never lengthens a route. ``memo`` (optional) keeps the
+    Held-Karp orders by ``(agent, set of tasks)``; it changes no result.
     """
     n = len(route)
     if n <= 1:
         return list(route)
     old = _route_cost(problem, agent, route)
     if n <= HELD_KARP_MAX:
-        idx = np.asarray(route, dtype=np.intp)
-        d0 = problem.agent_task_dist[agent, idx]
-        d = problem.task_task_dist[np.ix_(idx, idx)]
-        _, order = held_karp(d0, d)
-        new = [int(route[j]) for j in order]
+        key = (agent, frozenset(route))
+        new_t = memo.get(key) if memo is not None else None
+        if new_t is None:
+            srt = sorted(route)  # the order found does not depend on the input order
+            idx = np.asarray(srt, dtype=np.intp)
+            d0 = problem.agent_task_dist[agent, idx]
+            d = problem.task_task_dist[np.ix_(idx, idx)]
+            _, order = held_karp(d0, d)
+            new_t = tuple(int(srt[j]) for j in order)
+            if memo is not None:
+                memo[key] = new_t
+        new = list(new_t)
     else:
         new = _local_search_order(problem, agent, route, tol)
     return new if _route_cost(problem, agent, new) < old - tol else list(route)
@@ -415,10 +448,49 @@ def best_pair_moves(
     return out
 
 
+def candidate_moves(
+    problem: Problem,
+    lo: NDArray[np.intp],
+    hi: NDArray[np.intp],
+    routes_lo: list[tuple[int, ...]],
+    routes_hi: list[tuple[int, ...]],
+    top: int,
+    dn: NDArray[np.float64] | None = None,
+    floor: float = -np.inf,
+) -> list[list[Move]]:
+    """The ``top`` moves of largest raw gain (at least ``floor``) of each pair, best first.
+
+    Moves as in :func:`best_pair_moves`, whose best is the first of each list
+    (when its gain reaches ``floor``); ties in the same order.
+    """
+    out: list[list[Move]] = [[] for _ in lo]
+    if problem.n_tasks == 0 or len(lo) == 0:
+        return out
+    if dn is None:
+        dn = node_distances(problem)
+    width = np.array([1 + max(len(a), len(b)) for a, b in zip(routes_lo, routes_hi)])
+    group = np.searchsorted(_WIDTHS, width)
+    for g in np.unique(group):
+        sel = np.nonzero(group == g)[0]
+        res = _pair_moves(
+            problem,
+            lo[sel],
+            hi[sel],
+            [routes_lo[e] for e in sel],
+            [routes_hi[e] for e in sel],
+            dn,
+            top,
+            floor,
+        )
+        for e, c in zip(sel, res[-1]):
+            out[e] = c
+    return out
+
+
 _WIDTHS = np.array([4, 6, 8, 11, 16, 23, 32, 45, 64, 90, 128])
 
 
-def _pair_moves(problem, lo, hi, routes_lo, routes_hi, dn):
+def _pair_moves(problem, lo, hi, routes_lo, routes_hi, dn, top=0, floor=-np.inf):
     """:func:`best_pair_moves` on one group of pairs (padded to their widest)."""
     n_e = len(lo)
     n_a = problem.n_agents
@@ -532,7 +604,31 @@ def _pair_moves(problem, lo, hi, routes_lo, routes_hi, dn):
         i, j = x[e], y[e]
         u[e] = _insert_position(ins_pq[e, i], gap_pq[e, i, j], j)
         v[e] = _insert_position(ins_qp[e, j], gap_qp[e, j, i], i)
-    return gain, kind, x, y, u, v
+    if not top:
+        return gain, kind, x, y, u, v
+    # the ``top`` largest raw gains of each pair, in the tie order of the best
+    # (a stable sort: equal gains by slot, then x, then y, whatever the width)
+    kinds = np.array([s[1] for s in slots], dtype=np.intp)
+    us = np.array([s[2] or 0 for s in slots], dtype=np.intp)
+    vs = np.array([s[3] or 0 for s in slots], dtype=np.intp)
+    live = np.nonzero(gain >= floor)[0]
+    order = np.argsort(-allm[live], axis=1, kind="stable")[:, :top]
+    cands: list[list[Move]] = [[] for _ in range(n_e)]
+    for e, row_order in zip(live, order):
+        row = []
+        for f in row_order:
+            g = float(allm[e, f])
+            if g < floor or g == -np.inf:
+                break
+            sl, r = divmod(int(f), w * w)
+            i, j = divmod(r, w)
+            k, a, b = int(kinds[sl]), int(us[sl]), int(vs[sl])
+            if k == 4:
+                a = _insert_position(ins_pq[e, i], gap_pq[e, i, j], j)
+                b = _insert_position(ins_qp[e, j], gap_qp[e, j, i], i)
+            row.append((g, k, i, j, a, b))
+        cands[e] = row
+    return gain, kind, x, y, u, v, cands
 
 
 def node_distances(problem: Problem) -> NDArray[np.float64]:
@@ -662,6 +758,7 @@ class Improver:
         self.log: dict[int, tuple[bool, int, tuple[int, ...], int, tuple[int, ...]]] = {}
         self._next_tid = 0
         self._memo: dict[tuple, Move] = {}
+        self._hk: dict[tuple[int, frozenset[int]], tuple[int, ...]] = {}
         self._dn = node_distances(problem)
         self.acceptor_of: dict[int, int] = {}
         self.rounds = 0
@@ -699,17 +796,51 @@ class Improver:
         keys = [(a, ra, b, rb) if a < b else (b, rb, a, ra) for a, ra, b, rb in pairs]
         todo = list(dict.fromkeys(k for k in keys if k not in self._memo))
         if todo:
-            gain, *move = best_pair_moves(
-                self.problem,
-                np.array([k[0] for k in todo], dtype=np.intp),
-                np.array([k[2] for k in todo], dtype=np.intp),
-                [k[1] for k in todo],
-                [k[3] for k in todo],
-                self._dn,
-            )
-            for j, k in enumerate(todo):
-                self._memo[k] = (float(gain[j]), *(int(c[j]) for c in move))
+            lo = np.array([k[0] for k in todo], dtype=np.intp)
+            hi = np.array([k[2] for k in todo], dtype=np.intp)
+            rl, rh = [k[1] for k in todo], [k[3] for k in todo]
+            if REORDER_CANDIDATES:
+                floor = -REORDER_FLOOR * self.tol / TOL
+                cands = candidate_moves(
+                    self.problem, lo, hi, rl, rh, REORDER_POOL, self._dn, floor
+                )
+                for k, c in zip(todo, cands):
+                    self._memo[k] = self._reordered_best(k, c)
+            else:
+                gain, *move = best_pair_moves(self.problem, lo, hi, rl, rh, self._dn)
+                for j, k in enumerate(todo):
+                    self._memo[k] = (float(gain[j]), *(int(c[j]) for c in move))
         return [self._memo[k] for k in keys]
+
+    def _reordered_best(self, key: tuple, cands: list[Move]) -> Move:
+        """The best of ``cands`` by its gain once both new routes are re-ordered."""
+        a, ra, b, rb = key
+        if not cands:
+            return (-np.inf, 0, 0, 0, 0, 0)  # no move within the floor
+        p = self.problem
+        base = _route_cost(p, a, ra) + _route_cost(p, b, rb)
+        floor = -REORDER_FLOOR * self.tol / TOL
+        seen: set = set()
+        best: Move | None = None
+        for mv in cands:
+            if mv[0] < floor:
+                break
+            na, nb = apply_move(ra, rb, *mv[1:])
+            sk = (frozenset(na), frozenset(nb))
+            if sk in seen:
+                continue
+            seen.add(sk)
+            if max(len(na), len(nb)) > REORDER_MAX_LEN:
+                g = mv[0]  # long routes: the raw gain
+            else:
+                na = reorder_route(p, a, na, self.tol, self._hk)
+                nb = reorder_route(p, b, nb, self.tol, self._hk)
+                g = base - _route_cost(p, a, na) - _route_cost(p, b, nb)
+            if best is None or g > best[0]:
+                best = (g, *mv[1:])
+            if len(seen) >= REORDER_CANDIDATES:
+                break
+        return best if best is not None else cands[0]
 
     def _rank(self, gain: float, a: int, b: int) -> tuple[float, int, int]:
         return (gain, -min(a, b), -max(a, b))
@@ -852,8 +983,8 @@ class Improver:
         gain, kind, *where = mv
         lo, hi = min(i, k), max(i, k)
         new_lo, new_hi = apply_move(self.routes[lo], self.routes[hi], kind, *where)
-        new_lo = reorder_route(self.problem, lo, new_lo, self.tol)
-        new_hi = reorder_route(self.problem, hi, new_hi, self.tol)
+        new_lo = reorder_route(self.problem, lo, new_lo, self.tol, self._hk)
+        new_hi = reorder_route(self.problem, hi, new_hi, self.tol, self._hk)
         self.routes[lo], self.routes[hi] = new_lo, new_hi
         self.version[lo] += 1
         self.version[hi] += 1
