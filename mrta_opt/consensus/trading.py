@@ -125,6 +125,7 @@ network, so trading ends.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from functools import cache
 
@@ -181,8 +182,19 @@ def _masks_by_size(n: int) -> tuple[NDArray[np.int64], ...]:
     return tuple(masks[pop == s] for s in range(n + 1))
 
 
+_ENUMERATE_MAX = 6
+
+
+@cache
+def _permutations(n: int) -> NDArray[np.intp]:
+    return np.array(list(itertools.permutations(range(n))), dtype=np.intp)
+
+
 def held_karp(d0: NDArray[np.float64], d: NDArray[np.float64]) -> tuple[float, list[int]]:
-    """Shortest open path from a start through every task (exact DP over subsets).
+    """Shortest open path from a start through every task, exactly.
+
+    Up to 6 tasks every order is tried at once (cheaper), beyond by a
+    dynamic program over subsets (Held-Karp).
 
     Parameters
     ----------
@@ -201,6 +213,13 @@ def held_karp(d0: NDArray[np.float64], d: NDArray[np.float64]) -> tuple[float, l
         return 0.0, []
     if n == 1:
         return float(d0[0]), [0]
+    if n <= _ENUMERATE_MAX:  # few tasks: every order at once is cheaper than the DP
+        perms = _permutations(n)
+        cost = d0[perms[:, 0]]
+        for j in range(1, n):
+            cost = cost + d[perms[:, j - 1], perms[:, j]]
+        best = int(np.argmin(cost))
+        return float(cost[best]), [int(t) for t in perms[best]]
     idx = np.arange(n)
     bit = (1 << idx).astype(np.int64)
     dp = np.full((1 << n, n), np.inf)
@@ -213,7 +232,7 @@ def held_karp(d0: NDArray[np.float64], d: NDArray[np.float64]) -> tuple[float, l
         prev = masks[:, None] ^ bit  # mask without j (for j in mask)
         cand = dp[prev] + d.T[None]  # cand[c, j, k] = dp[mask - j, k] + d[k, j]
         k = cand.argmin(axis=2)
-        val = np.take_along_axis(cand, k[..., None], axis=2)[..., 0]
+        val = cand.min(axis=2)  # the value at k (cheaper than gathering it)
         dp[masks] = np.where(has, val, np.inf)
         par[masks] = k
     full = (1 << n) - 1
