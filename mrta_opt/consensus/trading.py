@@ -49,7 +49,7 @@ score exceeds ``tol`` (``1e-9`` times the mission scale); the two new routes
 are then re-ordered exactly as they were scored, so the pair's distance falls
 by the score (by at least the raw gain where a route is longer). On the
 tuning worlds (validation worlds 100-159 and generated ones) this adds
-0.15-0.5 % at 15-20 agents for about 10 ms at 20 x 80.
+0.15-0.5 % (mean cost) at 15-20 agents for 5-10 ms at 20 x 80.
 
 Both sides of a pair evaluate it in the same canonical order (lower agent
 first), by a computation that does not depend on which other pairs are
