@@ -10,6 +10,9 @@ Tables (each printed with the command that produced it):
    bidder with warping on and off, ``warped``, ``time_discounted`` and
    ``greedy``. Columns: median and p10 eta, p95 rounds, not-converged runs,
    median ms per solve.
+   Warping-off rows run until the round cap on most worlds, so
+   ``--nowarp-worlds`` may limit them to each set's first worlds; the
+   tables below use warping on only.
 2. Generalisation to 50 agents x 200 tasks (loose): eta against the
    ``lp+cuts`` lower bound (so a lower bound on the true eta).
 3. Message loss: ring graph, ``drop_prob=0.2``, 10 agents.
@@ -59,18 +62,24 @@ def _methods(bidders: list[str]) -> list[tuple[str, str, dict[str, Any]]]:
     return out
 
 
-def _run(problems: list, methods: list, workers: int, extra: dict[str, Any] | None = None):
+def _run(problems: list, methods: list, workers: int, extra: dict[str, Any] | None = None,
+         nowarp_worlds: int | None = None):  # fmt: skip
+    """Solutions per method label; ``nowarp`` rows on the first ``nowarp_worlds`` only."""
     jobs, keys = [], []
+    out: dict[str, list] = {}
     for label, method, opts in methods:
         o = dict(opts)
         if method == "cbba":
             o.setdefault("max_iterations", 100)
             o.setdefault("improve", "none")
             o.update(extra or {})
-        for k, p in enumerate(problems):
+        subset = problems
+        if label.endswith("nowarp") and nowarp_worlds is not None:
+            subset = problems[:nowarp_worlds]
+        out[label] = [None] * len(subset)
+        for k, p in enumerate(subset):
             jobs.append(Job(p, method, o))
             keys.append((label, k))
-    out: dict[str, list] = {label: [None] * len(problems) for label, _, _ in methods}
     for res in run_jobs(jobs, workers=workers):
         label, k = keys[res.index]
         out[label][k] = res.solution
@@ -114,10 +123,12 @@ def validation_tables(args: argparse.Namespace, methods: list) -> None:
             problems, ref = ds.problems[:n_worlds], list(ds.optimal_costs[:n_worlds])
             unproven = sum(r is None for r in ref)
             t0 = time.perf_counter()
-            sols = _run(problems, methods, args.workers)
+            sols = _run(problems, methods, args.workers, nowarp_worlds=args.nowarp_worlds)
             rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+            nowarp = min(len(problems), args.nowarp_worlds)
             _print(
-                f"{n_a} agents, {capacity} capacity: {len(problems)} worlds of {path.name}, "
+                f"{n_a} agents, {capacity} capacity: {len(problems)} worlds of {path.name} "
+                f"(nowarp rows: the first {nowarp}), "
                 f"{unproven} without a proven optimum (left out of eta), "
                 f"{time.perf_counter() - t0:.0f} s",
                 rows,
@@ -183,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--large", type=int, default=5, help="50 x 200 worlds (0: skip)")
     ap.add_argument("--loss-worlds", type=int, default=300, help="worlds of the message-loss row")
     ap.add_argument("--workers", type=int, default=2, help="process-pool size")
+    ap.add_argument("--nowarp-worlds", type=int, default=1000,
+                    help="worlds per set for the warping-off rows (run to the cap)")  # fmt: skip
     ap.add_argument("--speed-worlds", type=int, default=20,
                     help="20 x 80 worlds per capacity in the speed table (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
@@ -192,12 +205,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"learned bidders: {', '.join(bidders) or 'none shipped'}")
     methods = _methods(bidders)
     validation_tables(args, methods)
+    warped_only = [m for m in methods if not m[0].endswith("nowarp")]  # nowarp runs to the cap
     if args.large:
-        large_table(args, methods)
+        large_table(args, warped_only)
     if args.loss_worlds:
-        loss_table(args, methods)
+        loss_table(args, warped_only)
     if args.speed_worlds:
-        speed_table(args, methods)
+        speed_table(args, warped_only)
     return 0
 
 
