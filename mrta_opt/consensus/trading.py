@@ -451,17 +451,7 @@ def best_pair_moves(
     out = (np.full(n_e, -np.inf), *(np.zeros(n_e, dtype=np.intp) for _ in range(5)))
     if problem.n_tasks == 0 or n_e == 0:
         return out
-    if dn is None:
-        dn = node_distances(problem)
-    # pairs are evaluated in groups of similar width (padding does not change a
-    # result: every entry is computed on its own, ties are broken by index)
-    width = np.array([1 + max(len(a), len(b)) for a, b in zip(routes_lo, routes_hi)])
-    group = np.searchsorted(_WIDTHS, width)
-    for g in np.unique(group):
-        sel = np.nonzero(group == g)[0]
-        res = _pair_moves(
-            problem, lo[sel], hi[sel], [routes_lo[e] for e in sel], [routes_hi[e] for e in sel], dn
-        )
+    for sel, res in _grouped_pair_moves(problem, lo, hi, routes_lo, routes_hi, dn):
         for o, r in zip(out, res):
             o[sel] = r
     return out
@@ -485,28 +475,29 @@ def candidate_moves(
     out: list[list[Move]] = [[] for _ in lo]
     if problem.n_tasks == 0 or len(lo) == 0:
         return out
-    if dn is None:
-        dn = node_distances(problem)
-    width = np.array([1 + max(len(a), len(b)) for a, b in zip(routes_lo, routes_hi)])
-    group = np.searchsorted(_WIDTHS, width)
-    for g in np.unique(group):
-        sel = np.nonzero(group == g)[0]
-        res = _pair_moves(
-            problem,
-            lo[sel],
-            hi[sel],
-            [routes_lo[e] for e in sel],
-            [routes_hi[e] for e in sel],
-            dn,
-            top,
-            floor,
-        )
+    for sel, res in _grouped_pair_moves(problem, lo, hi, routes_lo, routes_hi, dn, top, floor):
         for e, c in zip(sel, res[-1]):
             out[e] = c
     return out
 
 
 _WIDTHS = np.array([4, 6, 8, 11, 16, 23, 32, 45, 64, 90, 128])
+
+
+def _grouped_pair_moves(problem, lo, hi, routes_lo, routes_hi, dn, top=0, floor=-np.inf):
+    """``(pair indices, _pair_moves result)`` per group of pairs of similar width.
+
+    Padding does not change a result: every entry is computed on its own and
+    ties are broken by index, so a pair's moves do not depend on its group.
+    """
+    if dn is None:
+        dn = node_distances(problem)
+    width = np.array([1 + max(len(a), len(b)) for a, b in zip(routes_lo, routes_hi)])
+    group = np.searchsorted(_WIDTHS, width)
+    for g in np.unique(group):
+        sel = np.nonzero(group == g)[0]
+        routes = [routes_lo[e] for e in sel], [routes_hi[e] for e in sel]
+        yield sel, _pair_moves(problem, lo[sel], hi[sel], *routes, dn, top, floor)
 
 
 def _pair_moves(problem, lo, hi, routes_lo, routes_hi, dn, top=0, floor=-np.inf):
