@@ -164,15 +164,16 @@ def speed_table(args: argparse.Namespace, methods: list) -> None:
     torch.set_num_threads(1)
     problems = [worlds.random_problem(20, 80, seed=80_000 + k, capacity=cap)
                 for k in range(args.speed_worlds) for cap in ("loose", "tight")]  # fmt: skip
-    ms: dict[str, list[float]] = {label: [] for label, _, _ in methods}
+    runs = [(label, method, dict(opts, improve="none") if method == "cbba" else opts)
+            for label, method, opts in methods]  # fmt: skip
+    ms: dict[str, list[float]] = {label: [] for label, _, _ in runs}
     for p in problems[:2]:  # warm-up: model loading, caches
-        for _, method, opts in methods:
+        for _, method, opts in runs:
             mrta_opt.solve(p, method, **opts)
     for p in problems:
-        for label, method, opts in methods:
-            o = dict(opts, improve="none") if method == "cbba" else opts
+        for label, method, opts in runs:
             t0 = time.perf_counter()
-            mrta_opt.solve(p, method, **o)
+            mrta_opt.solve(p, method, **opts)
             ms[label].append(1000 * (time.perf_counter() - t0))
     base = np.median(ms["cbba/warped"])
     print(f"\n## Speed: 20 x 80, {len(problems)} worlds (half loose, half tight), one thread, "
