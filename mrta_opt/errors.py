@@ -38,6 +38,15 @@ class DataFormatError(MrtaError, ValueError):
     """A file is corrupt, has the wrong schema version, or does not fit its problem."""
 
 
+class PathError(DataFormatError):
+    """A path names what the toolkit will not read or write as a data file.
+
+    A FIFO, device, socket or folder where a file is expected, an output
+    that is the input being read, a path under a regular file, an empty name
+    or one holding a NUL.
+    """
+
+
 class CommunicationGraphError(MrtaError, ValueError):
     """A communication graph is malformed or disconnected."""
 

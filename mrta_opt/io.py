@@ -6,14 +6,13 @@ import json
 import math
 import os
 import sys
-import tempfile
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, MrtaError
+from mrta_opt.files import atomic_write_text, read_regular_text
 from mrta_opt.problem import Problem
 from mrta_opt.solution import BOUND_TOL, Solution, Status, normalize_routes
 
@@ -129,39 +128,6 @@ def _json_default(value: Any) -> Any:
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
 
 
-def _target(path: Path) -> Path:
-    """Where writing ``path`` lands: a symlink (chain) resolves to its final target."""
-    if path.is_symlink():
-        return Path(os.path.realpath(path))
-    return path
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file and rename.
-
-    A symlink at ``path`` is kept: the text goes, atomically, to the file it
-    points to (the temporary file is made next to that target). A folder at
-    ``path`` is refused with :class:`DataFormatError`.
-    """
-    path = _target(Path(path))
-    if path.is_dir():
-        raise DataFormatError(f"{path}: is a folder; give a file name to write to")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    try:
-        os.fchmod(fd, 0o666 & ~umask)
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None = None) -> None:
     """Save a problem, solution or dataset as versioned JSON, atomically.
 
@@ -180,8 +146,9 @@ def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None
 
     Raises
     ------
-    DataFormatError
-        If ``path`` is an existing folder.
+    PathError
+        If ``path`` is a folder, a FIFO, a device or anything else that is
+        not a regular file (see :func:`mrta_opt.files.atomic_write`).
     """
     doc = to_dict(obj, problem)
     atomic_write_text(path, json.dumps(doc, default=_json_default, allow_nan=False))
@@ -389,12 +356,11 @@ def load(path: str | os.PathLike[str]) -> Saveable:
         On unreadable or corrupt JSON, a wrong format or schema version, or
         a solution that does not fit its problem.
     """
-    path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_text(path)
     except FileNotFoundError:
         raise
-    except (OSError, UnicodeDecodeError) as exc:
+    except OSError as exc:
         raise DataFormatError(f"{path}: cannot read: {exc}") from None
     return loads(text, where=str(path))
 
