@@ -9,7 +9,10 @@ registry imports no method.
 
 from __future__ import annotations
 
+import decimal
 import inspect
+import math
+import numbers
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
@@ -107,13 +110,39 @@ _LOCKS_GUARD = threading.Lock()
 # -- option checks shared by the methods ---------------------------------------------
 def _bad(where: str, name: str, value: Any, accepted: str) -> InvalidOptionError:
     prefix = f"{where}: " if where else ""
-    return InvalidOptionError(f"{prefix}option {name}={value!r} is invalid; accepted: {accepted}")
+    try:
+        shown = repr(value)
+    except Exception:  # a value whose repr raises is still named by its type
+        shown = f"<{type(value).__name__}>"
+    if len(shown) > 60:
+        shown = shown[:45] + "..." + shown[-12:]
+    return InvalidOptionError(f"{prefix}option {name}={shown} is invalid; accepted: {accepted}")
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
-        value, (bool, np.bool_)
-    )
+def _is_integer(value: Any) -> bool:
+    """A Python int of any size or a numpy integer, but not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def _as_real(value: Any) -> float | None:
+    """``value`` as a float if it is a real number, else ``None``.
+
+    Real numbers are Python ints of any size, floats, numpy integer and
+    floating scalars of every width, :class:`fractions.Fraction` (any
+    :class:`numbers.Real`) and :class:`decimal.Decimal`. Booleans, complex
+    numbers, strings and objects whose ``__float__`` raises are not. A value
+    too large for a float becomes ``+-inf``; NaN stays NaN.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        return None
+    if not isinstance(value, (numbers.Real, decimal.Decimal, np.integer, np.floating)):
+        return None
+    try:
+        return float(value)
+    except OverflowError:  # an int beyond the float range
+        return math.inf if value > 0 else -math.inf
+    except Exception:  # a Real whose __float__ raises is not a usable number
+        return None
 
 
 def check_int(
@@ -121,7 +150,8 @@ def check_int(
 ) -> int | None:
     """``value`` as an int, or :class:`InvalidOptionError` naming the option.
 
-    Booleans, floats (even ``2.0``) and strings are rejected.
+    Python ints of any size and numpy integers are accepted; booleans,
+    floats (even ``2.0``), ``Fraction``, ``Decimal`` and strings are rejected.
 
     Parameters
     ----------
@@ -142,8 +172,8 @@ def check_int(
     """
     if value is None and allow_none:
         return None
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
-    if not ok or (minimum is not None and value < minimum):
+    ok = _is_integer(value)
+    if not ok or (minimum is not None and int(value) < minimum):
         accepted = "an integer" + (f" >= {minimum}" if minimum is not None else "")
         raise _bad(where, name, value, accepted + (" or None" if allow_none else ""))
     return int(value)
@@ -164,7 +194,10 @@ def check_number(
     """``value`` as a float within ``[low, high]`` (ends open as asked), else
     :class:`InvalidOptionError` naming the option and the accepted range.
 
-    Booleans, strings, NaN and (unless ``allow_inf``) infinities are rejected.
+    Any real number is accepted (ints of any size, numpy scalars of every
+    width, ``Fraction``, ``Decimal``); booleans, strings, complex numbers,
+    objects whose ``__float__`` raises, NaN and (unless ``allow_inf``)
+    infinities, including ints too large for a float, are rejected.
 
     Parameters
     ----------
@@ -187,10 +220,10 @@ def check_number(
     """
     if value is None and allow_none:
         return None
-    ok = _is_real(value) and not np.isnan(value)
-    if ok:
-        v = float(value)
-        ok = (allow_inf or np.isfinite(v)) and (v > low if low_open else v >= low)
+    v = _as_real(value)
+    ok = v is not None and not math.isnan(v)
+    if v is not None and ok:
+        ok = (allow_inf or math.isfinite(v)) and (v > low if low_open else v >= low)
         ok = ok and (v < high if high_open else v <= high)
     if not ok:
         kind = "a number" if allow_inf else "a finite number"
@@ -203,7 +236,8 @@ def check_number(
             accepted = f"{kind} in {lo}{low:g}, {high:g}{hi}"
         accepted += " or None" if allow_none else ""
         raise _bad(where, name, value, accepted)
-    return float(value)
+    assert v is not None
+    return v
 
 
 def check_bool(where: str, name: str, value: Any) -> bool:

@@ -1,4 +1,17 @@
-"""Shared fixtures and settings for the test suite."""
+"""Shared fixtures and settings for the test suite.
+
+Hypothesis profiles (``HYPOTHESIS_PROFILE=<name> python -m pytest``):
+
+``repeatable`` (the default)
+    Derandomised, with no example database: every run on every machine
+    checks the same examples, so a red test is red everywhere.
+``fuzz``
+    For maintainers hunting new failures: ten times the examples, fresh
+    random seeds on every run, and failing examples kept in
+    ``.hypothesis/`` so a rerun replays them first. Run it before a release
+    and turn every failure it finds into a fix (and, where it helps, an
+    explicit ``@example`` so the repeatable profile checks it too).
+"""
 
 from __future__ import annotations
 
@@ -7,6 +20,16 @@ import os
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 from hypothesis import settings
+from hypothesis.database import DirectoryBasedExampleDatabase
 
-settings.register_profile("ci", max_examples=60, deadline=None)
-settings.load_profile("ci")
+settings.register_profile(
+    "repeatable", max_examples=60, deadline=None, derandomize=True, database=None
+)
+settings.register_profile(
+    "fuzz",
+    max_examples=600,
+    deadline=None,
+    derandomize=False,
+    database=DirectoryBasedExampleDatabase(".hypothesis/examples"),
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))

@@ -180,7 +180,7 @@ DOCS = _documents()
 PATHS = [(k, path) for k, d in enumerate(DOCS) for path in _paths(d)]
 
 
-@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=5 * settings().max_examples, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(PATHS), JSON)
 def test_fuzz_any_field_any_value_is_valid_or_a_format_error(where, value):
     """Replace any field of a valid document by any JSON value: valid or DataFormatError."""

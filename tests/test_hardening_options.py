@@ -134,8 +134,10 @@ NOT_INT = st.one_of(NOT_NUMBER, st.floats(allow_nan=False).filter(lambda x: x !=
 
 
 def _below(low):
-    return st.floats(max_value=low, exclude_max=True, allow_nan=False) | st.integers(
-        max_value=int(np.ceil(low)) - 1
+    return (
+        st.floats(max_value=low, exclude_max=True, allow_nan=False)
+        | st.integers(max_value=int(np.ceil(low)) - 1)
+        | st.integers(max_value=-(2**63) - 1)  # below int64: numpy cannot hold it
     )
 
 
