@@ -18,7 +18,10 @@ from mrta_opt.problem import MAX_COORDINATE, Problem
 __all__ = [
     "PAPER_SIDE_RANGE",
     "PAPER_VALIDATION_AGENTS",
+    "WORLD_FAMILIES",
     "CapacityPolicy",
+    "family_set",
+    "family_world",
     "paper_world",
     "random_problem",
     "resolve_capacity",
@@ -35,6 +38,13 @@ PAPER_VALIDATION_AGENTS = (5, 10, 15, 20)
 PAPER_TASKS_PER_AGENT = (2, 4)
 TRAINING_SEED = 20260
 VALIDATION_SEED = 20261
+FAMILY_SEED = 20262
+
+#: named world families beside the paper's uniform square (:func:`family_set`)
+WORLD_FAMILIES: tuple[str, ...] = ("uniform", "clustered", "rectangular")
+_CLUSTERS = (2, 5)  # clustered: this many task clusters (inclusive)
+_CLUSTER_STD = 0.06  # clustered: each cluster's standard deviation, as a share of the side
+_ASPECT = 4.0  # rectangular: width / height, at the paper square's area
 
 
 def resolve_capacity(policy: CapacityPolicy, n_agents: int, n_tasks: int) -> int | None:
@@ -152,3 +162,95 @@ def validation_set(
         paper_world(_rng(base, k), n_agents, (lo * n_agents, hi * n_agents), capacity=capacity)
         for k in range(n_worlds)
     ]
+
+
+def _check_family(family: object) -> str:
+    if not isinstance(family, str) or family not in WORLD_FAMILIES:
+        raise InvalidProblemError(
+            f"unknown world family {family!r}; known: {', '.join(WORLD_FAMILIES)}"
+        )
+    return family
+
+
+def family_world(
+    rng: np.random.Generator,
+    family: str,
+    n_agents: int,
+    n_tasks: int,
+    side: float,
+    capacity: CapacityPolicy = "loose",
+) -> Problem:
+    """One world of a named family, at the area of a ``side x side`` square.
+
+    ``uniform``
+        Agents and tasks uniform in the square (the reference paper's worlds).
+    ``clustered``
+        Agents uniform in the square; tasks drawn from a Gaussian mixture of
+        2-5 equally likely clusters, centred uniformly in the middle 70 % of
+        the square, each with standard deviation ``0.06 * side``, clipped to
+        the square.
+    ``rectangular``
+        Agents and tasks uniform in a 4:1 rectangle of the same area
+        (``2 side x side / 2``).
+    """
+    family = _check_family(family)
+    if family == "uniform":
+        return _uniform_world(rng, n_agents, n_tasks, side, capacity)
+    if family == "clustered":
+        agents = rng.uniform(0.0, side, size=(n_agents, 2))
+        k = int(rng.integers(_CLUSTERS[0], _CLUSTERS[1] + 1))
+        centres = rng.uniform(0.15 * side, 0.85 * side, size=(k, 2))
+        which = rng.integers(0, k, size=n_tasks)
+        tasks = centres[which] + rng.normal(0.0, _CLUSTER_STD * side, size=(n_tasks, 2))
+        tasks = np.clip(tasks, 0.0, side)
+    else:
+        box = np.array([side * math.sqrt(_ASPECT), side / math.sqrt(_ASPECT)])
+        agents = rng.uniform(0.0, 1.0, size=(n_agents, 2)) * box
+        tasks = rng.uniform(0.0, 1.0, size=(n_tasks, 2)) * box
+    return Problem(agents, tasks, resolve_capacity(capacity, n_agents, n_tasks))
+
+
+def family_set(
+    family: str,
+    n_agents: int,
+    n_worlds: int = 100,
+    seed: int | None = None,
+    capacity: CapacityPolicy = "loose",
+) -> list[Problem]:
+    """Worlds of a named family, sized as the paper's validation sets.
+
+    ``N_t`` is uniform in ``[2 N_u, 4 N_u]`` and the area that of a square of
+    side uniform in ``[25, 55]``, as in :func:`validation_set`; only the
+    layout differs (see :func:`family_world`). The default seed depends on
+    the family and ``n_agents`` and differs from the training and validation
+    seeds, so these sets are never seen in training or selection. World
+    ``k`` depends only on the seed and ``k``.
+
+    Parameters
+    ----------
+    family : {'uniform', 'clustered', 'rectangular'}
+        The layout (:data:`WORLD_FAMILIES`).
+    n_agents : int
+        Swarm size (at least 1).
+    n_worlds : int
+        How many worlds.
+    seed : int, optional
+        Seed of the set.
+    capacity : {'loose', 'tight'}, int or None
+        Capacity policy (see :func:`resolve_capacity`).
+    """
+    family = _check_family(family)
+    if isinstance(n_agents, bool) or not isinstance(n_agents, (int, np.integer)) or n_agents < 1:
+        raise InvalidProblemError(f"n_agents must be an integer >= 1, got {n_agents!r}")
+    if isinstance(n_worlds, bool) or not isinstance(n_worlds, (int, np.integer)) or n_worlds < 0:
+        raise InvalidProblemError(f"n_worlds must be an integer >= 0, got {n_worlds!r}")
+    index = WORLD_FAMILIES.index(family)
+    base = (FAMILY_SEED * 10 + index) * 1000 + int(n_agents) if seed is None else seed
+    lo, hi = PAPER_TASKS_PER_AGENT
+    out = []
+    for k in range(int(n_worlds)):
+        rng = _rng(base, k)
+        n_tasks = int(rng.integers(lo * n_agents, hi * n_agents + 1))
+        side = float(rng.uniform(*PAPER_SIDE_RANGE))
+        out.append(family_world(rng, family, int(n_agents), n_tasks, side, capacity))
+    return out

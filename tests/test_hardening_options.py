@@ -159,14 +159,14 @@ BAD_OPTIONS: dict[str, dict[str, st.SearchStrategy]] = {
         | st.just(np.ones((2, 2))),
     },
     "pyvrp": {
-        "time_limit": NOT_NUMBER | st.none() | _below(1e-300) | st.just(INF) | st.just(0.0),
+        "time_limit": NOT_NUMBER | st.none() | _below(0) | st.just(INF) | st.just(0.0),
         "seed": NOT_INT | st.integers(max_value=-1) | st.just(2**32),
         "certify": st.integers() | st.text(max_size=2) | st.none(),
         "scale": NOT_NUMBER | _below(1e-300) | st.just(INF) | st.just(0) | st.just(1e-12),
     },
     "milp": {
         "threads": NOT_INT | st.integers(max_value=0),
-        "time_limit": NOT_NUMBER | st.just(INF) | _below(1e-300),
+        "time_limit": NOT_NUMBER | st.just(INF) | _below(0) | st.just(0.0) | st.just(-0.0),
         "mip_gap": NOT_NUMBER | st.none() | _below(0) | st.floats(min_value=1.0),
         "formulation": st.text(max_size=4) | st.integers() | st.none(),
         "backend": st.text(max_size=4) | st.lists(st.text(max_size=2), max_size=1) | st.none(),

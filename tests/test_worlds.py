@@ -59,3 +59,44 @@ def test_sets_are_prefix_stable_and_independent():
     assert worlds.training_set(3) == worlds.training_set(10)[:3]
     assert worlds.validation_set(5, 3)[0] != worlds.training_set(3)[0]
     assert worlds.validation_set(5, 3, seed=1) != worlds.validation_set(5, 3)
+
+
+@pytest.mark.parametrize("family", worlds.WORLD_FAMILIES)
+def test_family_sets_are_seeded_prefix_stable_and_sized_as_validation(family):
+    a = worlds.family_set(family, 5, n_worlds=6, capacity="tight")
+    b = worlds.family_set(family, 5, n_worlds=3, capacity="tight")
+    for p, q in zip(a, b):
+        assert np.array_equal(p.tasks, q.tasks) and np.array_equal(p.agents, q.agents)
+    for p in a:
+        assert 10 <= p.n_tasks <= 20 and p.n_agents == 5
+        assert p.capacity == -(-p.n_tasks // 5) + 1
+        assert (p.tasks >= 0).all() and (p.agents >= 0).all()
+
+
+def test_families_differ_in_layout():
+    rect = np.vstack([p.tasks for p in worlds.family_set("rectangular", 10, 20)])
+    width, height = rect.max(axis=0) - rect.min(axis=0)
+    assert 3.0 < width / height < 5.0  # a 4:1 workspace
+    uni = worlds.family_set("uniform", 10, 20)
+    clu = worlds.family_set("clustered", 10, 20)
+
+    def nearest(ps):  # mean nearest-task distance over the diagonal
+        out = []
+        for p in ps:
+            d = p.task_task_dist + np.diag(np.full(p.n_tasks, np.inf))
+            box = np.ptp(np.vstack([p.agents, p.tasks]), axis=0)
+            out.append(d.min(axis=1).mean() / np.linalg.norm(box))
+        return np.mean(out)
+
+    assert nearest(clu) < 0.6 * nearest(uni)  # clustered tasks sit closer together
+    assert not np.array_equal(uni[0].tasks, worlds.validation_set(10, 1)[0].tasks)
+
+
+@pytest.mark.parametrize(
+    "args, match",
+    [(("spiral", 5), "unknown world family"), (("uniform", 0), "n_agents"),
+     (("uniform", 2, -1), "n_worlds"), (("uniform", 2.5), "n_agents")],
+)  # fmt: skip
+def test_family_set_refuses_bad_arguments(args, match):
+    with pytest.raises(InvalidProblemError, match=match):
+        worlds.family_set(*args)
