@@ -9,7 +9,7 @@ import pytest
 
 import mrta_opt
 from mrta_opt import worlds
-from mrta_opt.consensus import CbbaEngine, step_many, trading
+from mrta_opt.consensus import CbbaEngine, StepResult, TradeStepResult, step_many, trading
 from mrta_opt.consensus.trading import (
     MOVE_KINDS,
     apply_move,
@@ -268,14 +268,14 @@ def test_every_round_is_valid_and_cost_never_increases(graph, drop_prob):
         p = worlds.random_problem(n_a, n_t, seed=10 + k, capacity=cap)
         engine, steps = _run(p, graph, drop_prob, seed=k)
         phase3 = [s for s in steps if s.phase == "improve"]
-        assert phase3 and phase3[-1].improve_done
+        assert phase3 and phase3[-1].status == "local_optimum"
         imp = engine.improver
         costs = [imp.initial_cost] + [s.cost for s in phase3]
         assert all(b <= a + 1e-9 for a, b in itertools.pairwise(costs))
-        for s in phase3:
-            assert (s.assignment >= 0).all() and s.n_conflicts == 0
-            counts = np.bincount(s.assignment, minlength=n_a)
-            assert (counts <= p.max_route_length).all()
+        for s, before in zip(phase3, costs):
+            _valid(p, s.routes)  # every task on exactly one route, each within L_t
+            assert s.cost == pytest.approx(p.total_cost(s.routes))
+            assert s.cost_change == pytest.approx(s.cost - before, abs=1e-9)
         _valid(p, engine.result().routes)
         assert engine.result().info["improve_status"] == "local_optimum"
 
@@ -328,8 +328,7 @@ def test_each_round_valid_under_heavy_loss_step_by_step():
     engine.run(max_iterations=40)
     for s in engine.history:
         if s.phase == "improve":
-            assert (s.assignment >= 0).all()
-            assert np.bincount(s.assignment, minlength=6).max() <= p.max_route_length
+            _valid(p, s.routes)
     in_doubt = 0
     for seed in range(10):  # a proposer in doubt is resolved later, the allocation stays valid
         e = CbbaEngine(graph="ring", drop_prob=0.3, seed=seed, improve="trade")
@@ -358,6 +357,8 @@ def test_each_agent_trades_at_most_once_per_round():
         p = worlds.random_problem(10, 30, seed=seed, capacity="tight")
         _, steps = _run(p, "complete")
         for s in steps:
+            if s.phase != "improve":
+                continue  # consensus rounds make no trades
             who = [a for t in s.trades for a in (t.proposer, t.acceptor)]
             assert len(who) == len(set(who))
 
@@ -401,6 +402,31 @@ def test_works_with_every_classic_bidder(bidder):
     a = mrta_opt.solve(p, "cbba", bidder=bidder, improve="none")
     b = mrta_opt.solve(p, "cbba", bidder=bidder, improve="trade")
     assert b.cost <= a.cost + 1e-9
+
+
+def test_phase_three_steps_report_trading_rounds():
+    """A Phase-3 step is a TradeStepResult whose fields add up to the run's accounting."""
+    p = worlds.random_problem(6, 18, seed=3, capacity="tight")
+    engine, steps = _run(p, "ring", 0.2, seed=1)
+    phase3 = [s for s in steps if s.phase == "improve"]
+    assert all(isinstance(s, TradeStepResult) for s in phase3)
+    assert all(isinstance(s, StepResult) for s in steps if s.phase == "consensus")
+    assert not hasattr(phase3[0], "picks") and not hasattr(phase3[0], "n_conflicts")
+    info = engine.result().info
+    assert [s.improve_round for s in phase3] == list(range(1, len(phase3) + 1))
+    assert [s.round - s.improve_round for s in phase3] == [info["consensus_rounds"]] * len(phase3)
+    assert sum(len(s.trades) for s in phase3) == info["trades"]
+    assert sum(s.messages for s in phase3) == info["improve_messages"]
+    assert sum(s.delivered for s in phase3) == info["improve_delivered"]
+    assert sum(s.cost_change for s in phase3) == pytest.approx(
+        p.total_cost(engine.result().routes) - info["cost_before_improve"], abs=1e-9
+    )
+    assert all(s.status == "trading" and not s.done for s in phase3[:-1])
+    assert phase3[-1].status == info["improve_status"] == "local_optimum" and phase3[-1].done
+    assert phase3[-1].routes == engine.result().routes
+    capped = CbbaEngine(graph="ring", improve="trade", improve_rounds=1).reset(p)
+    capped.start_improvement()
+    assert capped.step().status == "round_cap"
 
 
 def test_step_requests_and_step_many_in_phase_three():

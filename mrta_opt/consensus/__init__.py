@@ -9,7 +9,7 @@ the agreed allocation by route re-ordering and neighbour trades.
 """
 
 from mrta_opt.consensus.allocation import final_routes
-from mrta_opt.consensus.engine import CbbaEngine, CbbaResult, StepResult
+from mrta_opt.consensus.engine import CbbaEngine, CbbaResult, StepResult, TradeStepResult
 from mrta_opt.consensus.graphs import CommGraph, communication_graph
 from mrta_opt.consensus.lockstep import step_many
 from mrta_opt.consensus.oracle import as_greedy_score
@@ -30,6 +30,7 @@ __all__ = [
     "Improver",
     "StepResult",
     "TradeRecord",
+    "TradeStepResult",
     "as_greedy_score",
     "communication_graph",
     "final_routes",

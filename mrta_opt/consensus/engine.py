@@ -17,7 +17,8 @@ With ``improve="route"`` or ``"trade"`` a run goes on with Phase 3
 been ended by ``run``'s cap or :meth:`CbbaEngine.start_improvement`): agents
 re-order their routes and trade tasks with their neighbours, one round per
 ``step()``, until a local optimum or ``improve_rounds``. A Phase-3 round makes
-no bid requests; ``engine.done`` tells when the whole run is over::
+no bid requests and returns a :class:`TradeStepResult` (a consensus round a
+:class:`StepResult`); ``engine.done`` tells when the whole run is over::
 
     engine = CbbaEngine(improve="trade")
     engine.reset(problem)
@@ -29,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Generator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -55,12 +56,12 @@ from mrta_opt.problem import Problem
 from mrta_opt.registry import check_choice, check_int, check_number
 from mrta_opt.solution import Status
 
-__all__ = ["CbbaEngine", "CbbaResult", "StepResult"]
+__all__ = ["CbbaEngine", "CbbaResult", "StepResult", "TradeStepResult"]
 
 
 @dataclass(frozen=True)
 class StepResult:
-    """What one round did.
+    """What one consensus round (Phase 1 then Phase 2) did.
 
     Attributes
     ----------
@@ -82,18 +83,11 @@ class StepResult:
         Every agent holds the same ``y`` and ``z``.
     converged : bool
         Nothing changed for ``patience`` rounds and the agents agree.
-    phase : {"consensus", "improve"}
-        Which phase the round belongs to. A Phase-3 round fills ``changed``
-        (routes that changed), ``added``/``released`` (tasks gained/given
-        away), ``messages``/``delivered`` and ``assignment`` (the decided
-        routes' owners, ``n_conflicts`` 0); ``picks`` is all ``-1``.
-    trades : tuple of TradeRecord
-        Trades committed this round (Phase 3).
-    cost : float or None
-        Total distance of the allocation at the end of a Phase-3 round.
-    improve_done : bool
-        Phase 3 has reached a local optimum (a quiet round).
+    phase : str
+        ``"consensus"`` (a class constant; :class:`TradeStepResult` has ``"improve"``).
     """
+
+    phase: ClassVar[str] = "consensus"
 
     round: int
     changed: NDArray[np.bool_]
@@ -106,10 +100,56 @@ class StepResult:
     n_conflicts: int
     agreed: bool
     converged: bool
-    phase: str = "consensus"
-    trades: tuple[TradeRecord, ...] = ()
-    cost: float | None = None
-    improve_done: bool = False
+
+
+@dataclass(frozen=True)
+class TradeStepResult:
+    """What one Phase-3 round (route re-ordering, neighbour trades) did.
+
+    Attributes
+    ----------
+    round : int
+        The engine's round just run (consensus rounds included).
+    improve_round : int
+        The Phase-3 round (1 for the first).
+    trades : tuple of TradeRecord
+        Trades committed this round (at most one per agent).
+    messages, delivered : int
+        Messages sent (lost ones too) and received this round.
+    routes : tuple of tuple of int
+        The decided allocation after the round: every task on exactly one
+        route, each within ``L_t``.
+    changed : ndarray of bool, shape (n_agents,)
+        Agents whose route changed this round (re-ordered or traded).
+    cost : float
+        Total distance of ``routes``.
+    cost_change : float
+        ``cost`` minus the total distance before the round (never positive).
+    status : {"trading", "local_optimum", "round_cap"}
+        ``"local_optimum"`` after a quiet round (Phase 3 is over),
+        ``"round_cap"`` once ``improve_rounds`` rounds have run without one,
+        else ``"trading"``.
+    phase : str
+        ``"improve"`` (a class constant, as :attr:`StepResult.phase`).
+    """
+
+    phase: ClassVar[str] = "improve"
+
+    round: int
+    improve_round: int
+    trades: tuple[TradeRecord, ...]
+    messages: int
+    delivered: int
+    routes: tuple[tuple[int, ...], ...]
+    changed: NDArray[np.bool_]
+    cost: float
+    cost_change: float
+    status: str
+
+    @property
+    def done(self) -> bool:
+        """Phase 3 has stopped: a local optimum or the round cap."""
+        return self.status != "trading"
 
 
 @dataclass(frozen=True)
@@ -230,7 +270,7 @@ class CbbaEngine:
         self.delivered = 0
         self.quiet_rounds = 0
         self.converged = False
-        self.history: list[StepResult] = []
+        self.history: list[StepResult | TradeStepResult] = []
         self._rng = np.random.default_rng(self.seed)
         self._improver = None
         self._consensus_info: dict[str, Any] = {}
@@ -309,45 +349,39 @@ class CbbaEngine:
             self.problem, self.graph, routes, self.improve, self._rng, self.drop_prob, self.scale
         )
 
-    def _improve_step(self) -> StepResult:
+    def _improve_step(self) -> TradeStepResult:
         imp = self._improver
         assert imp is not None
-        p = self.problem
         before = [list(r) for r in imp.routes]
+        cost_before = imp.cost()
         rep = imp.round()
         self.round += 1
         self.messages += rep.messages
         self.delivered += rep.delivered
-        n_a = p.n_agents
-        added = np.zeros(n_a, dtype=np.intp)
-        released = np.zeros(n_a, dtype=np.intp)
-        owner = np.full(p.n_tasks, -1, dtype=np.intp)
-        for a, (old, new) in enumerate(zip(before, imp.routes)):
-            added[a] = len(set(new) - set(old))
-            released[a] = len(set(old) - set(new))
-            owner[new] = a
-        result = StepResult(
+        if imp.quiet:
+            status = "local_optimum"
+        elif imp.rounds >= self.improve_rounds:
+            status = "round_cap"
+        else:
+            status = "trading"
+        cost = imp.cost()
+        result = TradeStepResult(
             round=self.round,
-            changed=np.array([old != new for old, new in zip(before, imp.routes)], dtype=bool),
-            added=added,
-            released=released,
-            picks=np.full((n_a, p.max_route_length), -1, dtype=np.intp),
+            improve_round=imp.rounds,
+            trades=tuple(rep.trades),
             messages=rep.messages,
             delivered=rep.delivered,
-            assignment=owner,
-            n_conflicts=0,
-            agreed=self.agreed(),
-            converged=self.converged,
-            phase="improve",
-            trades=tuple(rep.trades),
-            cost=imp.cost(),
-            improve_done=imp.quiet,
+            routes=tuple(tuple(r) for r in imp.routes),
+            changed=np.array([old != new for old, new in zip(before, imp.routes)], dtype=bool),
+            cost=cost,
+            cost_change=cost - cost_before,
+            status=status,
         )
         self.history.append(result)
         return result
 
     # -- one round -----------------------------------------------------------
-    def step(self, bids: Bids | ArrayLike | None = None) -> StepResult:
+    def step(self, bids: Bids | ArrayLike | None = None) -> StepResult | TradeStepResult:
         """Run one round: Phase 1 for every agent, then Phase 2; or a Phase-3 round.
 
         Once consensus has converged (or :meth:`start_improvement` was
@@ -360,12 +394,20 @@ class CbbaEngine:
             Bids to use this round instead of the engine's bidder (e.g. a
             policy's actions, computed from :meth:`observe`); they are not
             recomputed after insertions.
+
+        Returns
+        -------
+        StepResult or TradeStepResult
+            A consensus round's :class:`StepResult` (picks, conflicts,
+            agreement, convergence), or a Phase-3 round's
+            :class:`TradeStepResult` (trades, messages, routes, cost change,
+            status); ``result.phase`` is ``"consensus"`` or ``"improve"``.
         """
         return drive(self.step_requests(bids), self.bidder.bid)
 
     def step_requests(
         self, bids: Bids | ArrayLike | None = None
-    ) -> Generator[LocalView, Bids | ArrayLike, StepResult]:
+    ) -> Generator[LocalView, Bids | ArrayLike, StepResult | TradeStepResult]:
         """One round as a coroutine: yields every bid request, receives its bids.
 
         ``step()`` answers the requests with the engine's bidder; a caller
@@ -374,7 +416,8 @@ class CbbaEngine:
         the :class:`~mrta_opt.bidders.LocalView` a bidder would get, and the
         answer anything a bidder may return. The generator's return value
         (``StopIteration.value``) is the round's :class:`StepResult`. A
-        Phase-3 round yields no request: the coroutine returns at once.
+        Phase-3 round yields no request: the coroutine returns its
+        :class:`TradeStepResult` at once.
         """
         if self.improve != "none" and (self.converged or self._improver is not None):
             self.start_improvement()

@@ -12,7 +12,7 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from mrta_opt.bidders.base import LocalView
-from mrta_opt.consensus.engine import CbbaEngine, StepResult
+from mrta_opt.consensus.engine import CbbaEngine, StepResult, TradeStepResult
 
 __all__ = ["step_many"]
 
@@ -20,7 +20,7 @@ __all__ = ["step_many"]
 def step_many(
     engines: Sequence[CbbaEngine],
     answer: Callable[[list[tuple[int, LocalView]]], Sequence[Any]],
-) -> list[StepResult]:
+) -> list[StepResult | TradeStepResult]:
     """Run one round of every engine, answering their requests in batches.
 
     Parameters
@@ -33,11 +33,12 @@ def step_many(
 
     Returns
     -------
-    list of StepResult
-        One per engine, in order.
+    list of StepResult or TradeStepResult
+        One per engine, in order (a :class:`TradeStepResult` for an engine in
+        Phase 3, which makes no requests).
     """
     gens = [e.step_requests() for e in engines]
-    results: list[StepResult | None] = [None] * len(gens)
+    results: list[StepResult | TradeStepResult | None] = [None] * len(gens)
     pending: dict[int, LocalView] = {}
     for k, gen in enumerate(gens):
         try:
