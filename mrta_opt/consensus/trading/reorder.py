@@ -168,6 +168,9 @@ def reorder_route(
 ) -> Route:
     """``route`` re-ordered: exact up to :data:`HELD_KARP_MAX` tasks, 2-opt/or-opt beyond.
 
+    The new order is taken only when it is shorter by more than ``tol``, so
+    re-ordering never lengthens a route.
+
     Parameters
     ----------
     problem : Problem
@@ -177,8 +180,7 @@ def reorder_route(
     route : list of int
         The tasks, in their current order.
     tol : float
-        The new order is taken only when it is shorter by more than ``tol``,
-        so re-ordering never lengthens a route.
+        How much shorter the new order must be.
     memo : dict, optional
         Keeps the Held-Karp orders by ``(agent, set of tasks)``; it changes
         no result.
