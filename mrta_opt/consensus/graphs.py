@@ -14,7 +14,7 @@ from mrta_opt.problem import Problem
 if TYPE_CHECKING:  # networkx is imported on first use (it takes ~85 ms)
     import networkx as nx
 
-__all__ = ["GRAPH_NAMES", "CommGraph", "GraphSpec", "communication_graph"]
+__all__ = ["GRAPH_NAMES", "CommGraph", "GraphSpec", "check_graph_options", "communication_graph"]
 
 GRAPH_NAMES = ("complete", "line", "ring", "star", "geometric")
 GraphSpec = Union[str, "nx.Graph", NDArray[Any], None]
@@ -145,6 +145,55 @@ def _as_adjacency(spec: Any, n: int) -> NDArray[np.bool_]:
     return adj.astype(bool)
 
 
+def check_graph_options(spec: Any, comm_range: Any = None) -> None:
+    """Check a ``graph`` option and its ``comm_range`` before any world is seen.
+
+    Parameters
+    ----------
+    spec : str, networkx.Graph, array or None
+        The ``graph`` option (see :func:`communication_graph`).
+    comm_range : float, optional
+        The ``comm_range`` option; only ``"geometric"`` reads it.
+
+    Raises
+    ------
+    InvalidGraphError
+        For an empty or unknown graph name, or a ``comm_range`` given with a
+        graph that has no range (every graph but ``"geometric"``).
+    """
+    if isinstance(spec, str) and spec not in GRAPH_NAMES:
+        what = "an empty name" if spec == "" else f"unknown graph {spec!r}"
+        raise InvalidGraphError(
+            f"graph: {what}; use one of {', '.join(GRAPH_NAMES)}, "
+            "a networkx.Graph or an adjacency matrix"
+        )
+    if comm_range is not None and not (isinstance(spec, str) and spec == "geometric"):
+        shown = "'complete' (the default)" if spec is None else _describe(spec)
+        raise InvalidGraphError(
+            f"comm_range={comm_range!r} is given with graph {shown}, which does not read it; "
+            "only graph='geometric' has a range (drop comm_range or use that graph)"
+        )
+
+
+def _describe(spec: Any) -> str:
+    if isinstance(spec, str):
+        return repr(spec)
+    return f"of type {type(spec).__name__}"
+
+
+def _edge_weights_positive(g: nx.Graph) -> None:
+    """Refuse edges whose ``weight`` is not a number > 0 (they would vanish as non-links)."""
+    for u, v, w in g.edges(data="weight", default=1):
+        ok = not isinstance(w, (bool, np.bool_)) and isinstance(
+            w, (int, float, np.integer, np.floating)
+        )
+        if not (ok and np.isfinite(w) and w > 0):
+            raise InvalidGraphError(
+                f"graph: edge ({u}, {v}) has weight {w!r}; every edge of a communication "
+                "graph is a link, so its weight must be a finite number > 0 (or absent)"
+            )
+
+
 def communication_graph(
     spec: GraphSpec, problem: Problem, *, comm_range: float | None = None
 ) -> CommGraph:
@@ -156,24 +205,29 @@ def communication_graph(
         ``"complete"`` (default, also ``None``), ``"line"`` (agents in index
         order), ``"ring"``, ``"star"`` (agent 0 at the hub), ``"geometric"``
         (agents whose starts are within ``comm_range``), a ``networkx.Graph``
-        on nodes ``0..n_agents-1``, or a boolean adjacency matrix.
+        on nodes ``0..n_agents-1`` (an edge's ``weight``, if set, must be a
+        number > 0), or a boolean adjacency matrix.
     problem : Problem
         Supplies the number of agents and their starts.
     comm_range : float, optional
         Radius of ``"geometric"``; default the smallest radius that connects
         the agents (the longest edge of their Euclidean minimum spanning tree).
+        Refused with any other graph, which would ignore it.
 
     Raises
     ------
     CommunicationGraphError
         For a disconnected graph; its subclass ``InvalidGraphError`` (also an
         ``InvalidOptionError``) for wrong nodes, shape or entries (an
-        adjacency matrix holds booleans or 0/1 numbers) or an unknown name.
+        adjacency matrix holds booleans or 0/1 numbers), an edge weight that
+        is not > 0, an empty or unknown name, or ``comm_range`` with a graph
+        other than ``"geometric"``.
     InvalidOptionError
         For a ``comm_range`` that is not a finite number >= 0.
     """
     import networkx as nx
 
+    check_graph_options(spec, comm_range)
     n = problem.n_agents
     if spec is None or isinstance(spec, str):
         name = spec or "complete"
@@ -182,16 +236,11 @@ def communication_graph(
         elif name in ("line", "ring", "star"):
             g = {"line": nx.path_graph, "ring": nx.cycle_graph, "star": nx.star_graph}[name]
             adj = nx.to_numpy_array(g(n - 1 if name == "star" else n), nodelist=range(n)) > 0
-        elif name == "geometric":
+        else:  # geometric (check_graph_options refused every other name)
             pts = problem.agents
             r = _min_connecting_range(pts) if comm_range is None else _as_range(comm_range)
             d = np.linalg.norm(pts[:, None] - pts[None], axis=2)
             adj = d <= r * (1 + 1e-12)
-        else:
-            raise InvalidGraphError(
-                f"unknown graph {name!r}; use one of {', '.join(GRAPH_NAMES)}, "
-                "a networkx.Graph or an adjacency matrix"
-            )
         return _from_adjacency(np.asarray(adj, dtype=bool), name)
     if isinstance(spec, nx.Graph):
         if set(spec.nodes) != set(range(n)):
@@ -200,7 +249,8 @@ def communication_graph(
             )
         if spec.is_directed():
             raise InvalidGraphError("communication graph must be undirected")
-        adj = nx.to_numpy_array(spec, nodelist=range(n)) > 0
+        _edge_weights_positive(spec)
+        adj = nx.to_numpy_array(spec, nodelist=range(n), weight=None) > 0
         return _from_adjacency(adj, str(spec.graph.get("name") or "custom"))
     return _from_adjacency(_as_adjacency(spec, n), "custom")
 
