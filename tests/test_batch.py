@@ -7,7 +7,7 @@ import pytest
 import mrta_opt
 from mrta_opt import ProblemTooLargeError
 from mrta_opt.batch import Job, run_jobs
-from mrta_opt.cli import compare
+from mrta_opt.compare import compare
 
 
 @pytest.fixture(scope="module")

@@ -6,7 +6,8 @@ import subprocess
 import sys
 
 import mrta_opt
-from mrta_opt.cli import default_worlds, main
+from mrta_opt.cli import main
+from mrta_opt.compare import default_worlds
 
 
 def test_main_job_command_prints_its_table():

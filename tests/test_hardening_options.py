@@ -28,7 +28,8 @@ from mrta_opt import (
 )
 from mrta_opt.algorithms import get_method
 from mrta_opt.bidders import BaseBidder, Bids
-from mrta_opt.cli import compare, main, reference_costs, summary_table
+from mrta_opt.cli import main
+from mrta_opt.compare import compare, reference_costs, summary_table
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.consensus.graphs import _min_connecting_range
 from mrta_opt.problem import MAX_COORDINATE
