@@ -1,16 +1,37 @@
-"""The ``mrta-opt`` command: generate worlds, solve, compare methods, list methods."""
+"""The ``mrta-opt`` command: argument parsing and the driver of each command.
+
+Commands: ``methods`` (the registered methods and their options),
+``generate`` (seeded worlds as JSON), ``solve`` (a problem, or every problem
+of a dataset), ``compare`` (a table of methods over worlds), ``dataset
+build`` (solved datasets, resumably), ``study`` (methods x worlds -> a tidy
+table and figures), ``export`` (MPS, LP, VRPLIB or CSV) and ``plot`` (the
+routes of a solved file as an image). The library behind them is
+:mod:`mrta_opt.compare`, :mod:`mrta_opt.studies`,
+:mod:`mrta_opt.dataset_builder` and :mod:`mrta_opt.export`.
+
+Every failure the command can predict is an :class:`~mrta_opt.errors.MrtaError`,
+printed as one line with exit status 2.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from mrta_opt import __version__, worlds
-from mrta_opt.algorithms import method_specs, methods
+from mrta_opt import __version__
+from mrta_opt._cli_args import capacity as _capacity
+from mrta_opt._cli_args import chosen_methods as _chosen_methods
+from mrta_opt._cli_args import command_line as _command_line
+from mrta_opt._cli_args import csv_items as _csv_items
+from mrta_opt._cli_args import int_items as _int_items
+from mrta_opt._cli_args import method_options as _method_options
+from mrta_opt._cli_args import output_file as _output_file
+from mrta_opt._cli_args import parse_capacity as _parse_capacity
+from mrta_opt._cli_args import parse_option as _parse_option
+from mrta_opt.algorithms import method_specs
 from mrta_opt.compare import (
     DEFAULT_COMPARE_METHODS,
     compare,
@@ -23,102 +44,28 @@ from mrta_opt.datasets import Dataset
 from mrta_opt.errors import (
     InvalidOptionError,
     MrtaError,
+    PathError,
+    SolverUnavailableError,
 )
+from mrta_opt.files import atomic_write, check_output_path
 from mrta_opt.io import SolvedInstance, load, save
 from mrta_opt.problem import Problem
 from mrta_opt.solve import solve
+from mrta_opt.studies.config import (
+    MethodEntry,
+    StudyConfig,
+    WorldSet,
+    load_config,
+)
+from mrta_opt.studies.worlds import generate_worlds, read_world_files
 
-__all__ = ["build_parser", "main"]
+__all__ = ["build_parser", "config_from_flags", "main"]
 
-def _parse_capacity(text: str) -> worlds.CapacityPolicy:
-    if text in ("loose", "tight"):
-        return text
-    if text.lower() in ("none", "unlimited"):
-        return None
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"capacity must be 'loose', 'tight', 'none' or an integer, got {text!r}"
-        ) from None
+#: ``plot --dpi`` range: a readable image up to a poster (100000 would need gigabytes)
+PLOT_DPI = (10, 1200)
 
 
-def _parse_option(text: str) -> tuple[str, Any]:
-    key, sep, raw = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"options are KEY=VALUE, got {text!r}")
-    try:
-        value = json.loads(raw)
-    except json.JSONDecodeError:
-        value = raw
-    return key, value
-
-
-def _read_problems(paths: Sequence[str]) -> Dataset:
-    problems: list[Problem] = []
-    optimal: list[float | None] = []
-    names = []
-    for path in paths:
-        obj = load(path)
-        if isinstance(obj, (Problem, SolvedInstance)):
-            problems.append(obj if isinstance(obj, Problem) else obj.problem)
-            optimal.append(None)
-        elif isinstance(obj, Dataset):
-            problems.extend(obj.problems)
-            optimal.extend(obj.optimal_costs)
-        else:
-            raise MrtaError(f"{path}: holds a solution; give problem or dataset files")
-        names.append(Path(path).name)
-    return Dataset(name="+".join(names), problems=problems, optimal_costs=optimal)
-
-
-def _chosen_methods(text: str | None) -> list[str]:
-    """``--methods``: known names, at least one, no repeats; default the compare set."""
-    available = set(methods())
-    if text is None:
-        return [m for m in DEFAULT_COMPARE_METHODS if m in available]
-    chosen = [m.strip() for m in text.split(",") if m.strip()]
-    if not chosen:
-        raise MrtaError(
-            f"--methods {text!r} names no method; give a comma-separated list of: "
-            f"{', '.join(sorted(available))}"
-        )
-    for m in chosen:
-        if m not in available:
-            raise MrtaError(
-                f"unknown method {m!r} in --methods; available methods: "
-                f"{', '.join(sorted(available))}"
-            )
-    if len(set(chosen)) != len(chosen):
-        raise MrtaError(f"--methods {text!r} names a method twice")
-    return chosen
-
-
-def _method_options(
-    pairs: Sequence[tuple[str, Any]], chosen: Sequence[str]
-) -> dict[str, dict[str, Any]]:
-    """``-O METHOD.KEY=VALUE``: the method must be in the run and take the option."""
-    specs = {spec.name: spec for spec in method_specs()}
-    opts: dict[str, dict[str, Any]] = {}
-    for key, value in pairs:
-        method, dot, name = key.partition(".")
-        if not dot or not method or not name:
-            raise InvalidOptionError(f"compare options are METHOD.KEY=VALUE, got {key!r}")
-        if method not in chosen:
-            where = "an unknown method" if method not in specs else "a method not in this run"
-            raise InvalidOptionError(
-                f"-O {key}: {method!r} is {where}; the run's methods are: {', '.join(chosen)}"
-            )
-        allowed = specs[method].options
-        if name not in allowed:
-            raise InvalidOptionError(
-                f"-O {key}: method {method!r} does not take option {name!r}; its options "
-                f"are: {', '.join(sorted(allowed)) or 'none'}"
-            )
-        opts.setdefault(method, {})[name] = value
-    return opts
-
-
+# -- compare -----------------------------------------------------------------
 def _percent_header(kinds: Sequence[str]) -> str:
     """What "% of optimal" means in the table, and which reference it is on these worlds."""
     n, proven = len(kinds), sum(k == "optimal" for k in kinds)
@@ -132,17 +79,11 @@ def _percent_header(kinds: Sequence[str]) -> str:
     return f'"% of optimal" = 100 D*/D_hat per world (D_hat: the method\'s cost); {which}'
 
 
-def _command_line(args: argparse.Namespace) -> str:
-    """The full command that ran, as a shell line."""
-    import shlex
-
-    return shlex.join(["mrta-opt", *getattr(args, "argv", sys.argv[1:])])
-
-
 def _cmd_compare(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
-    dataset = _read_problems(args.files) if args.files else default_worlds()
+    output = _output_file(args)
+    dataset = read_world_files(args.files) if args.files else default_worlds()
     chosen = _chosen_methods(args.methods)
     opts = _method_options(args.option or [], chosen)
     if args.jobs < 1:
@@ -173,7 +114,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     for m, why in skipped.items():
         if why:
             print(f"{m}: skipped {len(why)} world(s): {why[0]}")
-    if args.output:
+    if output is not None:
         out = Dataset(
             name=dataset.name or "default_worlds",
             problems=dataset.problems,
@@ -189,8 +130,77 @@ def _cmd_compare(args: argparse.Namespace) -> int:
                 "version": __version__,
             },
         )
-        save(out, args.output)
-        print(f"wrote {args.output}")
+        save(out, output)
+        print(f"wrote {output}")
+    return 0
+
+
+# -- study -------------------------------------------------------------------
+def config_from_flags(args: Any) -> StudyConfig:
+    """The study that the flags of ``mrta-opt study`` (without a config) describe.
+
+    A ``-O METHOD.KEY=[...]`` JSON list sweeps the option.
+    """
+    chosen = _chosen_methods(args.methods)
+    entries = {m: MethodEntry(m) for m in chosen}
+    for method, opts in _method_options(args.option or [], chosen).items():
+        for name, value in opts.items():
+            table = entries[method].sweep if isinstance(value, list) else entries[method].options
+            table[name] = value
+    ws = WorldSet(
+        source=args.paper,
+        agents=_int_items("--agents", args.agents, "swarm size"),
+        worlds=args.worlds,
+        capacity=[_capacity(c) for c in _csv_items("--capacity", args.capacity, "policy")],
+        seed=args.seed,
+    )
+    out = "study-out" if args.output is None else args.output
+    return StudyConfig(name="cli", worlds=[ws], methods=list(entries.values()), out_dir=out)
+
+
+def _dask_client(address: str) -> Any:
+    try:
+        from distributed import Client
+    except ModuleNotFoundError:
+        raise SolverUnavailableError(
+            "--scheduler needs dask.distributed: pip install 'mrta-opt[dask]'"
+        ) from None
+    try:
+        return Client(address)
+    except (OSError, ValueError) as exc:
+        raise MrtaError(f"--scheduler {address}: cannot reach the Dask scheduler: {exc}") from None
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from mrta_opt.studies.run import run_study
+
+    if args.output == "":
+        raise PathError("-o: the output folder name is empty; give a folder")
+    cfg = load_config(args.config) if args.config else config_from_flags(args)
+    if args.output is not None:
+        cfg.out_dir = args.output
+    if args.jobs is not None:
+        if args.jobs < 1:
+            raise MrtaError(f"--jobs must be an integer >= 1, got {args.jobs}")
+        cfg.workers = args.jobs
+    if args.no_figures:
+        cfg.figures = False
+    client = _dask_client(args.scheduler) if args.scheduler else None
+    try:
+        table = run_study(
+            cfg,
+            executor=client,
+            progress=False if args.quiet else None,
+            command=_command_line(args),
+        )
+    finally:
+        if client is not None:
+            client.close()
+    solved = table[table["status"] != "skipped"]
+    summary = solved.groupby("variant")["eta"].median().round(2).to_dict() if len(solved) else {}
+    print(f"{len(table)} rows -> {cfg.out_dir}/results.csv, results.parquet, study.json")
+    medians = ", ".join(f"{k} {v}" for k, v in summary.items())
+    print(f"median eta (% of optimal) per method: {medians}")
     return 0
 
 
@@ -212,41 +222,29 @@ def _cmd_generate(args: argparse.Namespace) -> int:
                              ("--tasks", args.tasks, 0), ("--seed", args.seed, 0)):  # fmt: skip
         if value is not None and value < low:
             raise MrtaError(f"{flag} must be an integer >= {low}, got {value}")
-    if args.paper == "training":
-        problems = worlds.training_set(
-            args.worlds,
-            capacity=args.capacity,
-            **({"seed": args.seed} if args.seed is not None else {}),
-        )
-        name = "paper-training"
-    elif args.paper == "validation":
-        if args.agents is None:
-            raise MrtaError("--paper validation needs --agents (5, 10, 15 or 20 in the paper)")
-        problems = worlds.validation_set(
-            args.agents, args.worlds, seed=args.seed, capacity=args.capacity
-        )
-        name = f"paper-validation-{args.agents}"
-    else:
-        if args.agents is None or args.tasks is None:
-            raise MrtaError("give --agents and --tasks, or --paper training|validation")
-        base = 0 if args.seed is None else args.seed
-        problems = [
-            worlds.random_problem(
-                args.agents, args.tasks, side=args.side, seed=base + k, capacity=args.capacity
-            )
-            for k in range(args.worlds)
-        ]
-        name = f"random-{args.agents}x{args.tasks}"
+    output = _output_file(args)
+    if args.paper == "validation" and args.agents is None:
+        raise MrtaError("--paper validation needs --agents (5, 10, 15 or 20 in the paper)")
+    if args.paper is None and (args.agents is None or args.tasks is None):
+        raise MrtaError("give --agents and --tasks, or --paper training|validation")
+    source = args.paper or "random"
+    problems = generate_worlds(
+        source, args.worlds, agents=args.agents, tasks=args.tasks, capacity=args.capacity,
+        seed=args.seed, side=args.side,
+    )  # fmt: skip
+    names = {"training": "paper-training", "validation": f"paper-validation-{args.agents}"}
+    name = names.get(source, f"random-{args.agents}x{args.tasks}")
     meta = {"generator": name, "seed": args.seed, "capacity": args.capacity, "worlds": args.worlds}
     if len(problems) == 1 and args.paper is None:
-        save(problems[0], args.output)
+        save(problems[0], output)
     else:
-        save(Dataset(name=name, problems=problems, metadata=meta), args.output)
-    print(f"wrote {len(problems)} world(s) to {args.output}")
+        save(Dataset(name=name, problems=problems, metadata=meta), output)
+    print(f"wrote {len(problems)} world(s) to {output}")
     return 0
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
+    output = _output_file(args)
     obj = load(args.file)
     opts = dict(args.option or [])
     if isinstance(obj, SolvedInstance):  # a solved file: solve its problem again
@@ -258,18 +256,18 @@ def _cmd_solve(args: argparse.Namespace) -> int:
         print(sol.summary())
         for a, route in enumerate(sol.routes):
             print(f"  agent {a}: {list(route)}")
-        if args.output:
-            save(sol, args.output, problem=obj)
-            print(f"wrote {args.output}")
+        if output is not None:
+            save(sol, output, problem=obj)
+            print(f"wrote {output}")
         return 0
     if isinstance(obj, Dataset):
         sols = [solve(p, args.method, **opts) for p in obj.problems]
         for k, s in enumerate(sols):
             print(f"world {k}: {s.summary()}")
-        if args.output:
+        if output is not None:
             obj.add_solutions(args.method, sols)
-            save(obj, args.output)
-            print(f"wrote {args.output}")
+            save(obj, output)
+            print(f"wrote {output}")
         return 0
     raise MrtaError(
         f"{args.file}: holds a solution without its problem; give a problem, dataset or "
@@ -327,21 +325,80 @@ def _cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plot_target(args: argparse.Namespace) -> Path:
+    """``plot -o``: the image file written (``.png`` added to a name without a suffix,
+    as matplotlib does), its suffix a format matplotlib writes; checked before drawing."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    if args.output == "":
+        raise PathError("-o: the output path is empty; give a file name")
+    out = Path(args.file).with_suffix(".png") if args.output is None else Path(args.output)
+    if not out.suffix:
+        out = out.with_name(out.name + ".png")
+    formats = FigureCanvasBase.get_supported_filetypes()
+    if out.suffix[1:].lower() not in formats:
+        raise InvalidOptionError(
+            f"-o {out}: unknown image suffix {out.suffix!r}; use one of "
+            f"{', '.join('.' + f for f in sorted(formats))}"
+        )
+    check_output_path(out, sources=[args.file])
+    return out
+
+
 def _cmd_plot(args: argparse.Namespace) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
+    lo, hi = PLOT_DPI
+    if not lo <= args.dpi <= hi:
+        raise InvalidOptionError(f"--dpi must be an integer from {lo} to {hi}, got {args.dpi}")
+    out = _plot_target(args)
     obj = load(args.file)
     if not isinstance(obj, SolvedInstance):
         raise MrtaError(
             f"{args.file}: a route plot needs a solved file, a problem with its solution "
             f"(mrta-opt solve WORLD.json --method milp -o solved.json)"
         )
-    ax = obj.plot(labels=args.labels or False)
-    out = _export_target(args, ".png")
-    ax.figure.savefig(out, dpi=args.dpi, bbox_inches="tight")
+    fig = obj.plot(labels=args.labels or False).figure
+    atomic_write(
+        out, lambda tmp: fig.savefig(tmp, dpi=args.dpi, bbox_inches="tight"), sources=[args.file]
+    )
     print(f"wrote {out}")
     return 0
+
+
+def _option_flag(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("-O", "--option", type=_parse_option, action="append", help=help)
+
+
+def _add_study_parser(sub: Any) -> None:
+    p = sub.add_parser(
+        "study",
+        help="methods x worlds -> results table (CSV + Parquet) and figures in one folder",
+        description=(
+            "Run a study from CONFIG.toml, or from flags (ignored where the config sets them). "
+            "Writes results.csv, results.parquet, study.json and PNG figures into --output; "
+            "running it again resumes (finished rows are not recomputed)."
+        ),
+    )
+    p.add_argument("config", nargs="?", help="study TOML (see docs: [[worlds]], [[methods]])")
+    p.add_argument("-o", "--output", help="output folder (default: the config's out_dir)")
+    p.add_argument("--methods", default="greedy,cbba,milp", help="comma-separated methods")
+    p.add_argument(
+        "--paper", choices=["validation", "training"], default="validation", help="world set"
+    )
+    p.add_argument("--agents", default="5,10", help="comma-separated swarm sizes")
+    p.add_argument("--worlds", type=int, default=5, help="worlds per (agents, capacity) block")
+    p.add_argument("--capacity", default="loose,tight", help="comma-separated capacity policies")
+    p.add_argument("--seed", type=int, default=None, help="world seed (default: the paper's)")
+    _option_flag(p, "METHOD.KEY=VALUE (a JSON list sweeps it: cbba.drop_prob=[0,0.1,0.3])")
+    p.add_argument(
+        "-j", "--jobs", type=int, default=None, help="worker processes (default: the config's, 1)"
+    )
+    p.add_argument("--scheduler", help="address of a Dask scheduler (instead of local workers)")
+    p.add_argument("--no-figures", action="store_true", help="write the table only")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_study)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -378,13 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("solve", help="solve a problem (or every problem of a dataset)")
     p.add_argument("file", help="problem, dataset or solved-instance JSON")
     p.add_argument("--method", required=True, help="method name (see `mrta-opt methods`)")
-    p.add_argument(
-        "-O",
-        "--option",
-        type=_parse_option,
-        action="append",
-        help="method option KEY=VALUE (value parsed as JSON if it can be)",
-    )
+    _option_flag(p, "method option KEY=VALUE (value parsed as JSON if it can be)")
     p.add_argument("-o", "--output", help="write the solution (or solved dataset) here")
     p.set_defaults(func=_cmd_solve)
 
@@ -394,13 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--methods",
         help=f"comma-separated (default: {','.join(DEFAULT_COMPARE_METHODS)} where registered)",
     )
-    p.add_argument(
-        "-O",
-        "--option",
-        type=_parse_option,
-        action="append",
-        help="METHOD.KEY=VALUE, e.g. milp.time_limit=10",
-    )
+    _option_flag(p, "METHOD.KEY=VALUE, e.g. milp.time_limit=10")
     p.add_argument("-o", "--output", help="write every solution as a dataset JSON")
     p.add_argument(
         "-j",
@@ -413,10 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_compare)
 
     add_dataset_parser(sub)  # `mrta-opt dataset build`
-
-    from mrta_opt.studies import add_study_parser
-
-    add_study_parser(sub)  # `mrta-opt study`
+    _add_study_parser(sub)  # `mrta-opt study`
 
     p = sub.add_parser("export", help="write a problem or solved file as MPS, LP, VRPLIB or CSV")
     p.add_argument("file", help="problem or solved-instance JSON")
@@ -437,11 +479,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plot", help="draw the routes of a solved file as a PNG")
     p.add_argument("file", help="solved-instance JSON (mrta-opt solve ... -o)")
-    p.add_argument("-o", "--output", help="PNG to write (default: FILE with .png)")
+    p.add_argument(
+        "-o", "--output", help="image to write (default: FILE with .png; no suffix adds .png)"
+    )
     p.add_argument(
         "--labels", choices=["agents", "tasks"], nargs="?", const=True, help="number the markers"
     )
-    p.add_argument("--dpi", type=int, default=150, help="resolution")
+    p.add_argument(
+        "--dpi", type=int, default=150, help=f"resolution ({PLOT_DPI[0]} to {PLOT_DPI[1]})"
+    )
     p.set_defaults(func=_cmd_plot)
     return parser
 
