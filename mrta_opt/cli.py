@@ -501,6 +501,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (MrtaError, FileNotFoundError) as exc:
         print(f"mrta-opt: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # permissions, a full disk: the system's words, one line
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"mrta-opt: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

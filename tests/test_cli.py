@@ -69,3 +69,18 @@ def test_methods_lists_options(capsys):
     assert main(["methods"]) == 0
     out = capsys.readouterr().out
     assert "greedy" in out and "bruteforce" in out
+
+
+def test_an_os_error_is_one_line_and_exit_2(monkeypatch, capsys):
+    import mrta_opt.cli as cli
+
+    def denied(args):
+        raise PermissionError(13, "Permission denied", "/srv/out.json")
+
+    parser = cli.build_parser()
+    real = parser.parse_args
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(parser, "parse_args", lambda argv: real(argv).__class__(func=denied))
+    assert cli.main(["methods"]) == 2
+    err = capsys.readouterr().err
+    assert err.strip() == "mrta-opt: error: /srv/out.json: Permission denied"
