@@ -272,7 +272,7 @@ def test_external_bids_shape_is_checked():
         engine.step(bids=np.ones((3, 3)))
 
 
-# -- review regressions ---------------------------------------------------------
+# -- scores that outlive their problem -------------------------------------------
 def test_greedy_score_does_not_reuse_a_freed_problems_scale():
     # The score used to cache the mission scale under id(problem); CPython reuses
     # the id of a freed problem, so a later world got the earlier world's scale.

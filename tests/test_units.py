@@ -1,7 +1,7 @@
 """Results do not depend on the units: a world scaled by 1e-9 .. 1e9 solves the same.
 
-Issue 8, item 1: ``milp`` reported ``optimal`` with a 3.3 % gap at 1e-7,
-because solver tolerances are absolute. The MILP is now solved in mission
+Solver tolerances are absolute, so a MILP solved in raw units can report
+``optimal`` with a 3.3 % gap at 1e-7. The MILP is therefore solved in mission
 units (:func:`mrta_opt.cut_loop.normalise`) and ``optimal`` needs a proven
 *relative* gap. The property: every method gives the same routes and the
 same status for ``f * world`` at every factor ``f``.
@@ -99,7 +99,7 @@ def test_baselines_unit_free(method):
 
 
 def test_cbba_unit_free():
-    # needs part B's relative tie eps and scale-free warped reward (commit 1c503a3)
+    # holds because the tie tolerance is relative and the warped constant scale-free
     for p in [*small_worlds(), worlds.random_problem(5, 15, seed=3, capacity="tight")]:
         same_everywhere(p, "cbba")
         same_everywhere(p, "cbba", graph="line")
