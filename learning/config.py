@@ -3,13 +3,50 @@
 from __future__ import annotations
 
 import dataclasses
+import inspect
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import tomllib
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.files import read_regular_text
+from mrta_opt.registry import check_bool, check_choice, check_int, check_number
 
-__all__ = ["TrainConfig", "load_config"]
+try:  # Python 3.11+
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
+    import tomli as tomllib  # type: ignore[no-redef]
+
+__all__ = [
+    "CONFIG_DIR",
+    "FIXED_ON_RESUME",
+    "ConfigError",
+    "TrainConfig",
+    "config_changes",
+    "find_config",
+    "load_config",
+]
+
+#: the shipped configurations (``learning/configs/NAME.toml``)
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+#: what a resumed run may not change: the network, its bid form, its data and its seed
+FIXED_ON_RESUME = (
+    "arch", "net", "residual", "warp", "obs_version", "learn_tau", "datasets", "held_out",
+    "eval_worlds", "seed",
+)  # fmt: skip
+
+_POSITIVE_INTS = (
+    "updates", "worlds_per_update", "epochs", "minibatches", "max_rounds", "rollouts_per_world",
+    "eval_worlds", "eval_every", "checkpoint_every",
+)  # fmt: skip
+_BOOLS = ("residual", "warp", "anneal_lr", "clip_value", "learn_tau")
+
+
+class ConfigError(InvalidOptionError, ValueError):
+    """A training configuration that cannot run: a bad key, type or value, or a
+    change a resumed run does not allow. The message names the key."""
 
 
 @dataclass
@@ -82,47 +119,162 @@ class TrainConfig:
     out_dir: str = "runs"
 
     def __post_init__(self) -> None:
+        try:
+            self._check()
+        except InvalidOptionError as exc:
+            raise ConfigError(str(exc)) from None
+
+    def _check(self) -> None:
         from mrta_opt.bidders.neural.nets import ARCHITECTURES
+        from mrta_opt.bidders.neural.observation import OBS_VERSIONS
 
-        if self.arch not in ARCHITECTURES:
-            raise ValueError(f"arch must be one of {', '.join(ARCHITECTURES)}, got {self.arch!r}")
-        from mrta_opt.bidders.neural.observation import features_of
-
-        features_of(self.obs_version)  # names the known versions if unknown
-        if self.baseline not in ("group", "critic"):
-            raise ValueError(f"baseline must be 'group' or 'critic', got {self.baseline!r}")
+        w = "config"
+        check_choice(w, "arch", self.arch, tuple(ARCHITECTURES))
+        check_choice(w, "obs_version", self.obs_version, tuple(OBS_VERSIONS))
+        check_choice(w, "baseline", self.baseline, ("group", "critic"))
+        self.net = _check_net(self.arch, self.net)
+        for name in _BOOLS:
+            check_bool(w, name, getattr(self, name))
+        for name in _POSITIVE_INTS:
+            check_int(w, name, getattr(self, name), minimum=1)
+        check_int(w, "seed", self.seed, minimum=0)
+        if (
+            not isinstance(self.datasets, (list, tuple))
+            or not self.datasets
+            or not all(isinstance(d, str) and d for d in self.datasets)
+        ):
+            raise ConfigError(
+                f"config: option datasets={self.datasets!r} is invalid; accepted: a non-empty "
+                "list of training set names or dataset files"
+            )
+        self.datasets = list(self.datasets)
+        for name in ("data_dir", "out_dir"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name):
+                raise ConfigError(f"config: option {name}={getattr(self, name)!r} is invalid; "
+                                  "accepted: a folder name")  # fmt: skip
+        ranges: dict[str, dict[str, Any]] = {
+            "held_out": dict(low=0.0, high=1.0, low_open=True, high_open=True),
+            "lr": dict(low=0.0), "critic_lr": dict(low=0.0),
+            "gamma": dict(low=0.0, high=1.0, low_open=True),
+            "gae_lambda": dict(low=0.0, high=1.0),
+            "clip": dict(low=0.0), "entropy_coef": dict(low=0.0), "value_coef": dict(low=0.0),
+            "max_grad_norm": dict(low=0.0, low_open=True),
+            "target_kl": dict(low=0.0, allow_none=True),
+            "tau": dict(low=0.0, low_open=True),
+            "w_distance": dict(low=0.0), "w_coverage": dict(low=0.0), "w_agreement": dict(low=0.0),
+            "time_budget_s": dict(low=0.0, low_open=True, allow_none=True),
+        }  # fmt: skip
+        for name, limits in ranges.items():
+            setattr(self, name, check_number(w, name, getattr(self, name), **limits))
         if self.baseline == "group" and self.rollouts_per_world < 2:
-            raise ValueError("baseline 'group' needs rollouts_per_world >= 2")
-        for name in ("updates", "worlds_per_update", "epochs", "minibatches", "max_rounds",
-                     "rollouts_per_world"):  # fmt: skip
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not 0 < self.held_out < 1:
-            raise ValueError(f"held_out must be in (0, 1), got {self.held_out!r}")
-        if self.tau <= 0:
-            raise ValueError(f"tau must be > 0, got {self.tau!r}")
+            raise ConfigError("config: baseline 'group' needs rollouts_per_world >= 2")
         weights = (self.w_distance, self.w_coverage, self.w_agreement)
-        if min(weights) < 0 or abs(sum(weights) - 1.0) > 1e-9:
-            raise ValueError(f"reward weights must be >= 0 and sum to 1, got {weights}")
+        if abs(sum(weights) - 1.0) > 1e-9:
+            raise ConfigError(f"config: reward weights must be >= 0 and sum to 1, got {weights}")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (for the model's JSON record and the logs)."""
         return dataclasses.asdict(self)
 
 
-def load_config(path: str | Path, **overrides: Any) -> TrainConfig:
-    """A :class:`TrainConfig` from a TOML file (flat keys; ``[net]`` for the sizes).
+def _check_net(arch: str, net: Any) -> dict[str, Any]:
+    """``net`` if it names sizes the architecture's constructor takes, with sane values."""
+    from mrta_opt.bidders.neural.nets import ARCHITECTURES
+
+    if not isinstance(net, dict):
+        raise ConfigError(f"config: option net={net!r} is invalid; accepted: a table of sizes")
+    params = inspect.signature(ARCHITECTURES[arch].__init__).parameters
+    known = [p for p in params if p not in ("self", "n_features")]
+    for key, value in net.items():
+        if key not in known:
+            raise ConfigError(
+                f"config: [net] {key!r} is not a size of {arch!r}; known: {', '.join(known)}"
+            )
+        if isinstance(value, str):
+            continue
+        check_int("config", f"net.{key}", value, minimum=0)
+    return dict(net)
+
+
+def find_config(name: str | Path) -> Path:
+    """The TOML file ``name`` names: a path, or the name of a shipped config (``lstm``).
 
     Raises
     ------
-    ValueError
-        For an unknown key, naming it, or a bad value.
+    FileNotFoundError
+        Naming the shipped configs.
     """
-    doc = tomllib.loads(Path(path).read_text(encoding="utf-8"))
+    path = Path(name)
+    if path.is_file():
+        return path
+    shipped = CONFIG_DIR / f"{path.name}.toml"
+    if path.suffix == "" and path.parent == Path(".") and shipped.is_file():
+        return shipped
+    names = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
+    raise FileNotFoundError(f"{name}: no such config file; shipped configs: {names}")
+
+
+def load_config(path: str | Path, **overrides: Any) -> TrainConfig:
+    """A :class:`TrainConfig` from a TOML file (flat keys; ``[net]`` for the sizes).
+
+    Parameters
+    ----------
+    path : str or Path
+        A TOML file, or the name of a shipped config (see :func:`find_config`).
+    **overrides
+        Keys to replace (``None`` leaves the file's value).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown key, a wrong type or a bad value, naming the key, or
+        for a file that is not TOML.
+    FileNotFoundError
+        For a missing file.
+    """
+    file = find_config(path)
+    try:
+        doc = tomllib.loads(read_regular_text(file, "config"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{file}: not valid TOML: {exc}") from None
     doc.update({k: v for k, v in overrides.items() if v is not None})
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(doc) - known)
     if unknown:
-        raise ValueError(f"{path}: unknown config key(s) {', '.join(unknown)}")
-    return TrainConfig(**doc)
+        raise ConfigError(f"{file}: unknown config key(s) {', '.join(unknown)}")
+    try:
+        return TrainConfig(**doc)
+    except ConfigError as exc:
+        raise ConfigError(f"{file}: {exc}") from None
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b):
+        return True
+    return bool(a == b)
+
+
+def config_changes(old: dict[str, Any], new: TrainConfig) -> dict[str, tuple[Any, Any]]:
+    """What ``new`` changes against the recorded config ``old``: ``{key: (old, new)}``.
+
+    Raises
+    ------
+    ConfigError
+        If a key of :data:`FIXED_ON_RESUME` changed (the network, its bid form,
+        its data or its seed), naming every such key.
+    """
+    current = new.to_dict()
+    defaults = TrainConfig().to_dict() if old else {}
+    changes = {
+        key: (old.get(key, defaults.get(key)), value)
+        for key, value in current.items()
+        if not _same(old.get(key, defaults.get(key)), value)
+    }
+    fixed = [k for k in FIXED_ON_RESUME if k in changes]
+    if fixed:
+        what = "; ".join(f"{k}: {changes[k][0]!r} -> {changes[k][1]!r}" for k in fixed)
+        raise ConfigError(
+            f"cannot resume: the run was trained with other {', '.join(fixed)} ({what}); "
+            "restore them, or start over with --fresh (or another out_dir)"
+        )
+    return changes
