@@ -7,17 +7,18 @@ lockstep (:func:`mrta_opt.consensus.step_many`): every bundle-building
 request of every world at the same point is answered by one call, so a
 policy runs one batched forward pass for all agents of all worlds.
 
-The shapes follow PettingZoo's ParallelEnv for each world: agents are named
-``agent_0 ... agent_{n-1}``, rewards and flags are dicts keyed by agent (the
-reward is the team's), :meth:`VecCbbaEnv.state` gives the critic's global
-state, and :meth:`VecCbbaEnv.observations` each agent's local view.
+The names follow PettingZoo's ParallelEnv for each world: agents are named
+``agent_0 ... agent_{n-1}``, :meth:`VecCbbaEnv.state` gives the critic's
+global state and :meth:`VecCbbaEnv.observations` each agent's local view.
+One world as a real ``pettingzoo.ParallelEnv`` (spaces, seeding, the
+``step`` dicts) is :class:`learning.parallel_env.CbbaParallelEnv`; it needs
+the optional ``pettingzoo`` package, which the trainer itself does not.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,7 +29,7 @@ from mrta_opt.bidders.base import Bids, LocalView
 from mrta_opt.bidders.neural.observation import OBS_VERSION, Observation, observe
 from mrta_opt.consensus import CbbaEngine, StepResult, step_many
 
-__all__ = ["CbbaParallelEnv", "RoundOutcome", "VecCbbaEnv", "global_state"]
+__all__ = ["RoundOutcome", "VecCbbaEnv", "global_state"]
 
 Answer = Callable[[list[tuple[int, LocalView]]], list[Bids]]
 
@@ -52,11 +53,15 @@ def global_state(engine: CbbaEngine, m: Measures) -> NDArray[np.float64]:
 
 @dataclass(frozen=True)
 class RoundOutcome:
-    """What one environment step did to one world."""
+    """What one environment step did to one world.
+
+    ``reward_terms`` are ``(r_D, r_C, r_A)``; ``done`` is converged or
+    truncated, and ``truncated`` is the round cap (the run would go on).
+    """
 
     world: int
     reward: float
-    terms: tuple[float, float, float]
+    reward_terms: tuple[float, float, float]
     measures: Measures
     done: bool
     truncated: bool
@@ -99,8 +104,18 @@ class VecCbbaEnv:
         return [f"agent_{i}" for i in range(n_agents)]
 
     def reset(self, seed: int | None = None) -> tuple[list[dict[str, Observation]], list[dict]]:
-        """Start every world at round 0; returns each world's observations and infos."""
-        self.engines = [self.make_engine().reset(w.problem) for w in self.worlds]
+        """Start every world at round 0; returns each world's observations and infos.
+
+        ``seed`` (given) seeds world ``k``'s engine with ``seed + k``: its only
+        randomness is message loss (``drop_prob``); without it the engines keep
+        the seed ``make_engine`` gave them.
+        """
+        self.engines = []
+        for k, w in enumerate(self.worlds):
+            engine = self.make_engine()
+            if seed is not None:
+                engine.seed = seed + k
+            self.engines.append(engine.reset(w.problem))
         self.measures = [
             measure(w.problem, e.state, w.optimum, w.owner)
             for w, e in zip(self.worlds, self.engines)
@@ -118,6 +133,10 @@ class VecCbbaEnv:
     def state(self) -> NDArray[np.float64]:
         """Global state of every world, ``(n_worlds, G)`` (the critic's input)."""
         return np.stack([global_state(e, m) for e, m in zip(self.engines, self.measures)])
+
+    def state_of(self, k: int) -> NDArray[np.float64]:
+        """Global state of world ``k`` alone, ``(G,)``."""
+        return global_state(self.engines[k], self.measures[k])
 
     @property
     def active(self) -> NDArray[np.intp]:
@@ -148,58 +167,3 @@ class VecCbbaEnv:
     def final_etas(self) -> NDArray[np.float64]:
         """``D* / D`` of every world's current valid allocation."""
         return np.array([m.eta for m in self.measures])
-
-
-class CbbaParallelEnv:
-    """One world as a PettingZoo ``ParallelEnv``: an action is a round's bids per agent.
-
-    This is the reference paper's interface (Algorithm 1: each agent's bids
-    are computed once per round, before its bundle loop) and the shape other
-    multi-agent libraries expect; :class:`VecCbbaEnv` is what the trainer uses.
-
-    ``step(actions)`` takes ``{agent name: bids of shape (n_tasks,)}`` (agents
-    left out keep the engine's own bidder's bids) and returns
-    ``(observations, rewards, terminations, truncations, infos)``, each keyed
-    by agent; the reward is the team's.
-    """
-
-    metadata: ClassVar[dict[str, str]] = {"name": "mrta_cbba_v0"}
-
-    def __init__(self, world: TrainingWorld, make_engine: Callable[[], CbbaEngine],
-                 weights: RewardWeights, max_rounds: int = 30) -> None:  # fmt: skip
-        self._vec = VecCbbaEnv([world], make_engine, weights, max_rounds)
-        self.possible_agents = VecCbbaEnv.agent_names(world.problem.n_agents)
-        self.agents: list[str] = []
-
-    def reset(self, seed: int | None = None, options: dict | None = None):
-        """``(observations, infos)`` at round 0."""
-        obs, _ = self._vec.reset(seed)
-        self.agents = list(self.possible_agents)
-        return obs[0], {a: {} for a in self.agents}
-
-    def state(self) -> NDArray[np.float64]:
-        """The critic's global state of the world."""
-        return self._vec.state()[0]
-
-    def step(self, actions: dict[str, NDArray[np.float64]]):
-        """One consensus round with the given bids."""
-        engine = self._vec.engines[0]
-        default = engine.bidder.bid(engine.observe())
-        values = np.array(getattr(default, "values", default), dtype=np.float64)
-        for i, name in enumerate(self.possible_agents):
-            if name in actions:
-                values[i] = np.asarray(actions[name], dtype=np.float64)
-
-        def answer(requests: list[tuple[int, LocalView]]) -> list[Bids]:
-            return [Bids(values[v.agents]) for _, v in requests]
-
-        (out,) = self._vec.step(answer)
-        obs = self._vec.observations(0)
-        names = self.possible_agents
-        rewards = {a: out.reward for a in names}
-        terms = {a: out.done and not out.truncated for a in names}
-        truncs = {a: out.truncated for a in names}
-        infos = {a: {"eta": out.measures.eta, "round": out.step.round} for a in names}
-        if out.done:
-            self.agents = []
-        return obs, rewards, terms, truncs, infos

@@ -8,7 +8,8 @@ The action
     :func:`mrta_opt.bidders.neural.learned_bids` (the classic warped score
     plus ``S * g``, ``g`` from the network once per round) and ``tau`` a
     learned temperature. The bid placed on the chosen task is the warped
-    ``min(u_ij, last bid)``, as at execution. Its mode (``argmax u``) is
+    ``min(u_ij, last bid)`` (``u_ij`` itself with ``warp=False``), as at
+    execution. Its mode (``argmax u``) is
     exactly what :class:`~mrta_opt.bidders.neural.NeuralBidder` does, so
     the deterministic policy that is evaluated and shipped is the policy
     trained, and an untrained actor's mode is warped CBBA.
@@ -53,6 +54,8 @@ class Actor(nn.Module):
     net : BidNet
     residual : bool
         The bid form (see :mod:`mrta_opt.bidders.neural.bidder`).
+    warp : bool
+        Place the warped bid ``min(u, last bid)`` (the bidder's ``warp``).
     tau : float
         Initial temperature, in mission diagonals.
     learn_tau : bool
@@ -61,11 +64,13 @@ class Actor(nn.Module):
         The observation the network reads.
     """
 
-    def __init__(self, net: BidNet, *, residual: bool = True, tau: float = 0.05,
-                 learn_tau: bool = True, obs_version: str = OBS_VERSION) -> None:  # fmt: skip
+    def __init__(self, net: BidNet, *, residual: bool = True, warp: bool = True,
+                 tau: float = 0.05, learn_tau: bool = True,
+                 obs_version: str = OBS_VERSION) -> None:  # fmt: skip
         super().__init__()
         self.net = net
         self.residual = residual
+        self.warp = warp
         self.obs_version = obs_version
         self.log_tau = nn.Parameter(torch.tensor(math.log(tau)), requires_grad=learn_tau)
 
@@ -214,8 +219,9 @@ class RolloutPolicy:
             base = self._classic.bid(v)
             g = self._g[k][v.agents]
             values, u = learned_bids(
-                base.priority, v.last_bid, v.scale, g, residual=self.actor.residual, warp=True
-            )
+                base.priority, v.last_bid, v.scale, g,
+                residual=self.actor.residual, warp=self.actor.warp,
+            )  # fmt: skip
             if not self.sample and not self.record:
                 out.append(Bids(values, u))
                 continue

@@ -27,31 +27,49 @@ from learning.policy import Actor, Critic, Decisions, RolloutPolicy
 from learning.rewards import RewardWeights
 from mrta_opt.consensus import CbbaEngine
 
-__all__ = ["Rollout", "UpdateStats", "collect", "gae", "ppo_update"]
+__all__ = [
+    "ChoiceBatch",
+    "Rollout",
+    "UpdateStats",
+    "choice_batch",
+    "choice_log_probs",
+    "collect",
+    "gae",
+    "group_advantages",
+    "ppo_update",
+]
 
 
 @dataclass
 class Rollout:
     """One batch of episodes.
 
-    ``states``, ``rewards``, ``dones``, ``values``, ``advantages``,
-    ``returns``, ``step_world``, ``step_round``: one entry per (world, round).
-    ``decisions``: the actor's choices and network inputs.
+    One entry per (world, round) step: ``states`` (the critic's input before
+    the round), ``rewards``, ``reward_terms`` (``r_D, r_C, r_A``),
+    ``truncations`` (the step ended its episode at the round cap, so the run
+    would have gone on), ``step_world``, ``step_round``, ``values``,
+    ``advantages`` and ``returns`` (the critic's targets).
+    One entry per episode: ``last_values`` (the critic's value of the state
+    after a truncated episode's last round, which GAE bootstraps from; 0 for
+    converged episodes), ``final_eta``, ``rounds``.
+    ``truncated`` counts the truncated episodes; ``decisions`` holds the
+    actor's choices and network inputs.
     """
 
     decisions: Decisions
     states: NDArray[np.float64]
     rewards: NDArray[np.float64]
-    dones: NDArray[np.bool_]
+    reward_terms: NDArray[np.float64]
+    truncations: NDArray[np.bool_]
     step_world: NDArray[np.intp]
     step_round: NDArray[np.intp]
     values: NDArray[np.float64]
     advantages: NDArray[np.float64]
     returns: NDArray[np.float64]
+    last_values: NDArray[np.float64]
     final_eta: NDArray[np.float64]
     rounds: NDArray[np.intp]
     truncated: int
-    terms: NDArray[np.float64]
 
 
 def gae(
@@ -59,16 +77,57 @@ def gae(
     values: NDArray[np.float64],
     gamma: float,
     lam: float,
+    last_value: float = 0.0,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Advantages and returns of one episode (terminal after the last step)."""
+    """Advantages and returns of one episode.
+
+    Parameters
+    ----------
+    rewards, values : ndarray, shape (T,)
+        The episode's rewards and the critic's values of the states before them.
+    gamma, lam : float
+        Discount and GAE ``lambda``.
+    last_value : float
+        The value of the state after the last step: 0 for an episode that
+        terminated (converged), the critic's value for one truncated at the
+        round cap (the time limit is not part of the task).
+    """
     adv = np.zeros_like(rewards)
     last = 0.0
     for t in range(len(rewards) - 1, -1, -1):
-        nxt = values[t + 1] if t + 1 < len(rewards) else 0.0
+        nxt = values[t + 1] if t + 1 < len(rewards) else last_value
         delta = rewards[t] + gamma * nxt - values[t]
         last = delta + gamma * lam * last
         adv[t] = last
     return adv, adv + values
+
+
+def group_advantages(
+    step_world: NDArray[np.intp],
+    rewards: NDArray[np.float64],
+    groups: Sequence[int],
+) -> NDArray[np.float64]:
+    """The shared baseline: each step's advantage is its episode's return minus
+    the mean return of the episodes of the same world.
+
+    This is POMO's baseline (Kwon et al. 2020; RL4CO's ``shared`` baseline):
+    it removes the spread of world difficulty from the gradient without a
+    critic. Every step of an episode gets the episode's advantage (the
+    undiscounted return: the team reward telescopes to the final measures).
+
+    Parameters
+    ----------
+    step_world : ndarray of int, shape (steps,)
+        The episode of each step.
+    rewards : ndarray, shape (steps,)
+        The team reward of each step.
+    groups : sequence of int, one per episode
+        Episodes with the same group are rollouts of the same world.
+    """
+    group = np.asarray(groups)
+    episode = np.bincount(step_world, weights=rewards, minlength=len(group))
+    mean = {g: episode[group == g].mean() for g in np.unique(group)}
+    return np.array([episode[k] - mean[group[k]] for k in step_world])
 
 
 def collect(
@@ -89,19 +148,31 @@ def collect(
 
     Parameters
     ----------
+    actor, critic : Actor, Critic
+    worlds : sequence of TrainingWorld
+        One episode each (repeat a world for several episodes of it).
+    make_engine : callable
+        ``make_engine() -> CbbaEngine``.
+    weights : RewardWeights
+    max_rounds : int
+        The round cap: an episode still running after it is truncated.
+    gamma, lam : float
+        Discount and GAE ``lambda``.
+    rng : numpy.random.Generator
+        Draws the sampled choices.
+    sample : bool
+        Sample choices (training) or take the mode.
     groups : sequence of int, optional
         Which entries of ``worlds`` are rollouts of the same world. Given, the
-        advantage of every round of an episode is its return minus the mean
-        return of its group (the shared baseline of POMO, Kwon et al. 2020),
-        which removes the spread of world difficulty from the gradient; the
-        critic is still trained, as a diagnostic. Without it, GAE on the
+        advantages are :func:`group_advantages`; the critic is still trained
+        (on the GAE returns), as a diagnostic. Without it, GAE on the
         critic's values.
     """
     env = VecCbbaEnv(worlds, make_engine, weights, max_rounds)
     env.reset()
     policy = RolloutPolicy(actor, [e.eps for e in env.engines], rng=rng, sample=sample)
-    states, rewards, dones, s_world, s_round, terms = [], [], [], [], [], []
-    truncated = 0
+    states, rewards, truncations, s_world, s_round, terms = [], [], [], [], [], []
+    after_truncation: dict[int, NDArray[np.float64]] = {}
     while env.active.size:
         active = env.active
         before = env.state()[active]
@@ -110,14 +181,22 @@ def collect(
         for j, o in enumerate(outcomes):
             states.append(before[j])
             rewards.append(o.reward)
-            dones.append(o.done)
+            truncations.append(o.truncated)
             s_world.append(o.world)
             s_round.append(rounds[j])
-            terms.append(o.terms)
-            truncated += o.truncated
+            terms.append(o.reward_terms)
+            if o.truncated:
+                after_truncation[o.world] = env.state_of(o.world)
     st = np.array(states)
+    dtype = next(critic.parameters()).dtype
     with torch.no_grad():
-        values = critic(torch.as_tensor(st, dtype=torch.float32)).double().numpy()
+        values = critic(torch.as_tensor(st, dtype=dtype)).double().numpy()
+    last_values = np.zeros(len(worlds))
+    if after_truncation:
+        cut = sorted(after_truncation)
+        with torch.no_grad():
+            tail = torch.as_tensor(np.array([after_truncation[k] for k in cut]), dtype=dtype)
+            last_values[cut] = critic(tail).double().numpy()
     rew = np.array(rewards)
     sw = np.array(s_world, dtype=np.intp)
     sr = np.array(s_round, dtype=np.intp)
@@ -126,27 +205,25 @@ def collect(
     for k in range(len(worlds)):
         idx = np.flatnonzero(sw == k)
         idx = idx[np.argsort(sr[idx])]
-        a, r = gae(rew[idx], values[idx], gamma, lam)
+        a, r = gae(rew[idx], values[idx], gamma, lam, last_value=float(last_values[k]))
         adv[idx], ret[idx] = a, r
     if groups is not None:
-        group = np.asarray(groups)
-        episode = np.bincount(sw, weights=rew, minlength=len(worlds))
-        mean = {g: episode[group == g].mean() for g in np.unique(group)}
-        adv = np.array([episode[k] - mean[group[k]] for k in sw])
+        adv = group_advantages(sw, rew, groups)
     return Rollout(
         decisions=policy.decisions,
         states=st,
         rewards=rew,
-        dones=np.array(dones),
+        reward_terms=np.array(terms),
+        truncations=np.array(truncations, dtype=bool),
         step_world=sw,
         step_round=sr,
         values=values,
         advantages=adv,
         returns=ret,
+        last_values=last_values,
         final_eta=env.final_etas(),
         rounds=np.array([e.round for e in env.engines], dtype=np.intp),
-        truncated=truncated,
-        terms=np.array(terms),
+        truncated=len(after_truncation),
     )
 
 
@@ -196,7 +273,8 @@ def _network_outputs(actor: Actor, d: Decisions, obs_rows: NDArray[np.intp]) -> 
     prefix = np.arange(length)[None, :] < valid.sum(axis=1)[:, None]
     if not (valid == prefix).all():
         raise ValueError("a minibatch must hold whole sequences (every earlier round)")
-    xt, rt = torch.from_numpy(x), torch.from_numpy(real)
+    dtype = next(net.parameters()).dtype
+    xt, rt = torch.from_numpy(x).to(dtype), torch.from_numpy(real)
     if net.recurrent:
         state = net.initial_state(len(keys), width)
         outs = []
@@ -211,6 +289,88 @@ def _network_outputs(actor: Actor, d: Decisions, obs_rows: NDArray[np.intp]) -> 
         g_all = net(xt.view(q * t, width, n_f), rt.view(q * t, width))[0].view(q, t, width)
     g_all = torch.cummin(g_all, dim=1).values
     return g_all[torch.from_numpy(where[:, 0]), torch.from_numpy(where[:, 1])]
+
+
+@dataclass(frozen=True)
+class ChoiceBatch:
+    """The rollout's choices as padded arrays, one row per choice.
+
+    ``base`` (classic score / S, 0 off the support) and ``support``, shape
+    ``(choices, N)``; ``choice`` (the task taken), ``logp_old`` (its
+    log-probability when sampled), ``world`` (the episode), ``obs`` (the
+    network input it used) and ``advantage`` (that of its (world, round)
+    step, which every choice of the round shares).
+    """
+
+    base: NDArray[np.float32]
+    support: NDArray[np.bool_]
+    choice: NDArray[np.int64]
+    logp_old: NDArray[np.float64]
+    world: NDArray[np.intp]
+    obs: NDArray[np.intp]
+    advantage: NDArray[np.float64]
+
+
+def choice_batch(rollout: Rollout) -> ChoiceBatch:
+    """Pad the choices of ``rollout`` into a :class:`ChoiceBatch`."""
+    decisions = rollout.decisions
+    n_choices = len(decisions.choice)
+    pairs = zip(rollout.step_world.tolist(), rollout.step_round.tolist())
+    step_of = {pair: i for i, pair in enumerate(pairs)}
+    choice_step = np.array(
+        [step_of[(w, r)] for w, r in zip(decisions.choice_world, decisions.round)], dtype=np.intp
+    )
+    width = max((b.shape[0] for b in decisions.base), default=0)
+    base = np.zeros((n_choices, width), dtype=np.float32)
+    support = np.zeros((n_choices, width), dtype=bool)
+    for i in range(n_choices):
+        n = decisions.base[i].shape[0]
+        base[i, :n] = decisions.base[i]
+        support[i, :n] = decisions.support[i]
+    return ChoiceBatch(
+        base=base,
+        support=support,
+        choice=np.asarray(decisions.choice, dtype=np.int64),
+        logp_old=np.asarray(decisions.logp),
+        world=np.asarray(decisions.choice_world, dtype=np.intp),
+        obs=np.asarray(decisions.obs, dtype=np.intp),
+        advantage=rollout.advantages[choice_step] if n_choices else np.zeros(0),
+    )
+
+
+def choice_log_probs(
+    actor: Actor,
+    decisions: Decisions,
+    batch: ChoiceBatch,
+    episodes: NDArray[np.intp],
+) -> tuple[NDArray[np.intp], Tensor, Tensor, Tensor]:
+    """The current policy's log-probabilities of the choices made in ``episodes``.
+
+    Every network sequence of those episodes is re-run
+    (:func:`_network_outputs`), with gradients.
+
+    Returns
+    -------
+    rows : ndarray of int
+        The choices (rows of ``batch``) of ``episodes``.
+    logp : Tensor, shape (len(rows),)
+        Of the task each choice took.
+    logp_all : Tensor, shape (len(rows), N)
+        Over every task (``-inf`` off the support).
+    support : Tensor of bool, shape (len(rows), N)
+    """
+    rows = np.flatnonzero(np.isin(batch.world, episodes))
+    obs_rows = np.flatnonzero(np.isin(np.asarray(decisions.world, dtype=np.intp), episodes))
+    g = _network_outputs(actor, decisions, obs_rows)
+    row_of = np.full(len(decisions.features), -1, dtype=np.intp)
+    row_of[obs_rows] = np.arange(obs_rows.size)
+    g_choice = g[torch.from_numpy(row_of[batch.obs[rows]])]
+    width = g_choice.shape[1]
+    base = torch.from_numpy(batch.base[rows, :width]).to(g_choice.dtype)
+    support = torch.from_numpy(batch.support[rows, :width])
+    logp_all = actor.log_probs(base, g_choice, support)
+    logp = logp_all.gather(1, torch.from_numpy(batch.choice[rows])[:, None]).squeeze(1)
+    return rows, logp, logp_all, support
 
 
 def ppo_update(
@@ -229,80 +389,76 @@ def ppo_update(
     target_kl: float | None,
     rng: np.random.Generator,
 ) -> UpdateStats:
-    """Run the clipped PPO update on ``rollout``; returns its statistics."""
-    d = rollout.decisions
-    n_choices = len(d.choice)
-    worlds = np.unique(rollout.step_world)
-    choice_world = np.asarray(d.choice_world, dtype=np.intp)
-    obs_world = np.asarray(d.world, dtype=np.intp)
-    choice_obs = np.asarray(d.obs, dtype=np.intp)
-    # the advantage of the (world, round) each choice was made in
-    pairs = zip(rollout.step_world.tolist(), rollout.step_round.tolist())
-    key = {pair: i for i, pair in enumerate(pairs)}
-    choice_step = np.array([key[(w, r)] for w, r in zip(d.choice_world, d.round)], dtype=np.intp)
-    adv_all = rollout.advantages[choice_step] if n_choices else np.zeros(0)
+    """Run the clipped PPO update on ``rollout``; returns its statistics.
+
+    Each of ``epochs`` passes shuffles the episodes into ``minibatches``
+    minibatches of whole episodes (a recurrent network re-runs each agent's
+    whole sequence). The loss is the clipped surrogate on the normalised
+    advantages, minus ``entropy_coef`` times the entropy, plus ``value_coef``
+    times the (clipped) value loss; gradients are clipped to
+    ``max_grad_norm``. A pass whose mean approximate KL exceeds ``target_kl``
+    ends the update. The tensors take the networks' dtype (float32, or
+    float64 for a network cast with ``.double()``).
+    """
+    decisions = rollout.decisions
+    batch = choice_batch(rollout)
+    n_choices = batch.choice.size
+    episodes = np.unique(rollout.step_world)
+    dtype = next(critic.parameters()).dtype
+    advantage = batch.advantage
     if n_choices > 1:
-        adv_all = (adv_all - adv_all.mean()) / (adv_all.std() + 1e-8)
-    width = max((b.shape[0] for b in d.base), default=0)
-    base = np.zeros((n_choices, width), dtype=np.float32)
-    support = np.zeros((n_choices, width), dtype=bool)
-    for i in range(n_choices):
-        n = d.base[i].shape[0]
-        base[i, :n] = d.base[i]
-        support[i, :n] = d.support[i]
-    choice = np.asarray(d.choice, dtype=np.int64)
-    logp_old = np.asarray(d.logp)
+        advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
+    params = [p for g in opt.param_groups for p in g["params"]]
     stats: list[tuple[float, ...]] = []
     epochs_run = 0
-    params = [p for g in opt.param_groups for p in g["params"]]
     for _ in range(epochs):
         epochs_run += 1
         kls = []
-        for group in np.array_split(rng.permutation(worlds), minibatches):
-            if group.size == 0:
+        for episodes_mb in np.array_split(rng.permutation(episodes), minibatches):
+            if episodes_mb.size == 0:
                 continue
-            in_group = np.isin(choice_world, group)
-            ci = np.flatnonzero(in_group)
-            si = np.flatnonzero(np.isin(rollout.step_world, group))
-            obs_rows = np.flatnonzero(np.isin(obs_world, group))
-            loss = torch.zeros(())
-            p_loss = ent = kl = cf = torch.zeros(())
-            if ci.size:
-                g = _network_outputs(actor, d, obs_rows)
-                row_of = np.full(len(d.features), -1, dtype=np.intp)
-                row_of[obs_rows] = np.arange(obs_rows.size)
-                gi = g[torch.from_numpy(row_of[choice_obs[ci]])]
-                wd = gi.shape[1]
-                b = torch.from_numpy(base[ci, :wd])
-                sup = torch.from_numpy(support[ci, :wd])
-                logp_all = actor.log_probs(b, gi, sup)
-                logp = logp_all.gather(1, torch.from_numpy(choice[ci])[:, None]).squeeze(1)
-                ratio = torch.exp(logp - torch.from_numpy(logp_old[ci]).float())
-                a = torch.from_numpy(adv_all[ci]).float()
-                p_loss = -torch.min(ratio * a, ratio.clamp(1 - clip, 1 + clip) * a).mean()
+            has_choices = np.isin(batch.world, episodes_mb).any()
+            step_rows = np.flatnonzero(np.isin(rollout.step_world, episodes_mb))
+            zero = torch.zeros((), dtype=dtype)
+            loss = zero
+            policy_loss = entropy = approx_kl = clip_fraction = zero
+            if has_choices:
+                # policy loss: the clipped surrogate
+                choice_rows, logp, logp_all, support = choice_log_probs(
+                    actor, decisions, batch, episodes_mb
+                )
+                logp_old = torch.from_numpy(batch.logp_old[choice_rows]).to(dtype)
+                log_ratio = logp - logp_old
+                ratio = torch.exp(log_ratio)
+                adv = torch.from_numpy(advantage[choice_rows]).to(dtype)
+                surrogate = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
+                policy_loss = -surrogate.mean()
+                # entropy over each choice's support
                 probs = logp_all.exp()
-                ent = -(probs * logp_all.masked_fill(~sup, 0.0)).sum(-1).mean()
+                entropy = -(probs * logp_all.masked_fill(~support, 0.0)).sum(-1).mean()
                 with torch.no_grad():
-                    log_ratio = logp - torch.from_numpy(logp_old[ci]).float()
-                    kl = ((ratio - 1) - log_ratio).mean()
-                    cf = ((ratio - 1).abs() > clip).float().mean()
-                loss = p_loss - entropy_coef * ent
-            st = torch.as_tensor(rollout.states[si], dtype=torch.float32)
-            v = critic(st)
-            ret = torch.as_tensor(rollout.returns[si], dtype=torch.float32)
-            v_old = torch.as_tensor(rollout.values[si], dtype=torch.float32)
-            v_loss = (v - ret) ** 2
+                    approx_kl = ((ratio - 1) - log_ratio).mean()
+                    clip_fraction = ((ratio - 1).abs() > clip).to(dtype).mean()
+                loss = policy_loss - entropy_coef * entropy
+            # value loss: the critic against the returns, clipped around the old values
+            state = torch.as_tensor(rollout.states[step_rows], dtype=dtype)
+            value = critic(state)
+            returns = torch.as_tensor(rollout.returns[step_rows], dtype=dtype)
+            value_old = torch.as_tensor(rollout.values[step_rows], dtype=dtype)
+            value_loss = (value - returns) ** 2
             if clip_value:
-                v_clip = v_old + (v - v_old).clamp(-clip, clip)
-                v_loss = torch.max(v_loss, (v_clip - ret) ** 2)
-            v_loss = 0.5 * v_loss.mean()
-            loss = loss + value_coef * v_loss
+                value_clipped = value_old + (value - value_old).clamp(-clip, clip)
+                value_loss = torch.max(value_loss, (value_clipped - returns) ** 2)
+            value_loss = 0.5 * value_loss.mean()
+            loss = loss + value_coef * value_loss
+            # optimise
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(params, max_grad_norm)
             opt.step()
-            kls.append(float(kl))
-            stats.append(tuple(float(t.detach()) for t in (p_loss, v_loss, ent, kl, cf)))
+            kls.append(float(approx_kl))
+            measured = (policy_loss, value_loss, entropy, approx_kl, clip_fraction)
+            stats.append(tuple(float(t.detach()) for t in measured))
         if target_kl is not None and kls and float(np.mean(kls)) > target_kl:
             break
     s = np.array(stats) if stats else np.zeros((1, 5))

@@ -26,7 +26,7 @@ import numpy as np
 from mrta_opt.consensus import AgentState, final_routes
 from mrta_opt.problem import Problem
 
-__all__ = ["Measures", "RewardWeights", "measure", "reward"]
+__all__ = ["Measures", "RewardWeights", "measure", "optimality", "reward"]
 
 
 @dataclass(frozen=True)
@@ -52,6 +52,16 @@ class RewardWeights:
             raise ValueError(f"reward weights must be >= 0 and sum to 1, got {w}")
 
 
+def optimality(cost: float, optimum: float) -> float:
+    """``eta = D* / D`` as a fraction, capped at 1 (a zero-cost allocation counts as 1).
+
+    The same ratio as :meth:`mrta_opt.Solution.percent_optimality` (which is
+    in percent and uncapped); the cap only absorbs float noise, since ``D*``
+    is a proven optimum. The reward and the held-out evaluation both use it.
+    """
+    return 1.0 if cost <= 0 else min(1.0, optimum / cost)
+
+
 def measure(
     problem: Problem, state: AgentState, optimum: float, owner: np.ndarray
 ) -> Measures:
@@ -60,8 +70,7 @@ def measure(
     if n_t == 0:
         return Measures(1.0, 1.0, 1.0)
     routes, _ = final_routes(problem, state)
-    cost = problem.total_cost(routes)
-    eta = 1.0 if cost <= 0 else min(1.0, optimum / cost)
+    eta = optimality(problem.total_cost(routes), optimum)
     count = state.in_bundle.sum(axis=0)
     single = count == 1
     holder = np.argmax(state.in_bundle, axis=0)
