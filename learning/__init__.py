@@ -7,7 +7,12 @@ The runtime (:mod:`mrta_opt`) never imports this package. It drives the same
 - :mod:`learning.rewards`: the shaped reward ``w_D r_D + w_C r_C + w_A r_A``;
 - :mod:`learning.env`: a batch of worlds stepped round by round (PettingZoo
   ParallelEnv conventions), all agents' requests answered in one call;
+- :mod:`learning.parallel_env`: one world as a ``pettingzoo.ParallelEnv``
+  (needs the optional ``pettingzoo``; the trainer does not);
 - :mod:`learning.policy`: the actor (a bid network and its sampling), the critic;
-- :mod:`learning.ppo`: rollouts, GAE and the clipped PPO update;
-- :mod:`learning.train`: ``python -m learning.train --config learning/configs/lstm.toml``.
+- :mod:`learning.ppo`: rollouts, GAE, the group baseline and the clipped PPO update;
+- :mod:`learning.config`: the run's hyper-parameters, checked, from a TOML file;
+- :mod:`learning.train`: ``mrta-opt train --config lstm`` (the ``train`` command is
+  registered by :mod:`learning.cli` through the ``mrta_opt.commands`` entry points),
+  or ``python -m learning.train --config learning/configs/lstm.toml``.
 """

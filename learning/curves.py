@@ -4,6 +4,10 @@
 reads every ``RUNS_DIR/<arch>-s<seed>/eval.csv`` and draws one line per
 architecture (the mean over its seeds, with a ±1 std band where there are
 several), beside the untrained start (warped CBBA) as a dashed line.
+
+This is the across-seed summary of many runs; one run's own curves (train
+and held-out eta, its ``curve.png``) are drawn by
+:func:`mrta_opt.studies.plot_training_curves`.
 """
 
 from __future__ import annotations
@@ -61,8 +65,9 @@ def plot_curves(curves: dict, path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=130)
+    from mrta_opt.files import atomic_write
+
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=130))
     plt.close(fig)
 
 
