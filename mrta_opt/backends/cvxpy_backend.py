@@ -18,11 +18,20 @@ def build_cvxpy(model: MilpModel, relax: bool = False) -> tuple[Any, dict[str, A
     """``(cvxpy.Problem, variables)`` of ``model``, built in matrix form.
 
     ``variables["z"]`` is the full column vector; ``"x"`` (agents x tasks),
-    ``"y"`` and the other groups are slices of it.
+    ``"y"`` and the other groups are slices of it. A model without columns
+    (a world without tasks) is the constant problem ``min 0``, its ``"z"``
+    and ``"x"`` empty constants.
     """
     import cvxpy as cp
 
     n = model.n_cols
+    if n == 0:
+        z0 = cp.Constant(np.zeros(0))
+        shape = model.x_col.shape
+        return cp.Problem(cp.Minimize(cp.Constant(0.0))), {
+            "z": z0,
+            "x": cp.Constant(np.zeros(shape)),
+        }
     ints = np.flatnonzero(model.integer)
     conts = np.flatnonzero(~model.integer)
     parts = []
@@ -125,7 +134,9 @@ class CvxpySession(Session):
             cp.OPTIMAL_INACCURATE: "time_limit",
         }.get(st, "error")
         values = None
-        if problem.variables() and all(v.value is not None for v in problem.variables()):
+        if self.model.n_cols == 0 and status == "optimal":
+            values = np.zeros(0)
+        elif problem.variables() and all(v.value is not None for v in problem.variables()):
             values = np.asarray(variables["z"].value, dtype=np.float64).ravel()
         stats = problem.solver_stats
         extra = getattr(stats, "extra_stats", None) if stats is not None else None
