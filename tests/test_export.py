@@ -21,12 +21,20 @@ WORLDS = [
 OPTIMA = {k: mrta_opt.solve(p, "milp").cost for k, p in enumerate(WORLDS)}
 
 
+def file_scale(path) -> float:
+    """The scale an exported model's header gives: objective x scale = total distance."""
+    line = path.read_text().splitlines()[4]
+    assert "objective x " in line and "= total distance" in line, line
+    return float(line.split("objective x ")[1].split(" = ")[0])
+
+
 def _solve_file(path) -> float:
+    """The total distance plain HiGHS finds in an exported file (objective x its scale)."""
     h = new_highs()
     assert str(h.readModel(str(path))) == "HighsStatus.kOk"
     h.run()
     assert str(h.getModelStatus()) == "HighsModelStatus.kOptimal"
-    return float(h.getInfo().objective_function_value)
+    return float(h.getInfo().objective_function_value) * file_scale(path)
 
 
 @pytest.mark.parametrize("formulation", EXPORT_FORMULATIONS)
@@ -67,12 +75,13 @@ def test_native_models_are_complete():
     for k in (0, 1, 3):
         p = WORLDS[k]
         for f in ("flow", "dfj"):
-            prob, _ = to_cvxpy(p, f)
+            prob, v = to_cvxpy(p, f)
             prob.solve(solver=cp.HIGHS)
-            assert math.isclose(prob.value, OPTIMA[k], rel_tol=1e-6)
+            assert v["scale"] == prob.mrta_scale
+            assert math.isclose(prob.value * v["scale"], OPTIMA[k], rel_tol=1e-6)
         m = to_pyomo(p, "mtz")
         pyo.SolverFactory("appsi_highs").solve(m)
-        assert math.isclose(pyo.value(m.obj), OPTIMA[k], rel_tol=1e-6)
+        assert math.isclose(pyo.value(m.obj) * m.mrta_scale, OPTIMA[k], rel_tol=1e-6)
     m = to_pyomo(WORLDS[1], "dfj", cut_loop=True)
     assert "RELAXATION" in m.mrta_warning
     _, v = to_cvxpy(WORLDS[1], "dfj", cut_loop=True)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import sys
+from collections.abc import Iterable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,6 +13,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mrta_opt.backends.base import Session, SolveRequest, SolveResult
+from mrta_opt.errors import PathError
 from mrta_opt.formulation.model import MilpModel
 
 __all__ = ["HighsSession", "new_highs", "write_model"]
@@ -76,17 +79,52 @@ def _pass(h: Any, model: MilpModel, integer: bool) -> None:
     )
 
 
-def write_model(model: MilpModel, path: str | os.PathLike[str]) -> None:
-    """Write ``model`` as an MPS (``.mps``) or CPLEX LP (``.lp``) file for any solver."""
+def write_model(
+    model: MilpModel,
+    path: str | os.PathLike[str],
+    *,
+    header: str = "",
+    sources: Iterable[str | os.PathLike[str]] = (),
+) -> Path:
+    """Write ``model`` as an MPS (``.mps``) or CPLEX LP (``.lp``) file for any solver.
+
+    The costs are written as they are (``mrta_opt.backends.write_model``
+    writes them in mission units, with a header saying so). The file is
+    written atomically (:func:`mrta_opt.files.atomic_write`), ``header``
+    (comment lines, ending in a newline) first.
+
+    Raises
+    ------
+    PathError
+        For a name without ``.mps`` / ``.lp`` (any case), an output that is
+        not a regular file or new name, one of ``sources``, or a write that
+        HiGHS reports as failed.
+    """
+    from mrta_opt.files import atomic_write
+
+    suffix = Path(os.fspath(path)).suffix.lower()
+    if suffix not in (".mps", ".lp"):
+        raise PathError(f"{path}: a model is written as '.mps' or '.lp', got {suffix or 'none'!r}")
     h = new_highs()
     _pass(h, model, integer=True)
     for k, name in enumerate(model.column_names()):
         h.passColName(k, name.replace("[", "(").replace("]", ")"))
     for k, name in enumerate(model.row_names()):
         h.passRowName(k, name.replace("[", "(").replace("]", ")"))
-    status = h.writeModel(str(path))
-    if str(status) == "HighsStatus.kError":
-        raise OSError(f"HiGHS could not write the model to {path}: {status}")
+
+    def write(tmp: Path) -> None:
+        # HiGHS picks the format by the suffix: give it the lower-case one
+        raw = tmp.with_name(tmp.name[: len(tmp.name) - len(tmp.suffix)] + ".raw" + suffix)
+        try:
+            status = h.writeModel(str(raw))
+            if str(status) == "HighsStatus.kError" or not raw.is_file():
+                raise PathError(f"{path}: HiGHS could not write the model ({status})")
+            body = raw.read_text(encoding="utf-8")
+        finally:
+            raw.unlink(missing_ok=True)
+        tmp.write_text(header + body, encoding="utf-8")
+
+    return atomic_write(path, write, sources=sources)
 
 
 class HighsSession(Session):

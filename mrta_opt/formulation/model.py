@@ -78,6 +78,11 @@ class MilpModel:
         Rows of the formulation itself; later rows are cuts.
     row_blocks : list of (str, int)
         Row blocks in order, ``(name, count)``: ``indeg``, ``outdeg``, ..., then ``cut``.
+    scale : float
+        The length of one cost unit: ``c @ x * scale`` is the total distance.
+        1 for a model built from a problem (costs are distances); exported
+        models are written in mission units
+        (:func:`mrta_opt.formulation.scale.mission_scale`).
     """
 
     problem: Problem
@@ -94,6 +99,7 @@ class MilpModel:
     y_col: NDArray[np.intp]
     n_base_rows: int
     row_blocks: list[tuple[str, int]] = field(default_factory=list)
+    scale: float = 1.0
 
     @property
     def n_cols(self) -> int:
@@ -166,6 +172,7 @@ class MilpModel:
             y_col=self.y_col,
             n_base_rows=self.n_base_rows,
             row_blocks=list(self.row_blocks),
+            scale=self.scale,
         )
 
     def values_from_routes(self, routes: tuple[tuple[int, ...], ...]) -> NDArray[np.float64]:
