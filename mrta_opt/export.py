@@ -14,16 +14,24 @@ problem:
 * open routes: ``EDGE_WEIGHT_TYPE: EXPLICIT``, a ``FULL_MATRIX`` of the
   Euclidean distances except that every leg *into a depot costs 0*, so the
   return trip PyVRP's closed routes make is free. ``NODE_COORD_SECTION``
-  holds the coordinates. Distances are written with 10 significant digits;
-  PyVRP's ``round_func="exact"`` scales them by 1000 to integers.
-  ``MRTA_CAPACITY`` keeps the problem's own capacity (``none``: unlimited)
-  for :func:`read_vrplib`; other readers ignore it.
+  holds the coordinates (exactly, in the world's units).
+* **distances are integers in a unit of the mission**: a weight ``w`` is
+  the distance ``w x U``, where ``U`` (:func:`vrplib_unit`) makes the greedy
+  start cost 10^9 units, so every leg is exact to 5e-10 of it at any
+  coordinate scale (distances written as decimals rounded to 0 in a world at
+  1e-9). ``U`` is in the ``COMMENT`` and in ``MRTA_DISTANCE_UNIT``; PyVRP's
+  ``round_func="exact"`` multiplies the weights by 1000 (a route costs
+  ``distance x 1000 x U``), ``"none"`` keeps them. A world whose longest leg
+  would exceed :data:`VRPLIB_MAX_WEIGHT` units is refused.
+* ``MRTA_CAPACITY`` keeps the problem's own capacity (``none``: unlimited)
+  for :func:`read_vrplib`; other readers ignore both ``MRTA_`` fields.
 
 With a solution, a VRPLIB solution file (``.sol``) is written beside it:
 one ``Route #k:`` line per agent, in agent order and empty lines kept, so
 ``pyvrp.read_solution`` gives route ``k`` to vehicle ``k`` (agent ``k``).
 Visits are location numbers as PyVRP counts them (``N_a + j`` for task
-``j``), and ``Cost`` is the total distance.
+``j``); ``Cost`` is the routes' cost in the instance's integer weights, and
+``Distance`` the total distance in the world's units.
 
 :func:`read_vrplib` reads such files back, and also plain VRPLIB instances
 where they fit this problem: node coordinates, unit (or zero) demands at
@@ -42,76 +50,162 @@ in route order from 1.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import os
+from collections.abc import Iterable
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mrta_opt.errors import DataFormatError
-from mrta_opt.io import SolvedInstance, atomic_write_text
+from mrta_opt.errors import (
+    DataFormatError,
+    InvalidSolutionError,
+    PathError,
+    ProblemTooLargeError,
+)
+from mrta_opt.files import atomic_write, check_output_path, read_regular_text
+from mrta_opt.io import SolvedInstance
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution
 
 __all__ = [
+    "VRPLIB_MAX_LOCATIONS",
+    "VRPLIB_MAX_MATRIX_LOCATIONS",
+    "VRPLIB_MAX_WEIGHT",
+    "VRPLIB_RESOLUTION",
     "read_routes_csv",
     "read_vrplib",
     "split_instance",
     "vrplib_instance",
+    "vrplib_unit",
     "write_routes_csv",
     "write_vrplib",
 ]
 
+PathLike = str | os.PathLike[str]
+
+#: integer VRPLIB weight units per mission unit: the greedy start costs 10^9 weight units
+VRPLIB_RESOLUTION = 1e6
+#: the longest leg written, in weight units (PyVRP's ``round_func="exact"`` makes it
+#: 10^15, so routes of thousands of legs still fit its 64-bit distances)
+VRPLIB_MAX_WEIGHT = 10**12
+#: the most locations (agents and tasks) :func:`write_vrplib` writes: its ``FULL_MATRIX``
+#: holds the square of this many weights
+VRPLIB_MAX_MATRIX_LOCATIONS = 10_000
+#: the most locations (depots and clients) or vehicles :func:`read_vrplib` builds a
+#: problem of; checked before anything that size is allocated
+VRPLIB_MAX_LOCATIONS = 100_000
+
 
 def split_instance(obj: Any, problem: Problem | None = None) -> tuple[Problem, Solution | None]:
-    """``(problem, solution or None)`` from a Problem, a SolvedInstance or a Solution + problem."""
+    """``(problem, solution or None)`` from a Problem, a SolvedInstance or a Solution + problem.
+
+    Raises
+    ------
+    InvalidSolutionError
+        For a Solution without ``problem`` or one that does not fit it.
+    TypeError
+        For anything else.
+    """
     if isinstance(obj, SolvedInstance):
         return obj.problem, obj.solution
     if isinstance(obj, Problem):
         return obj, None
     if isinstance(obj, Solution):
         if problem is None:
-            raise ValueError("a Solution needs its problem: pass problem=, or a SolvedInstance")
+            raise InvalidSolutionError(
+                "a Solution needs its problem: pass problem=, or a SolvedInstance"
+            )
         obj.verify(problem)
         return problem, obj
     raise TypeError(f"expected a Problem, Solution or SolvedInstance, got {type(obj).__name__}")
 
 
-def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
-    """The VRPLIB instance of ``problem`` as the dict ``vrplib.write_instance`` takes."""
-    n_a, n_t = problem.n_agents, problem.n_tasks
+def vrplib_unit(problem: Problem) -> float:
+    """The length of one VRPLIB weight unit: the greedy start costs 10^9 of them.
+
+    ``mission_scale(problem) / VRPLIB_RESOLUTION``; unit-free, so the
+    integer weights of a world are the same at any coordinate scale.
+    """
+    from mrta_opt.formulation.scale import mission_scale
+
+    return mission_scale(problem) / VRPLIB_RESOLUTION
+
+
+def _weights(problem: Problem, unit: float) -> np.ndarray:
+    """The integer ``FULL_MATRIX``: distances in ``unit``, legs into a depot 0."""
+    n_a = problem.n_agents
     points = np.vstack([problem.agents, problem.tasks])
     diff = points[:, None, :] - points[None, :, :]
-    weights = np.sqrt((diff**2).sum(axis=-1))
-    weights[:, :n_a] = 0.0  # legs into a depot are free: open routes
+    dist = np.hypot(diff[..., 0], diff[..., 1]) / unit
+    dist[:, :n_a] = 0.0  # legs into a depot are free: open routes
+    longest = float(dist.max()) if dist.size else 0.0
+    if not longest <= VRPLIB_MAX_WEIGHT:
+        raise DataFormatError(
+            f"cannot write this world as VRPLIB integer distances exact to 5e-10 of a route: "
+            f"its longest leg is {longest * unit:.6g}, {longest / 1e9:.3g} times the greedy "
+            f"route cost, more than the {VRPLIB_MAX_WEIGHT:.0e} weight units VRPLIB readers "
+            "hold (remove far-away agents or tasks, or export the model as MPS / LP)"
+        )
+    return np.rint(dist).astype(np.int64)
+
+
+def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
+    """The VRPLIB instance of ``problem`` as the dict ``vrplib.write_instance`` takes.
+
+    Distances are integers in :func:`vrplib_unit` units (see the module
+    docstring).
+
+    Raises
+    ------
+    DataFormatError
+        If the longest leg exceeds :data:`VRPLIB_MAX_WEIGHT` units.
+    ProblemTooLargeError
+        Above :data:`VRPLIB_MAX_MATRIX_LOCATIONS` locations, before the
+        matrix is allocated.
+    """
+    n_a, n_t = problem.n_agents, problem.n_tasks
+    if n_a + n_t > VRPLIB_MAX_MATRIX_LOCATIONS:
+        raise ProblemTooLargeError(
+            f"a VRPLIB FULL_MATRIX of {n_a + n_t} locations holds {(n_a + n_t) ** 2:.3g} "
+            f"weights; at most {VRPLIB_MAX_MATRIX_LOCATIONS} locations (agents + tasks) are "
+            "written"
+        )
+    unit = vrplib_unit(problem)
+    points = np.vstack([problem.agents, problem.tasks])
     demand = np.r_[np.zeros(n_a, dtype=np.int64), np.ones(n_t, dtype=np.int64)]
     return {
         "NAME": name,
         "COMMENT": (
             "mrta-opt open multi-depot ST-SR-TA: depots 1..N_a are the agents' starts, one vehicle "
-            "each; legs into a depot cost 0 (open routes); read with pyvrp.read(path, "
-            "round_func='exact')"
+            "each; legs into a depot cost 0 (open routes); integer distances, distance = weight x "
+            f"{unit!r} (MRTA_DISTANCE_UNIT); read with pyvrp.read(path, round_func='exact')"
         ),
         "TYPE": "CVRP",
         "DIMENSION": n_a + n_t,
         "VEHICLES": n_a,
         "CAPACITY": problem.max_route_length,
         "MRTA_CAPACITY": "none" if problem.capacity is None else int(problem.capacity),
+        "MRTA_DISTANCE_UNIT": repr(unit),
         "EDGE_WEIGHT_TYPE": "EXPLICIT",
         "EDGE_WEIGHT_FORMAT": "FULL_MATRIX",
         "NODE_COORD_SECTION": points,
         "DEMAND_SECTION": demand,
         "DEPOT_SECTION": np.arange(1, n_a + 1),
         "VEHICLES_DEPOT_SECTION": np.arange(1, n_a + 1),
-        "EDGE_WEIGHT_SECTION": np.vectorize(lambda v: float(f"{v:.10g}"))(weights)
-        if weights.size
-        else weights,
+        "EDGE_WEIGHT_SECTION": _weights(problem, unit),
     }
 
 
 def write_vrplib(
-    obj: Any, path: str | os.PathLike[str], *, problem: Problem | None = None
+    obj: Any,
+    path: PathLike,
+    *,
+    problem: Problem | None = None,
+    sources: Iterable[PathLike] = (),
 ) -> list[Path]:
     """Write a problem (and its solution, if any) in VRPLIB; see the module docstring.
 
@@ -122,30 +216,86 @@ def write_vrplib(
     path : path-like
         The instance file (``.vrp``); a solution goes to the same name with
         ``.sol``.
+    sources : iterable of path-like
+        Files ``obj`` was read from; writing over one of them is refused.
 
     Returns
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    PathError
+        If either file would replace a folder, FIFO or device, lies under a
+        regular file, is one of ``sources``, or the two are the same file
+        (an instance named ``.sol``). Both are checked before either is
+        written.
+    DataFormatError
+        If the distances do not fit VRPLIB's integer weights (see
+        :func:`vrplib_instance`).
     """
     import vrplib
 
     prob, sol = split_instance(obj, problem)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    vrplib.write_instance(path, vrplib_instance(prob, name=path.stem))
+    sources = list(sources)
+    target = check_output_path(path, sources=sources)
+    path = Path(os.fspath(path))
+    sol_path = path.with_suffix(".sol")
+    if sol is not None:
+        if path.suffix.lower() == ".sol":
+            raise PathError(
+                f"{path}: the instance would be overwritten by its solution (same name with "
+                "'.sol'); name the instance '.vrp'"
+            )
+        check_output_path(sol_path, sources=sources)
+        if check_output_path(sol_path) == target:
+            raise PathError(f"{sol_path}: is the instance file {path} (a link to it)")
+    data = vrplib_instance(prob, name=path.stem)
+    atomic_write(path, lambda tmp: vrplib.write_instance(tmp, data), sources=sources)
     written = [path]
     if sol is not None:
         n_a = prob.n_agents
+        weights = data["EDGE_WEIGHT_SECTION"]
+        units = 0
+        for a, route in enumerate(sol.routes):
+            stops = [a, *(n_a + j for j in route)]
+            units += sum(int(weights[i, j]) for i, j in pairwise(stops))
         lines = [
             f"Route #{a + 1}:" + "".join(f" {n_a + j}" for j in route)
             for a, route in enumerate(sol.routes)
         ]
-        lines.append(f"Cost {sol.cost:.10g}")
-        sol_path = path.with_suffix(".sol")
-        atomic_write_text(sol_path, "\n".join(lines) + "\n")
+        lines.append(f"Cost {units}")
+        lines.append(f"Distance {sol.cost!r}")
+        atomic_write(
+            sol_path,
+            lambda tmp: tmp.write_text("\n".join(lines) + "\n", encoding="utf-8"),
+            sources=[*sources, path],
+        )
         written.append(sol_path)
     return written
+
+
+def _number(inst: dict[str, Any], key: str, where: str) -> float:
+    value = inst[key]
+    try:
+        return float(np.asarray(value, dtype=float).reshape(-1)[0])
+    except (TypeError, ValueError, IndexError):
+        raise DataFormatError(f"{where}: {key.upper()} is {value!r}, not a number") from None
+
+
+def _count(inst: dict[str, Any], key: str, where: str, limit: int) -> int:
+    """A non-negative integer field, at most ``limit``, checked before it sizes anything."""
+    value = inst[key]
+    try:
+        number = float(value)
+    except (TypeError, ValueError, OverflowError):
+        raise DataFormatError(f"{where}: {key.upper()} is {value!r}, not a count") from None
+    if not (number.is_integer() and 0 <= number <= limit):
+        raise DataFormatError(
+            f"{where}: {key.upper()} is {value!r}; a count from 0 to {limit} is read"
+        )
+    return int(number)
 
 
 def _capacity(inst: dict[str, Any], demand: np.ndarray, clients: np.ndarray, where: str) -> int:
@@ -158,23 +308,64 @@ def _capacity(inst: dict[str, Any], demand: np.ndarray, clients: np.ndarray, whe
         )
     if cap is None:
         return int(clients.size)
-    cap = np.atleast_1d(np.asarray(cap, dtype=float))
+    try:
+        cap = np.atleast_1d(np.asarray(cap, dtype=float))
+    except (TypeError, ValueError):
+        raise DataFormatError(f"{where}: CAPACITY is {cap!r}, not a number") from None
+    if not (cap.size and np.all(np.isfinite(cap)) and np.all(cap > 0)):
+        raise DataFormatError(f"{where}: CAPACITY must be a positive number, got {cap.tolist()}")
     if not np.all(cap == cap[0]):
         raise DataFormatError(f"{where}: vehicles have different capacities; one capacity fits")
     per = float(cap[0]) / float(unit[0]) if unit.size else float(cap[0])
     return max(1, math.floor(per + 1e-9))
 
 
-def read_vrplib(
-    path: str | os.PathLike[str], solution: str | os.PathLike[str] | None = None
-) -> Problem | SolvedInstance:
+def _mrta_capacity(raw: Any, where: str) -> int | None:
+    text = str(raw).strip()
+    if text.lower() == "none":
+        return None
+    try:
+        value = int(text)
+    except ValueError:
+        raise DataFormatError(
+            f"{where}: MRTA_CAPACITY is {text!r}; a positive integer or 'none' is read"
+        ) from None
+    if value < 1:
+        raise DataFormatError(f"{where}: MRTA_CAPACITY is {value}; at least 1 is read")
+    return value
+
+
+def _locations(value: Any, name: str, n: int, where: str, *, one_based: bool) -> np.ndarray:
+    """Location indices (0-based) of a section, each checked to lie in ``0 .. n-1``."""
+    try:
+        arr = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise DataFormatError(f"{where}: {name} holds {value!r}, not location numbers") from None
+    if arr.size > VRPLIB_MAX_LOCATIONS:
+        raise DataFormatError(
+            f"{where}: {name} lists {arr.size} entries; at most {VRPLIB_MAX_LOCATIONS} are read"
+        )
+    shift = 1 if one_based else 0
+    bad = ~np.isfinite(arr) | (arr != np.round(arr)) | (arr - shift < 0) | (arr - shift >= n)
+    if bad.any():
+        first = arr[np.flatnonzero(bad)[0]]
+        shown = int(first) if np.isfinite(first) and first == round(first) else first
+        raise DataFormatError(
+            f"{where}: {name} names location {shown + (0 if one_based else 1)}, "
+            f"outside the {n} locations 1..{n}"
+        )
+    return arr.astype(np.intp) - shift
+
+
+def read_vrplib(path: PathLike, solution: PathLike | None = None) -> Problem | SolvedInstance:
     """Read a VRPLIB instance (and optionally its solution file) as a Problem.
 
     Depots become agents (``VEHICLES_DEPOT_SECTION`` gives their count per
     depot; otherwise ``VEHICLES`` agents at the first depot, or one per
     depot), clients become tasks; the capacity is ``CAPACITY`` over the
     (equal) client demand. A ``.sol`` beside ``path`` from
-    :func:`write_vrplib` is read when ``solution`` names it.
+    :func:`write_vrplib` is read when ``solution`` names it. Only regular
+    files are opened.
 
     Returns
     -------
@@ -183,47 +374,74 @@ def read_vrplib(
     Raises
     ------
     DataFormatError
-        When the instance does not fit: no coordinates, unequal demands,
-        unequal capacities, too few vehicles for the tasks.
+        When the instance does not fit: no coordinates, a depot or vehicle
+        location outside the locations, unequal demands or capacities, a
+        field that is not a number, more than :data:`VRPLIB_MAX_LOCATIONS`
+        locations or vehicles, too few vehicles for the tasks.
+    PathError
+        For a folder, FIFO or device given as a file.
     """
-    import vrplib
+    from vrplib.parse import parse_solution, parse_vrplib
 
     where = str(path)
+    text = read_regular_text(path, "VRPLIB instance")
     try:
-        inst = vrplib.read_instance(str(path), compute_edge_weights=False)
-    except (OSError, RuntimeError, ValueError, IndexError) as exc:
-        raise DataFormatError(f"{where}: not a readable VRPLIB instance: {exc}") from None
+        inst = parse_vrplib(text, compute_edge_weights=False)
+    except Exception as exc:  # the parser raises whatever its numpy calls raise
+        raise DataFormatError(f"{where}: not a readable VRPLIB instance: {exc!r}") from None
     if "node_coord" not in inst:
         raise DataFormatError(f"{where}: no NODE_COORD_SECTION; mrta-opt needs coordinates")
-    coords = np.asarray(inst["node_coord"], dtype=float)
+    try:
+        coords = np.asarray(inst["node_coord"], dtype=float)
+    except (TypeError, ValueError):
+        raise DataFormatError(
+            f"{where}: NODE_COORD_SECTION holds entries that are not numbers"
+        ) from None
+    if coords.ndim != 2 or coords.shape[1] != 2:
+        raise DataFormatError(
+            f"{where}: NODE_COORD_SECTION must hold two coordinates per location, "
+            f"got shape {coords.shape}"
+        )
     n = coords.shape[0]
-    depots = np.atleast_1d(np.asarray(inst.get("depot", [0]), dtype=np.intp))
+    if n > VRPLIB_MAX_LOCATIONS:
+        raise DataFormatError(f"{where}: {n} locations; at most {VRPLIB_MAX_LOCATIONS} are read")
+    depots = _locations(inst.get("depot", [0]), "DEPOT_SECTION", n, where, one_based=False)
+    if depots.size == 0:
+        raise DataFormatError(f"{where}: DEPOT_SECTION lists no depot")
     is_depot = np.zeros(n, dtype=bool)
     is_depot[depots] = True
     clients = np.flatnonzero(~is_depot)
-    demand = np.asarray(inst.get("demand", np.r_[np.zeros(n)]), dtype=float).reshape(-1)
+    try:
+        demand = np.asarray(inst.get("demand", np.zeros(n)), dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise DataFormatError(
+            f"{where}: DEMAND_SECTION holds entries that are not numbers"
+        ) from None
     if demand.size != n:
         demand = np.ones(n)
     if "vehicles_depot" in inst:
-        agent_loc = np.asarray(inst["vehicles_depot"], dtype=np.intp).reshape(-1) - 1
+        agent_loc = _locations(
+            inst["vehicles_depot"], "VEHICLES_DEPOT_SECTION", n, where, one_based=True
+        )
     elif "vehicles" in inst and depots.size == 1:
-        agent_loc = np.full(int(inst["vehicles"]), depots[0], dtype=np.intp)
+        count = _count(inst, "vehicles", where, VRPLIB_MAX_LOCATIONS)
+        agent_loc = np.full(count, depots[0], dtype=np.intp)
     else:
         agent_loc = depots
     capacity_arg: int | None = _capacity(inst, demand, clients, where)
     if "mrta_capacity" in inst:  # written by write_vrplib: the exact capacity (or none)
-        raw = inst["mrta_capacity"]
-        capacity_arg = None if str(raw).lower() == "none" else int(raw)
+        capacity_arg = _mrta_capacity(inst["mrta_capacity"], where)
     try:
         problem = Problem(coords[agent_loc], coords[clients], capacity_arg)
     except Exception as exc:
         raise DataFormatError(f"{where}: does not fit an mrta-opt problem: {exc}") from None
     if solution is None:
         return problem
+    sol_text = read_regular_text(solution, "VRPLIB solution")
     try:
-        routes_raw = vrplib.read_solution(str(solution))["routes"]
-    except (OSError, RuntimeError, ValueError, KeyError) as exc:
-        raise DataFormatError(f"{solution}: not a readable VRPLIB solution: {exc}") from None
+        routes_raw = parse_solution(sol_text)["routes"]
+    except Exception as exc:  # int() of a visit that is not a number, ...
+        raise DataFormatError(f"{solution}: not a readable VRPLIB solution: {exc!r}") from None
     task_of = {int(loc): j for j, loc in enumerate(clients)}
     routes: list[list[int]] = [[] for _ in range(problem.n_agents)]
     if len(routes_raw) > problem.n_agents:
@@ -243,16 +461,28 @@ def read_vrplib(
 
 
 def write_routes_csv(
-    obj: Any, path: str | os.PathLike[str], *, problem: Problem | None = None
+    obj: Any,
+    path: PathLike,
+    *,
+    problem: Problem | None = None,
+    sources: Iterable[PathLike] = (),
 ) -> Path:
     """Write the routes as CSV: ``agent, order, task, x, y``, one row per stop.
 
     Order 0 is the agent's start (``task`` empty), then its tasks in route
     order. Agents without tasks keep their start row.
+
+    Raises
+    ------
+    InvalidSolutionError
+        When ``obj`` holds no solution.
+    PathError
+        For an output that is not a regular file or new name, or one of
+        ``sources``.
     """
     prob, sol = split_instance(obj, problem)
     if sol is None:
-        raise ValueError("a CSV of routes needs a solution; solve the problem first")
+        raise InvalidSolutionError("a CSV of routes needs a solution; solve the problem first")
     rows = ["agent,order,task,x,y"]
     for a, route in enumerate(sol.routes):
         x, y = prob.agents[a]
@@ -260,18 +490,40 @@ def write_routes_csv(
         for k, j in enumerate(route, start=1):
             x, y = prob.tasks[j]
             rows.append(f"{a},{k},{j},{float(x)!r},{float(y)!r}")
-    path = Path(path)
-    atomic_write_text(path, "\n".join(rows) + "\n")
-    return path
+    text = "\n".join(rows) + "\n"
+    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), sources=sources)
+    return Path(os.fspath(path))
 
 
-def read_routes_csv(path: str | os.PathLike[str]) -> dict[int, list[int]]:
-    """The routes of a CSV written by :func:`write_routes_csv`: agent -> task list."""
+def read_routes_csv(path: PathLike) -> dict[int, list[int]]:
+    """The routes of a CSV written by :func:`write_routes_csv`: agent -> task list.
+
+    Raises
+    ------
+    DataFormatError
+        When a column is missing or an agent, order or task is not a
+        non-negative integer (and :class:`PathError` for a path that is not
+        a regular file).
+    """
+    text = read_regular_text(path, "routes CSV")
     routes: dict[int, list[tuple[int, int]]] = {}
-    with open(path, newline="", encoding="utf-8") as fh:
-        for row in csv.DictReader(fh):
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    missing = {"agent", "order", "task"} - set(reader.fieldnames or ())
+    if missing:
+        raise DataFormatError(f"{path}: no column {', '.join(sorted(missing))} in the header")
+    for line, row in enumerate(reader, start=2):
+        try:
             a = int(row["agent"])
-            routes.setdefault(a, [])
-            if row["task"] != "":
-                routes[a].append((int(row["order"]), int(row["task"])))
+            order = int(row["order"])
+            task = None if row["task"] in ("", None) else int(row["task"])
+        except (TypeError, ValueError):
+            raise DataFormatError(
+                f"{path}: line {line}: agent, order and task must be integers, got "
+                f"{row.get('agent')!r}, {row.get('order')!r}, {row.get('task')!r}"
+            ) from None
+        if a < 0 or order < 0 or (task is not None and task < 0):
+            raise DataFormatError(f"{path}: line {line}: negative agent, order or task")
+        routes.setdefault(a, [])
+        if task is not None:
+            routes[a].append((order, task))
     return {a: [j for _, j in sorted(stops)] for a, stops in routes.items()}

@@ -122,7 +122,12 @@ def test_vrplib_round_trip_and_pyvrp_reads_it(tmp_path, capacity):
     assert data.num_depots == 3 and data.num_clients == 9 and data.num_vehicles == 3
     ps = pyvrp.read_solution(sol, data)
     assert ps.is_feasible()
-    assert abs(ps.distance() / 1000 - s.cost) < 1e-2
+    # integer weights in the unit the file names: PyVRP's "exact" reads them x 1000
+    from mrta_opt.export import vrplib_unit
+
+    unit = vrplib_unit(p)
+    assert f"MRTA_DISTANCE_UNIT: {unit!r}" in vrp.read_text()
+    assert math.isclose(ps.distance() / 1000 * unit, s.cost, rel_tol=1e-8)
 
 
 def test_vrplib_import_of_a_plain_cvrp_instance(tmp_path):

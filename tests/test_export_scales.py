@@ -119,3 +119,48 @@ def test_zero_task_world_exports_a_trivial_model(tmp_path):
     h = new_highs()
     assert str(h.readModel(str(tmp_path / "z.lp"))) == "HighsStatus.kOk"
     assert h.getNumCol() == 0 and header_scale(tmp_path / "z.lp") > 0
+
+
+@pytest.mark.parametrize("f", SCALES)
+def test_vrplib_weights_are_exact_integers_at_every_scale(tmp_path, f):
+    import pyvrp
+    import vrplib
+
+    from mrta_opt.export import read_vrplib, vrplib_unit, write_vrplib
+
+    base = BASE[1]
+    reference = pyvrp.read(write_vrplib(base, tmp_path / "ref.vrp")[0], round_func="exact")
+    p = scaled(base, f)
+    s = mrta_opt.solve(p, "milp")
+    vrp, sol = write_vrplib(mrta_opt.SolvedInstance(p, s), tmp_path / "w.vrp")
+    unit = vrplib_unit(p)
+    inst = vrplib.read_instance(str(vrp))
+    assert float(inst["mrta_distance_unit"]) == unit and repr(unit) in inst["comment"]
+    weights = np.asarray(inst["edge_weight"])
+    assert weights.dtype.kind == "i" and weights[p.n_agents :, p.n_agents :].min() >= 0
+    n_a = p.n_agents
+    true = np.hypot(*(p.tasks[:, None, :] - p.tasks[None, :, :]).transpose(2, 0, 1))
+    assert np.allclose(weights[n_a:, n_a:] * unit, true, rtol=1e-8, atol=unit)
+    assert weights[:, :n_a].max() == 0  # legs into a depot are free (open routes)
+    # the same integers at every scale: the unit follows the world
+    data = pyvrp.read(vrp, round_func="exact")
+    assert np.array_equal(data.distance_matrix(0), reference.distance_matrix(0))
+    ps = pyvrp.read_solution(sol, data)
+    assert ps.is_feasible()
+    assert math.isclose(ps.distance() / 1000 * unit, s.cost, rel_tol=1e-8)
+    cost_line, distance_line = sol.read_text().splitlines()[-2:]
+    assert int(cost_line.split()[1]) * 1000 == ps.distance()
+    assert float(distance_line.split()[1]) == s.cost
+    back = read_vrplib(vrp, sol)
+    assert back.problem == p and back.solution.routes == s.routes
+
+
+def test_vrplib_refuses_a_world_its_integer_weights_cannot_hold(tmp_path):
+    from mrta_opt.errors import DataFormatError
+    from mrta_opt.export import write_vrplib
+
+    near = random_problem(2, 5, seed=3)
+    far = Problem(np.vstack([near.agents, [[1e12, 0.0]]]), near.tasks, near.capacity)
+    with pytest.raises(DataFormatError, match="longest leg .* greedy route cost"):
+        write_vrplib(far, tmp_path / "far.vrp")
+    assert not (tmp_path / "far.vrp").exists()
