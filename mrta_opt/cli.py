@@ -426,27 +426,50 @@ def _export_target(args: argparse.Namespace, suffix: str) -> Path:
 def _cmd_export(args: argparse.Namespace) -> int:
     from mrta_opt.export import write_routes_csv, write_vrplib
 
+    if args.output is not None and args.output == "":
+        raise MrtaError("-o/--output is empty; give a file name (or leave -o out)")
+    model_format = args.to in ("mps", "lp")
+    if not model_format:
+        ignored = [
+            flag
+            for flag, given in (("--formulation", args.formulation), ("--cut-loop", args.cut_loop))
+            if given
+        ]
+        if ignored:
+            raise MrtaError(
+                f"{' and '.join(ignored)} {'apply' if len(ignored) > 1 else 'applies'} to "
+                "--to mps or lp only; "
+                f"--to {args.to} writes no model"
+            )
     obj = load(args.file)
     if isinstance(obj, Dataset):
         raise MrtaError(f"{args.file}: holds a dataset; export one problem or solved file")
     if not isinstance(obj, (Problem, SolvedInstance)):
         raise MrtaError(f"{args.file}: holds a solution without its problem; nothing to export")
-    if args.to in ("mps", "lp"):
+    sources = [args.file]
+    if model_format:
         from mrta_opt.backends import write_model
 
         problem = obj if isinstance(obj, Problem) else obj.problem
         out = _export_target(args, f".{args.to}")
-        write_model(problem, out, args.formulation, cut_loop=args.cut_loop)
+        given = Path(args.output).suffix.lower() if args.output is not None else f".{args.to}"
+        if given in (".mps", ".lp") and given != f".{args.to}":  # other names: write_model says
+            raise MrtaError(
+                f"{args.output}: --to {args.to} writes a '.{args.to}' file; name the output so"
+            )
+        write_model(
+            problem, out, args.formulation or "flow", cut_loop=args.cut_loop, sources=sources
+        )
         written = [out]
     elif args.to == "vrplib":
-        written = write_vrplib(obj, _export_target(args, ".vrp"))
+        written = write_vrplib(obj, _export_target(args, ".vrp"), sources=sources)
     else:
         if isinstance(obj, Problem):
             raise MrtaError(
                 f"{args.file}: holds a problem only; a CSV of routes needs a solved file "
                 f"(mrta-opt solve {args.file} --method milp -o solved.json)"
             )
-        written = [write_routes_csv(obj, _export_target(args, ".csv"))]
+        written = [write_routes_csv(obj, _export_target(args, ".csv"), sources=sources)]
     print("wrote " + ", ".join(str(w) for w in written))
     return 0
 
@@ -548,9 +571,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="file to write (default: FILE with the format's suffix)")
     p.add_argument(
         "--formulation",
-        default="flow",
+        default=None,
         choices=["flow", "mtz", "load", "dfj"],
-        help="mps/lp: the complete model to write (dfj: every subset's row, small worlds only)",
+        help="mps/lp: the complete model to write (default flow; dfj: every subset's row, "
+        "small worlds only)",
     )
     p.add_argument(
         "--cut-loop",

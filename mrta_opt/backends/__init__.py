@@ -176,9 +176,7 @@ def export_model(obj: Any, formulation: str = "flow", *, cut_loop: bool = False)
             )
         model = build_model(obj, formulation)
     else:
-        raise InvalidOptionError(
-            f"export takes a Problem or a MilpModel, got {type(obj).__name__}"
-        )
+        raise InvalidOptionError(f"export takes a Problem or a MilpModel, got {type(obj).__name__}")
     if cut_loop:
         if formulation != "dfj":
             raise InvalidOptionError(
