@@ -65,6 +65,7 @@ from mrta_opt.errors import (
     InvalidSolutionError,
     PathError,
     ProblemTooLargeError,
+    SolverUnavailableError,
 )
 from mrta_opt.files import atomic_write, check_output_path, read_regular_text
 from mrta_opt.io import SolvedInstance
@@ -98,6 +99,18 @@ VRPLIB_MAX_MATRIX_LOCATIONS = 10_000
 #: the most locations (depots and clients) or vehicles :func:`read_vrplib` builds a
 #: problem of; checked before anything that size is allocated
 VRPLIB_MAX_LOCATIONS = 100_000
+
+
+def _vrplib() -> Any:
+    """The optional ``vrplib`` package, or an error saying how to install it."""
+    try:
+        import vrplib
+        import vrplib.parse
+    except ImportError:
+        raise SolverUnavailableError(
+            "VRPLIB files need the vrplib package: pip install 'mrta-opt[vrplib]'"
+        ) from None
+    return vrplib
 
 
 def split_instance(obj: Any, problem: Problem | None = None) -> tuple[Problem, Solution | None]:
@@ -235,9 +248,8 @@ def write_vrplib(
         If the distances do not fit VRPLIB's integer weights (see
         :func:`vrplib_instance`).
     """
-    import vrplib
-
     prob, sol = split_instance(obj, problem)
+    vrplib = _vrplib()
     sources = list(sources)
     target = check_output_path(path, sources=sources)
     path = Path(os.fspath(path))
@@ -381,8 +393,8 @@ def read_vrplib(path: PathLike, solution: PathLike | None = None) -> Problem | S
     PathError
         For a folder, FIFO or device given as a file.
     """
-    from vrplib.parse import parse_solution, parse_vrplib
-
+    parse = _vrplib().parse
+    parse_solution, parse_vrplib = parse.parse_solution, parse.parse_vrplib
     where = str(path)
     text = read_regular_text(path, "VRPLIB instance")
     try:

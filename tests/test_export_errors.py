@@ -297,3 +297,22 @@ def test_every_refusal_is_an_mrta_error():
     # the CLI's main turns these into exit code 2
     for cls in (PathError, DataFormatError, InvalidOptionError, ProblemTooLargeError):
         assert issubclass(cls, MrtaError)
+
+
+def test_missing_optional_libraries_are_named(monkeypatch, tmp_path):
+    import sys
+
+    from mrta_opt.errors import SolverUnavailableError
+
+    (tmp_path / "ok.vrp").write_text(VRP)
+    for name in ("vrplib", "vrplib.parse", "pyomo.environ", "pyomo", "cvxpy"):
+        monkeypatch.setitem(sys.modules, name, None)  # import raises ImportError
+    with pytest.raises(SolverUnavailableError, match="mrta-opt\\[vrplib\\]"):
+        write_vrplib(P, tmp_path / "w.vrp")
+    with pytest.raises(SolverUnavailableError, match="vrplib"):
+        read_vrplib(tmp_path / "ok.vrp")
+    with pytest.raises(SolverUnavailableError, match="pip install pyomo"):
+        to_pyomo(P)
+    with pytest.raises(SolverUnavailableError, match="pip install cvxpy"):
+        to_cvxpy(P)
+    assert not (tmp_path / "w.vrp").exists()

@@ -61,7 +61,7 @@ from mrta_opt.backends.base import (
     available_backends,
     open_session,
 )
-from mrta_opt.errors import InvalidOptionError, PathError
+from mrta_opt.errors import InvalidOptionError, PathError, SolverUnavailableError
 
 __all__ = [
     "BACKENDS",
@@ -237,6 +237,18 @@ def model_header(model: Any) -> list[str]:
     return lines
 
 
+def _need(module: str, package: str) -> None:
+    """Import ``module`` or raise :class:`SolverUnavailableError` naming ``package``."""
+    import importlib
+
+    try:
+        importlib.import_module(module)
+    except ImportError:
+        raise SolverUnavailableError(
+            f"this export needs {package}, which is not installed: pip install {package}"
+        ) from None
+
+
 def _mark(native: Any, model: Any) -> None:
     """Attach the scale (``.mrta_scale``) and any relaxation warning (``.mrta_warning``)."""
     try:
@@ -270,6 +282,7 @@ def to_pyomo(
 
     relax = check_bool("to_pyomo", "relax", relax)
     model = export_model(obj, formulation, cut_loop=cut_loop)
+    _need("pyomo", "pyomo")
     native = build_pyomo(model, relax=relax)
     _mark(native, model)
     return native
@@ -303,6 +316,7 @@ def to_cvxpy(
 
     relax = check_bool("to_cvxpy", "relax", relax)
     model = export_model(obj, formulation, cut_loop=cut_loop)
+    _need("cvxpy", "cvxpy")
     problem, variables = build_cvxpy(model, relax=relax)
     _mark(problem, model)
     variables["scale"] = model.scale
