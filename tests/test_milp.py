@@ -153,13 +153,13 @@ def test_native_objects_accept_user_constraints(tmp_path):
     m = to_pyomo(p)
     m.extra = pyo.Constraint(expr=sum(m.x[0, j] for j in range(5)) == 0)  # agent 0 idle
     pyo.SolverFactory("appsi_highs").solve(m)
-    assert pyo.value(m.obj) >= best - 1e-6
+    assert pyo.value(m.obj) * m.mrta_scale >= best - 1e-6  # objective in mission units
 
     import cvxpy as cp
 
     prob, v = to_cvxpy(p, relax=True)
     prob.solve(solver=cp.HIGHS)
-    assert prob.value <= best + 1e-6
+    assert prob.value * v["scale"] <= best + 1e-6
     assert v["x"].shape == (2, 5)
 
     write_model(p, tmp_path / "m.mps")
