@@ -21,12 +21,20 @@ WORLDS = [
 OPTIMA = {k: mrta_opt.solve(p, "milp").cost for k, p in enumerate(WORLDS)}
 
 
+def file_scale(path) -> float:
+    """The scale an exported model's header gives: objective x scale = total distance."""
+    line = path.read_text().splitlines()[4]
+    assert "objective x " in line and "= total distance" in line, line
+    return float(line.split("objective x ")[1].split(" = ")[0])
+
+
 def _solve_file(path) -> float:
+    """The total distance plain HiGHS finds in an exported file (objective x its scale)."""
     h = new_highs()
     assert str(h.readModel(str(path))) == "HighsStatus.kOk"
     h.run()
     assert str(h.getModelStatus()) == "HighsModelStatus.kOptimal"
-    return float(h.getInfo().objective_function_value)
+    return float(h.getInfo().objective_function_value) * file_scale(path)
 
 
 @pytest.mark.parametrize("formulation", EXPORT_FORMULATIONS)
@@ -67,12 +75,13 @@ def test_native_models_are_complete():
     for k in (0, 1, 3):
         p = WORLDS[k]
         for f in ("flow", "dfj"):
-            prob, _ = to_cvxpy(p, f)
+            prob, v = to_cvxpy(p, f)
             prob.solve(solver=cp.HIGHS)
-            assert math.isclose(prob.value, OPTIMA[k], rel_tol=1e-6)
+            assert v["scale"] == prob.mrta_scale
+            assert math.isclose(prob.value * v["scale"], OPTIMA[k], rel_tol=1e-6)
         m = to_pyomo(p, "mtz")
         pyo.SolverFactory("appsi_highs").solve(m)
-        assert math.isclose(pyo.value(m.obj), OPTIMA[k], rel_tol=1e-6)
+        assert math.isclose(pyo.value(m.obj) * m.mrta_scale, OPTIMA[k], rel_tol=1e-6)
     m = to_pyomo(WORLDS[1], "dfj", cut_loop=True)
     assert "RELAXATION" in m.mrta_warning
     _, v = to_cvxpy(WORLDS[1], "dfj", cut_loop=True)
@@ -113,7 +122,12 @@ def test_vrplib_round_trip_and_pyvrp_reads_it(tmp_path, capacity):
     assert data.num_depots == 3 and data.num_clients == 9 and data.num_vehicles == 3
     ps = pyvrp.read_solution(sol, data)
     assert ps.is_feasible()
-    assert abs(ps.distance() / 1000 - s.cost) < 1e-2
+    # integer weights in the unit the file names: PyVRP's "exact" reads them x 1000
+    from mrta_opt.export import vrplib_unit
+
+    unit = vrplib_unit(p)
+    assert f"MRTA_DISTANCE_UNIT: {unit!r}" in vrp.read_text()
+    assert math.isclose(ps.distance() / 1000 * unit, s.cost, rel_tol=1e-8)
 
 
 def test_vrplib_import_of_a_plain_cvrp_instance(tmp_path):
