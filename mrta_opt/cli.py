@@ -491,8 +491,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--formulation",
         default=None,
         choices=["flow", "mtz", "load", "dfj"],
-        help="mps/lp: the complete model to write (default flow; dfj: every subset's row, "
-        "small worlds only)",
+        help="mps/lp: the complete model to write; dfj has every subset's row, small worlds "
+        "only (default: flow)",
     )
     p.add_argument(
         "--cut-loop",
