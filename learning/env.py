@@ -13,6 +13,15 @@ global state and :meth:`VecCbbaEnv.observations` each agent's local view.
 One world as a real ``pettingzoo.ParallelEnv`` (spaces, seeding, the
 ``step`` dicts) is :class:`learning.parallel_env.CbbaParallelEnv`; it needs
 the optional ``pettingzoo`` package, which the trainer itself does not.
+
+With a trade objective (``objective="trade"`` or ``"trade-terminal"``, see
+:mod:`learning.rewards`) a world that has finished consensus (converged, or
+truncated at the round cap) goes on through Phase 3 on the same engine,
+exactly as ``solve(p, "cbba")`` does after consensus (``engine.step()``
+until ``engine.done``; a Phase-3 round makes no bid request), and its last
+step carries the terminal reward on the allocation after trade. The round
+cap then ends the episode for real (Phase 3 has run), so it is not
+bootstrapped.
 """
 
 from __future__ import annotations
@@ -24,7 +33,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from learning.data import TrainingWorld
-from learning.rewards import Measures, RewardWeights, measure, reward
+from learning.rewards import (
+    OBJECTIVES,
+    Measures,
+    RewardWeights,
+    final_reward,
+    measure,
+    optimality,
+    reward,
+)
 from mrta_opt.bidders.base import Bids, LocalView
 from mrta_opt.bidders.neural.observation import OBS_VERSION, Observation, observe
 from mrta_opt.consensus import CbbaEngine, StepResult, step_many
@@ -55,8 +72,11 @@ def global_state(engine: CbbaEngine, m: Measures) -> NDArray[np.float64]:
 class RoundOutcome:
     """What one environment step did to one world.
 
-    ``reward_terms`` are ``(r_D, r_C, r_A)``; ``done`` is converged or
-    truncated, and ``truncated`` is the round cap (the run would go on).
+    ``reward_terms`` are ``(r_D, r_C, r_A)`` of the consensus round; ``done``
+    is converged or truncated, and ``truncated`` is the round cap (the run
+    would go on). With a trade objective the last step also has
+    ``eta_trade`` (eta after Phase 3) and ``trade_term`` (``eta_trade`` minus
+    the eta after the last consensus round); otherwise ``None`` and 0.
     """
 
     world: int
@@ -66,6 +86,8 @@ class RoundOutcome:
     done: bool
     truncated: bool
     step: StepResult
+    eta_trade: float | None = None
+    trade_term: float = 0.0
 
 
 class VecCbbaEnv:
@@ -80,6 +102,9 @@ class VecCbbaEnv:
     weights : RewardWeights
     max_rounds : int
         Rounds after which a world is truncated.
+    objective : {"consensus", "trade", "trade-terminal"}
+        What the episode is judged on (:mod:`learning.rewards`). A trade
+        objective needs engines with Phase 3 (``CbbaEngine(improve="trade")``).
     """
 
     def __init__(
@@ -88,13 +113,19 @@ class VecCbbaEnv:
         make_engine: Callable[[], CbbaEngine],
         weights: RewardWeights,
         max_rounds: int = 30,
+        objective: str = "consensus",
     ) -> None:
+        if objective not in OBJECTIVES:
+            raise ValueError(f"unknown objective {objective!r}; known: {', '.join(OBJECTIVES)}")
+        self.objective = objective
         self.worlds = list(worlds)
         self.make_engine = make_engine
         self.weights = weights
         self.max_rounds = max_rounds
         self.engines: list[CbbaEngine] = []
         self.measures: list[Measures] = []
+        self.initial: list[Measures] = []
+        self.eta_trade: NDArray[np.float64] = np.zeros(0)
         self.done: NDArray[np.bool_] = np.zeros(0, dtype=bool)
 
     # -- PettingZoo-style names ----------------------------------------------
@@ -113,6 +144,11 @@ class VecCbbaEnv:
         self.engines = []
         for k, w in enumerate(self.worlds):
             engine = self.make_engine()
+            if self.objective != "consensus" and engine.improve == "none":
+                raise ValueError(
+                    f"objective {self.objective!r} needs engines with Phase 3: make_engine "
+                    "must build CbbaEngine(..., improve='trade')"
+                )
             if seed is not None:
                 engine.seed = seed + k
             self.engines.append(engine.reset(w.problem))
@@ -120,6 +156,8 @@ class VecCbbaEnv:
             measure(w.problem, e.state, w.optimum, w.owner)
             for w, e in zip(self.worlds, self.engines)
         ]
+        self.initial = list(self.measures)
+        self.eta_trade = np.full(len(self.worlds), np.nan)
         self.done = np.zeros(len(self.worlds), dtype=bool)
         return [self.observations(k) for k in range(len(self.worlds))], [{} for _ in self.worlds]
 
@@ -161,9 +199,34 @@ class VecCbbaEnv:
             truncated = not res.converged and self.engines[k].round >= self.max_rounds
             done = res.converged or truncated
             self.done[k] = done
-            out.append(RoundOutcome(int(k), r, (r_d, r_c, r_a), after, done, truncated, res))
+            eta_trade, trade_term = None, 0.0
+            if self.objective != "consensus":
+                if done:
+                    eta_trade = self._trade(k)
+                    trade_term = eta_trade - after.eta
+                    r = final_reward(self.objective, r, self.weights,
+                                     eta_initial=self.initial[k].eta, eta_consensus=after.eta,
+                                     eta_trade=eta_trade)  # fmt: skip
+                elif self.objective == "trade-terminal":
+                    r = 0.0
+            out.append(RoundOutcome(int(k), r, (r_d, r_c, r_a), after, done, truncated, res,
+                                    eta_trade, trade_term))  # fmt: skip
         return out
 
+    def _trade(self, k: int) -> float:
+        """Run Phase 3 on world ``k``'s engine to its end; eta of the allocation after it."""
+        engine, w = self.engines[k], self.worlds[k]
+        engine.start_improvement()  # ends consensus here (a no-op once converged)
+        while not engine.done:
+            engine.step()
+        eta = optimality(w.problem.total_cost(engine.result().routes), w.optimum)
+        self.eta_trade[k] = eta
+        return eta
+
     def final_etas(self) -> NDArray[np.float64]:
-        """``D* / D`` of every world's current valid allocation."""
+        """``D* / D`` of every world's current valid allocation (consensus alone)."""
         return np.array([m.eta for m in self.measures])
+
+    def final_etas_trade(self) -> NDArray[np.float64]:
+        """``D* / D`` after Phase 3, per world (NaN where it has not run)."""
+        return self.eta_trade.copy()

@@ -15,6 +15,24 @@ Each reward term is the change of one measure over the round, so it lies in
 the final measures minus the initial ones, and the initial ones (before any
 bid) do not depend on the policy. The weights are non-negative and sum to 1,
 so ``r`` lies in [-1, 1] too.
+
+The objective (``TrainConfig.objective``) says which allocation the episode
+is judged on:
+
+- ``"consensus"``: the reward above, round by round; the allocation judged
+  is the one consensus returns (``solve(p, "cbba", improve="none")``).
+- ``"trade"``: the same per-round terms, plus a terminal term on the last
+  round, ``w_D (eta_trade - eta_T)``, where ``eta_T`` is the eta after the
+  last consensus round and ``eta_trade`` the eta after Phase 3 has run on
+  the same engine (``CbbaEngine(improve="trade")``, what ``solve(p, "cbba")``
+  returns by default). The distance terms then telescope to
+  ``w_D (eta_trade - eta_0)``: the episode is judged on the allocation after
+  trade, while the coverage and agreement terms still shape the rounds.
+  The last round's reward is ``w_D (eta_trade - eta_{T-1}) + w_C r_C + w_A r_A``,
+  still in [-1, 1].
+- ``"trade-terminal"``: no per-round reward; the last round's reward is
+  ``eta_trade - eta_0`` (``eta_0``, before any bid, does not depend on the
+  policy), so the return is the eta after trade alone.
 """
 
 from __future__ import annotations
@@ -26,7 +44,18 @@ import numpy as np
 from mrta_opt.consensus import AgentState, final_routes
 from mrta_opt.problem import Problem
 
-__all__ = ["Measures", "RewardWeights", "measure", "optimality", "reward"]
+__all__ = [
+    "OBJECTIVES",
+    "Measures",
+    "RewardWeights",
+    "final_reward",
+    "measure",
+    "optimality",
+    "reward",
+]
+
+#: what an episode is judged on (see the module docstring)
+OBJECTIVES = ("consensus", "trade", "trade-terminal")
 
 
 @dataclass(frozen=True)
@@ -90,3 +119,32 @@ def reward(
     r_a = after.agreement - before.agreement
     r = weights.distance * r_d + weights.coverage * r_c + weights.agreement * r_a
     return r, r_d, r_c, r_a
+
+
+def final_reward(
+    objective: str,
+    round_reward: float,
+    weights: RewardWeights,
+    *,
+    eta_initial: float,
+    eta_consensus: float,
+    eta_trade: float,
+) -> float:
+    """The reward of an episode's last round under ``objective`` (see the module docstring).
+
+    Parameters
+    ----------
+    objective : {"consensus", "trade", "trade-terminal"}
+    round_reward : float
+        The round's own reward (:func:`reward`).
+    weights : RewardWeights
+    eta_initial, eta_consensus, eta_trade : float
+        eta before any bid, after the last consensus round and after Phase 3.
+    """
+    if objective == "consensus":
+        return round_reward
+    if objective == "trade":
+        return round_reward + weights.distance * (eta_trade - eta_consensus)
+    if objective == "trade-terminal":
+        return eta_trade - eta_initial
+    raise ValueError(f"unknown objective {objective!r}; known: {', '.join(OBJECTIVES)}")
