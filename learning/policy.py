@@ -138,16 +138,24 @@ class RolloutPolicy:
     eps : sequence of float
         Each world's engine bid tie tolerance (``CbbaEngine.eps``), so the
         support is the set of tasks the engine itself would let the agent take.
-    rng : numpy.random.Generator
+    rng : numpy.random.Generator or sequence of them
+        Draws the Gumbel noise of the sampled choices: one generator for all
+        worlds (its draws follow the order of the requests of the whole
+        batch), or one per world (each world's draws depend on that world
+        alone, so a rollout does not depend on how worlds are batched, e.g.
+        across worker processes).
     sample : bool
         Sample choices (training) or take the mode ``argmax u`` (evaluation).
     record : bool
         Keep :class:`Decisions` for the update.
     """
 
-    def __init__(self, actor: Actor, eps: Sequence[float], *, rng: np.random.Generator,
+    def __init__(self, actor: Actor, eps: Sequence[float], *,
+                 rng: np.random.Generator | Sequence[np.random.Generator],
                  sample: bool = True, record: bool = True) -> None:  # fmt: skip
         n_worlds = len(eps)
+        if not isinstance(rng, np.random.Generator) and len(rng) != n_worlds:
+            raise ValueError(f"{len(rng)} random generators for {n_worlds} worlds")
         self.actor = actor
         self.eps = list(eps)
         self.rng = rng
@@ -230,7 +238,8 @@ class RolloutPolicy:
             logits = np.where(support, u / (s * self._tau), -np.inf)
             live = support.any(axis=1)
             if self.sample:
-                noise = self.rng.gumbel(size=logits.shape)
+                gen = self.rng if isinstance(self.rng, np.random.Generator) else self.rng[k]
+                noise = gen.gumbel(size=logits.shape)
                 choice = np.argmax(np.where(support, logits + noise, -np.inf), axis=1)
             else:
                 choice = np.argmax(logits, axis=1)

@@ -1,19 +1,19 @@
-"""PPO under CTDE: rollouts on the engine, GAE on the team reward, the clipped update.
+"""PPO under CTDE: the clipped update on a rollout of the engine.
 
-One rollout runs every world of a batch to convergence (or the round cap),
-with the actor sampling each agent's choices from its local observation
-only. Each (world, round) is a time step with the team's reward and the
-critic's value of the global state before the round; GAE gives its
-advantage, which every choice made in that round shares (the agents act
-together, for one team reward). The update then runs ``epochs`` passes of
-``minibatches`` minibatches, each made of whole worlds (a recurrent network
-re-runs each agent's whole sequence of rounds), with the clipped surrogate,
-a clipped value loss, an optional entropy bonus and gradient-norm clipping.
+The rollout (:mod:`learning.rollout`, re-exported here) runs every world of
+a batch to convergence (or the round cap), with the actor sampling each
+agent's choices from its local observation only. Each (world, round) is a
+time step with the team's reward and the critic's value of the global state
+before the round; GAE gives its advantage, which every choice made in that
+round shares (the agents act together, for one team reward). The update then
+runs ``epochs`` passes of ``minibatches`` minibatches, each made of whole
+worlds (a recurrent network re-runs each agent's whole sequence of rounds),
+with the clipped surrogate, a clipped value loss, an optional entropy bonus
+and gradient-norm clipping.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,11 +21,8 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor
 
-from learning.data import TrainingWorld
-from learning.env import VecCbbaEnv
-from learning.policy import Actor, Critic, Decisions, RolloutPolicy
-from learning.rewards import RewardWeights
-from mrta_opt.consensus import CbbaEngine
+from learning.policy import Actor, Critic, Decisions
+from learning.rollout import Rollout, collect, gae, group_advantages
 
 __all__ = [
     "ChoiceBatch",
@@ -38,193 +35,6 @@ __all__ = [
     "group_advantages",
     "ppo_update",
 ]
-
-
-@dataclass
-class Rollout:
-    """One batch of episodes.
-
-    One entry per (world, round) step: ``states`` (the critic's input before
-    the round), ``rewards``, ``reward_terms`` (``r_D, r_C, r_A``),
-    ``truncations`` (the step ended its episode at the round cap, so the run
-    would have gone on), ``step_world``, ``step_round``, ``values``,
-    ``advantages`` and ``returns`` (the critic's targets).
-    One entry per episode: ``last_values`` (the critic's value of the state
-    after a truncated episode's last round, which GAE bootstraps from; 0 for
-    converged episodes), ``final_eta``, ``rounds``.
-    ``truncated`` counts the truncated episodes; ``decisions`` holds the
-    actor's choices and network inputs.
-    """
-
-    decisions: Decisions
-    states: NDArray[np.float64]
-    rewards: NDArray[np.float64]
-    reward_terms: NDArray[np.float64]
-    truncations: NDArray[np.bool_]
-    step_world: NDArray[np.intp]
-    step_round: NDArray[np.intp]
-    values: NDArray[np.float64]
-    advantages: NDArray[np.float64]
-    returns: NDArray[np.float64]
-    last_values: NDArray[np.float64]
-    final_eta: NDArray[np.float64]
-    rounds: NDArray[np.intp]
-    truncated: int
-
-
-def gae(
-    rewards: NDArray[np.float64],
-    values: NDArray[np.float64],
-    gamma: float,
-    lam: float,
-    last_value: float = 0.0,
-) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Advantages and returns of one episode.
-
-    Parameters
-    ----------
-    rewards, values : ndarray, shape (T,)
-        The episode's rewards and the critic's values of the states before them.
-    gamma, lam : float
-        Discount and GAE ``lambda``.
-    last_value : float
-        The value of the state after the last step: 0 for an episode that
-        terminated (converged), the critic's value for one truncated at the
-        round cap (the time limit is not part of the task).
-    """
-    adv = np.zeros_like(rewards)
-    last = 0.0
-    for t in range(len(rewards) - 1, -1, -1):
-        nxt = values[t + 1] if t + 1 < len(rewards) else last_value
-        delta = rewards[t] + gamma * nxt - values[t]
-        last = delta + gamma * lam * last
-        adv[t] = last
-    return adv, adv + values
-
-
-def group_advantages(
-    step_world: NDArray[np.intp],
-    rewards: NDArray[np.float64],
-    groups: Sequence[int],
-) -> NDArray[np.float64]:
-    """The shared baseline: each step's advantage is its episode's return minus
-    the mean return of the episodes of the same world.
-
-    This is POMO's baseline (Kwon et al. 2020; RL4CO's ``shared`` baseline):
-    it removes the spread of world difficulty from the gradient without a
-    critic. Every step of an episode gets the episode's advantage (the
-    undiscounted return: the team reward telescopes to the final measures).
-
-    Parameters
-    ----------
-    step_world : ndarray of int, shape (steps,)
-        The episode of each step.
-    rewards : ndarray, shape (steps,)
-        The team reward of each step.
-    groups : sequence of int, one per episode
-        Episodes with the same group are rollouts of the same world.
-    """
-    group = np.asarray(groups)
-    episode = np.bincount(step_world, weights=rewards, minlength=len(group))
-    mean = {g: episode[group == g].mean() for g in np.unique(group)}
-    return np.array([episode[k] - mean[group[k]] for k in step_world])
-
-
-def collect(
-    actor: Actor,
-    critic: Critic,
-    worlds: Sequence[TrainingWorld],
-    make_engine: Callable[[], CbbaEngine],
-    weights: RewardWeights,
-    *,
-    max_rounds: int,
-    gamma: float,
-    lam: float,
-    rng: np.random.Generator,
-    sample: bool = True,
-    groups: Sequence[int] | None = None,
-) -> Rollout:
-    """Run every world of ``worlds`` to the end with the actor; returns the rollout.
-
-    Parameters
-    ----------
-    actor, critic : Actor, Critic
-    worlds : sequence of TrainingWorld
-        One episode each (repeat a world for several episodes of it).
-    make_engine : callable
-        ``make_engine() -> CbbaEngine``.
-    weights : RewardWeights
-    max_rounds : int
-        The round cap: an episode still running after it is truncated.
-    gamma, lam : float
-        Discount and GAE ``lambda``.
-    rng : numpy.random.Generator
-        Draws the sampled choices.
-    sample : bool
-        Sample choices (training) or take the mode.
-    groups : sequence of int, optional
-        Which entries of ``worlds`` are rollouts of the same world. Given, the
-        advantages are :func:`group_advantages`; the critic is still trained
-        (on the GAE returns), as a diagnostic. Without it, GAE on the
-        critic's values.
-    """
-    env = VecCbbaEnv(worlds, make_engine, weights, max_rounds)
-    env.reset()
-    policy = RolloutPolicy(actor, [e.eps for e in env.engines], rng=rng, sample=sample)
-    states, rewards, truncations, s_world, s_round, terms = [], [], [], [], [], []
-    after_truncation: dict[int, NDArray[np.float64]] = {}
-    while env.active.size:
-        active = env.active
-        before = env.state()[active]
-        rounds = [env.engines[k].round + 1 for k in active]
-        outcomes = env.step(policy.answer)
-        for j, o in enumerate(outcomes):
-            states.append(before[j])
-            rewards.append(o.reward)
-            truncations.append(o.truncated)
-            s_world.append(o.world)
-            s_round.append(rounds[j])
-            terms.append(o.reward_terms)
-            if o.truncated:
-                after_truncation[o.world] = env.state_of(o.world)
-    st = np.array(states)
-    dtype = next(critic.parameters()).dtype
-    with torch.no_grad():
-        values = critic(torch.as_tensor(st, dtype=dtype)).double().numpy()
-    last_values = np.zeros(len(worlds))
-    if after_truncation:
-        cut = sorted(after_truncation)
-        with torch.no_grad():
-            tail = torch.as_tensor(np.array([after_truncation[k] for k in cut]), dtype=dtype)
-            last_values[cut] = critic(tail).double().numpy()
-    rew = np.array(rewards)
-    sw = np.array(s_world, dtype=np.intp)
-    sr = np.array(s_round, dtype=np.intp)
-    adv = np.zeros_like(rew)
-    ret = np.zeros_like(rew)
-    for k in range(len(worlds)):
-        idx = np.flatnonzero(sw == k)
-        idx = idx[np.argsort(sr[idx])]
-        a, r = gae(rew[idx], values[idx], gamma, lam, last_value=float(last_values[k]))
-        adv[idx], ret[idx] = a, r
-    if groups is not None:
-        adv = group_advantages(sw, rew, groups)
-    return Rollout(
-        decisions=policy.decisions,
-        states=st,
-        rewards=rew,
-        reward_terms=np.array(terms),
-        truncations=np.array(truncations, dtype=bool),
-        step_world=sw,
-        step_round=sr,
-        values=values,
-        advantages=adv,
-        returns=ret,
-        last_values=last_values,
-        final_eta=env.final_etas(),
-        rounds=np.array([e.round for e in env.engines], dtype=np.intp),
-        truncated=len(after_truncation),
-    )
 
 
 @dataclass

@@ -1,0 +1,163 @@
+"""Rollouts played in worker processes: ``TrainConfig.workers``.
+
+Each worker process holds the training worlds (sent once, when the pool
+starts), builds its own copy of the actor and of the engine factory from a
+:class:`RolloutSpec`, and runs one torch thread. Each update the trainer
+ships the actor's current weights with the episodes to play; every worker
+plays its contiguous share of the batch with :func:`learning.rollout.play`
+(the lockstep batched forward pass over all its worlds kept inside it) and
+the parent joins the shares (:func:`~learning.rollout.merge_episodes`) and
+runs the critic, GAE and the update.
+
+Random streams: episode ``k`` of an update samples its choices from its own
+generator, ``default_rng([seed, k])``, where ``seed`` is drawn once per
+update from the trainer's generator. What an episode does thus depends on
+the seed, its world and the weights alone, not on which worker plays it or
+beside which other worlds: a run is the same for a given seed and worker
+count, and the same for two worker counts up to the float path of the
+batched forward pass (a forward over other batch shapes can round
+differently; with bitwise equal network outputs the rollouts are equal).
+
+Workers use the ``spawn`` start method (no fork of a process holding torch
+threads) and nothing but the CPU.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from learning.data import TrainingWorld
+from learning.policy import Actor
+from learning.rewards import RewardWeights
+from learning.rollout import Episodes, merge_episodes, play
+from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of
+from mrta_opt.consensus import CbbaEngine
+
+__all__ = ["RolloutSpec", "RolloutWorkers", "episode_rngs", "play_share"]
+
+
+@dataclass(frozen=True)
+class RolloutSpec:
+    """What a worker needs to rebuild the actor and play: the network and bid form,
+    the objective, the reward weights and the round cap."""
+
+    arch: str
+    net: dict[str, Any] = field(default_factory=dict)
+    residual: bool = True
+    warp: bool = True
+    obs_version: str = "phi-v1"
+    objective: str = "consensus"
+    weights: RewardWeights = field(default_factory=RewardWeights)
+    max_rounds: int = 30
+
+    def actor(self) -> Actor:
+        """A fresh actor of this form (weights to be loaded)."""
+        net = build_net(self.arch, len(features_of(self.obs_version)), **self.net)
+        return Actor(net, residual=self.residual, warp=self.warp, obs_version=self.obs_version)
+
+    def engine_factory(self, actor: Actor) -> Any:
+        """``make_engine()`` with ``actor``'s network (Phase 3 on for a trade objective)."""
+        improve = "none" if self.objective == "consensus" else "trade"
+
+        def make_engine() -> CbbaEngine:
+            bidder = NeuralBidder(actor.net, residual=self.residual, warp=self.warp,
+                                  obs_version=self.obs_version)  # fmt: skip
+            return CbbaEngine(bidder, improve=improve)
+
+        return make_engine
+
+
+def episode_rngs(seed: int, episodes: Sequence[int]) -> list[np.random.Generator]:
+    """The random stream of each episode position of an update."""
+    return [np.random.default_rng([seed, int(k)]) for k in episodes]
+
+
+def play_share(
+    actor: Actor,
+    spec: RolloutSpec,
+    worlds: Sequence[TrainingWorld],
+    seed: int,
+    first: int,
+) -> Episodes:
+    """Play ``worlds``, positions ``first, first + 1, ...`` of the update's batch.
+
+    What a worker runs; the same call in this process gives the same episodes.
+    """
+    rngs = episode_rngs(seed, range(first, first + len(worlds)))
+    actor.eval()
+    return play(actor, worlds, spec.engine_factory(actor), spec.weights,
+                max_rounds=spec.max_rounds, rng=rngs, objective=spec.objective)  # fmt: skip
+
+
+# -- inside a worker process ------------------------------------------------------
+_WORLDS: list[TrainingWorld] = []
+_SPEC: RolloutSpec | None = None
+_ACTOR: Actor | None = None
+
+
+def _start(worlds: list[TrainingWorld], spec: RolloutSpec) -> None:
+    global _WORLDS, _SPEC, _ACTOR
+    torch.set_num_threads(1)
+    _WORLDS, _SPEC, _ACTOR = worlds, spec, spec.actor()
+
+
+def _play(state: dict[str, torch.Tensor], index: list[int], seed: int, first: int) -> Episodes:
+    assert _SPEC is not None and _ACTOR is not None
+    _ACTOR.load_state_dict(state)
+    return play_share(_ACTOR, _SPEC, [_WORLDS[i] for i in index], seed, first)
+
+
+class RolloutWorkers:
+    """A pool of ``n`` worker processes that play rollouts with copies of the actor.
+
+    Parameters
+    ----------
+    n : int
+        Worker processes (at least 1).
+    worlds : sequence of TrainingWorld
+        The worlds episodes are drawn from (sent to each worker once).
+    spec : RolloutSpec
+
+    Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, n: int, worlds: Sequence[TrainingWorld], spec: RolloutSpec) -> None:
+        if n < 1:
+            raise ValueError(f"workers must be >= 1, got {n}")
+        self.n = n
+        self.spec = spec
+        self._pool = ProcessPoolExecutor(
+            n, mp_context=mp.get_context("spawn"), initializer=_start,
+            initargs=(list(worlds), spec),
+        )  # fmt: skip
+
+    def play(self, actor: Actor, index: Sequence[int], seed: int) -> Episodes:
+        """Play one episode of world ``index[k]`` per position ``k``, with ``actor``'s weights.
+
+        The batch is cut into ``n`` contiguous shares, one per worker; the
+        episodes come back in batch order.
+        """
+        state = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}
+        shares = [s for s in np.array_split(np.arange(len(index)), self.n) if s.size]
+        futures = [
+            self._pool.submit(_play, state, [int(index[i]) for i in s], seed, int(s[0]))
+            for s in shares
+        ]
+        return merge_episodes([f.result() for f in futures])
+
+    def close(self) -> None:
+        """Stop the worker processes."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> RolloutWorkers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
