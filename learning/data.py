@@ -5,6 +5,16 @@ validation sets' and solved once by :func:`mrta_opt.dataset_builder.build_datase
 (``milp``, cached on disk, resumable). Only worlds whose optimum is proven are
 used. The last ``held_out`` share of every set is kept apart for model
 selection; the paper's validation sets are never used in training.
+
+Labelling: every set is solved by ``milp`` unless :data:`LABELLING` names
+another method and options for it (e.g. a faster formulation for the tight
+15-20 agent sets, once one proves them in time). Worlds whose optimum is not
+proven are skipped, so a time-limited labelling only shrinks a set. A set
+labelled elsewhere (``mrta-opt dataset build``) is used by its file path.
+
+Mixtures: :func:`sample_mixture` draws one update's worlds per set in given
+proportions (``TrainConfig.dataset_weights``), so every size and capacity is
+in every update.
 """
 
 from __future__ import annotations
@@ -13,6 +23,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +34,15 @@ from mrta_opt.datasets import Dataset
 from mrta_opt.io import load
 from mrta_opt.problem import Problem
 
-__all__ = ["TRAINING_SETS", "TrainingWorld", "load_worlds", "split"]
+__all__ = [
+    "LABELLING",
+    "TRAINING_SETS",
+    "TrainingWorld",
+    "load_worlds",
+    "mixture_counts",
+    "sample_mixture",
+    "split",
+]
 
 _SEED = worlds.TRAINING_SEED * 1000  # + n_agents: disjoint from the validation seeds
 
@@ -33,10 +52,15 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "paper-training-tight": lambda: worlds.training_set(1000, capacity="tight"),
     "train-10": lambda: worlds.validation_set(10, 300, seed=_SEED + 10),
     "train-10-tight": lambda: worlds.validation_set(10, 300, seed=_SEED + 10, capacity="tight"),
+    "train-15": lambda: worlds.validation_set(15, 150, seed=_SEED + 15),
     "train-15-tight": lambda: worlds.validation_set(15, 150, seed=_SEED + 15, capacity="tight"),
     "train-20": lambda: worlds.validation_set(20, 150, seed=_SEED + 20),
     "train-20-tight": lambda: worlds.validation_set(20, 150, seed=_SEED + 20, capacity="tight"),
 }
+
+
+#: how a named set is labelled, where not by ``milp`` with its defaults: name -> (method, options)
+LABELLING: dict[str, tuple[str, dict[str, Any]]] = {}
 
 
 @dataclass(frozen=True)
@@ -91,9 +115,9 @@ def load_worlds(name: str, data_dir: str | Path, *, workers: int = 1) -> list[Tr
     path = Path(data_dir) / f"{name}.json"
     ds = load(path) if path.is_file() else None
     if not isinstance(ds, Dataset):
-        ds = build_dataset(
-            name, TRAINING_SETS[name](), cache_dir=data_dir, workers=workers, progress=False
-        )
+        method, options = LABELLING.get(name, ("milp", {}))
+        ds = build_dataset(name, TRAINING_SETS[name](), cache_dir=data_dir, method=method,
+                           options=options or None, workers=workers, progress=False)  # fmt: skip
     return _proven(ds, name)
 
 
@@ -118,3 +142,39 @@ def split(
         train += worlds_[: len(worlds_) - k]
         hold += worlds_[len(worlds_) - k :]
     return train, hold
+
+
+def mixture_counts(weights: list[float], available: list[int], n: int) -> list[int]:
+    """How many of ``n`` worlds to draw from each set, in proportion to ``weights``.
+
+    One world for every set of positive weight first (when ``n`` is at least
+    their number), then one at a time to the set furthest below its share
+    ``n * w / sum(w)`` (ties: the first set). No set gives more than it has
+    (``available``); what a small set cannot give goes to the others.
+    """
+    cap = np.asarray(available, dtype=np.intp)
+    w = np.asarray(weights, dtype=float) * (cap > 0)
+    counts = np.zeros(len(w), dtype=np.intp)
+    if not w.sum() > 0:
+        return counts.tolist()
+    n = min(n, int(cap[w > 0].sum()))
+    live = np.flatnonzero(w > 0)
+    if n >= live.size:
+        counts[live] = 1
+    target = n * w / w.sum()
+    while counts.sum() < n:
+        deficit = np.where((w > 0) & (counts < cap), target - counts, -np.inf)
+        counts[int(np.argmax(deficit))] += 1
+    return counts.tolist()
+
+
+def sample_mixture(
+    sizes: list[int], weights: list[float], n: int, rng: np.random.Generator
+) -> NDArray[np.intp]:
+    """Indices into the concatenated sets (of ``sizes``) for one update: ``n`` worlds,
+    drawn per set without replacement in the counts of :func:`mixture_counts`."""
+    start = np.cumsum([0, *sizes])
+    counts = mixture_counts(weights, sizes, n)
+    picks = [start[q] + rng.choice(size, size=c, replace=False)
+             for q, (size, c) in enumerate(zip(sizes, counts))]  # fmt: skip
+    return np.concatenate(picks).astype(np.intp) if picks else np.zeros(0, dtype=np.intp)
