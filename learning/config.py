@@ -34,12 +34,12 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: what a resumed run may not change: the network, its bid form, its data and its seed
 FIXED_ON_RESUME = (
     "arch", "net", "residual", "warp", "obs_version", "learn_tau", "datasets", "held_out",
-    "eval_worlds", "seed",
+    "eval_worlds", "seed", "selection", "select_on",
 )  # fmt: skip
 
 _POSITIVE_INTS = (
     "updates", "worlds_per_update", "epochs", "minibatches", "max_rounds", "rollouts_per_world",
-    "eval_worlds", "eval_every", "checkpoint_every",
+    "eval_worlds", "eval_every", "checkpoint_every", "workers",
 )  # fmt: skip
 _BOOLS = ("residual", "warp", "anneal_lr", "clip_value", "learn_tau")
 
@@ -61,7 +61,14 @@ class TrainConfig:
     Data
         ``datasets`` (names, see :mod:`learning.data`), ``data_dir`` (where
         solved datasets are cached), ``held_out`` (share of each set kept for
-        model selection), ``eval_worlds`` (held-out worlds per evaluation).
+        model selection), ``eval_worlds`` (held-out worlds per evaluation,
+        shared equally among the (size, capacity) groups), ``dataset_weights``
+        (``None``: each update draws its worlds uniformly from all training
+        worlds, so a set counts by its size; a list, one non-negative weight
+        per dataset: each update's worlds are drawn per set, in those
+        proportions, every set of positive weight getting at least one world
+        when ``worlds_per_update`` allows, so every size and capacity of the
+        mixture is in every update).
     PPO
         ``updates``, ``worlds_per_update``, ``epochs``, ``minibatches``,
         ``lr``, ``critic_lr``, ``anneal_lr``, ``gamma``, ``gae_lambda``,
@@ -72,12 +79,33 @@ class TrainConfig:
         ``baseline``: ``"group"`` (advantage = episode return minus the mean of
         the same world's episodes) or ``"critic"`` (GAE on the critic).
     Reward
-        ``w_distance``, ``w_coverage``, ``w_agreement``.
+        ``w_distance``, ``w_coverage``, ``w_agreement``, and ``objective``,
+        the allocation an episode is judged on (:mod:`learning.rewards`):
+        ``"consensus"`` (the per-round terms, on what consensus returns),
+        ``"trade"`` (the per-round terms plus, on the last round,
+        ``w_distance * (eta_trade - eta_consensus)``: the engine runs Phase 3
+        after consensus, as ``solve(p, "cbba")`` does, and the distance terms
+        telescope to the eta after trade) or ``"trade-terminal"`` (one
+        reward on the last round: eta after trade minus eta before any bid).
+    Selection
+        Every evaluation runs the deterministic bidder on the held-out worlds,
+        bids alone and bids followed by Phase-3 trade, next to warped CBBA on
+        the same worlds. ``select_on`` (``"bids"`` or ``"trade"``) picks the
+        figure, ``selection`` the rule that keeps ``best.pt``: ``"mean"``
+        (the highest mean held-out eta) or ``"worst_group"`` (do no harm: the
+        highest worst (size, capacity) group's median paired difference
+        against warped CBBA, ties broken by the mean paired difference; the
+        untrained start scores exactly 0, so a kept model is at or above
+        warped in every group's median).
     Episode
         ``max_rounds``.
     Run
         ``seed``, ``eval_every``, ``checkpoint_every``, ``time_budget_s``
-        (stop after this wall time), ``out_dir``.
+        (stop after this wall time), ``out_dir``, ``workers`` (processes
+        that play the rollouts: 1 plays them in this process, as always; N
+        > 1 ships the actor's weights to N worker processes each update,
+        one torch thread each, and gives every episode its own random
+        stream, so a run is the same for a given seed and worker count).
     """
 
     arch: str = "lstm"
@@ -111,12 +139,17 @@ class TrainConfig:
     w_distance: float = 0.8
     w_coverage: float = 0.05
     w_agreement: float = 0.15
+    objective: str = "consensus"
+    select_on: str = "bids"
+    selection: str = "mean"
+    dataset_weights: list[float] | None = None
     max_rounds: int = 30
     seed: int = 1
     eval_every: int = 10
     checkpoint_every: int = 10
     time_budget_s: float | None = None
     out_dir: str = "runs"
+    workers: int = 1
 
     def __post_init__(self) -> None:
         try:
@@ -125,6 +158,7 @@ class TrainConfig:
             raise ConfigError(str(exc)) from None
 
     def _check(self) -> None:
+        from learning.rewards import OBJECTIVES
         from mrta_opt.bidders.neural.nets import ARCHITECTURES
         from mrta_opt.bidders.neural.observation import OBS_VERSIONS
 
@@ -132,6 +166,9 @@ class TrainConfig:
         check_choice(w, "arch", self.arch, tuple(ARCHITECTURES))
         check_choice(w, "obs_version", self.obs_version, tuple(OBS_VERSIONS))
         check_choice(w, "baseline", self.baseline, ("group", "critic"))
+        check_choice(w, "objective", self.objective, OBJECTIVES)
+        check_choice(w, "select_on", self.select_on, ("bids", "trade"))
+        check_choice(w, "selection", self.selection, ("mean", "worst_group"))
         self.net = _check_net(self.arch, self.net)
         for name in _BOOLS:
             check_bool(w, name, getattr(self, name))
@@ -148,6 +185,7 @@ class TrainConfig:
                 "list of training set names or dataset files"
             )
         self.datasets = list(self.datasets)
+        self.dataset_weights = _check_weights(self.dataset_weights, self.datasets)
         for name in ("data_dir", "out_dir"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ConfigError(f"config: option {name}={getattr(self, name)!r} is invalid; "
@@ -175,6 +213,19 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (for the model's JSON record and the logs)."""
         return dataclasses.asdict(self)
+
+
+def _check_weights(weights: Any, datasets: list[str]) -> list[float] | None:
+    """``weights`` as floats: ``None``, or one finite weight >= 0 per dataset, not all 0."""
+    if weights is None:
+        return None
+    accepted = f"accepted: a list of {len(datasets)} weights >= 0 (one per dataset), not all 0"
+    if not isinstance(weights, (list, tuple)) or len(weights) != len(datasets):
+        raise ConfigError(f"config: option dataset_weights={weights!r} is invalid; {accepted}")
+    out = [check_number("config", "dataset_weights", x, low=0.0) for x in weights]
+    if not sum(out) > 0:
+        raise ConfigError(f"config: option dataset_weights={weights!r} is invalid; {accepted}")
+    return [float(x) for x in out]
 
 
 def _check_net(arch: str, net: Any) -> dict[str, Any]:

@@ -2,34 +2,32 @@
 
 Writes into ``<out_dir>/<arch>-s<seed>/``: ``config.json`` (the config of the
 latest call), ``log.csv`` (one row per update), TensorBoard events (when
-``tensorboard`` is installed), ``eval.csv`` (held-out evaluations),
-``curve.png``, ``checkpoint.pt`` (resumable after a kill), ``resumes.jsonl``
-(one line per resume, with what the resume changed) and ``best.pt`` /
-``best.json``, the model selected on the held-out split, in the format
-:func:`mrta_opt.bidders.neural.load_bidder` reads. Every file but the
-TensorBoard events is written atomically (:mod:`mrta_opt.files`).
+``tensorboard`` is installed), ``eval.csv`` (held-out evaluations: bids alone
+and bids + Phase-3 trade, the paired differences against warped CBBA per
+(size, capacity) group, :mod:`learning.evaluation`), ``curve.png``,
+``checkpoint.pt`` (resumable after a kill), ``resumes.jsonl`` (one line per
+resume, with what the resume changed) and ``best.pt`` / ``best.json``, the
+model selected on the held-out split by the config's ``selection`` and
+``select_on``, in the format :func:`mrta_opt.bidders.neural.load_bidder`
+reads. Every file but the TensorBoard events is written atomically
+(:mod:`mrta_opt.files`, :mod:`learning.run_files`).
 
 A resume continues from ``checkpoint.pt``. It refuses a changed network,
-bid form, data or seed (:data:`learning.config.FIXED_ON_RESUME`) before
-writing anything, and records any other change (a new time budget, more
-updates, another learning rate) in ``resumes.jsonl``. Rows of ``log.csv``
-and ``eval.csv`` after the checkpoint (written before a kill) are dropped,
-so each update appears once.
+bid form, data, seed or selection rule (:data:`learning.config.FIXED_ON_RESUME`)
+before writing anything, and records any other change (a new time budget,
+more updates, another learning rate, objective or worker count) in
+``resumes.jsonl``. Rows of ``log.csv`` and ``eval.csv`` after the checkpoint
+(written before a kill) are dropped, so each update appears once.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
-import io
 import json
 import math
-import pickle
-import subprocess
 import sys
 import tempfile
 import time
-import zipfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -38,185 +36,43 @@ import numpy as np
 import torch
 
 from learning.config import TrainConfig, config_changes, load_config
-from learning.data import TrainingWorld, load_worlds, split
+from learning.data import load_worlds, sample_mixture, split
+from learning.evaluation import (
+    eval_fields,
+    evaluate,
+    pick_eval_worlds,
+    run_bidder,
+    selection_score,
+    world_group,
+)
 from learning.options import add_arguments
 from learning.policy import Actor, Critic
-from learning.ppo import collect, ppo_update
-from learning.rewards import RewardWeights, optimality
-from mrta_opt.bidders.neural import (
-    OBS_VERSION,
-    BidNet,
-    NeuralBidder,
-    build_net,
-    features_of,
-    save_model,
+from learning.ppo import ppo_update
+from learning.rewards import RewardWeights
+from learning.rollout import collect, finish
+from learning.run_files import (
+    CheckpointError,
+    append_csv,
+    git_commit,
+    load_checkpoint,
+    plot_run,
+    record_resume,
+    recorded_config,
+    tensorboard_writer,
+    trim_csv,
 )
-from mrta_opt.consensus import CbbaEngine
-from mrta_opt.errors import DataFormatError
-from mrta_opt.files import (
-    atomic_write,
-    atomic_write_bytes,
-    atomic_write_text,
-    read_regular_bytes,
-    read_regular_text,
-)
+from learning.workers import RolloutSpec, RolloutWorkers
+from mrta_opt.bidders.neural import BidNet, build_net, features_of, save_model
+from mrta_opt.files import atomic_write, atomic_write_bytes, atomic_write_text
 
 __all__ = ["CheckpointError", "evaluate", "main", "run_command", "train"]
 
 LOG_FIELDS = (
     "update", "env_steps", "wall_s", "rollout_s", "update_s", "steps_per_s", "train_eta",
-    "reward", "r_distance", "r_coverage", "r_agreement", "rounds", "truncated", "policy_loss",
-    "value_loss", "entropy", "approx_kl", "clip_fraction", "explained_variance", "tau", "lr",
-    "epochs_run",
+    "train_eta_trade", "reward", "r_distance", "r_coverage", "r_agreement", "r_trade", "rounds",
+    "truncated", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+    "explained_variance", "tau", "lr", "epochs_run",
 )  # fmt: skip
-EVAL_FIELDS = ("update", "mean_eta", "median_eta", "p10_eta", "p95_rounds", "not_converged")
-#: a checkpoint holds these
-_CHECKPOINT_KEYS = ("actor", "critic", "opt", "rng", "torch_rng", "update", "env_steps",
-                    "wall_s", "best")  # fmt: skip
-
-
-class CheckpointError(DataFormatError):
-    """A ``checkpoint.pt`` that cannot be resumed from (truncated or damaged)."""
-
-
-def evaluate(
-    net: Any,
-    worlds: list[TrainingWorld],
-    *,
-    residual: bool = True,
-    warp: bool = True,
-    obs_version: str = OBS_VERSION,
-) -> dict[str, float]:
-    """The deterministic bidder (what ships) on ``worlds``: eta and rounds.
-
-    Runs the real :class:`~mrta_opt.bidders.neural.NeuralBidder` inside the
-    engine, exactly as ``solve(p, "cbba", bidder=...)`` does.
-    """
-    bidder = NeuralBidder(net, residual=residual, warp=warp, obs_version=obs_version)
-    etas, rounds, capped = [], [], 0
-    engine = CbbaEngine(bidder)
-    for w in worlds:
-        res = engine.reset(w.problem).run(100)
-        etas.append(optimality(w.problem.total_cost(res.routes), w.optimum))
-        rounds.append(res.iterations)
-        capped += not res.info["converged"]
-    e = np.array(etas) * 100
-    return {
-        "mean_eta": float(e.mean()),
-        "median_eta": float(np.median(e)),
-        "p10_eta": float(np.percentile(e, 10)),
-        "p95_rounds": float(np.percentile(rounds, 95)),
-        "not_converged": float(capped),
-    }
-
-
-def _commit() -> str | None:
-    try:
-        out = subprocess.run(
-            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-            cwd=Path(__file__).resolve().parent,
-        )  # fmt: skip
-        return out.stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return None
-
-
-def _writer(run_dir: Path) -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard is optional: the CSV log always exists
-        return None
-    return SummaryWriter(str(run_dir / "tb"))
-
-
-def _read_csv(path: Path) -> list[dict[str, str]]:
-    if not path.exists():
-        return []
-    return list(csv.DictReader(io.StringIO(read_regular_text(path, "log"))))
-
-
-def _csv_text(fields: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
-    w.writeheader()
-    for row in rows:
-        w.writerow({k: row.get(k) for k in fields})
-    return buf.getvalue()
-
-
-def _append_csv(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
-    """Add ``row`` to the CSV file ``path`` (written whole, atomically)."""
-    if path.exists():
-        buf = io.StringIO()
-        csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n").writerow(
-            {k: row.get(k) for k in fields}
-        )
-        atomic_write_text(path, read_regular_text(path, "log") + buf.getvalue())
-    else:
-        atomic_write_text(path, _csv_text(fields, [row]))
-
-
-def _trim_csv(path: Path, fields: tuple[str, ...], last_update: int) -> None:
-    """Drop the rows of ``path`` after update ``last_update`` (written after a checkpoint)."""
-    rows = _read_csv(path)
-    keep = [r for r in rows if int(r["update"]) <= last_update]
-    if len(keep) < len(rows):
-        atomic_write_text(path, _csv_text(fields, keep))
-
-
-def _plot(run_dir: Path) -> None:
-    """``curve.png``: the run's training curves (:func:`mrta_opt.studies.plot_training_curves`)."""
-    import matplotlib
-
-    if "matplotlib.pyplot" not in sys.modules:
-        matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from mrta_opt.studies import plot_training_curves
-
-    ax = plot_training_curves([run_dir])
-    ax.set_title(run_dir.name)
-    fig = ax.figure
-    fig.tight_layout()
-    atomic_write(run_dir / "curve.png", lambda tmp: fig.savefig(tmp, dpi=120))
-    plt.close(fig)
-
-
-def _load_checkpoint(path: Path) -> dict[str, Any]:
-    """The checkpoint at ``path``, or :class:`CheckpointError` pointing to ``--fresh``."""
-    try:
-        state = torch.load(io.BytesIO(read_regular_bytes(path, "checkpoint")), weights_only=True)
-        missing = [k for k in _CHECKPOINT_KEYS if k not in state]
-    except (RuntimeError, EOFError, OSError, ValueError, TypeError, pickle.UnpicklingError,
-            zipfile.BadZipFile) as exc:  # fmt: skip
-        raise CheckpointError(
-            f"{path}: cannot resume: the checkpoint is truncated or damaged ({exc}); "
-            "start over with --fresh (resume=False), or delete it"
-        ) from None
-    if missing:
-        raise CheckpointError(
-            f"{path}: cannot resume: the checkpoint lacks {', '.join(missing)}; "
-            "start over with --fresh (resume=False), or delete it"
-        )
-    return state
-
-
-def _recorded_config(state: dict[str, Any], run_dir: Path) -> dict[str, Any]:
-    """The config the checkpoint was written with (older checkpoints: ``config.json``)."""
-    if "config" in state:
-        return json.loads(state["config"])
-    path = run_dir / "config.json"
-    return json.loads(read_regular_text(path, "config")) if path.exists() else {}
-
-
-def _engine_factory(net: BidNet, cfg: TrainConfig) -> Any:
-    """``make_engine()`` for the rollouts: the engine with the network being trained."""
-
-    def make_engine() -> CbbaEngine:
-        return CbbaEngine(NeuralBidder(net, residual=cfg.residual, warp=cfg.warp,
-                                       obs_version=cfg.obs_version))  # fmt: skip
-
-    return make_engine
 
 
 def _save_best(run_dir: Path, net: BidNet, cfg: TrainConfig, record: dict[str, Any]) -> None:
@@ -230,17 +86,22 @@ def _save_best(run_dir: Path, net: BidNet, cfg: TrainConfig, record: dict[str, A
 
 @dataclass
 class _Progress:
-    """Where a run stands: what the checkpoint saves besides the weights."""
+    """Where a run stands: what the checkpoint saves besides the weights.
+
+    ``best`` and ``best_tie`` are the kept model's selection score
+    (:func:`learning.evaluation.selection_score`).
+    """
 
     update: int = 0
     env_steps: int = 0
     wall_s: float = 0.0  # wall time of earlier calls
     best: float = -math.inf
+    best_tie: float = -math.inf
     last_eval: int = -1
 
 
 class _Run:
-    """One training run's networks, data and files; :func:`train` drives it."""
+    """One training run's networks, data, rollout workers and files; :func:`train` drives it."""
 
     def __init__(self, cfg: TrainConfig, run_dir: Path, writer: Any) -> None:
         self.cfg = cfg
@@ -250,8 +111,15 @@ class _Run:
         self.rng = np.random.default_rng(cfg.seed)
         self.sets = {name: load_worlds(name, cfg.data_dir) for name in cfg.datasets}
         self.train_worlds, self.held = split(self.sets, cfg.held_out)
-        pick = np.random.default_rng(12345).permutation(len(self.held))[: cfg.eval_worlds]
-        self.eval_worlds = [self.held[i] for i in sorted(pick)]
+        self.eval_worlds = pick_eval_worlds(self.held, cfg.eval_worlds)
+        self.eval_fields = eval_fields([world_group(w) for w in self.eval_worlds])
+        self.reference = run_bidder("warped", self.eval_worlds)  # deterministic: once per run
+        spec = RolloutSpec(arch=cfg.arch, net=cfg.net, residual=cfg.residual, warp=cfg.warp,
+                           obs_version=cfg.obs_version, objective=cfg.objective,
+                           weights=RewardWeights(cfg.w_distance, cfg.w_coverage,
+                                                 cfg.w_agreement),
+                           max_rounds=cfg.max_rounds)  # fmt: skip
+        self.spec = spec
         self.net = build_net(cfg.arch, len(features_of(cfg.obs_version)), **cfg.net)
         self.actor = Actor(self.net, residual=cfg.residual, warp=cfg.warp, tau=cfg.tau,
                            learn_tau=cfg.learn_tau, obs_version=cfg.obs_version)  # fmt: skip
@@ -260,10 +128,26 @@ class _Run:
             {"params": [p for p in self.actor.parameters() if p.requires_grad], "lr": cfg.lr},
             {"params": self.critic.parameters(), "lr": cfg.critic_lr},
         ])  # fmt: skip
-        self.weights = RewardWeights(cfg.w_distance, cfg.w_coverage, cfg.w_agreement)
-        self.make_engine = _engine_factory(self.net, cfg)
+        self.make_engine = spec.engine_factory(self.actor)
+        self.workers = None
+        if cfg.workers > 1:
+            self.workers = RolloutWorkers(cfg.workers, self.train_worlds, spec)
         self.progress = _Progress()
         self.t_start = time.perf_counter()
+
+    def _train_sets(self) -> list[list[Any]]:
+        """The training part of each set, in ``datasets`` order (as ``train_worlds`` holds them)."""
+        out, start = [], 0
+        for worlds_ in self.sets.values():
+            n = len(worlds_) - math.ceil(self.cfg.held_out * len(worlds_))
+            out.append(self.train_worlds[start : start + n])
+            start += n
+        return out
+
+    def close(self) -> None:
+        """Stop the rollout workers."""
+        if self.workers is not None:
+            self.workers.close()
 
     def wall(self) -> float:
         """Wall time of the run so far, over every call."""
@@ -285,6 +169,8 @@ class _Run:
         self.progress = _Progress(
             update=int(state["update"]), env_steps=int(state["env_steps"]),
             wall_s=float(state["wall_s"]), best=float(state["best"]),
+            best_tie=float(state.get("best_tie", 0.0 if self.cfg.selection == "mean"
+                                     else -math.inf)),
             last_eval=int(state.get("last_eval", -1)),
         )  # fmt: skip
 
@@ -295,34 +181,48 @@ class _Run:
             "actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
             "opt": self.opt.state_dict(), "rng": json.dumps(self.rng.bit_generator.state),
             "torch_rng": torch.get_rng_state(), "update": p.update, "env_steps": p.env_steps,
-            "wall_s": self.wall(), "best": p.best, "last_eval": p.last_eval,
-            "config": json.dumps(self.cfg.to_dict()),
+            "wall_s": self.wall(), "best": p.best, "best_tie": p.best_tie,
+            "last_eval": p.last_eval, "config": json.dumps(self.cfg.to_dict()),
         }  # fmt: skip
         atomic_write(self.run_dir / "checkpoint.pt", lambda tmp: torch.save(state, tmp))
 
-    def evaluate(self) -> dict[str, float]:
+    def evaluate(self) -> dict[str, Any]:
         """Evaluate the deterministic bidder on the held-out worlds; keep it if it is the best."""
         cfg, p = self.cfg, self.progress
         row = evaluate(self.net, self.eval_worlds, residual=cfg.residual, warp=cfg.warp,
-                       obs_version=cfg.obs_version)  # fmt: skip
-        _append_csv(self.run_dir / "eval.csv", EVAL_FIELDS, {"update": p.update, **row})
+                       obs_version=cfg.obs_version, reference=self.reference)  # fmt: skip
+        score = selection_score(row, cfg.selection, cfg.select_on)
+        row["score"] = score[0]
+        append_csv(self.run_dir / "eval.csv", self.eval_fields, {"update": p.update, **row})
         p.last_eval = p.update
         if self.writer is not None:
             for k, v in row.items():
-                self.writer.add_scalar(f"eval/{k}", v, p.update)
-        if row["mean_eta"] > p.best:
-            p.best = row["mean_eta"]
+                if isinstance(v, float):
+                    self.writer.add_scalar(f"eval/{k}", v, p.update)
+        if score > (p.best, p.best_tie):
+            p.best, p.best_tie = score
             record = {
                 "training": {
                     "config": cfg.to_dict(), "seed": cfg.seed, "update": p.update,
-                    "env_steps": p.env_steps, "wall_s": self.wall(), "commit": _commit(),
+                    "env_steps": p.env_steps, "wall_s": self.wall(), "commit": git_commit(),
                     "data": {n: len(w) for n, w in self.sets.items()},
                     "held_out_worlds": len(self.held), "eval_worlds": len(self.eval_worlds),
+                    "selection": {"rule": cfg.selection, "on": cfg.select_on,
+                                  "score": list(score)},
                 },
                 "held_out_eval": row,
             }  # fmt: skip
             _save_best(self.run_dir, self.net, cfg, record)
         return row
+
+    def _draw(self) -> list[int]:
+        """The training worlds of one update (uniform, or per set in ``dataset_weights``)."""
+        cfg = self.cfg
+        n = min(cfg.worlds_per_update, len(self.train_worlds))
+        if cfg.dataset_weights is None:
+            return self.rng.choice(len(self.train_worlds), size=n, replace=False).tolist()
+        sizes = [len(s) for s in self._train_sets()]
+        return sample_mixture(sizes, cfg.dataset_weights, n, self.rng).tolist()
 
     def update(self) -> dict[str, Any]:
         """One PPO update: anneal, sample worlds, collect, update; returns its log row."""
@@ -332,16 +232,21 @@ class _Run:
         lrs = (cfg.lr * frac, cfg.critic_lr * frac) if cfg.anneal_lr else (cfg.lr, cfg.critic_lr)
         for group, lr in zip(self.opt.param_groups, lrs):
             group["lr"] = lr
-        n_worlds = min(cfg.worlds_per_update, len(self.train_worlds))
-        idx = self.rng.choice(len(self.train_worlds), size=n_worlds, replace=False)
+        idx = self._draw()
         k = cfg.rollouts_per_world
-        batch = [self.train_worlds[i] for i in idx for _ in range(k)]
+        index = [i for i in idx for _ in range(k)]
         groups = np.repeat(np.arange(len(idx)), k) if cfg.baseline == "group" else None
         t0 = time.perf_counter()
         self.actor.eval()
-        rollout = collect(self.actor, self.critic, batch, self.make_engine, self.weights,
-                          max_rounds=cfg.max_rounds, gamma=cfg.gamma, lam=cfg.gae_lambda,
-                          rng=self.rng, groups=groups)  # fmt: skip
+        if self.workers is None:
+            rollout = collect(self.actor, self.critic, [self.train_worlds[i] for i in index],
+                              self.make_engine, self.spec.weights, max_rounds=cfg.max_rounds,
+                              gamma=cfg.gamma, lam=cfg.gae_lambda, rng=self.rng, groups=groups,
+                              objective=cfg.objective)  # fmt: skip
+        else:
+            episodes = self.workers.play(self.actor, index, int(self.rng.integers(2**63)))
+            rollout = finish(episodes, self.critic, gamma=cfg.gamma, lam=cfg.gae_lambda,
+                             groups=groups)  # fmt: skip
         t1 = time.perf_counter()
         self.actor.train()
         stats = ppo_update(
@@ -354,36 +259,28 @@ class _Run:
         t2 = time.perf_counter()
         p.update = update
         p.env_steps += len(rollout.rewards)
-        terms = rollout.reward_terms
+        terms, n = rollout.reward_terms, len(index)
+        trade = rollout.final_eta_trade
         row = {
             "update": update, "env_steps": p.env_steps, "wall_s": self.wall(),
             "rollout_s": t1 - t0, "update_s": t2 - t1,
             "steps_per_s": len(rollout.rewards) / max(t1 - t0, 1e-9),
             "train_eta": float(rollout.final_eta.mean() * 100),
-            "reward": float(rollout.rewards.sum() / len(batch)),
-            "r_distance": float(terms[:, 0].sum() / len(batch)),
-            "r_coverage": float(terms[:, 1].sum() / len(batch)),
-            "r_agreement": float(terms[:, 2].sum() / len(batch)),
+            "train_eta_trade": float(trade.mean() * 100) if not np.isnan(trade).all() else None,
+            "reward": float(rollout.rewards.sum() / n),
+            "r_distance": float(terms[:, 0].sum() / n),
+            "r_coverage": float(terms[:, 1].sum() / n),
+            "r_agreement": float(terms[:, 2].sum() / n),
+            "r_trade": float(rollout.trade_terms.sum() / n),
             "rounds": float(rollout.rounds.mean()), "truncated": rollout.truncated,
             "lr": lrs[0], **asdict(stats),
         }  # fmt: skip
-        _append_csv(self.run_dir / "log.csv", LOG_FIELDS, row)
+        append_csv(self.run_dir / "log.csv", LOG_FIELDS, row)
         if self.writer is not None:
             for key, value in row.items():
-                if key != "update":
+                if key != "update" and value is not None:
                     self.writer.add_scalar(f"train/{key}", value, update)
         return row
-
-
-def _record_resume(run_dir: Path, update: int, changes: dict[str, tuple[Any, Any]]) -> None:
-    """Add one line to ``resumes.jsonl``: the update resumed from and what changed."""
-    path = run_dir / "resumes.jsonl"
-    old = read_regular_text(path, "log") if path.exists() else ""
-    line = {"update": update, "changed": {k: list(v) for k, v in changes.items()}}
-    atomic_write_text(path, old + json.dumps(line) + "\n")
-    if changes:
-        what = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items())
-        print(f"{run_dir}: resumed at update {update}; changed: {what}", file=sys.stderr)
 
 
 def train(
@@ -414,25 +311,39 @@ def train(
         For a resume that changes what :data:`~learning.config.FIXED_ON_RESUME`
         names; nothing is written then.
     """
-    from tqdm.auto import tqdm
-
     torch.set_num_threads(1)
     run_dir = Path(cfg.out_dir) / f"{cfg.arch}-s{cfg.seed}"
     ckpt = run_dir / "checkpoint.pt"
-    saved = _load_checkpoint(ckpt) if resume and ckpt.exists() else None
-    changes = config_changes(_recorded_config(saved, run_dir), cfg) if saved else {}
+    saved = load_checkpoint(ckpt) if resume and ckpt.exists() else None
+    changes = config_changes(recorded_config(saved, run_dir), cfg) if saved else {}
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
     if saved is None:
         for name in ("log.csv", "eval.csv", "resumes.jsonl"):
             (run_dir / name).unlink(missing_ok=True)
-    writer = _writer(run_dir)
+    writer = tensorboard_writer(run_dir)
     run = _Run(cfg, run_dir, writer)
+    try:
+        _loop(run, saved, changes, stop_after, progress)
+    finally:
+        run.close()
+        if writer is not None:
+            writer.close()
+    plot_run(run_dir)
+    return run_dir
+
+
+def _loop(run: _Run, saved: dict[str, Any] | None, changes: dict[str, tuple[Any, Any]],
+          stop_after: int | None, progress: bool | None) -> None:  # fmt: skip
+    """Resume (given a checkpoint), then update, evaluate and checkpoint to the end."""
+    from tqdm.auto import tqdm
+
+    cfg, run_dir = run.cfg, run.run_dir
     if saved is not None:
         run.restore(saved)
-        _trim_csv(run_dir / "log.csv", LOG_FIELDS, run.progress.update)
-        _trim_csv(run_dir / "eval.csv", EVAL_FIELDS, run.progress.update)
-        _record_resume(run_dir, run.progress.update, changes)
+        trim_csv(run_dir / "log.csv", LOG_FIELDS, run.progress.update)
+        trim_csv(run_dir / "eval.csv", run.eval_fields, run.progress.update)
+        record_resume(run_dir, run.progress.update, changes)
     start = run.progress.update
     if start == 0:
         run.evaluate()
@@ -454,13 +365,9 @@ def train(
                 run.checkpoint()
     finally:
         bar.close()
-        if writer is not None:
-            writer.close()
     if run.progress.last_eval != run.progress.update:
         run.evaluate()  # a run stopped between evaluations
     run.checkpoint()
-    _plot(run_dir)
-    return run_dir
 
 
 def run_command(args: argparse.Namespace, prog: str = "mrta-opt train") -> int:

@@ -1,0 +1,157 @@
+"""The files of a training run: CSV logs, checkpoints, the resume record, the curve plot.
+
+Every file is written atomically (:mod:`mrta_opt.files`); :mod:`learning.train`
+decides what goes in them.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import pickle
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mrta_opt.errors import DataFormatError
+from mrta_opt.files import atomic_write, atomic_write_text, read_regular_bytes, read_regular_text
+
+__all__ = [
+    "CHECKPOINT_KEYS",
+    "CheckpointError",
+    "append_csv",
+    "csv_text",
+    "git_commit",
+    "load_checkpoint",
+    "plot_run",
+    "read_csv",
+    "record_resume",
+    "recorded_config",
+    "tensorboard_writer",
+    "trim_csv",
+]
+
+#: a checkpoint holds these
+CHECKPOINT_KEYS = ("actor", "critic", "opt", "rng", "torch_rng", "update", "env_steps",
+                    "wall_s", "best")  # fmt: skip
+
+
+class CheckpointError(DataFormatError):
+    """A ``checkpoint.pt`` that cannot be resumed from (truncated or damaged)."""
+
+
+
+def git_commit() -> str | None:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+            cwd=Path(__file__).resolve().parent,
+        )  # fmt: skip
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return None
+
+
+def tensorboard_writer(run_dir: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is optional: the CSV log always exists
+        return None
+    return SummaryWriter(str(run_dir / "tb"))
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    return list(csv.DictReader(io.StringIO(read_regular_text(path, "log"))))
+
+
+def csv_text(fields: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: row.get(k) for k in fields})
+    return buf.getvalue()
+
+
+def append_csv(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
+    """Add ``row`` to the CSV file ``path`` (written whole, atomically)."""
+    if path.exists():
+        buf = io.StringIO()
+        csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n").writerow(
+            {k: row.get(k) for k in fields}
+        )
+        atomic_write_text(path, read_regular_text(path, "log") + buf.getvalue())
+    else:
+        atomic_write_text(path, csv_text(fields, [row]))
+
+
+def trim_csv(path: Path, fields: tuple[str, ...], last_update: int) -> None:
+    """Drop the rows of ``path`` after update ``last_update`` (written after a checkpoint)."""
+    rows = read_csv(path)
+    keep = [r for r in rows if int(r["update"]) <= last_update]
+    if len(keep) < len(rows):
+        atomic_write_text(path, csv_text(fields, keep))
+
+
+def plot_run(run_dir: Path) -> None:
+    """``curve.png``: the run's training curves (:func:`mrta_opt.studies.plot_training_curves`)."""
+    import matplotlib
+
+    if "matplotlib.pyplot" not in sys.modules:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from mrta_opt.studies import plot_training_curves
+
+    ax = plot_training_curves([run_dir])
+    ax.set_title(run_dir.name)
+    fig = ax.figure
+    fig.tight_layout()
+    atomic_write(run_dir / "curve.png", lambda tmp: fig.savefig(tmp, dpi=120))
+    plt.close(fig)
+
+
+def load_checkpoint(path: Path) -> dict[str, Any]:
+    """The checkpoint at ``path``, or :class:`CheckpointError` pointing to ``--fresh``."""
+    try:
+        state = torch.load(io.BytesIO(read_regular_bytes(path, "checkpoint")), weights_only=True)
+        missing = [k for k in CHECKPOINT_KEYS if k not in state]
+    except (RuntimeError, EOFError, OSError, ValueError, TypeError, pickle.UnpicklingError,
+            zipfile.BadZipFile) as exc:  # fmt: skip
+        raise CheckpointError(
+            f"{path}: cannot resume: the checkpoint is truncated or damaged ({exc}); "
+            "start over with --fresh (resume=False), or delete it"
+        ) from None
+    if missing:
+        raise CheckpointError(
+            f"{path}: cannot resume: the checkpoint lacks {', '.join(missing)}; "
+            "start over with --fresh (resume=False), or delete it"
+        )
+    return state
+
+
+def recorded_config(state: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    """The config the checkpoint was written with (older checkpoints: ``config.json``)."""
+    if "config" in state:
+        return json.loads(state["config"])
+    path = run_dir / "config.json"
+    return json.loads(read_regular_text(path, "config")) if path.exists() else {}
+
+
+
+def record_resume(run_dir: Path, update: int, changes: dict[str, tuple[Any, Any]]) -> None:
+    """Add one line to ``resumes.jsonl``: the update resumed from and what changed."""
+    path = run_dir / "resumes.jsonl"
+    old = read_regular_text(path, "log") if path.exists() else ""
+    line = {"update": update, "changed": {k: list(v) for k, v in changes.items()}}
+    atomic_write_text(path, old + json.dumps(line) + "\n")
+    if changes:
+        what = ", ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in changes.items())
+        print(f"{run_dir}: resumed at update {update}; changed: {what}", file=sys.stderr)
