@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from learning.data import TrainingWorld
 from learning.rewards import optimality
@@ -34,6 +34,8 @@ __all__ = [
     "WorldRuns",
     "eval_fields",
     "evaluate",
+    "paired_deltas",
+    "paired_stats",
     "pick_eval_worlds",
     "run_bidder",
     "selection_score",
@@ -119,9 +121,21 @@ def run_bidder(
                      np.array(rounds, dtype=np.intp), np.array(converged, dtype=bool))  # fmt: skip
 
 
-def _paired(
+def paired_deltas(
     learned: NDArray[np.float64], warped: NDArray[np.float64], groups: list[str], suffix: str
 ) -> dict[str, Any]:
+    """The paired differences ``learned - warped`` (eta points) of one figure: their
+    mean, each group's median (``delta<suffix>/<group>``) and the worst group.
+
+    Parameters
+    ----------
+    learned, warped : ndarray, shape (n_worlds,)
+        eta in percent, world by world.
+    groups : list of str
+        Each world's group (:func:`world_group`).
+    suffix : str
+        ``""`` (bids alone) or ``"_trade"``, appended to the keys.
+    """
     delta = learned - warped
     row: dict[str, Any] = {f"mean_delta{suffix}": float(delta.mean())}
     medians = {}
@@ -166,8 +180,8 @@ def evaluate(
     }
     if reference is not None:
         groups = [world_group(w) for w in worlds]
-        row.update(_paired(e, reference.eta, groups, ""))
-        row.update(_paired(t, reference.eta_trade, groups, "_trade"))
+        row.update(paired_deltas(e, reference.eta, groups, ""))
+        row.update(paired_deltas(t, reference.eta_trade, groups, "_trade"))
     return row
 
 
@@ -192,3 +206,27 @@ def selection_score(row: dict[str, Any], selection: str, select_on: str) -> tupl
     if selection == "worst_group":
         return float(row[f"worst_delta{suffix}"]), float(row[f"mean_delta{suffix}"])
     raise ValueError(f"unknown selection {selection!r}; known: mean, worst_group")
+
+
+def paired_stats(learned: ArrayLike, warped: ArrayLike) -> dict[str, float]:
+    """Paired statistics of ``learned - warped`` over worlds (both eta in percent).
+
+    Returns ``median`` and ``p10`` of the differences (eta points), ``within_1pct``
+    (the share of worlds where the learned cost is at most 1 % above warped's,
+    ``eta_l >= eta_w / 1.01``) and ``p_worse``, the one-sided Wilcoxon
+    signed-rank p-value for "learned worse than warped" (zero differences
+    dropped; 1.0 when every difference is zero).
+    """
+    from scipy.stats import wilcoxon
+
+    a, b = np.asarray(learned, dtype=float), np.asarray(warped, dtype=float)
+    d = a - b
+    p_worse = 1.0
+    if np.any(d != 0):
+        p_worse = float(wilcoxon(a, b, alternative="less").pvalue)
+    return {
+        "median": float(np.median(d)),
+        "p10": float(np.percentile(d, 10)),
+        "within_1pct": float(np.mean(a >= b / 1.01 - 1e-9)),
+        "p_worse": p_worse,
+    }
