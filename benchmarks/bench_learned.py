@@ -19,6 +19,12 @@ Tables (each printed with the command that produced it):
 4. Speed: 20 agents x 80 tasks, every method solved in this process on one
    thread (torch and BLAS), methods interleaved world by world, median ms.
 
+Every table also gives, for each learned row, the paired per-world difference
+against warped CBBA (``Δ med``: median of ``eta_learned - eta_warped`` over the
+same worlds, in points) and the one-sided Wilcoxon signed-rank p-value for
+"learned worse than warped" (``p(worse)``; a size-by-family version with
+trade is ``benchmarks/bench_generalise.py``).
+
 Every CBBA row is consensus alone (``improve="none"``): the Phase-3 trade is
 measured by ``benchmarks/bench_improve.py``.
 
@@ -41,7 +47,10 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training package
+
 import mrta_opt
+from learning.evaluation import paired_stats
 from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import shipped_models
@@ -86,7 +95,20 @@ def _run(problems: list, methods: list, workers: int, extra: dict[str, Any] | No
     return out
 
 
-def _row(label: str, sols: list, ref: list[float | None]) -> list[Any]:
+def _paired(label: str, sols: list, warped: list | None, ref: list[float | None]) -> list[str]:
+    """``Δ med`` and ``p(worse)`` of a learned row against warped on the same worlds."""
+    if warped is None or not label.startswith("cbba/") or label in _CLASSIC:
+        return ["-", "-"]
+    pairs = [(s.percent_optimality(r), w.percent_optimality(r))
+             for s, w, r in zip(sols, warped, ref) if r is not None]  # fmt: skip
+    stats = paired_stats([a for a, _ in pairs], [b for _, b in pairs])
+    return [f"{stats['median']:+.2f}", f"{stats['p_worse']:.3f}"]
+
+
+_CLASSIC = ("cbba/warped", "cbba/time_discounted")
+
+
+def _row(label: str, sols: list, ref: list[float | None], warped: list | None = None) -> list[Any]:
     eta = [s.percent_optimality(r) for s, r in zip(sols, ref) if r is not None]
     rounds = [s.iterations for s in sols if s.iterations is not None]
     nc = sum(s.status == "not_converged" for s in sols)
@@ -98,6 +120,7 @@ def _row(label: str, sols: list, ref: list[float | None]) -> list[Any]:
         f"{np.percentile(rounds, 95):.0f}" if rounds else "-",
         nc if rounds else "-",
         f"{np.median(ms):.1f}",
+        *_paired(label, sols, warped, ref),
     ]
 
 
@@ -105,7 +128,8 @@ def _print(title: str, rows: list[list[Any]]) -> None:
     from tabulate import tabulate
 
     print(f"\n## {title}\n")
-    header = ["method", "eta med", "eta p10", "rounds p95", "not conv", "ms med"]
+    header = ["method", "eta med", "eta p10", "rounds p95", "not conv", "ms med", "Δ med",
+              "p(worse)"]  # fmt: skip
     print(tabulate(rows, headers=header, tablefmt="github"))
 
 
@@ -124,7 +148,8 @@ def validation_tables(args: argparse.Namespace, methods: list) -> None:
             unproven = sum(r is None for r in ref)
             t0 = time.perf_counter()
             sols = _run(problems, methods, args.workers, nowarp_worlds=args.nowarp_worlds)
-            rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+            rows = [_row(label, sols[label], ref, sols["cbba/warped"][: len(sols[label])])
+                    for label, _, _ in methods]  # fmt: skip
             nowarp = min(len(problems), args.nowarp_worlds)
             _print(
                 f"{n_a} agents, {capacity} capacity: {len(problems)} worlds of {path.name} "
@@ -141,7 +166,7 @@ def large_table(args: argparse.Namespace, methods: list) -> None:
                 for k in range(args.large)]  # fmt: skip
     ref = [mrta_opt.lower_bound(p, "lp+cuts", time_limit=120) for p in problems]
     sols = _run(problems, methods, args.workers)
-    rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+    rows = [_row(label, sols[label], ref, sols["cbba/warped"]) for label, _, _ in methods]
     _print(f"Generalisation: {n_a} x {n_t}, loose, {args.large} worlds; eta against the "
            "lp+cuts lower bound (a lower bound on the true eta)", rows)  # fmt: skip
 
@@ -154,7 +179,7 @@ def loss_table(args: argparse.Namespace, methods: list) -> None:
     n = min(args.loss_worlds, len(ds))
     problems, ref = ds.problems[:n], list(ds.optimal_costs[:n])
     sols = _run(problems, methods, args.workers, {"graph": "ring", "drop_prob": 0.2, "seed": 0})
-    rows = [_row(label, sols[label], ref) for label, _, _ in methods]
+    rows = [_row(label, sols[label], ref, sols["cbba/warped"]) for label, _, _ in methods]
     _print(f"Message loss: 10 agents, ring graph, drop_prob=0.2, {n} worlds", rows)
 
 
