@@ -3,13 +3,16 @@
 One update is a rollout of ``--worlds`` training worlds x ``--rollouts`` sampled
 episodes each (all agents of all worlds answered in one forward pass per
 bundle-building step), then the PPO update (``--epochs`` x ``--minibatches``).
-An environment step is one consensus round of one world. Runs in this process
-with one torch thread, on 5-agent paper training worlds (loose and tight).
+An environment step is one consensus round of one world. The update runs in
+this process with one torch thread; the rollout too with ``--workers 1``, or in
+N worker processes (``TrainConfig.workers``, :mod:`learning.workers`; the
+pool is started before the timing), on 5-agent paper training worlds (loose
+and tight). ``--objective trade`` adds Phase 3 after each episode.
 
 Usage (from the project root, where ``learning/`` lives)::
 
     python benchmarks/bench_training.py [--data-dir mrta-datasets] [--worlds 12]
-        [--rollouts 8] [--repeats 3]
+        [--rollouts 8] [--repeats 3] [--workers 1,2] [--objective consensus]
 """
 
 from __future__ import annotations
@@ -26,13 +29,51 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training pac
 
 from learning.config import load_config
 from learning.data import load_worlds
-from learning.policy import Actor, Critic
-from learning.ppo import collect, ppo_update
+from learning.policy import Critic
+from learning.ppo import ppo_update
 from learning.rewards import RewardWeights
-from mrta_opt.bidders.neural import N_FEATURES, NeuralBidder, build_net
-from mrta_opt.consensus import CbbaEngine
+from learning.rollout import collect, finish
+from learning.workers import RolloutSpec, RolloutWorkers
 
 ARCHS = ("nam", "lstm", "set_transformer", "hybrid")
+
+
+def _time(arch: str, n_workers: int, pool: list, args: argparse.Namespace) -> np.ndarray:
+    """Median (env steps/s, choices/s, rollout s, update s, s/update) over the repeats."""
+    cfg = load_config(f"learning/configs/{arch}.toml")
+    spec = RolloutSpec(arch=arch, net=cfg.net, objective=args.objective)
+    actor, critic = spec.actor(), Critic()
+    actor.log_tau.data.fill_(np.log(cfg.tau))
+    opt = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=1e-4)
+    rng = np.random.default_rng(0)  # the same worlds for every worker count
+    workers = RolloutWorkers(n_workers, pool, spec) if n_workers > 1 else None
+    rows = []
+    try:
+        if workers is not None:  # start the processes (spawn, imports) before timing
+            workers.play(actor, [0], seed=0)
+        for _ in range(args.repeats):
+            idx = rng.choice(len(pool), args.worlds, replace=False)
+            index = [int(i) for i in idx for _ in range(args.rollouts)]
+            groups = np.repeat(np.arange(args.worlds), args.rollouts)
+            t0 = time.perf_counter()
+            if workers is None:
+                ro = collect(actor, critic, [pool[i] for i in index], spec.engine_factory(actor),
+                             RewardWeights(), max_rounds=30, gamma=1.0, lam=0.95, rng=rng,
+                             groups=groups, objective=args.objective)  # fmt: skip
+            else:
+                ep = workers.play(actor, index, seed=int(rng.integers(2**63)))
+                ro = finish(ep, critic, gamma=1.0, lam=0.95, groups=groups)
+            t1 = time.perf_counter()
+            ppo_update(actor, critic, ro, opt, epochs=cfg.epochs, minibatches=cfg.minibatches,
+                       clip=0.2, clip_value=True, entropy_coef=0.0, value_coef=0.5,
+                       max_grad_norm=0.5, target_kl=None, rng=rng)  # fmt: skip
+            t2 = time.perf_counter()
+            rows.append((len(ro.rewards) / (t1 - t0), len(ro.decisions.choice) / (t1 - t0),
+                         t1 - t0, t2 - t1, t2 - t0))  # fmt: skip
+    finally:
+        if workers is not None:
+            workers.close()
+    return np.median(np.array(rows), axis=0)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -43,40 +84,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rollouts", type=int, default=8)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--archs", default=",".join(ARCHS))
+    ap.add_argument("--workers", default="1", help="worker counts to time, e.g. 1,2")
+    ap.add_argument("--objective", default="consensus", choices=("consensus", "trade"))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     pool = load_worlds("paper-training", args.data_dir) + load_worlds(
         "paper-training-tight", args.data_dir
     )
-    rng = np.random.default_rng(0)
     print("command: python " + " ".join(sys.argv))
     print(f"\n{args.worlds} worlds x {args.rollouts} episodes per update, median of "
-          f"{args.repeats} updates, 1 torch thread\n")  # fmt: skip
-    print(f"{'arch':<16} {'env steps/s':>11} {'choices/s':>10} {'rollout s':>10} "
+          f"{args.repeats} updates, 1 torch thread per process, objective {args.objective}\n")
+    print(f"{'arch':<16} {'workers':>7} {'env steps/s':>11} {'choices/s':>10} {'rollout s':>10} "
           f"{'update s':>9} {'s/update':>9}")  # fmt: skip
     for arch in args.archs.split(","):
-        cfg = load_config(f"learning/configs/{arch}.toml")
-        net = build_net(arch, N_FEATURES, **cfg.net)
-        actor, critic = Actor(net, tau=cfg.tau), Critic()
-        opt = torch.optim.Adam([*actor.parameters(), *critic.parameters()], lr=1e-4)
-        rows = []
-        for _ in range(args.repeats):
-            idx = rng.choice(len(pool), args.worlds, replace=False)
-            batch = [pool[i] for i in idx for _ in range(args.rollouts)]
-            groups = np.repeat(np.arange(args.worlds), args.rollouts)
-            t0 = time.perf_counter()
-            ro = collect(actor, critic, batch, lambda n=net: CbbaEngine(NeuralBidder(n)),
-                         RewardWeights(), max_rounds=30, gamma=1.0, lam=0.95, rng=rng,
-                         groups=groups)  # fmt: skip
-            t1 = time.perf_counter()
-            ppo_update(actor, critic, ro, opt, epochs=cfg.epochs, minibatches=cfg.minibatches,
-                       clip=0.2, clip_value=True, entropy_coef=0.0, value_coef=0.5,
-                       max_grad_norm=0.5, target_kl=None, rng=rng)  # fmt: skip
-            t2 = time.perf_counter()
-            rows.append((len(ro.rewards) / (t1 - t0), len(ro.decisions.choice) / (t1 - t0),
-                         t1 - t0, t2 - t1, t2 - t0))  # fmt: skip
-        m = np.median(np.array(rows), axis=0)
-        print(f"{arch:<16} {m[0]:>11.0f} {m[1]:>10.0f} {m[2]:>10.2f} {m[3]:>9.2f} {m[4]:>9.2f}")
+        for n_workers in (int(w) for w in args.workers.split(",")):
+            m = _time(arch, n_workers, pool, args)
+            print(f"{arch:<16} {n_workers:>7} {m[0]:>11.0f} {m[1]:>10.0f} {m[2]:>10.2f} "
+                  f"{m[3]:>9.2f} {m[4]:>9.2f}", flush=True)  # fmt: skip
     return 0
 
 
