@@ -81,13 +81,22 @@ def csv_text(fields: tuple[str, ...], rows: list[dict[str, Any]]) -> str:
 
 
 def append_csv(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
-    """Add ``row`` to the CSV file ``path`` (written whole, atomically)."""
+    """Add ``row`` to the CSV file ``path`` (written whole, atomically).
+
+    A file with other columns (written by an older version, or for other
+    held-out groups) is rewritten with ``fields``, its rows kept (a column it
+    lacked stays empty).
+    """
     if path.exists():
+        text = read_regular_text(path, "log")
+        if tuple(next(csv.reader(io.StringIO(text)), [])) != tuple(fields):
+            atomic_write_text(path, csv_text(fields, [*read_csv(path), row]))
+            return
         buf = io.StringIO()
         csv.DictWriter(buf, fieldnames=fields, lineterminator="\r\n").writerow(
             {k: row.get(k) for k in fields}
         )
-        atomic_write_text(path, read_regular_text(path, "log") + buf.getvalue())
+        atomic_write_text(path, text + buf.getvalue())
     else:
         atomic_write_text(path, csv_text(fields, [row]))
 

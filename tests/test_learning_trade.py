@@ -232,3 +232,16 @@ def test_trade_run_logs_both_figures_per_group_and_refuses_another_selection(two
     with pytest.raises(ConfigError, match="selection.*--fresh"):
         train(_config(two_groups, tmp_path, updates=3, selection="mean"), progress=False)
     json.loads((run / "config.json").read_text())  # untouched by the refused resume
+
+
+def test_a_log_with_older_columns_is_rewritten_with_the_new_ones(tmp_path):
+    """A run resumed after an upgrade: its eval.csv gains the new columns, rows kept."""
+    from learning.run_files import append_csv, read_csv
+
+    path = tmp_path / "eval.csv"
+    path.write_text("update,mean_eta\r\n0,92.5\r\n")
+    append_csv(path, ("update", "mean_eta", "mean_eta_trade"), {"update": 10, "mean_eta": 93.0,
+                                                               "mean_eta_trade": 99.0})  # fmt: skip
+    rows = read_csv(path)
+    assert [r["update"] for r in rows] == ["0", "10"]
+    assert rows[0]["mean_eta_trade"] == "" and rows[1]["mean_eta_trade"] == "99.0"
