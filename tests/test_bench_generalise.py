@@ -1,0 +1,37 @@
+"""benchmarks/bench_generalise.py on a tiny setting (a few seconds): the table's rows,
+its reference column and the paired statistics of a model that bids exactly as warped."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    path = ROOT / "benchmarks" / "bench_generalise.py"
+    spec = importlib.util.spec_from_file_location("bench_generalise", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize(("limit", "ref"), [("5", "opt"), ("0", "lb")])
+def test_bench_generalise_pairs_an_untrained_model_with_warped(tmp_path, capsys, limit, ref):
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    model = tmp_path / "untrained.pt"
+    save_model(build_net("nam", N_FEATURES), model)  # bids exactly as warped
+    argv = ["--model", str(model), "--worlds", "3", "--sizes", "3", "--families", "clustered",
+            "--capacities", "tight", "--milp-limit", limit, "--workers", "1"]  # fmt: skip
+    assert _bench().main(argv) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| clus")]
+    assert len(rows) == 1
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    assert cells[:5] == ["clustered", "3", "tight", "3", ref]
+    # bids alone and bids + trade: no difference, all within 1 %, no evidence of harm
+    assert cells[6:10] == ["+0.00", "+0.00", "100", "1.000"]
+    assert cells[11:15] == ["+0.00", "+0.00", "100", "1.000"]
