@@ -1,4 +1,5 @@
-"""Observation ``phi-v2``: phi-v1 plus features from the team's start positions."""
+"""Observation ``phi-v4`` (and its predecessor ``phi-v2``): the local observation plus
+features from the team's start positions."""
 
 from __future__ import annotations
 
@@ -101,11 +102,11 @@ def test_team_model_round_trip_and_mismatches(tmp_path):
     assert loaded.obs_version == TEAM_OBS_VERSION
     assert mrta_opt.solve(p, "cbba", bidder=str(pt)).routes == direct.routes
 
-    with pytest.raises(ValueError, match="observation 'phi-v1' has 21"):
-        NeuralBidder(net)  # 24-feature network, phi-v1 observation
-    doc["obs_version"] = "phi-v1"
+    with pytest.raises(ValueError, match="observation 'phi-v3' has 21"):
+        NeuralBidder(net)  # 24-feature network, phi-v3 observation
+    doc["obs_version"] = "phi-v3"
     js.write_text(json.dumps(doc))
-    with pytest.raises(ModelFormatError, match="24 features, phi-v1 has 21"):
+    with pytest.raises(ModelFormatError, match="24 features, phi-v3 has 21"):
         load_bidder(pt)
     doc["obs_version"] = "phi-v9"
     js.write_text(json.dumps(doc))
@@ -115,7 +116,7 @@ def test_team_model_round_trip_and_mismatches(tmp_path):
 
 def test_unknown_observation_version_is_named():
     engine = CbbaEngine("warped").reset(worlds.random_problem(2, 4, seed=1))
-    with pytest.raises(ValueError, match="unknown observation version 'phi-v0'.*phi-v1, phi-v2"):
+    with pytest.raises(ValueError, match="unknown observation version 'phi-v0'.*phi-v3, phi-v4"):
         observe(engine.observe(), version="phi-v0")
     from learning.config import TrainConfig
 

@@ -41,12 +41,14 @@ class MarginalBidder(BaseBidder):
     def __init__(self, reward: float | None = None) -> None:
         self.reward = check_number(self.name, "reward", reward, allow_none=True)
 
-    def _score(self, view: LocalView) -> NDArray[np.float64]:
+    def constant(self, scale: float) -> float:
+        """``C`` on a world of mission scale ``scale``: ``reward``, or its default."""
         if self.reward is None:
-            c = 2.0 * view.scale + length_margin(view.scale)
-        else:
-            c = float(self.reward)
-        return c - view.delta
+            return 2.0 * scale + length_margin(scale)
+        return float(self.reward)
+
+    def _score(self, view: LocalView) -> NDArray[np.float64]:
+        return self.constant(view.scale) - view.delta
 
     def bid_scale(self, scale: float) -> float:
         """Bids are lengths: ties are relative to the mission scale (1 if it is 0)."""

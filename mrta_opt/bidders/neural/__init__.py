@@ -14,6 +14,7 @@ from mrta_opt.bidders.neural.bidder import NeuralBidder, learned_bids, run_net
 from mrta_opt.bidders.neural.nets import ARCHITECTURES, BidNet, build_net
 from mrta_opt.bidders.neural.observation import (
     FEATURES,
+    LEGACY_OBS_VERSIONS,
     N_FEATURES,
     OBS_VERSION,
     OBS_VERSIONS,
@@ -34,6 +35,7 @@ from mrta_opt.bidders.neural.store import (
 __all__ = [
     "ARCHITECTURES",
     "FEATURES",
+    "LEGACY_OBS_VERSIONS",
     "N_FEATURES",
     "OBS_VERSION",
     "OBS_VERSIONS",

@@ -9,17 +9,28 @@ serves any workspace and swarm size. Nothing is read but the agent's own
 ``y``, ``z``, bundle, path, start, and the public task positions; the number
 of agents is known from the length of the agent's own timestamp vector.
 
-Two versions, stored with every trained model (changing a feature means a
-new version):
+Versions, stored with every trained model (changing a feature means a new
+version):
 
-``phi-v1`` (:data:`OBS_VERSION`, the default)
+``phi-v3`` (:data:`OBS_VERSION`, the default)
     The reference paper's information model: the agent's own state and the
-    task positions. No other agent's position.
-``phi-v2`` (:data:`TEAM_OBS_VERSION`)
-    ``phi-v1`` plus :data:`TEAM_FEATURES`, which read every agent's *start*
+    task positions. No other agent's position. Unit-free: the bid-valued
+    features (``winning_bid``, ``margin``, ``warped_bid``) have the bid
+    constant's margin ``C - 2 S`` (:func:`~mrta_opt.bidders.base.length_margin`)
+    taken off before they are divided by the scale ``S``, so they read
+    ``2 - delta / S``-style values and the same world in any unit of length
+    gives the same features (and routes).
+``phi-v4`` (:data:`TEAM_OBS_VERSION`)
+    ``phi-v3`` plus :data:`TEAM_FEATURES`, which read every agent's *start*
     position (:attr:`LocalView.team_dist_to_tasks`): public team knowledge in
     many deployments, but more than the paper's agents know. Nothing
     about other agents' current bundles or routes is read beyond consensus.
+``phi-v1``, ``phi-v2`` (:data:`LEGACY_OBS_VERSIONS`)
+    The same columns as ``phi-v3`` and ``phi-v4``, but the bid-valued
+    features are the bids divided by ``S``, constant included: ``C / S`` is
+    ``2 + 1 / S`` on worlds of scale at least 1 and ``3`` below, so these
+    features (and a model's routes) change with the unit of length. Still
+    computed, so models saved with them keep loading and bidding as they did.
 """
 
 from __future__ import annotations
@@ -35,6 +46,7 @@ from mrta_opt.bidders.marginal import WarpedBidder
 
 __all__ = [
     "FEATURES",
+    "LEGACY_OBS_VERSIONS",
     "N_FEATURES",
     "OBS_VERSION",
     "OBS_VERSIONS",
@@ -46,8 +58,11 @@ __all__ = [
     "observe_many",
 ]
 
-OBS_VERSION = "phi-v1"
-TEAM_OBS_VERSION = "phi-v2"
+OBS_VERSION = "phi-v3"
+TEAM_OBS_VERSION = "phi-v4"
+#: the earlier versions of :data:`OBS_VERSION` and :data:`TEAM_OBS_VERSION`, whose
+#: bid-valued features depend on the unit of length (kept so old models load)
+LEGACY_OBS_VERSIONS: dict[str, str] = {"phi-v1": OBS_VERSION, "phi-v2": TEAM_OBS_VERSION}
 
 #: feature names of ``phi-v1``, in column order
 FEATURES: tuple[str, ...] = (
@@ -58,11 +73,11 @@ FEATURES: tuple[str, ...] = (
     "bundle_fill",  # tasks in my bundle / capacity
     "capacity_left",  # (capacity - bundle) / capacity
     "load_factor",  # N_t / (N_u * capacity): how tight capacity is
-    "winning_bid",  # the winning bid I know of (0: none)
+    "winning_bid",  # the winning bid I know of, less the bid margin (0: none)
     "winner_me",  # 1 if I believe I win the task
     "winner_other",  # 1 if I believe another agent wins it
     "winner_none",  # 1 if nobody is known to hold it
-    "margin",  # my classic (unwarped) score minus the winning bid
+    "margin",  # my classic (unwarped) score minus the winning bid (less the margin: none)
     "position_regret",  # second-cheapest minus cheapest insertion position of the task
     "choice_regret",  # my insertion cost of the task minus my cheapest other task's
     "nearest_task",  # distance to the nearest other task
@@ -71,7 +86,7 @@ FEATURES: tuple[str, ...] = (
     "dist_to_centroid",  # distance from the task to the centroid of all tasks
     "unclaimed_share",  # share of all tasks nobody is known to hold
     "round",  # consensus round / 10
-    "warped_bid",  # the classic warped bid min(C - delta, last bid)
+    "warped_bid",  # the classic warped bid min(C - delta, last bid), less the bid margin
 )
 N_FEATURES = len(FEATURES)
 
@@ -86,7 +101,10 @@ TEAM_FEATURES: tuple[str, ...] = (
 OBS_VERSIONS: dict[str, tuple[str, ...]] = {
     OBS_VERSION: FEATURES,
     TEAM_OBS_VERSION: FEATURES + TEAM_FEATURES,
+    "phi-v1": FEATURES,
+    "phi-v2": FEATURES + TEAM_FEATURES,
 }
+_TEAM_VERSIONS = frozenset({TEAM_OBS_VERSION, "phi-v2"})
 
 
 def features_of(version: str) -> tuple[str, ...]:
@@ -182,7 +200,8 @@ def observe(
         ``C`` of the classic score; default that of the warped bidder, whose
         own bids (:class:`~mrta_opt.bidders.WarpedBidder`) are the base.
     version : str
-        ``"phi-v1"`` (default) or ``"phi-v2"`` (adds :data:`TEAM_FEATURES`).
+        ``"phi-v3"`` (default) or ``"phi-v4"`` (adds :data:`TEAM_FEATURES`);
+        ``"phi-v1"`` and ``"phi-v2"`` are their unit-dependent predecessors.
     """
     names = features_of(version)
     m, n = view.n_agents, view.n_tasks
@@ -192,7 +211,12 @@ def observe(
     if n == 0 or m == 0:
         empty = np.zeros((m, n))
         return Observation(feats, real, real.copy(), empty, np.full(m, np.inf), s)
-    base = WarpedBidder(reward).bid(view)
+    classic = WarpedBidder(reward)
+    base = classic.bid(view)
+    # the bid constant C is 2 S plus a margin: bid-valued features drop the margin
+    # (phi-v3, phi-v4), which is what makes them independent of the unit of length
+    legacy = version in LEGACY_OBS_VERSIONS
+    offset = 0.0 if legacy else classic.constant(view.scale) - 2.0 * view.scale
     open_ = ~view.in_bundle
     delta = view.delta
     assert base.priority is not None
@@ -215,13 +239,15 @@ def observe(
     put("bundle_fill", (length / cap)[:, None])
     put("capacity_left", ((cap - length) / cap)[:, None])
     put("load_factor", n / (n_agents * cap))
-    put("winning_bid", np.clip(y / s, -_CLIP, _CLIP))
     none = z < 0
+    if offset:
+        y = np.where(none, 0.0, y - offset)  # a held task's bid less the margin; none: 0
     mine = z == me
+    put("winning_bid", np.clip(y / s, -_CLIP, _CLIP))
     put("winner_me", mine)
     put("winner_other", ~none & ~mine)
     put("winner_none", none)
-    put("margin", np.where(open_, np.clip((score - y) / s, -_CLIP, _CLIP), 0.0))
+    put("margin", np.where(open_, np.clip((score - offset - y) / s, -_CLIP, _CLIP), 0.0))
     table = view.insertion_table()  # (m, width + 1, n)
     if table.shape[1] >= 2:
         two = np.partition(table, 1, axis=1)[:, :2, :]
@@ -242,8 +268,8 @@ def observe(
     put("dist_to_centroid", (np.linalg.norm(view.tasks - centroid, axis=1) / s)[None, :])
     put("unclaimed_share", none.mean(axis=1)[:, None])
     put("round", min(view.round, 30) / 10.0)
-    put("warped_bid", np.where(open_, np.clip(warped / s, -_CLIP, _CLIP), 0.0))
-    if version == TEAM_OBS_VERSION:
+    put("warped_bid", np.where(open_, np.clip((warped - offset) / s, -_CLIP, _CLIP), 0.0))
+    if version in _TEAM_VERSIONS:
         _team_features(view, put, z, mine | none, s)
     return Observation(feats, real, open_, score, last, s)
 
