@@ -29,6 +29,7 @@ from mrta_opt.bidders.base import (
     bid_scale,
     bid_views,
     mission_scale,
+    run_bidder,
 )
 from mrta_opt.bidders.classic import PathTimeBidder, TimeDiscountedBidder
 from mrta_opt.bidders.marginal import MarginalBidder, WarpedBidder
@@ -53,6 +54,7 @@ __all__ = [
     "bid_views",
     "make_bidder",
     "mission_scale",
+    "run_bidder",
     "shipped_models",
 ]
 

@@ -40,6 +40,7 @@ __all__ = [
     "check_bids",
     "length_margin",
     "mission_scale",
+    "run_bidder",
 ]
 
 
@@ -465,6 +466,14 @@ class Bidder(Protocol):
     bids on a world of mission scale ``scale``; the engine's tie tolerance is
     ``tie_eps`` times it (see :func:`bid_scale`). Without it the tolerance
     is absolute.
+
+    A bidder object is shareable across threads and runs. One that keeps
+    memory during a run (a recurrent state, a ratchet) defines
+    ``for_run(n_agents, n_tasks) -> Bidder``, which returns a light copy
+    holding that run's memory (sharing whatever is only read, such as a
+    network's weights); the engine calls it on every ``reset`` and bids with
+    the copy (see :func:`run_bidder`). Without it the engine calls
+    ``reset`` on the object itself, which is then not shareable.
     """
 
     name: str
@@ -486,6 +495,12 @@ class BaseBidder:
     def reset(self, n_agents: int, n_tasks: int) -> None:
         """Nothing to clear by default."""
 
+    def for_run(self, n_agents: int, n_tasks: int) -> BaseBidder:
+        """The bidder of one run: ``self`` after :meth:`reset` (a stateless bidder is
+        shared by every run). A subclass with per-run memory returns a copy."""
+        self.reset(n_agents, n_tasks)
+        return self
+
     def bid(self, view: LocalView) -> Bids | ArrayLike:  # pragma: no cover - abstract
         """Return the bids of ``view``'s agents."""
         raise NotImplementedError
@@ -493,6 +508,31 @@ class BaseBidder:
     def __repr__(self) -> str:
         params = ", ".join(f"{k}={v!r}" for k, v in vars(self).items() if not k.startswith("_"))
         return f"{type(self).__name__}({params})"
+
+
+def run_bidder(bidder: Bidder, n_agents: int, n_tasks: int) -> Bidder:
+    """The object that bids in one run of ``bidder`` on a world of this size.
+
+    ``bidder.for_run(n_agents, n_tasks)`` when the bidder defines it (a copy
+    holding the run's memory, so the bidder itself can serve other runs and
+    threads at the same time), else ``bidder`` itself after
+    ``bidder.reset(n_agents, n_tasks)``.
+
+    Raises
+    ------
+    InvalidBidError
+        If ``for_run`` returns something that is not a :class:`Bidder`.
+    """
+    for_run = getattr(bidder, "for_run", None)
+    if not callable(for_run):
+        bidder.reset(n_agents, n_tasks)
+        return bidder
+    out = for_run(n_agents, n_tasks)
+    if not isinstance(out, Bidder):
+        raise InvalidBidError(
+            f"{_who(bidder)}: for_run() returned {type(out).__name__}, expected a bidder"
+        )
+    return out
 
 
 def bid_views(bidder: Bidder, views: Sequence[LocalView]) -> list[Bids]:

@@ -42,6 +42,7 @@ from mrta_opt.bidders import (
     bid_scale,
     make_bidder,
     mission_scale,
+    run_bidder,
 )
 from mrta_opt.consensus.allocation import bundle_owners, final_routes
 from mrta_opt.consensus.graphs import CommGraph, GraphSpec, communication_graph
@@ -195,7 +196,9 @@ class CbbaEngine:
                 f"cbba: option bidder_options={bidder_options!r} is invalid; accepted: None "
                 "or a dict of the named bidder's constructor options"
             )
-        self.bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
+        self._bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
+        #: the bidder of the current run: after ``reset``, the per-run copy (see run_bidder)
+        self.bidder: Bidder = self._bidder
         self.graph_spec = graph
         self.drop_prob = float(drop_prob)
         self.seed = seed
@@ -215,7 +218,9 @@ class CbbaEngine:
         The tie tolerance used on this world is ``eps = tie_eps *
         bid_scale(bidder, scale)``: relative to the mission scale for the
         distance bidders, so the same world in other units runs the same
-        auction (see :func:`~mrta_opt.bidders.bid_scale`).
+        auction (see :func:`~mrta_opt.bidders.bid_scale`). The run bids with
+        :func:`~mrta_opt.bidders.run_bidder` of the bidder given (its own copy
+        for a bidder with memory), so one bidder object can serve many engines.
         """
         self._problem = problem
         self.graph: CommGraph = communication_graph(
@@ -224,6 +229,8 @@ class CbbaEngine:
         self.patience = self._patience_opt or max(1, self.graph.diameter)
         self.state = AgentState.empty(problem)
         self.scale = mission_scale(problem)
+        # a run bids with its own copy of the bidder (its memory), so one bidder serves many runs
+        self.bidder = run_bidder(self._bidder, problem.n_agents, problem.n_tasks)
         self.eps = self.tie_eps * bid_scale(self.bidder, self.scale)
         self.round = 0
         self.messages = 0
@@ -237,7 +244,6 @@ class CbbaEngine:
         self.consensus_rounds = 0
         self.consensus_messages = 0
         self._fast = self.graph.is_complete and self.drop_prob == 0.0
-        self.bidder.reset(problem.n_agents, problem.n_tasks)
         return self
 
     @property

@@ -23,12 +23,23 @@ converging). An untrained network (``g = 0``) is unaffected.
 
 Each network evaluation is one torch call for all agents asked, under
 ``torch.inference_mode``, with one intra-op thread by default. A recurrent
-network keeps a state per (agent, task), advanced once per round and
-cleared by ``reset`` (the engine calls it on every new world).
+network keeps a state per (agent, task), advanced once per round.
+
+A bidder is shareable across threads and runs: the engine bids with
+``bidder.for_run(n_agents, n_tasks)``, a light copy that holds the run's
+corrections and recurrent state and shares the (read-only) network. Calling
+``bid`` on the bidder itself keeps that memory on the object (cleared by
+``reset``), for one run at a time. torch's intra-op thread count is global
+to the process: the bidders set it under one lock, only while no other
+bidder is evaluating, and the last one to finish restores it.
 """
 
 from __future__ import annotations
 
+import copy
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -46,6 +57,36 @@ __all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
 PAPER_OFFSET = 3.0
 
 State = tuple[torch.Tensor, torch.Tensor] | None
+
+# torch.set_num_threads is process-global: bidders evaluating at the same time
+# share one setting, made by the first to start and restored by the last to end
+_threads_lock = threading.Lock()
+_threads_users = 0
+_threads_saved: int | None = None
+
+
+@contextmanager
+def _intra_op_threads(threads: int | None) -> Iterator[None]:
+    """Run with ``threads`` torch intra-op threads (``None``: as is), safely under threads."""
+    global _threads_users, _threads_saved
+    if threads is None:
+        yield
+        return
+    with _threads_lock:
+        if _threads_users == 0:
+            previous = torch.get_num_threads()
+            if previous != threads:
+                torch.set_num_threads(threads)
+                _threads_saved = previous
+        _threads_users += 1
+    try:
+        yield
+    finally:
+        with _threads_lock:
+            _threads_users -= 1
+            if _threads_users == 0 and _threads_saved is not None:
+                torch.set_num_threads(_threads_saved)
+                _threads_saved = None
 
 
 def learned_bids(
@@ -109,10 +150,13 @@ class NeuralBidder(BaseBidder):
         For reports; default ``"neural-<arch>"``.
     threads : int or None
         torch intra-op threads while bidding (default 1; ``None``: leave as is).
+        The setting is process-wide: while several bidders evaluate at once,
+        the first one's setting holds.
     metadata : dict, optional
         The model's JSON record (architecture, training, evaluation).
     obs_version : str
-        The observation the network reads (``"phi-v1"``, default, or
+        The observation the network reads (``"phi-v3"``, default, or
+        ``"phi-v4"``, or their unit-dependent predecessors ``"phi-v1"`` and
         ``"phi-v2"``; see :mod:`mrta_opt.bidders.neural.observation`).
     """
 
@@ -166,6 +210,18 @@ class NeuralBidder(BaseBidder):
         self._g = np.full((n_agents, n_tasks), np.inf)
         self._state = self.net.initial_state(n_agents, n_tasks) if self.net.recurrent else None
 
+    def for_run(self, n_agents: int, n_tasks: int) -> NeuralBidder:
+        """A copy for one run: its own corrections and recurrent state, the same network.
+
+        The engine bids with it, so this bidder can serve other runs (and
+        threads) at the same time; nothing of the run is written to ``self``.
+        """
+        run = copy.copy(self)
+        run._g = None
+        run._state = None
+        run.reset(n_agents, n_tasks)
+        return run
+
     def _evaluate(self, view: LocalView) -> None:
         """Run the network on the view's agents; store their corrections (and state)."""
         obs = observe(view, version=self.obs_version)
@@ -174,17 +230,10 @@ class NeuralBidder(BaseBidder):
         if self._state is not None:
             idx = torch.from_numpy(rows)
             state = (self._state[0][idx], self._state[1][idx])
-        previous = torch.get_num_threads()
-        if self.threads is not None and previous != self.threads:
-            torch.set_num_threads(self.threads)
-        try:
-            with torch.inference_mode():
-                g, new = run_net(self.net, obs.features, obs.real, state)
-            if new is not None and self._state is not None:
-                self._state[0][idx], self._state[1][idx] = new
-        finally:
-            if self.threads is not None and previous != self.threads:
-                torch.set_num_threads(previous)
+        with _intra_op_threads(self.threads), torch.inference_mode():
+            g, new = run_net(self.net, obs.features, obs.real, state)
+        if new is not None and self._state is not None:
+            self._state[0][idx], self._state[1][idx] = new
         assert self._g is not None
         self._g[rows] = np.minimum(self._g[rows], g)
 
