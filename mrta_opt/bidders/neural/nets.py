@@ -19,12 +19,14 @@ from torch import Tensor, nn
 
 __all__ = [
     "ARCHITECTURES",
+    "SIZE_LIMITS",
     "BidNet",
     "HybridNet",
     "LstmNet",
     "NamNet",
     "SetTransformerNet",
     "build_net",
+    "check_net_config",
 ]
 
 State = tuple[Tensor, Tensor] | None
@@ -287,14 +289,88 @@ ARCHITECTURES: dict[str, type[BidNet]] = {
 }
 
 
+#: the most each size of a network may be: a record or config asking for more is
+#: refused before anything is allocated (the largest allowed network has about 25
+#: million parameters, 100 MB)
+SIZE_LIMITS: dict[str, int] = {
+    "n_features": 256,
+    "hidden": 512,
+    "heads": 16,
+    "blocks": 8,
+    "inducing": 256,
+}
+#: the least each size may be
+_SIZE_MIN = {"n_features": 1, "hidden": 1, "heads": 1, "blocks": 1, "inducing": 0}
+_SIZES = {
+    "nam": ("hidden",),
+    "lstm": ("hidden",),
+    "set_transformer": ("hidden", "heads", "blocks", "inducing"),
+    "hybrid": ("hidden", "heads", "blocks", "inducing"),
+}
+_UNITS = ("relu", "exu")
+
+
+def check_net_config(arch: str, n_features: int, sizes: dict[str, Any]) -> dict[str, Any]:
+    """Check a network's architecture and sizes against :data:`SIZE_LIMITS`.
+
+    Nothing is built: a config that would allocate gigabytes, or that torch
+    would refuse with an assertion, is refused here with the field named.
+
+    Parameters
+    ----------
+    arch : str
+        A key of :data:`ARCHITECTURES`.
+    n_features : int
+        ``F``.
+    sizes : dict
+        The constructor's other arguments (``hidden``, ``heads``, ...).
+
+    Returns
+    -------
+    dict
+        ``sizes`` (a copy).
+
+    Raises
+    ------
+    ValueError
+        Naming the field: an unknown architecture or size, a size that is not
+        an integer or lies outside its limits, ``heads`` not dividing
+        ``hidden``, or an unknown ``unit``.
+    """
+    if not isinstance(arch, str) or arch not in ARCHITECTURES:
+        raise ValueError(f"unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}")
+    allowed = _SIZES[arch] + (("unit",) if arch == "nam" else ())
+    unknown = sorted(set(sizes) - set(allowed))
+    if unknown:
+        raise ValueError(
+            f"{arch} takes no size {', '.join(map(repr, unknown))}; it takes {', '.join(allowed)}"
+        )
+    for key, value in (
+        ("n_features", n_features),
+        *((k, sizes[k]) for k in _SIZES[arch] if k in sizes),
+    ):
+        lo, hi = _SIZE_MIN[key], SIZE_LIMITS[key]
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise ValueError(f"{key} must be an integer, got {value!r}")
+        if not lo <= value <= hi:
+            raise ValueError(f"{key} must be between {lo} and {hi}, got {value}")
+    if "unit" in sizes and sizes["unit"] not in _UNITS:
+        raise ValueError(f"unit must be 'relu' or 'exu', got {sizes['unit']!r}")
+    if arch in ("set_transformer", "hybrid"):
+        hidden, heads = sizes.get("hidden", 64), sizes.get("heads", 4)
+        if hidden % heads:
+            raise ValueError(f"heads ({heads}) must divide hidden ({hidden})")
+    return dict(sizes)
+
+
 def build_net(arch: str, n_features: int, **sizes: Any) -> BidNet:
     """A network of architecture ``arch`` (a key of :data:`ARCHITECTURES`).
 
     Raises
     ------
     ValueError
-        For an unknown architecture, naming the known ones.
+        For an unknown architecture, naming the known ones, or sizes that
+        :func:`check_net_config` refuses.
     """
-    if arch not in ARCHITECTURES:
-        raise ValueError(f"unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}")
+    check_net_config(arch, n_features, sizes)
     return ARCHITECTURES[arch](n_features, **sizes)
