@@ -2,40 +2,127 @@
 
 The weights load with ``torch.load(weights_only=True)``: no pickled code. The
 JSON holds what rebuilds the network and what it is: architecture and sizes,
-observation version, bid form, training config, data, seeds, commit and its
+observation version, bid form, the SHA-256 of the weight file, training
+config, data (set names and content hashes), seeds, commit and its
 evaluation table. Shipped models live in ``mrta_opt/models/``;
 ``bidder="lstm"`` names one of them, ``bidder="path/to/model.pt"`` any other.
+
+What loading checks, each failure a :class:`~mrta_opt.errors.ModelFormatError`
+naming the file and the field (or a :class:`~mrta_opt.errors.PathError`
+for a path that is not a regular file):
+
+- **Paths.** The record of ``dir/NAME.pt`` is ``dir/NAME.json``, beside the
+  name given, even when ``NAME.pt`` is a symlink (whose target's bytes are
+  read). Only regular files are opened: a FIFO, a folder, a device, a
+  symlink loop or a NUL in the name is refused, never waited on.
+- **Sizes.** A record is at most :data:`MAX_RECORD_BYTES`, a weight file
+  (and its unpacked members) at most :data:`MAX_WEIGHT_BYTES`, and every
+  size in ``net_config`` is checked against
+  :data:`~mrta_opt.bidders.neural.nets.SIZE_LIMITS` before a network is
+  built, so a small record cannot make the loader allocate gigabytes.
+- **Fields.** ``format``, ``format_version`` (the integer 1), ``arch``,
+  ``obs_version``, ``features`` (exactly the observation's columns),
+  ``residual`` and ``warp`` (true or false), ``net_config``.
+- **Integrity.** ``weights_sha256`` (written by :func:`save_model`) must be
+  the SHA-256 of the weight file's bytes; the zip archive's CRCs must hold and
+  every weight must be finite. A record without ``weights_sha256`` (saved
+  before mrta-opt wrote it) is accepted on the CRC and finiteness checks
+  alone: they catch flipped bits in the stored floats, not weights replaced
+  by other valid ones; save the model again to add the checksum.
+
+A loaded network is cached by content (the SHA-256 of the weight bytes read
+and the record's text), never by file time: a file replaced in place is
+read again, and names for the same bytes share one network. A network is
+only read by the bidders that use it.
 """
 
 from __future__ import annotations
 
-import functools
+import copy
+import hashlib
+import io
 import json
 import os
+import re
+import threading
+import zipfile
+from collections import OrderedDict
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from mrta_opt.bidders.neural.bidder import NeuralBidder
-from mrta_opt.bidders.neural.nets import ARCHITECTURES, BidNet, build_net
+from mrta_opt.bidders.neural.nets import ARCHITECTURES, BidNet, build_net, check_net_config
 from mrta_opt.bidders.neural.observation import OBS_VERSION, OBS_VERSIONS, features_of
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.errors import ModelFormatError
+from mrta_opt.files import atomic_write_bytes, atomic_write_text, read_regular_bytes, regular_file
 
-__all__ = ["FORMAT", "load_bidder", "load_net", "model_record", "save_model", "shipped_models"]
+__all__ = [
+    "FORMAT",
+    "FORMAT_VERSION",
+    "MAX_RECORD_BYTES",
+    "MAX_WEIGHT_BYTES",
+    "load_bidder",
+    "load_net",
+    "model_record",
+    "save_model",
+    "shipped_models",
+]
 
 FORMAT = "mrta-opt-bidder"
 FORMAT_VERSION = 1
+#: the largest model record read (shipped records are about 10 kB)
+MAX_RECORD_BYTES = 4 * 2**20
+#: the largest weight file read, and the most its zip members may unpack to
+MAX_WEIGHT_BYTES = 256 * 2**20
+
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+_CACHE_SIZE = 16
 
 
 def _paths(path: str | os.PathLike[str]) -> tuple[Path, Path]:
+    """The weight file and the record the user named (never resolved through links)."""
+    if not isinstance(path, (str, os.PathLike)):
+        raise ModelFormatError(f"a model path must be a str or path, got {type(path).__name__}")
     p = Path(path)
     if p.suffix == ".json":
         p = p.with_suffix(".pt")
     elif p.suffix != ".pt":
         p = p.with_name(p.name + ".pt")
     return p, p.with_suffix(".json")
+
+
+def _read(path: Path, what: str, limit: int) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes."""
+    try:
+        size = os.stat(regular_file(path, what)).st_size
+    except FileNotFoundError:
+        if what == "model record":
+            raise ModelFormatError(f"no model record {path} beside the weights") from None
+        raise ModelFormatError(f"no weight file {path}") from None
+    except OSError as exc:  # e.g. a permission denied on stat
+        raise ModelFormatError(f"cannot read {what} {path}: {exc.strerror}") from None
+    if size > limit:
+        raise ModelFormatError(f"{path}: {what} of {size} bytes, more than the {limit} read")
+    try:
+        data = read_regular_bytes(path, what)
+    except OSError as exc:
+        raise ModelFormatError(f"cannot read {what} {path}: {exc.strerror}") from None
+    if len(data) > limit:  # grown since the stat
+        raise ModelFormatError(f"{path}: {what} of more than {limit} bytes")
+    return data
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _weight_bytes(net: BidNet) -> bytes:
+    buf = io.BytesIO()
+    torch.save(net.state_dict(), buf)
+    return buf.getvalue()
 
 
 def save_model(
@@ -47,19 +134,35 @@ def save_model(
     obs_version: str = OBS_VERSION,
     record: dict[str, Any] | None = None,
 ) -> tuple[Path, Path]:
-    """Write ``net``'s weights and its JSON record; returns both paths.
+    """Write ``net``'s weights and its JSON record, each atomically; returns both paths.
+
+    The record holds ``weights_sha256``, the SHA-256 of the weight file,
+    which loading checks.
 
     Parameters
     ----------
+    net : BidNet
+        The network.
+    path : path-like
+        ``NAME.pt``, ``NAME.json`` or ``NAME``: both files are written.
+    residual, warp : bool
+        The bid form stored in the record.
     obs_version : str
         The observation the network reads.
     record : dict, optional
-        Extra fields (training config, data, seeds, commit, evaluation).
+        Extra fields (training config, data, seeds, commit, evaluation); they
+        cannot replace the fields above.
+
+    Raises
+    ------
+    PathError
+        If either output is not a regular file or a new name.
     """
     names = features_of(obs_version)
     pt, js = _paths(path)
-    pt.parent.mkdir(parents=True, exist_ok=True)
+    data = _weight_bytes(net)
     doc = {
+        **(record or {}),
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "arch": net.arch,
@@ -68,15 +171,70 @@ def save_model(
         "features": list(names),
         "residual": residual,
         "warp": warp,
-        **(record or {}),
+        "weights_sha256": _sha256(data),
     }
-    tmp = pt.with_name(pt.name + ".tmp")
-    torch.save(net.state_dict(), tmp)
-    os.replace(tmp, pt)
-    tmp_js = js.with_name(js.name + ".tmp")
-    tmp_js.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n", encoding="utf-8")
-    os.replace(tmp_js, js)
+    text = json.dumps(doc, indent=2, sort_keys=True) + "\n"
+    atomic_write_bytes(pt, data)
+    atomic_write_text(js, text)
     return pt, js
+
+
+def _check_record(doc: Any, js: Path) -> dict[str, Any]:
+    """``doc`` if it is a well-formed record, else :class:`ModelFormatError` naming the field."""
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ModelFormatError(f"{js} is not a {FORMAT} record")
+    version = doc.get("format_version")
+    if type(version) is not int or version != FORMAT_VERSION:
+        raise ModelFormatError(
+            f"{js}: format_version {version!r}, this code reads {FORMAT_VERSION}"
+        )
+    arch = doc.get("arch")
+    if not isinstance(arch, str) or arch not in ARCHITECTURES:
+        raise ModelFormatError(
+            f"{js}: unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}"
+        )
+    obs = doc.get("obs_version")
+    if not isinstance(obs, str) or obs not in OBS_VERSIONS:
+        raise ModelFormatError(
+            f"{js}: observation version {obs!r}, this code computes "
+            f"{', '.join(map(repr, OBS_VERSIONS))}; retrain the model or use a matching "
+            "mrta-opt version"
+        )
+    for key in ("residual", "warp"):
+        if key not in doc:
+            raise ModelFormatError(f"{js}: missing field {key!r} (true or false)")
+        if not isinstance(doc[key], bool):
+            raise ModelFormatError(f"{js}: {key} must be true or false, got {doc[key]!r}")
+    config = doc.get("net_config")
+    if not isinstance(config, dict):
+        raise ModelFormatError(f"{js}: net_config must be an object")
+    expected = len(features_of(obs))
+    n_features = config.get("n_features", expected)
+    if n_features != expected or type(n_features) is not int:
+        raise ModelFormatError(f"{js}: {n_features!r} features, {obs} has {expected}")
+    sizes = {k: v for k, v in config.items() if k != "n_features"}
+    try:
+        check_net_config(arch, n_features, sizes)
+    except ValueError as exc:
+        raise ModelFormatError(f"{js}: net_config: {exc}") from None
+    features = doc.get("features")
+    if features != list(features_of(obs)):
+        raise ModelFormatError(
+            f"{js}: features {features!r} are not the columns of observation {obs!r} "
+            f"({', '.join(features_of(obs))})"
+        )
+    digest = doc.get("weights_sha256")
+    if digest is not None and not (isinstance(digest, str) and _SHA256.fullmatch(digest)):
+        raise ModelFormatError(f"{js}: weights_sha256 must be 64 hex digits, got {digest!r}")
+    return doc
+
+
+def _parse_record(data: bytes, js: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(data.decode("utf-8"))
+    except (ValueError, RecursionError) as exc:
+        raise ModelFormatError(f"corrupt model record {js}: {exc}") from None
+    return _check_record(doc, js)
 
 
 def model_record(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -85,87 +243,113 @@ def model_record(path: str | os.PathLike[str]) -> dict[str, Any]:
     Raises
     ------
     ModelFormatError
-        Missing or corrupt record, another format, an unknown architecture or
-        an observation version this code does not compute.
+        Missing, oversized or corrupt record, another format, an unknown
+        architecture, an observation version this code does not compute, or
+        a field that is missing or out of its limits (named in the message).
+    PathError
+        If the record is not a regular file (a FIFO, a folder, a symlink
+        loop) or the path holds a NUL.
     """
     _, js = _paths(path)
+    return _parse_record(_read(js, "model record", MAX_RECORD_BYTES), js)
+
+
+def _check_weights(data: bytes, doc: dict[str, Any], pt: Path) -> None:
+    """The weight bytes match the record's checksum and the zip's CRCs."""
+    digest = doc.get("weights_sha256")
+    if digest is not None and _sha256(data) != digest:
+        raise ModelFormatError(
+            f"{pt}: the weights' SHA-256 is not the record's weights_sha256: the file is "
+            "corrupt or is not the one the record describes"
+        )
     try:
-        doc = json.loads(js.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ModelFormatError(f"no model record {js} beside the weights") from None
-    except (OSError, ValueError, RecursionError) as exc:
-        raise ModelFormatError(f"corrupt model record {js}: {exc}") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise ModelFormatError(f"{js} is not a {FORMAT} record")
-    if doc.get("format_version") != FORMAT_VERSION:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            unpacked = sum(info.file_size for info in zf.infolist())
+            bad = None if unpacked > MAX_WEIGHT_BYTES else zf.testzip()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, ValueError, EOFError) as exc:
         raise ModelFormatError(
-            f"{js}: format_version {doc.get('format_version')!r}, this code reads {FORMAT_VERSION}"
-        )
-    if doc.get("arch") not in ARCHITECTURES:
+            f"cannot read weights {pt}: not a torch zip archive ({exc})"
+        ) from None
+    if unpacked > MAX_WEIGHT_BYTES:
         raise ModelFormatError(
-            f"{js}: unknown architecture {doc.get('arch')!r}; known: {', '.join(ARCHITECTURES)}"
+            f"{pt}: the weights unpack to {unpacked} bytes, more than {MAX_WEIGHT_BYTES}"
         )
-    if not isinstance(doc.get("obs_version"), str) or doc["obs_version"] not in OBS_VERSIONS:
-        raise ModelFormatError(
-            f"{js}: observation version {doc.get('obs_version')!r}, this code computes "
-            f"{', '.join(map(repr, OBS_VERSIONS))}; retrain the model or use a matching "
-            "mrta-opt version"
-        )
-    if not isinstance(doc.get("net_config"), dict):
-        raise ModelFormatError(f"{js}: net_config must be an object")
-    return doc
+    if bad is not None:
+        raise ModelFormatError(f"{pt}: corrupt weights: the CRC check of {bad!r} fails")
 
 
-def load_net(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
-    """The network of a saved model and its record.
-
-    Raises
-    ------
-    ModelFormatError
-        As :func:`model_record`, or weights that do not fit the architecture.
-    """
-    pt, _ = _paths(path)
-    doc = model_record(pt)
+def _build(doc: dict[str, Any], data: bytes, pt: Path) -> BidNet:
+    """The network a checked record describes, with the weights ``data``."""
+    _check_weights(data, doc, pt)
     config = dict(doc["net_config"])
-    version = doc["obs_version"]
-    expected = len(features_of(version))
-    n_features = config.pop("n_features", expected)
-    if n_features != expected:
-        raise ModelFormatError(f"{pt}: {n_features} features, {version} has {expected}")
+    n_features = config.pop("n_features", len(features_of(doc["obs_version"])))
+    try:
+        state = torch.load(io.BytesIO(data), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for corrupt or pickled files
+        raise ModelFormatError(f"cannot read weights {pt}: {exc}") from None
+    if not isinstance(state, dict) or not all(isinstance(t, torch.Tensor) for t in state.values()):
+        raise ModelFormatError(f"{pt}: the weights are not a state dict of tensors")
+    for key, tensor in state.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise ModelFormatError(f"{pt}: weight {key!r} holds NaN or infinite values")
     try:
         net = build_net(doc["arch"], n_features, **config)
     except (TypeError, ValueError) as exc:
         raise ModelFormatError(f"{pt}: bad net_config for {doc['arch']!r}: {exc}") from None
     try:
-        state = torch.load(pt, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelFormatError(f"no weight file {pt}") from None
-    except Exception as exc:  # torch raises several types for corrupt or pickled files
-        raise ModelFormatError(f"cannot read weights {pt}: {exc}") from None
-    try:
         net.load_state_dict(state)
-    except (RuntimeError, TypeError, AttributeError) as exc:
+    except (RuntimeError, TypeError, AttributeError, KeyError) as exc:
         raise ModelFormatError(
             f"{pt}: weights do not fit architecture {doc['arch']!r}: {exc}"
         ) from None
-    return net.eval(), doc
+    return net.eval()
 
 
-def _stamp(pt: Path, js: Path) -> tuple[int, int, bytes]:
-    """What identifies a model's version: the weight file's time and size, the record's text
-    (a record edited within one timestamp tick is still read again)."""
-    try:
-        st = pt.stat()
-        return st.st_mtime_ns, st.st_size, js.read_bytes()
-    except OSError:
-        return -1, -1, b""  # load_net names the problem
+def _read_model(path: str | os.PathLike[str]) -> tuple[Path, bytes, bytes, dict[str, Any]]:
+    """The named weight file, its bytes, the record's bytes and the checked record."""
+    pt, js = _paths(path)
+    record = _read(js, "model record", MAX_RECORD_BYTES)
+    doc = _parse_record(record, js)
+    data = _read(pt, "weight file", MAX_WEIGHT_BYTES)
+    return pt, data, record, doc
 
 
-@functools.lru_cache(maxsize=16)
-def _load_cached(path: str, stamp: tuple[int, int, bytes]) -> tuple[BidNet, dict[str, Any]]:
-    """``load_net`` once per file version: a network is only read, never changed, by
-    the bidders that share it (each bidder keeps its own per-world state)."""
-    return load_net(path)
+def load_net(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
+    """The network of a saved model and its record (read and built anew).
+
+    Raises
+    ------
+    ModelFormatError
+        As :func:`model_record`; a missing, oversized or corrupt weight file
+        (checksum, CRC, NaN weights); weights that do not fit the architecture.
+    PathError
+        For a path that is not a regular file.
+    """
+    pt, data, _, doc = _read_model(path)
+    return _build(doc, data, pt), doc
+
+
+_cache: OrderedDict[tuple[str, bytes], tuple[BidNet, dict[str, Any]]] = OrderedDict()
+_cache_lock = threading.Lock()
+
+
+def _load_cached(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
+    """``load_net`` once per content: the key is the SHA-256 of the weight bytes read and
+    the record's text, so a replaced file is read again and never served stale."""
+    pt, data, record, doc = _read_model(path)
+    key = (_sha256(data), record)
+    with _cache_lock:
+        hit = _cache.get(key)
+        if hit is not None:
+            _cache.move_to_end(key)
+    if hit is None:
+        hit = (_build(doc, data, pt), doc)
+        with _cache_lock:
+            _cache[key] = hit
+            while len(_cache) > _CACHE_SIZE:
+                _cache.popitem(last=False)
+    net, cached_doc = hit
+    return net, copy.deepcopy(cached_doc)
 
 
 def load_bidder(
@@ -173,23 +357,35 @@ def load_bidder(
 ) -> NeuralBidder:
     """A :class:`NeuralBidder` from a shipped model name or a path to ``.pt``.
 
+    The bidder is shareable across threads and runs (the engine bids with a
+    per-run copy, :meth:`NeuralBidder.for_run`).
+
     Parameters
     ----------
     spec : str or path
-        A name of :func:`shipped_models` or a weight file path.
+        A name of :func:`shipped_models` or a weight file path; its record is
+        the ``.json`` beside the name given.
     warp, residual : bool, optional
         Override the saved bid form (``warp=False`` shows the paper's timeouts).
+
+    Raises
+    ------
+    ModelFormatError
+        As :func:`load_net`.
+    PathError
+        For a path that is not a regular file (a FIFO, a folder, a symlink
+        loop) or holds a NUL.
     """
     shipped = shipped_models()
-    path = shipped[spec] if isinstance(spec, str) and spec in shipped else Path(spec)
-    pt, js = _paths(path)
-    net, doc = _load_cached(str(pt.resolve()), _stamp(pt, js))
-    name = str(spec) if isinstance(spec, str) and spec in shipped else Path(path).stem
+    is_shipped = isinstance(spec, str) and spec in shipped
+    path = shipped[spec] if is_shipped else spec
+    net, doc = _load_cached(path)
+    pt, _ = _paths(path)
     return NeuralBidder(
         net,
         residual=doc["residual"] if residual is None else residual,
         warp=doc["warp"] if warp is None else warp,
-        name=name,
+        name=str(spec) if is_shipped else pt.stem,
         metadata=doc,
         obs_version=doc["obs_version"],
     )
