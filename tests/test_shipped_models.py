@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import pytest
@@ -53,3 +54,45 @@ def test_cli_methods_lists_the_shipped_bidders(capsys):
     out = capsys.readouterr().out
     for name in SHIPPED:
         assert name in out.split("learned:")[1]
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_every_shipped_record_holds_its_weights_checksum(name):
+    doc = json.loads(SHIPPED[name].with_suffix(".json").read_text())
+    assert doc["weights_sha256"] == hashlib.sha256(SHIPPED[name].read_bytes()).hexdigest()
+
+
+def _strings(value):
+    if isinstance(value, str):
+        yield value
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            yield k
+            yield from _strings(v)
+    elif isinstance(value, list):
+        for v in value:
+            yield from _strings(v)
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_shipped_records_name_data_sets_not_machine_paths(name):
+    doc = json.loads(SHIPPED[name].with_suffix(".json").read_text())
+    paths = [s for s in _strings(doc) if s.startswith(("/", "~")) or ":\\" in s]
+    assert paths == []
+    config = doc["training"]["config"]
+    assert "data_dir" not in config and "out_dir" not in config
+    sets = doc["training"]["datasets"]
+    assert sorted(sets) == sorted(config["datasets"])
+    for entry in (*sets.values(), *doc["evaluation"]["datasets"].values()):
+        assert entry["worlds"] > 0 and len(entry["sha256"]) == 64
+
+
+def test_training_set_hashes_are_those_of_their_worlds():
+    from learning.data import TRAINING_SETS
+    from learning.ship import worlds_sha256
+
+    doc = json.loads(SHIPPED["nam"].with_suffix(".json").read_text())
+    entry = doc["training"]["datasets"]["train-10"]
+    assert worlds_sha256(TRAINING_SETS["train-10"]()) == entry["sha256"]
+    probs = TRAINING_SETS["train-10"]()[:3]
+    assert worlds_sha256(probs) != worlds_sha256(probs[::-1])  # order is part of the content
