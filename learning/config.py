@@ -19,8 +19,8 @@ class TrainConfig:
     Network
         ``arch`` (nam, lstm, set_transformer, hybrid), ``net`` (its sizes),
         ``residual`` (correct the warped bid, or bid the output), ``warp``,
-        ``obs_version`` (``"phi-v1"``, the agent's own information, or
-        ``"phi-v2"``, which also reads the team's start positions).
+        ``obs_version`` (``"phi-v3"``, the agent's own information, or
+        ``"phi-v4"``, which also reads the team's start positions).
     Data
         ``datasets`` (names, see :mod:`learning.data`), ``data_dir`` (where
         solved datasets are cached), ``held_out`` (share of each set kept for
@@ -47,7 +47,7 @@ class TrainConfig:
     net: dict[str, Any] = field(default_factory=dict)
     residual: bool = True
     warp: bool = True
-    obs_version: str = "phi-v1"
+    obs_version: str = "phi-v3"
     datasets: list[str] = field(default_factory=lambda: ["paper-training", "paper-training-tight"])
     data_dir: str = "mrta-datasets"
     held_out: float = 0.1
