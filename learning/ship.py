@@ -283,7 +283,12 @@ def reship(
     held = held_out_worlds(record, data_dir, workers=workers)
     before = held_out_evaluation(pt, held)
     recorded = record["held_out_eval"]
-    if any(not math.isclose(before[k], recorded[k], rel_tol=0, abs_tol=1e-9) for k in before):
+    # the record may predate figures evaluate() adds (bids + trade): compare what it holds
+    if any(
+        not math.isclose(before[k], recorded[k], rel_tol=0, abs_tol=1e-9)
+        for k in recorded
+        if k in before
+    ):
         raise ValueError(f"{name}: held-out worlds give {before}, the record says {recorded}")
     after = held_out_evaluation(pt, held, obs_version=new)
     out = {"name": name, "from": old, "to": new, "before": before, "after": after,

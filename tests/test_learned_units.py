@@ -30,17 +30,6 @@ from mrta_opt.bidders.neural import (
 from mrta_opt.consensus import CbbaEngine
 
 SHIPPED = sorted(shipped_models())
-#: shipped models still on a unit-dependent observation: their held-out evaluation
-#: lost points on the unit-free one (see the record's observation_change), so they
-#: stay until retrained on it
-LEGACY_SHIPPED = {"lstm-team"}
-
-
-def _mark(name: str):
-    if name not in LEGACY_SHIPPED:
-        return name
-    reason = f"{name} reads a unit-dependent observation until it is retrained"
-    return pytest.param(name, marks=pytest.mark.xfail(reason=reason, strict=True))
 #: powers of ten and factors that are not powers of two (their products round)
 FACTORS = (1e-9, 3.7e-7, 1e-3, 0.37, 3.3, 1e3, 7.1e5, 1e9)
 
@@ -98,20 +87,12 @@ def _world(seed: int) -> Problem:
     return worlds.random_problem(n_a, n_t, seed=seed, capacity=cap)
 
 
-@pytest.mark.parametrize("name", [_mark(n) for n in SHIPPED])
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_models_read_a_unit_free_observation(name):
     assert model_record(shipped_models()[name])["obs_version"] not in LEGACY_OBS_VERSIONS
 
 
-def test_models_kept_on_a_legacy_observation_say_why():
-    for name in LEGACY_SHIPPED & set(SHIPPED):
-        change = model_record(shipped_models()[name])["observation_change"]
-        assert change["moved"] is False
-        after, before = change["held_out_eval_after"], change["held_out_eval_before"]
-        assert after["mean_eta"] < before["mean_eta"] - 0.05
-
-
-@pytest.mark.parametrize("name", [_mark(n) for n in SHIPPED])
+@pytest.mark.parametrize("name", SHIPPED)
 @settings(max_examples=25, deadline=None, derandomize=True)
 @given(seed=st.integers(0, 10_000), exponent=st.floats(-9.0, 9.0))
 @example(seed=1, exponent=-9.0)
