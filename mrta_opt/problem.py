@@ -168,6 +168,17 @@ class Problem:
 
     # -- distances (computed once) ----------------------------------------
     @cached_property
+    def diagonal(self) -> float:
+        """The diagonal of the bounding box of every start and task.
+
+        A length every agent may know (the mission area): bidders turn costs
+        into positive bids with it and make tie tolerances relative to it.
+        ``0`` when every point coincides.
+        """
+        pts = np.vstack([self._agents, self._tasks])
+        return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+
+    @cached_property
     def agent_task_dist(self) -> NDArray[np.float64]:
         """Euclidean distances agent start -> task, shape ``(n_agents, n_tasks)``."""
         d = np.linalg.norm(self._agents[:, None, :] - self._tasks[None, :, :], axis=2)

@@ -19,7 +19,6 @@ from mrta_opt.bidders import (
     available_bidders,
     bid_views,
     make_bidder,
-    mission_scale,
 )
 from mrta_opt.consensus import AgentState, CbbaEngine
 
@@ -64,7 +63,7 @@ def test_time_discounted_insertion_score_is_not_dmg():
 def test_marginal_and_warped_bids():
     p = worlds.random_problem(2, 8, seed=3)
     view = _view(p, [[1, 4], []])
-    c = 2 * mission_scale(p) + 1
+    c = 2 * p.diagonal + 1
     marg = make_bidder("marginal").bid(view).values
     np.testing.assert_allclose(marg, c - view.delta)
     warped = make_bidder("warped").bid(view)

@@ -8,7 +8,7 @@ import pytest
 
 import mrta_opt
 from mrta_opt import InvalidOptionError, Problem, Status, worlds
-from mrta_opt.bidders import make_bidder, mission_scale
+from mrta_opt.bidders import make_bidder
 from mrta_opt.consensus import CbbaEngine, as_greedy_score
 from mrta_opt.errors import CommunicationGraphError
 from mrta_opt.heuristics import sequential_greedy
@@ -279,7 +279,7 @@ def test_greedy_score_does_not_reuse_a_freed_problems_scale():
     score = as_greedy_score(make_bidder("path_time"))
     for s in range(20):
         p = Problem(np.zeros((1, 2)), [[1.0 + s, 1.0]])
-        expected = (p.max_route_length + 1) * mission_scale(p) + 1 - p.agent_task_dist[0, 0]
+        expected = (p.max_route_length + 1) * p.diagonal + 1 - p.agent_task_dist[0, 0]
         assert score(p, 0, (), p.agent_task_dist[0].copy())[0] == pytest.approx(expected)
         del p
 

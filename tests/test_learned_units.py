@@ -75,7 +75,7 @@ def test_legacy_versions_still_compute_their_unit_dependent_features(legacy):
     a, b = _features(p, legacy)[0], _features(scaled(p, 1e-9), legacy)[0]
     assert not np.allclose(a, b)  # why they were replaced
     new = _features(p, LEGACY_OBS_VERSIONS[legacy])[0]
-    s = mrta_opt.bidders.mission_scale(p)
+    s = p.diagonal
     assert s > 1 and np.abs(a - new).max() <= 1.01 / s  # they differ by the margin 1 / S
 
 

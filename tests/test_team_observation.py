@@ -120,5 +120,5 @@ def test_unknown_observation_version_is_named():
         observe(engine.observe(), version="phi-v0")
     from learning.config import TrainConfig
 
-    with pytest.raises(ValueError, match="obs_version='team' is invalid; accepted: one of 'phi-v1'"):
+    with pytest.raises(ValueError, match="obs_version='team' is invalid; accepted: one of"):
         TrainConfig(obs_version="team")

@@ -28,7 +28,6 @@ from mrta_opt.bidders.base import (
     as_bids,
     bid_scale,
     bid_views,
-    mission_scale,
     run_bidder,
 )
 from mrta_opt.bidders.classic import PathTimeBidder, TimeDiscountedBidder
@@ -53,7 +52,6 @@ __all__ = [
     "bid_scale",
     "bid_views",
     "make_bidder",
-    "mission_scale",
     "run_bidder",
     "shipped_models",
 ]

@@ -39,19 +39,8 @@ __all__ = [
     "bid_views",
     "check_bids",
     "length_margin",
-    "mission_scale",
     "run_bidder",
 ]
-
-
-def mission_scale(problem: Problem) -> float:
-    """A length every agent may know: the diagonal of the mission area.
-
-    The bounding box of all starts and tasks. Bidders use it to turn costs
-    into positive bids with a constant that is the same for every agent.
-    """
-    pts = np.vstack([problem.agents, problem.tasks])
-    return float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
 
 
 def length_margin(scale: float) -> float:
@@ -262,7 +251,7 @@ class LocalView:
         Bundle-building step within the round: 0 for the first bids of the
         round, ``k`` after the agent's ``k``-th insertion of the round.
     scale : float
-        The common length scale (:func:`mission_scale`).
+        The common length scale (:attr:`Problem.diagonal`).
     capacity : int
         ``L_t``, the most tasks a bundle may hold.
 
@@ -296,7 +285,7 @@ class LocalView:
             self._rows = slice(None)  # every agent (sorted, unique): read-only views, no copies
         self.round = round
         self.step = step
-        self.scale = mission_scale(problem) if scale is None else scale
+        self.scale = problem.diagonal if scale is None else scale
         self.capacity = problem.max_route_length
 
     def _row(self, name: str) -> NDArray[Any]:

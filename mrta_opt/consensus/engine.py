@@ -42,7 +42,6 @@ from mrta_opt.bidders import (
     as_bids,
     bid_scale,
     make_bidder,
-    mission_scale,
     run_bidder,
 )
 from mrta_opt.consensus.allocation import bundle_owners, final_routes
@@ -179,7 +178,7 @@ class CbbaEngine:
     seed : int, optional
         Seed of the message-loss draws.
     tie_eps : float
-        Bids within ``tie_eps * bid_scale(bidder, mission_scale)`` of each other
+        Bids within ``tie_eps * bid_scale(bidder, problem.diagonal)`` of each other
         tie; ties go to the lower agent index. For the distance bidders
         (``warped``, ``marginal``, ``path_time``) this is relative to the
         mission scale, so results do not depend on the units; for other
@@ -268,7 +267,7 @@ class CbbaEngine:
         )
         self.patience = self._patience_opt or max(1, self.graph.diameter)
         self.state = AgentState.empty(problem)
-        self.scale = mission_scale(problem)
+        self.scale = problem.diagonal
         # a run bids with its own copy of the bidder (its memory), so one bidder serves many runs
         self.bidder = run_bidder(self._bidder, problem.n_agents, problem.n_tasks)
         self.eps = self.tie_eps * bid_scale(self.bidder, self.scale)

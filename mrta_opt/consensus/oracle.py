@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import Bidder, LocalView, as_bids, mission_scale
+from mrta_opt.bidders.base import Bidder, LocalView, as_bids
 from mrta_opt.consensus.state import AgentState, route_lengths
 from mrta_opt.problem import Problem
 from mrta_opt.routing import insertion_values, path_edges
@@ -40,7 +40,7 @@ def as_greedy_score(
         problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
     ) -> NDArray[np.float64]:
         if cache[0] is not problem:
-            cache[:] = [problem, mission_scale(problem)]
+            cache[:] = [problem, problem.diagonal]
         state = _single_agent_state(problem, agent, path, delta)
         view = LocalView(problem, state, np.array([agent]), rows=np.array([0]), scale=cache[1])
         bids = as_bids(

@@ -146,7 +146,7 @@ class Improver:
     drop_prob : float
         Probability that a message is lost.
     scale : float
-        Mission scale (the engine passes :func:`mrta_opt.bidders.base.mission_scale`,
+        Mission scale (the engine passes :attr:`mrta_opt.problem.Problem.diagonal`,
         the diagonal of the mission area's bounding box); the improvement
         threshold is ``1e-9 * scale`` and candidate moves are taken down to a
         raw gain of ``-REORDER_FLOOR * scale``.

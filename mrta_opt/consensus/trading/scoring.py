@@ -50,7 +50,7 @@ __all__ = [
 REORDER_CANDIDATES = 3  # distinct candidate moves per pair
 REORDER_POOL = 12  # ... taken from the 12 largest raw gains
 # ... down to -0.05 mission-scale units: the scale the engine passes to Improver,
-# mrta_opt.bidders.base.mission_scale (the diagonal of the mission area's bounding box)
+# Problem.diagonal (the diagonal of the mission area's bounding box)
 REORDER_FLOOR = 0.05
 REORDER_MAX_LEN = 7  # new routes longer than this keep their raw gain
 
