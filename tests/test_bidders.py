@@ -106,7 +106,7 @@ def test_local_view_holds_only_the_agents_own_rows():
 def test_registry_and_errors():
     from mrta_opt.bidders import shipped_models
 
-    # the classic bidders, then the shipped learned ones (issue 9 made "lstm" a real name)
+    # the classic bidders, then the shipped learned ones ("lstm" is a real name)
     assert available_bidders() == (
         "warped", "marginal", "time_discounted", "path_time", *shipped_models()
     )  # fmt: skip

@@ -1,4 +1,4 @@
-"""Concurrency (issue 8.5, 8.6): threads in one interpreter, and pool workers whose parent dies.
+"""Concurrency: threads in one interpreter, and pool workers whose parent dies.
 
 - The first ``solve`` calls of a fresh interpreter come from 4 threads at once,
   for every registered method (and milp's pyomo backend, which ``solve``

@@ -1,4 +1,4 @@
-"""Corrupt and inconsistent data is refused clearly (issue 8, part A: items 2, 3, 4).
+"""Corrupt and inconsistent data is refused clearly.
 
 * every corrupt file is a :class:`DataFormatError` (deep nesting, bad schema
   versions, impossible bounds and gaps, malformed coordinates), checked by a
@@ -133,8 +133,8 @@ def test_zero_by_three_task_array_in_a_file(problem):
         from_dict(doc)
 
 
-# Coordinates whose distances overflow float (|x| > ~1e154) are issue 8 item 7,
-# a Problem check (part B): the fuzz keeps finite values below that, plus the
+# Coordinates whose distances overflow float (|x| > ~1e154) are refused by Problem
+# itself (tests/test_invalid_input.py): the fuzz keeps finite values below that, plus the
 # non-finite ones and integers too large for any float, which the format refuses.
 JSON = st.recursive(
     st.none()

@@ -1,4 +1,4 @@
-"""Hardening (issue 8): every bad option, bid, coordinate or graph gives a named error.
+"""Every bad option, bid, coordinate or graph gives a named error.
 
 One fuzz test covers the option space of every method (each bad value must
 raise ``InvalidOptionError`` naming the option); the other tests cover the
