@@ -207,7 +207,7 @@ def _dataset_doc(problem, milp, cost):
 @pytest.mark.parametrize(
     ("factor", "match"),
     [
-        (0.019, "below"),  # the issue: an "optimum" at 1.9 % of the proven one
+        (0.019, "below"),  # an "optimum" at 1.9 % of the proven one
         (0.9, "differs|below"),  # a proven optimum is stored: they must agree
         (1.5, "above"),  # a stored allocation is cheaper than the "optimum"
         (-1.0, ">= 0"),
