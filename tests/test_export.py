@@ -130,11 +130,8 @@ def test_vrplib_round_trip_and_pyvrp_reads_it(tmp_path, capacity):
     assert math.isclose(ps.distance() / 1000 * unit, s.cost, rel_tol=1e-8)
 
 
-def test_vrplib_import_of_a_plain_cvrp_instance(tmp_path):
-    from mrta_opt.errors import DataFormatError
-    from mrta_opt.export import read_vrplib
-
-    text = """NAME: tiny
+#: a plain CVRP instance (one depot, four customers), as VRPLIB writes them
+TINY_CVRP = """NAME: tiny
 TYPE: CVRP
 DIMENSION: 5
 VEHICLES: 2
@@ -157,12 +154,18 @@ DEPOT_SECTION
 -1
 EOF
 """
-    (tmp_path / "tiny.vrp").write_text(text)
+
+
+def test_vrplib_import_of_a_plain_cvrp_instance(tmp_path):
+    from mrta_opt.errors import DataFormatError
+    from mrta_opt.export import read_vrplib
+
+    (tmp_path / "tiny.vrp").write_text(TINY_CVRP)
     p = read_vrplib(tmp_path / "tiny.vrp")
     assert p.n_agents == 2 and p.n_tasks == 4 and p.capacity == 2
     assert np.allclose(p.agents, 0.0)
     assert math.isclose(mrta_opt.solve(p, "milp").cost, 2.0 + 4.0)  # open routes
-    (tmp_path / "bad.vrp").write_text(text.replace("5 10\nDEPOT", "5 7\nDEPOT"))
+    (tmp_path / "bad.vrp").write_text(TINY_CVRP.replace("5 10\nDEPOT", "5 7\nDEPOT"))
     with pytest.raises(DataFormatError, match="demands differ"):
         read_vrplib(tmp_path / "bad.vrp")
 

@@ -12,6 +12,7 @@ import shutil
 
 import numpy as np
 import pytest
+from test_export import TINY_CVRP
 
 import mrta_opt
 from mrta_opt.backends import to_cvxpy, to_pyomo, write_model
@@ -200,29 +201,7 @@ def test_cvxpy_model_of_a_world_without_tasks_solves_to_zero():
 
 
 # -- VRPLIB and CSV readers ---------------------------------------------------------------
-VRP = """NAME: tiny
-TYPE: CVRP
-DIMENSION: 5
-VEHICLES: 2
-CAPACITY: 20
-EDGE_WEIGHT_TYPE: EUC_2D
-NODE_COORD_SECTION
-1 0 0
-2 1 0
-3 2 0
-4 0 3
-5 0 4
-DEMAND_SECTION
-1 0
-2 10
-3 10
-4 10
-5 10
-DEPOT_SECTION
-1
--1
-EOF
-"""
+VRP = TINY_CVRP
 
 
 @pytest.mark.parametrize(
