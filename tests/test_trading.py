@@ -18,6 +18,7 @@ from mrta_opt.consensus.trading import (
     held_karp,
     reorder_route,
 )
+from mrta_opt.consensus.trading.chains import GROUP_KINDS
 from mrta_opt.errors import InvalidOptionError
 
 TOL = 1e-7
@@ -347,7 +348,9 @@ def test_on_a_line_only_neighbours_trade():
         p = worlds.random_problem(6, 14, seed=seed, capacity="tight")
         engine, _ = _run(p, "line", 0.0)
         for t in engine.improver.trades:
-            assert abs(t.proposer - t.acceptor) == 1
+            # a pair trades along an edge; a group's coordinator is linked to every member
+            assert all(abs(m - t.proposer) <= 1 for m in t.members)
+            assert t.kind in GROUP_KINDS or abs(t.proposer - t.acceptor) == 1
             n += 1
     assert n > 0
 
@@ -359,7 +362,7 @@ def test_each_agent_trades_at_most_once_per_round():
         for s in steps:
             if s.phase != "improve":
                 continue  # consensus rounds make no trades
-            who = [a for t in s.trades for a in (t.proposer, t.acceptor)]
+            who = [a for t in s.trades for a in t.members]
             assert len(who) == len(set(who))
 
 

@@ -32,6 +32,8 @@ def solve_cbba(
     bidder_options: dict[str, Any] | None = None,
     improve: str = DEFAULT_IMPROVE,
     improve_rounds: int = 100,
+    improve_messages: int | None = None,
+    improve_options: dict[str, Any] | None = None,
 ) -> MethodResult:
     """Decentralised CBBA auction-consensus (bid-warped marginal distance by default).
 
@@ -74,6 +76,13 @@ def solve_cbba(
         and ``messages`` (``info`` splits them).
     improve_rounds : int
         Round cap of Phase 3.
+    improve_messages : int, optional
+        Phase-3 message budget, split evenly among the agents; once spent,
+        Phase 3 stops (``info["improve_status"] == "message_cap"``).
+    improve_options : dict, optional
+        ``chains`` (trade cycles and chains among three agents; default
+        True), ``attempts`` and ``patience`` (the neighbourhood search of
+        ``improve="search"``).
 
     Returns
     -------
@@ -93,6 +102,8 @@ def solve_cbba(
         bidder_options=bidder_options,
         improve=improve,
         improve_rounds=improve_rounds,
+        improve_messages=improve_messages,
+        improve_options=improve_options,
     )
     result = engine.reset(problem).run(max_iterations)
     return MethodResult(

@@ -50,7 +50,7 @@ from mrta_opt.consensus.phase1 import bundle_steps, drive
 from mrta_opt.consensus.phase2 import exchange, exchange_complete, release_outbid
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import DEFAULT_EPS
-from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, TradeRecord
+from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, TradeRecord, check_improve_options
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import check_choice, check_int, check_number
@@ -201,6 +201,12 @@ class CbbaEngine:
         route, or re-orders and trades tasks with its neighbours.
     improve_rounds : int
         Round cap of Phase 3 (default 100).
+    improve_messages : int, optional
+        Phase-3 message budget (see :class:`~mrta_opt.consensus.trading.Improver`).
+    improve_options : dict, optional
+        ``chains`` (bool, default True), ``attempts`` and ``patience`` (the
+        neighbourhood search of ``"search"``); see
+        :func:`~mrta_opt.consensus.trading.check_improve_options`.
     """
 
     def __init__(
@@ -217,10 +223,17 @@ class CbbaEngine:
         bidder_options: dict[str, Any] | None = None,
         improve: str = "none",
         improve_rounds: int = 100,
+        improve_messages: int | None = None,
+        improve_options: dict[str, Any] | None = None,
     ) -> None:
         w = "cbba"
         improve = check_choice(w, "improve", improve, IMPROVE_MODES)
         improve_rounds = check_int(w, "improve_rounds", improve_rounds, minimum=1)
+        improve_messages = check_int(
+            w, "improve_messages", improve_messages, minimum=0, allow_none=True
+        )
+        self.improve_messages = improve_messages
+        self.improve_options = check_improve_options(improve_options)
         drop_prob = check_number(w, "drop_prob", drop_prob, low=0.0, high=1.0, high_open=True)
         tie_eps = check_number(w, "tie_eps", tie_eps, low=0.0)
         patience = check_int(w, "patience", patience, minimum=1, allow_none=True)
@@ -346,8 +359,9 @@ class CbbaEngine:
         self.consensus_rounds = self.round
         self.consensus_messages = self.messages
         self._improver = Improver(
-            self.problem, self.graph, routes, self.improve, self._rng, self.drop_prob, self.scale
-        )
+            self.problem, self.graph, routes, self.improve, self._rng, self.drop_prob, self.scale,
+            messages=self.improve_messages, seed=self.seed, **self.improve_options,
+        )  # fmt: skip
 
     def _improve_step(self) -> TradeStepResult:
         imp = self._improver
@@ -359,7 +373,7 @@ class CbbaEngine:
         self.messages += rep.messages
         self.delivered += rep.delivered
         if imp.quiet:
-            status = "local_optimum"
+            status = imp.status
         elif imp.rounds >= self.improve_rounds:
             status = "round_cap"
         else:
@@ -521,7 +535,7 @@ class CbbaEngine:
             rounds_to_agreement=self._last_change_round(),
             improve=self.improve,
         )
-        ok = self.converged and (imp is None or imp.quiet)
+        ok = self.converged and (imp is None or imp.status == "local_optimum")
         if self.improve != "none" and imp is None:
             ok = False  # consensus only so far: Phase 3 has not run
         status = Status.FEASIBLE if ok else Status.NOT_CONVERGED

@@ -1,4 +1,4 @@
-"""Phase 3: decentralised improvement after consensus (``improve="route" | "trade"``).
+"""Phase 3: decentralised improvement after consensus (``improve="route" | "trade" | "search"``).
 
 Consensus (Phases 1 and 2) ends on a greedy-like allocation. Phase 3 starts
 from the agreed allocation (after convergence, or the valid allocation of a
@@ -22,10 +22,17 @@ One layer per module, each importing only those above it:
   :func:`candidate_moves`, :func:`apply_move`);
 - :mod:`~mrta_opt.consensus.trading.scoring`: a pair's candidate moves
   scored on re-ordered routes (the ``REORDER_*`` parameters);
+- :mod:`~mrta_opt.consensus.trading.chains`: cycles and chains among three
+  agents (:class:`GroupMove`, :func:`group_moves`);
+- :mod:`~mrta_opt.consensus.trading.search`: ruin-and-recreate on a
+  neighbourhood (:func:`neighbourhood_search`);
+- :mod:`~mrta_opt.consensus.trading.group`: the group commit (one
+  coordinator, a vote from every member);
 - :mod:`~mrta_opt.consensus.trading.protocol`: what each agent knows and the
   propose / accept / confirm rounds (:class:`Improver`).
 """
 
+from mrta_opt.consensus.trading.chains import GROUP_KINDS, GroupMove, group_moves
 from mrta_opt.consensus.trading.moves import (
     MOVE_KINDS,
     Move,
@@ -41,6 +48,7 @@ from mrta_opt.consensus.trading.protocol import (
     Improver,
     RoundReport,
     TradeRecord,
+    check_improve_options,
 )
 from mrta_opt.consensus.trading.reorder import HELD_KARP_MAX, held_karp, reorder_route
 from mrta_opt.consensus.trading.scoring import (
@@ -49,8 +57,10 @@ from mrta_opt.consensus.trading.scoring import (
     REORDER_MAX_LEN,
     REORDER_POOL,
 )
+from mrta_opt.consensus.trading.search import neighbourhood_search
 
 __all__ = [
+    "GROUP_KINDS",
     "HELD_KARP_MAX",
     "IMPROVE_MODES",
     "MOVE_KINDS",
@@ -59,6 +69,7 @@ __all__ = [
     "REORDER_MAX_LEN",
     "REORDER_POOL",
     "TOL",
+    "GroupMove",
     "Improver",
     "Move",
     "MoveKind",
@@ -67,7 +78,10 @@ __all__ = [
     "apply_move",
     "best_pair_moves",
     "candidate_moves",
+    "check_improve_options",
+    "group_moves",
     "held_karp",
+    "neighbourhood_search",
     "node_distances",
     "reorder_route",
 ]

@@ -53,6 +53,20 @@ its neighbours a *hello* (its start and route). Then every round runs:
    each task stays on exactly one route whatever is lost. On reliable links
    the proposer applies the trade when it confirms.
 
+7. **Group moves** (:mod:`~mrta_opt.consensus.trading.group`). Agents
+   that took no part in steps 3-6 this round and are not in doubt look for a
+   cycle or chain among themselves and two neighbours (as coordinator, from
+   their caches), or, in ``search`` mode and without one, for a shorter
+   allocation of their neighbourhood; a coordinator proposes it to the other
+   members, each votes for at most one, and the coordinator commits when it
+   holds every vote.
+
+**Budget** (``messages``): each agent holds an even share of it and sends
+nothing once the share is spent; it proposes or accepts a trade only when
+its share covers its remaining messages in it. A message held back is
+neither counted nor delivered: for the protocol it is a lost message, which
+it already tolerates.
+
 Each agent takes part in at most one trade per round: an acceptor holds one
 accept, a proposer proposed to one neighbour and does not confirm when it
 accepted someone else. After a commit, both partners owe the new route to
@@ -78,15 +92,54 @@ from typing import NamedTuple
 import numpy as np
 
 from mrta_opt.consensus.graphs import CommGraph
+from mrta_opt.consensus.trading.chains import GroupMove, RouteBlock, coordinator_table
+from mrta_opt.consensus.trading.group import GroupDecision, GroupSteps
 from mrta_opt.consensus.trading.moves import MOVE_KINDS, Move, apply_move, node_distances
 from mrta_opt.consensus.trading.reorder import HeldKarpMemo, Route, reorder_route, route_cost
 from mrta_opt.consensus.trading.scoring import REORDER_FLOOR, PairKey, score_pairs
+from mrta_opt.consensus.trading.search import SEARCH_ATTEMPTS
+from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
+from mrta_opt.registry import check_bool, check_int
 
-__all__ = ["IMPROVE_MODES", "TOL", "Improver", "RoundReport", "TradeRecord"]
+__all__ = [
+    "IMPROVE_MODES",
+    "TOL",
+    "Improver",
+    "RoundReport",
+    "TradeRecord",
+    "check_improve_options",
+]
 
-IMPROVE_MODES = ("none", "route", "trade")
+IMPROVE_MODES = ("none", "route", "trade", "search")
 TOL = 1e-9  # relative to the mission scale
+
+IMPROVE_OPTIONS = {"chains": True, "attempts": SEARCH_ATTEMPTS, "patience": 1}
+"""The keys of ``improve_options`` and their defaults."""
+
+
+def check_improve_options(options: object) -> dict[str, object]:
+    """``improve_options`` checked and completed with the defaults of :data:`IMPROVE_OPTIONS`.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a key not in :data:`IMPROVE_OPTIONS` or a bad value.
+    """
+    w = "cbba"
+    if options is None:
+        options = {}
+    if not isinstance(options, dict) or not all(k in IMPROVE_OPTIONS for k in options):
+        raise InvalidOptionError(
+            f"cbba: option improve_options={options!r} is invalid; accepted: None or a dict "
+            f"with keys {', '.join(IMPROVE_OPTIONS)}"
+        )
+    out = {**IMPROVE_OPTIONS, **options}
+    out["chains"] = check_bool(w, "improve_options['chains']", out["chains"])
+    out["attempts"] = check_int(w, "improve_options['attempts']", out["attempts"], minimum=1)
+    out["patience"] = check_int(w, "improve_options['patience']", out["patience"], minimum=1)
+    return out
+
 
 Rank = tuple[float, int, int]
 """How proposals compare: the gain, then the lower pair of indices."""
@@ -109,13 +162,19 @@ class _Decision(NamedTuple):
 
 @dataclass(frozen=True)
 class TradeRecord:
-    """A committed trade: who proposed, who accepted, which move, its gain."""
+    """A committed trade: who proposed, who accepted, which move, its gain.
+
+    A group move (``kind`` ``"cycle"``, ``"chain"`` or ``"search"``) has its
+    coordinator as both proposer and acceptor and lists every agent whose
+    route changed in ``members``; a pair trade has ``members == (lo, hi)``.
+    """
 
     round: int
     proposer: int
     acceptor: int
     kind: str
     gain: float
+    members: tuple[int, ...] = ()
 
 
 @dataclass
@@ -126,9 +185,10 @@ class RoundReport:
     delivered: int = 0
     trades: list[TradeRecord] = field(default_factory=list)
     quiet: bool = False
+    blocked: bool = False  # a message was not sent: its sender's share of the budget was spent
 
 
-class Improver:
+class Improver(GroupSteps):
     """Phase 3 on one world: agents' routes, caches, protocol state and accounting.
 
     Parameters
@@ -139,8 +199,11 @@ class Improver:
         Who hears whom.
     routes : sequence of sequence of int
         A valid allocation (the result of consensus).
-    mode : {"route", "trade"}
-        Re-order own routes only, or also trade with neighbours.
+    mode : {"route", "trade", "search"}
+        Re-order own routes only; also trade with neighbours (pairs, and
+        cycles and chains among three when ``chains``); or also, once an
+        agent has no improving move, search its neighbourhood by
+        ruin-and-recreate (:mod:`~mrta_opt.consensus.trading.search`).
     rng : numpy.random.Generator
         Draws the message losses (the engine's generator).
     drop_prob : float
@@ -150,6 +213,20 @@ class Improver:
         the diagonal of the mission area's bounding box); the improvement
         threshold is ``1e-9 * scale`` and candidate moves are taken down to a
         raw gain of ``-REORDER_FLOOR * scale``.
+    chains : bool
+        Whether cycles and chains among three agents are traded
+        (:mod:`~mrta_opt.consensus.trading.chains`).
+    messages : int, optional
+        Phase-3 message budget, split evenly among the agents (the first
+        ``messages % n_agents`` get one more): an agent sends nothing once its
+        share is spent, and starts a trade only when its share covers its
+        part of it. ``None``: no budget.
+    seed : int, optional
+        Seed of the search's draws (with ``(round, agent)``; default 0).
+    attempts : int
+        Ruin-and-recreate steps per search (``"search"``).
+    patience : int
+        Searches an agent runs on an unchanged neighbourhood before it gives up on it.
     """
 
     def __init__(
@@ -161,9 +238,15 @@ class Improver:
         rng: np.random.Generator,
         drop_prob: float = 0.0,
         scale: float = 1.0,
+        *,
+        chains: bool = True,
+        messages: int | None = None,
+        seed: int | None = None,
+        attempts: int = SEARCH_ATTEMPTS,
+        patience: int = 1,
     ) -> None:
-        if mode not in ("route", "trade"):
-            raise ValueError(f"Improver mode must be 'route' or 'trade', got {mode!r}")
+        if mode not in ("route", "trade", "search"):
+            raise ValueError(f"Improver mode must be 'route', 'trade' or 'search', got {mode!r}")
         self.problem = problem
         self.mode = mode
         self.rng = rng
@@ -174,11 +257,12 @@ class Improver:
         n_a = problem.n_agents
         self.routes: list[Route] = [list(r) for r in routes]
         self.nbrs: list[list[int]] = [[int(k) for k in row if k >= 0] for row in graph.neighbours]
+        self._nbr_set = [set(row) for row in self.nbrs]
         self.version = [0] * n_a
         self.cache: list[dict[int, tuple[int, tuple[int, ...]]]] = [{} for _ in range(n_a)]
         self.owe: list[set[int]] = [set() for _ in range(n_a)]
         self.doubt: list[tuple[int, int] | None] = [None] * n_a
-        self.log: dict[int, _Decision] = {}
+        self.log: dict[int, _Decision | GroupDecision] = {}
         self._next_tid = 0
         self._memo: dict[PairKey, Move] = {}
         self._hk: HeldKarpMemo = {}
@@ -189,7 +273,24 @@ class Improver:
         self.delivered = 0
         self.trades: list[TradeRecord] = []
         self.quiet = False
+        self.blocked = False
+        self.chains = bool(chains)
+        self.budget = messages
+        share, extra = divmod(messages, n_a) if messages is not None else (0, 0)
+        self.allowance: list[float] = (
+            [float(share + (a < extra)) for a in range(n_a)]
+            if messages is not None
+            else [np.inf] * n_a
+        )
+        self.seed = 0 if seed is None else int(seed)
+        self.attempts = int(attempts)
+        self.patience = int(patience)
+        self._coord = coordinator_table(self.nbrs)
+        self._blocks: dict[tuple[int, tuple[int, ...]], RouteBlock] = {}
+        self._searched: dict[tuple[int, tuple[tuple[int, ...], ...]], int] = {}
+        self.group_trades = 0
         self.initial_cost = self.cost()
+        self.best_cost = self.initial_cost
 
     # -- accounting -----------------------------------------------------------
     def cost(self) -> float:
@@ -198,11 +299,26 @@ class Improver:
 
     @property
     def status(self) -> str:
-        """``"local_optimum"`` after a quiet round, else ``"round_cap"``."""
-        return "local_optimum" if self.quiet else "round_cap"
+        """After a quiet round ``"local_optimum"``, or ``"message_cap"`` if a
+        message was held back by the budget in it; else ``"round_cap"``."""
+        if not self.quiet:
+            return "round_cap"
+        return "message_cap" if self.blocked else "local_optimum"
 
-    def _send(self, rep: RoundReport) -> bool:
-        """Count one message; return whether it is delivered."""
+    def _can(self, i: int, n: int) -> bool:
+        """Agent ``i``'s share of the budget covers ``n`` more messages."""
+        return self.allowance[i] >= n
+
+    def _send(self, rep: RoundReport, sender: int) -> bool:
+        """Count one message of ``sender``; return whether it is delivered.
+
+        A message its sender's budget share does not cover is not sent (not
+        counted, not delivered) and marks the round ``blocked``.
+        """
+        if self.allowance[sender] < 1:
+            rep.blocked = True
+            return False
+        self.allowance[sender] -= 1
         rep.messages += 1
         self.messages += 1
         if not self.reliable and self.rng.random() < self.drop_prob:
@@ -237,7 +353,7 @@ class Improver:
                 if new != self.routes[a]:
                     self.routes[a] = new
                     self.version[a] += 1
-            if self.mode == "trade":
+            if self.mode != "route":
                 for a in range(p.n_agents):
                     self.owe[a] = set(self.nbrs[a])
         if self.mode == "route":
@@ -248,8 +364,14 @@ class Improver:
         proposals = self._propose(rep)
         accepted = self._accept(proposals, rep)
         self._confirm(accepted, rep)
+        if self.chains or self.mode == "search":
+            busy = set(proposals) | set(self.acceptor_of)
+            busy |= {i for i, d in enumerate(self.doubt) if d is not None}
+            self._group_step(rep, busy)
         self.quiet = rep.messages == 0
+        self.blocked = rep.blocked
         rep.quiet = self.quiet
+        self.best_cost = min(self.best_cost, self.cost())
         return rep
 
     def _resolve_doubts(self, rep: RoundReport) -> None:
@@ -257,14 +379,22 @@ class Improver:
         for i, d in enumerate(self.doubt):
             if d is None:
                 continue
-            _, tid = d
-            if self._send(rep) and self._send(rep):  # query to the partner, its answer
+            k, tid = d
+            if self._send(rep, i) and self._send(rep, k):  # query to the partner, its answer
                 self._learn(i, tid)
 
     def _learn(self, i: int, tid: int) -> None:
-        """Proposer ``i`` learns the decision on trade ``tid``."""
+        """Proposer (or group member) ``i`` learns the decision on trade ``tid``."""
         d = self.log[tid]
         self.doubt[i] = None
+        if isinstance(d, GroupDecision):
+            if d.committed:
+                for k, msg in d.routes.items():
+                    if k != i and k in self._nbr_set[i]:
+                        if self.cache[i].get(k, (-1,))[0] < msg[0]:
+                            self.cache[i][k] = msg
+                self.owe[i] = set(self.nbrs[i]) - set(d.routes)
+            return
         if d.committed:
             k = d.acceptor
             if self.cache[i].get(k, (-1,))[0] < d.version:
@@ -278,17 +408,17 @@ class Improver:
                 continue
             msg = (self.version[i], tuple(self.routes[i]))
             for k in sorted(self.owe[i]):
-                if self._send(rep):
+                if self._send(rep, i):
                     if self.cache[k].get(i, (-1,))[0] < msg[0]:
                         self.cache[k][i] = msg
-                    if self.reliable or self._send(rep):  # ack on lossy links
+                    if self.reliable or self._send(rep, k):  # ack on lossy links
                         self.owe[i].discard(k)
 
     def _propose(self, rep: RoundReport) -> dict[int, _Proposal]:
         """Step 3: each free agent's best move from what it knows; returns the proposals sent."""
         asks = []
         for i in range(self.problem.n_agents):
-            if self.doubt[i] is not None:
+            if self.doubt[i] is not None or not self._can(i, 2):  # propose, then confirm
                 continue
             mine = tuple(self.routes[i])
             for k, (_, rk) in self.cache[i].items():
@@ -304,7 +434,7 @@ class Improver:
         sent = {}
         for i in sorted(best):
             key, k = best[i]
-            delivered = self._send(rep)  # proposal: the move, i's start and route
+            delivered = self._send(rep, i)  # proposal: the move, i's start and route
             sent[i] = _Proposal(k, key, delivered)
         return sent
 
@@ -314,7 +444,7 @@ class Improver:
         """Step 4: each acceptor picks one proposal; returns {proposer: (acceptor, move)}."""
         inbox: dict[int, list[int]] = {}
         for i, (k, _, delivered) in proposals.items():
-            if delivered and self.doubt[k] is None:
+            if delivered and self.doubt[k] is None and self._can(k, 1 if self.reliable else 2):
                 inbox.setdefault(k, []).append(i)
         asks = [
             (k, tuple(self.routes[k]), i, tuple(self.routes[i]))
@@ -337,7 +467,7 @@ class Improver:
             if own is not None and not (key > own.rank or (own.partner == i and k < i)):
                 continue
             self.acceptor_of[k] = i
-            if self._send(rep):  # accept: the chosen move
+            if self._send(rep, k):  # accept: the chosen move
                 accepts[i] = (k, mv)
         return accepts
 
@@ -349,11 +479,11 @@ class Improver:
                 continue
             tid = self._next_tid
             self._next_tid += 1
-            if self._send(rep):  # confirm i -> k: k decides
+            if self._send(rep, i):  # confirm i -> k: k decides
                 self._commit(i, k, mv, tid, rep)
                 if self.reliable:
                     self._learn(i, tid)
-                elif self._send(rep):  # ack k -> i
+                elif self._send(rep, k):  # ack k -> i
                     self._learn(i, tid)
                 else:
                     self.doubt[i] = (k, tid)
@@ -374,9 +504,16 @@ class Improver:
         self.cache[k][i] = (self.version[i], tuple(self.routes[i]))
         self.owe[k] = set(self.nbrs[k]) - {i}
         self.log[tid] = _Decision(True, k, tuple(self.routes[k]), self.version[k])
-        rec = TradeRecord(self.rounds, i, k, MOVE_KINDS[mv.kind], mv.gain)
+        rec = TradeRecord(self.rounds, i, k, MOVE_KINDS[mv.kind], mv.gain, (lo, hi))
         self.trades.append(rec)
         rep.trades.append(rec)
+
+    def record_group(self, mv: GroupMove, rep: RoundReport) -> None:
+        """Log a committed group move (``TradeRecord`` with the coordinator as both ends)."""
+        rec = TradeRecord(self.rounds, mv.coordinator, mv.coordinator, mv.kind, mv.gain, mv.members)
+        self.trades.append(rec)
+        rep.trades.append(rec)
+        self.group_trades += 1
 
     def info(self) -> dict[str, object]:
         """Phase-3 accounting for a result's ``info``."""
@@ -386,5 +523,6 @@ class Improver:
             "improve_messages": self.messages,
             "improve_delivered": self.delivered,
             "trades": len(self.trades),
+            "group_trades": self.group_trades,
             "cost_before_improve": self.initial_cost,
         }
