@@ -83,7 +83,12 @@ def test_group_moves_realise_their_gain_and_the_best_is_found(n_a, n_t, cap):
         routes = mrta_opt.solve(p, "cbba", improve="none").routes
         view, blocks, coord = _setup(p, routes)
         raws = raw_group_moves(p, view, blocks, coord, list(range(n_a)), 1e-9)
-        for mv in raws:
+        longer = raw_group_moves(p, view, blocks, coord, list(range(n_a)), 1e-9, n_a)
+        for mv in longer:
+            if mv.kind == "chain" and len(mv.tasks) > 2:
+                assert len(set(mv.owners)) == len(mv.tasks) + 1
+                kinds.add("long chain")
+        for mv in raws + longer:
             old = {m: view[m] for m in set(mv.owners)}
             new = apply_group(p, old, mv.kind, mv.tasks, mv.owners)
             _valid(p, [new.get(a, view[a]) for a in range(n_a)])
@@ -105,8 +110,8 @@ def test_group_moves_realise_their_gain_and_the_best_is_found(n_a, n_t, cap):
             )
             assert real == pytest.approx(mv.gain, abs=TOL) and mv.gain > 0
             _valid(p, [dict(zip(mv.members, mv.new)).get(a, view[a]) for a in range(n_a)])
-    if (n_a, cap) == (4, "tight"):
-        assert kinds == {"cycle", "chain"}
+    if (n_a, cap) == (5, "tight"):
+        assert kinds == {"cycle", "chain", "long chain"}
 
 
 def test_coordinator_is_the_lowest_member_linked_to_both_others():

@@ -146,6 +146,18 @@ def coordinator_table(neighbours: list[list[int]]) -> NDArray[np.intp]:
     return np.where(table == n_a, -1, table)
 
 
+def coord_adjacency(coord: NDArray[np.intp]) -> NDArray[np.bool_]:
+    """The links of the graph, read back from its :func:`coordinator_table`.
+
+    (Agents without a group of three, in graphs of fewer than three agents,
+    read as unlinked; they take part in no group move anyway.)
+    """
+    n_a = len(coord)
+    me = np.arange(n_a)[:, None, None]
+    adj = (coord == me).any(axis=2)
+    return adj | adj.T
+
+
 def _cheapest_insert(problem: Problem, agent: int, route: list[int], t: int) -> list[int]:
     """``route`` with ``t`` where it adds least (the first such position)."""
     dat, dtt = problem.agent_task_dist, problem.task_task_dist
@@ -167,7 +179,7 @@ def apply_group(
     problem: Problem, routes: dict[int, tuple[int, ...]], kind: str, tasks: tuple[int, ...],
     owners: tuple[int, ...],
 ) -> dict[int, tuple[int, ...]]:  # fmt: skip
-    """The members' routes after a ``cycle`` or ``chain`` move.
+    """The members' routes after a ``cycle`` or ``chain`` move (of any length).
 
     Parameters
     ----------
@@ -178,11 +190,14 @@ def apply_group(
     kind : {"cycle", "chain"}
         The move.
     tasks : tuple of int
-        ``(x, y, z)`` for a cycle, ``(x, y)`` for a chain.
+        ``(x_1, .., x_k)``, ``x_i`` held by ``owners[i-1]``.
     owners : tuple of int
-        ``(A, B, C)``: a cycle moves ``x`` from ``A`` to ``B``, ``y`` from
-        ``B`` to ``C``, ``z`` from ``C`` to ``A``; a chain ``x`` from ``A``
-        to ``B`` and ``y`` from ``B`` to ``C``.
+        A cycle: ``(A_1, .., A_k)``; each ``x_i`` moves to ``A_{i+1}`` and
+        ``x_k`` to ``A_1`` (``k = 3``: ``x`` from ``A`` to ``B``, ``y`` from
+        ``B`` to ``C``, ``z`` from ``C`` to ``A``). A chain: ``(A_1, ..,
+        A_k, Z)``; each ``x_i`` moves to the next owner, ``x_k`` to ``Z``,
+        which needs room (``k = 2``: ``x`` from ``A`` to ``B``, ``y`` from
+        ``B`` to ``C``).
 
     Returns
     -------
@@ -190,14 +205,13 @@ def apply_group(
         The new route of every member; each received task sits where it
         adds least once the task its route gives away is gone.
     """
-    a, b, c = owners
     out = {m: list(r) for m, r in routes.items()}
+    k = len(tasks)
     if kind == "cycle":
-        x, y, z = tasks
-        gives = {a: (x, z), b: (y, x), c: (z, y)}
+        gives = {owners[i]: (tasks[i], tasks[i - 1]) for i in range(k)}
     elif kind == "chain":
-        x, y = tasks
-        gives = {a: (x, None), b: (y, x), c: (None, y)}
+        gives = {owners[0]: (tasks[0], None), owners[k]: (None, tasks[k - 1])}
+        gives.update({owners[i]: (tasks[i], tasks[i - 1]) for i in range(1, k)})
     else:
         raise ValueError(f"unknown group move {kind!r}")
     for m, (out_task, in_task) in gives.items():
@@ -214,7 +228,7 @@ class RawGroupMove(NamedTuple):
     gain: float
     kind: str
     tasks: tuple[int, ...]
-    owners: tuple[int, int, int]
+    owners: tuple[int, ...]
     coordinator: int
 
 
@@ -225,13 +239,16 @@ def raw_group_moves(
     coord: NDArray[np.intp],
     coordinators: list[int],
     tol: float,
+    long_chains: int = 0,
 ) -> list[RawGroupMove]:
     """Every cycle and chain of raw gain above ``tol`` that one of ``coordinators`` coordinates.
 
-    Parameters are those of :func:`group_moves`. The gain is that of the
-    routes :func:`apply_group` builds (before re-ordering). Sorted by
-    coordinator, then decreasing gain, then cycles before chains, then task
-    indices.
+    Parameters are those of :func:`group_moves`; ``long_chains`` (at least
+    3) adds the best ejection chains of 3 .. ``long_chains`` tasks that end
+    at each task (a longest-path recursion, not every chain). The gain is
+    that of the routes :func:`apply_group` builds (before re-ordering).
+    Sorted by coordinator, then decreasing gain, then cycles before chains,
+    then task indices.
     """
     agents = sorted(view)
     tasks = [t for a in agents for t in view[a]]
@@ -247,6 +264,7 @@ def raw_group_moves(
     E[own[:, None] == ag[None, :]] = -np.inf
     wanted = np.zeros(problem.n_agents, dtype=bool)
     wanted[coordinators] = True
+    adj = coord_adjacency(coord)
     found: list[RawGroupMove] = []
     # cycles: each has a rotation whose first term is its largest, so positive
     i, j = np.nonzero(M > 0)
@@ -272,8 +290,53 @@ def raw_group_moves(
             tk = (int(K[i[p]]), int(K[j[p]]))
             owners = (int(own[i[p]]), int(own[j[p]]), int(ag[c]))
             found.append(RawGroupMove(float(H[p, c]), "chain", tk, owners, int(co[p, c])))
+    if long_chains > 2:
+        found += _long_chains(S, M, E, K, own, ag, adj, wanted, tol, long_chains)
     found.sort(key=lambda f: (f.coordinator, -f.gain, f.kind != "cycle", f.tasks, f.owners))
     return found
+
+
+def _long_chains(S, M, E, K, own, ag, adj, wanted, tol, max_tasks) -> list[RawGroupMove]:
+    """Ejection chains of 3 .. ``max_tasks`` tasks, by a longest-path recursion.
+
+    ``V_j[y]``: the best gain of ``j`` tasks handed on along a path whose
+    last task is ``y`` (``S`` of the first task plus the ``M`` terms), before
+    ``y`` enters an agent with room (``E``). Each end ``y`` and length keeps
+    its best path only; paths that visit an owner twice, or whose
+    coordinator (the lowest member linked to all others) is not looking,
+    are dropped.
+    """
+    out: list[RawGroupMove] = []
+    V = S.copy()
+    preds: list[np.ndarray] = []
+    for j in range(2, max_tasks + 1):
+        tot = V[:, None] + M
+        pred = np.argmax(tot, axis=0)
+        V = tot[pred, np.arange(len(K))]
+        preds.append(pred)
+        if j < 3:
+            continue
+        ends = np.nonzero(V + E.max(axis=1) > tol)[0]
+        for y in ends:
+            path = [int(y)]
+            for pr in reversed(preds):
+                path.append(int(pr[path[-1]]))
+            path.reverse()
+            owners = [int(own[t]) for t in path]
+            if len(set(owners)) < len(owners):
+                continue
+            for c in np.argsort(-E[y], kind="stable")[:3]:
+                z = int(ag[c])
+                g = float(V[y] + E[y, c])
+                if g <= tol or z in owners:
+                    continue
+                members = [*owners, z]
+                co = [m for m in sorted(members) if all(adj[m, o] for o in members if o != m)]
+                if co and wanted[co[0]]:
+                    tk = tuple(int(K[t]) for t in path)
+                    out.append(RawGroupMove(g, "chain", tk, (*owners, z), co[0]))
+                break
+    return out
 
 
 def group_moves(
@@ -284,6 +347,7 @@ def group_moves(
     coordinators: list[int],
     tol: float,
     memo: HeldKarpMemo,
+    long_chains: int = 0,
 ) -> dict[int, GroupMove]:
     """Each coordinator's best cycle or chain, scored on re-ordered routes.
 
@@ -315,7 +379,7 @@ def group_moves(
     """
     out: dict[int, GroupMove] = {}
     taken: dict[int, int] = {}
-    for raw in raw_group_moves(problem, view, blocks, coord, coordinators, tol):
+    for raw in raw_group_moves(problem, view, blocks, coord, coordinators, tol, long_chains):
         c = raw.coordinator
         if taken.get(c, 0) >= GROUP_CANDIDATES:
             continue

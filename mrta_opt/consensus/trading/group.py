@@ -37,7 +37,11 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mrta_opt.consensus.trading.chains import GroupMove, RouteBlock, group_moves, route_block
-from mrta_opt.consensus.trading.search import neighbourhood_search
+from mrta_opt.consensus.trading.search import (
+    SEARCH_NEAR,
+    nearest_neighbours,
+    neighbourhood_search,
+)
 
 __all__ = ["GroupDecision", "GroupSteps", "group_rank", "run_group_commit"]
 
@@ -131,6 +135,7 @@ class GroupSteps:
     doubt: list[tuple[int, int] | None]
     mode: str
     chains: bool
+    chain_tasks: int
     tol: float
     rounds: int
     seed: int
@@ -142,7 +147,7 @@ class GroupSteps:
     _hk: Any
     _dn: Any
     _blocks: dict[tuple[int, tuple[int, ...]], RouteBlock]
-    _searched: dict[tuple[int, tuple[tuple[int, ...], ...]], int]
+    _searched: dict[tuple[int, tuple[tuple[int, tuple[int, ...]], ...]], int]
 
     def _can(self, i: int, n: int) -> bool:  # pragma: no cover - Improver's
         raise NotImplementedError
@@ -163,44 +168,54 @@ class GroupSteps:
         view[i] = tuple(self.routes[i])
         return view
 
-    def _current(self, i: int) -> bool:
-        """Agent ``i``'s cache holds every neighbour's current route."""
-        c = self.cache[i]
-        return all(k in c and c[k][0] == self.version[k] for k in self.nbrs[i])
-
     def _group_moves(self, free: list[int]) -> dict[int, GroupMove]:
         """Each free agent's best cycle or chain, from what it knows.
 
-        Agents whose caches are current all know the true routes of their
-        neighbours, and a group's move depends only on its members' routes,
-        so they are evaluated together on the true routes (the coordinator
-        table keeps each to groups of its neighbours); the others one by one
-        on their own view.
+        A view is the set of routes an agent knows, each with its version;
+        agents with the same view (on a complete graph with reliable links,
+        all of them) are evaluated together, as a group's move depends only
+        on its members' routes and the coordinator table keeps each agent to
+        groups of its neighbours.
         """
-        truth = {a: tuple(r) for a, r in enumerate(self.routes)}
-        together = [i for i in free if self._current(i)]
-        views = [(truth, together)] + [(self._view(i), [i]) for i in free if i not in together]
+        by_view: dict[frozenset[tuple[int, int]], list[int]] = {}
+        for i in free:
+            key = frozenset(
+                [(i, self.version[i]), *((k, v) for k, (v, _) in self.cache[i].items())]
+            )
+            by_view.setdefault(key, []).append(i)
         out: dict[int, GroupMove] = {}
-        for view, who in views:
-            if not who:
-                continue
+        for who in by_view.values():
+            view = self._view(who[0])
             blocks = {a: self._block(a, r) for a, r in view.items()}
-            found = group_moves(self.problem, view, blocks, self._coord, who, self.tol, self._hk)
+            found = group_moves(
+                self.problem, view, blocks, self._coord, who, self.tol, self._hk, self.chain_tasks
+            )
             out.update((c, mv) for c, mv in found.items() if c in who)
         return out
 
-    def _search_moves(self, free: list[int]) -> dict[int, GroupMove]:
-        """Neighbourhood searches of the free agents without another move (``"search"``)."""
+    def _search_moves(self, free: list[int], rep: Any) -> dict[int, GroupMove]:
+        """Neighbourhood searches of the free agents without another move (``"search"``).
+
+        An agent searches a neighbourhood (its route and its nearest
+        neighbours' routes, as it knows them) at most ``patience`` times
+        while none of those routes changes; ``rep.searching`` counts the
+        agents that searched in vain and may search again.
+        """
         out = {}
         for i in free:
             view = self._view(i)
-            key = (i, tuple(view[k] for k in sorted(view)))
-            if self._searched.get(key, 0) >= self.patience:
+            near = nearest_neighbours(self.problem, i, view, SEARCH_NEAR)
+            key = (i, tuple((k, view[k]) for k in (i, *near)))
+            done = self._searched.get(key, 0)
+            if done >= self.patience:
                 continue
             rng = np.random.default_rng((self.seed, self.rounds, i))
-            mv = neighbourhood_search(self.problem, i, view, rng, self.tol, self._hk, self.attempts)
+            mv = neighbourhood_search(
+                self.problem, i, view, rng, self.tol, self._hk, self.attempts, near
+            )
             if mv is None:
-                self._searched[key] = self._searched.get(key, 0) + 1
+                self._searched[key] = done + 1
+                rep.searching += done + 1 < self.patience
             else:
                 out[i] = mv
         return out
@@ -216,7 +231,7 @@ class GroupSteps:
             return
         moves = self._group_moves(free) if self.chains else {}
         if self.mode == "search":
-            moves.update(self._search_moves([i for i in free if i not in moves]))
+            moves.update(self._search_moves([i for i in free if i not in moves], rep))
         moves = {c: mv for c, mv in moves.items() if self._can(c, 2 * (len(mv.members) - 1))}
         if moves:
             run_group_commit(self, moves, rep, busy)

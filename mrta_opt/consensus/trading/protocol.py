@@ -114,7 +114,7 @@ __all__ = [
 IMPROVE_MODES = ("none", "route", "trade", "search")
 TOL = 1e-9  # relative to the mission scale
 
-IMPROVE_OPTIONS = {"chains": True, "attempts": SEARCH_ATTEMPTS, "patience": 1}
+IMPROVE_OPTIONS = {"chains": True, "chain_tasks": 4, "attempts": SEARCH_ATTEMPTS, "patience": 3}
 """The keys of ``improve_options`` and their defaults."""
 
 
@@ -136,6 +136,9 @@ def check_improve_options(options: object) -> dict[str, object]:
         )
     out = {**IMPROVE_OPTIONS, **options}
     out["chains"] = check_bool(w, "improve_options['chains']", out["chains"])
+    out["chain_tasks"] = check_int(
+        w, "improve_options['chain_tasks']", out["chain_tasks"], minimum=2
+    )
     out["attempts"] = check_int(w, "improve_options['attempts']", out["attempts"], minimum=1)
     out["patience"] = check_int(w, "improve_options['patience']", out["patience"], minimum=1)
     return out
@@ -186,6 +189,7 @@ class RoundReport:
     trades: list[TradeRecord] = field(default_factory=list)
     quiet: bool = False
     blocked: bool = False  # a message was not sent: its sender's share of the budget was spent
+    searching: int = 0  # agents that searched in vain and will search again
 
 
 class Improver(GroupSteps):
@@ -216,6 +220,9 @@ class Improver(GroupSteps):
     chains : bool
         Whether cycles and chains among three agents are traded
         (:mod:`~mrta_opt.consensus.trading.chains`).
+    chain_tasks : int
+        Ejection chains hand on up to this many tasks (``chain_tasks + 1``
+        agents; 2: only the chains among three).
     messages : int, optional
         Phase-3 message budget, split evenly among the agents (the first
         ``messages % n_agents`` get one more): an agent sends nothing once its
@@ -240,10 +247,11 @@ class Improver(GroupSteps):
         scale: float = 1.0,
         *,
         chains: bool = True,
+        chain_tasks: int = 4,
         messages: int | None = None,
         seed: int | None = None,
         attempts: int = SEARCH_ATTEMPTS,
-        patience: int = 1,
+        patience: int = 3,
     ) -> None:
         if mode not in ("route", "trade", "search"):
             raise ValueError(f"Improver mode must be 'route', 'trade' or 'search', got {mode!r}")
@@ -275,6 +283,7 @@ class Improver(GroupSteps):
         self.quiet = False
         self.blocked = False
         self.chains = bool(chains)
+        self.chain_tasks = int(chain_tasks)
         self.budget = messages
         share, extra = divmod(messages, n_a) if messages is not None else (0, 0)
         self.allowance: list[float] = (
@@ -368,7 +377,7 @@ class Improver(GroupSteps):
             busy = set(proposals) | set(self.acceptor_of)
             busy |= {i for i, d in enumerate(self.doubt) if d is not None}
             self._group_step(rep, busy)
-        self.quiet = rep.messages == 0
+        self.quiet = rep.messages == 0 and not rep.searching
         self.blocked = rep.blocked
         rep.quiet = self.quiet
         self.best_cost = min(self.best_cost, self.cost())

@@ -16,8 +16,9 @@ One search is :data:`SEARCH_ATTEMPTS` ruin-and-recreate steps on a copy:
    ``2 .. SEARCH_RUIN``), leave their routes;
 2. **recreate**: they are put back one at a time, in random order, each where
    it adds least over the neighbourhood's routes with room, the insertion
-   costs scaled by a random factor in ``[1, 1 + SEARCH_NOISE)``; routes of at
-   most :data:`SEARCH_REORDER_MAX` tasks are then re-ordered exactly;
+   costs into each route scaled by a random factor in ``[1, 1 + SEARCH_NOISE)``;
+   the routes that changed, of at most :data:`SEARCH_REORDER_MAX` tasks, are
+   then re-ordered exactly;
 3. **accept** (a local rule, on the neighbourhood's distance only): the
    result replaces the copy when it is shorter than the copy plus a threshold
    that falls linearly from ``SEARCH_THRESHOLD`` times the neighbourhood's
@@ -50,7 +51,7 @@ __all__ = [
     "neighbourhood_search",
 ]
 
-SEARCH_ATTEMPTS = 12  # ruin-and-recreate steps per search
+SEARCH_ATTEMPTS = 30  # ruin-and-recreate steps per search
 SEARCH_NEAR = 4  # neighbours considered for a neighbourhood
 SEARCH_RUIN = 6  # at most this many tasks removed
 SEARCH_NOISE = 0.3  # insertion costs scaled by a factor in [1, 1 + noise)
@@ -92,6 +93,7 @@ def _insert_all(
         for m, r in routes.items():
             if len(r) >= cap:
                 continue
+            scale = 1.0 + noise * rng.random()
             for pos in range(len(r) + 1):
                 before = dat[m, t] if pos == 0 else dtt[r[pos - 1], t]
                 if pos < len(r):
@@ -99,7 +101,7 @@ def _insert_all(
                     add = before + dtt[t, r[pos]] - old
                 else:
                     add = before
-                add *= 1.0 + noise * rng.random()
+                add *= scale
                 if add < best:
                     best, where = add, (m, pos)
         if where is None:
@@ -116,6 +118,7 @@ def neighbourhood_search(
     tol: float,
     memo: HeldKarpMemo,
     attempts: int = SEARCH_ATTEMPTS,
+    near: list[int] | None = None,
 ) -> GroupMove | None:
     """A better allocation of a neighbourhood of ``coordinator``, by ruin-and-recreate.
 
@@ -135,6 +138,9 @@ def neighbourhood_search(
         Held-Karp orders.
     attempts : int
         Ruin-and-recreate steps.
+    near : list of int, optional
+        The neighbours a neighbourhood is drawn from (default
+        :func:`nearest_neighbours`).
 
     Returns
     -------
@@ -143,7 +149,8 @@ def neighbourhood_search(
         with the decrease of their total distance; ``None`` when nothing
         shorter was found.
     """
-    near = nearest_neighbours(problem, coordinator, view, SEARCH_NEAR)
+    if near is None:
+        near = nearest_neighbours(problem, coordinator, view, SEARCH_NEAR)
     if not near:
         return None
     dtt = problem.task_task_dist
@@ -157,6 +164,15 @@ def neighbourhood_search(
     tasks = [t for m in group for t in view[m]]
     if len(tasks) < 2:
         return None
+    costs: dict[tuple[int, tuple[int, ...]], float] = {}
+
+    def cost_of(m: int, r: list[int]) -> float:
+        key = (m, tuple(r))
+        c = costs.get(key)
+        if c is None:
+            c = costs[key] = route_cost(problem, m, r)
+        return c
+
     for a in range(attempts):
         k = int(rng.integers(2, min(SEARCH_RUIN, len(tasks)) + 1))
         seed_task = tasks[int(rng.integers(len(tasks)))]
@@ -168,9 +184,9 @@ def neighbourhood_search(
         if not _insert_all(problem, trial, removed, rng, SEARCH_NOISE):
             continue
         for m, r in trial.items():
-            if len(r) <= SEARCH_REORDER_MAX:
+            if len(r) <= SEARCH_REORDER_MAX and r != cur[m]:
                 trial[m] = reorder_route(problem, m, r, tol, memo)
-        cost = sum(route_cost(problem, m, r) for m, r in trial.items())
+        cost = sum(cost_of(m, r) for m, r in trial.items())
         threshold = SEARCH_THRESHOLD * base * (1.0 - a / attempts)
         if cost < cur_cost + threshold:
             cur, cur_cost = trial, cost
