@@ -2,7 +2,7 @@
 
 Once an agent has no improving pair move, cycle or chain, it may look for a
 better allocation of the tasks of a *neighbourhood*: its own route and the
-routes of one or two neighbours, chosen among the :data:`SEARCH_NEAR`
+routes of :data:`SEARCH_GROUP` neighbours, drawn among the :data:`SEARCH_NEAR`
 neighbours nearest to it (the smallest distance between a task or start of
 its route and one of theirs). It knows those routes from its neighbours'
 updates, so the search needs no message; only a better neighbourhood
@@ -42,6 +42,7 @@ from mrta_opt.problem import Problem
 
 __all__ = [
     "SEARCH_ATTEMPTS",
+    "SEARCH_GROUP",
     "SEARCH_NEAR",
     "SEARCH_NOISE",
     "SEARCH_REORDER_MAX",
@@ -51,9 +52,10 @@ __all__ = [
     "neighbourhood_search",
 ]
 
-SEARCH_ATTEMPTS = 30  # ruin-and-recreate steps per search
-SEARCH_NEAR = 4  # neighbours considered for a neighbourhood
-SEARCH_RUIN = 6  # at most this many tasks removed
+SEARCH_ATTEMPTS = 60  # ruin-and-recreate steps per search
+SEARCH_NEAR = 6  # neighbours considered for a neighbourhood
+SEARCH_GROUP = 3  # ... of which this many join the coordinator in one search
+SEARCH_RUIN = 12  # at most this many tasks removed
 SEARCH_NOISE = 0.3  # insertion costs scaled by a factor in [1, 1 + noise)
 SEARCH_THRESHOLD = 0.01  # threshold accepting: start, relative to the neighbourhood's distance
 SEARCH_REORDER_MAX = 8  # routes up to this many tasks are re-ordered exactly
@@ -154,7 +156,7 @@ def neighbourhood_search(
     if not near:
         return None
     dtt = problem.task_task_dist
-    n_pick = min(2, len(near))
+    n_pick = min(SEARCH_GROUP, len(near))
     group = [coordinator, *(near[k] for k in sorted(rng.choice(len(near), n_pick, replace=False)))]
     group.sort()
     start = {m: list(view[m]) for m in group}
