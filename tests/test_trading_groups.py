@@ -203,7 +203,10 @@ def test_every_round_is_valid_and_never_costlier(graph):
 )
 def test_lossy_links_never_lose_a_task_nor_raise_the_cost(seed, drop, improve, graph):
     p = worlds.random_problem(5, 13, seed=seed % 50, capacity="tight")
-    e = CbbaEngine(graph=graph, drop_prob=drop, seed=seed, improve=improve, improve_rounds=60)
+    e = CbbaEngine(
+        graph=graph, drop_prob=drop, seed=seed, improve=improve, improve_rounds=60,
+        improve_options={"attempts": 10},
+    )  # fmt: skip
     e.reset(p)
     while not e.converged and e.round < 200:
         e.step()
