@@ -64,16 +64,19 @@ def solve_cbba(
         Which released tasks an outbid agent forgets (see :class:`CbbaEngine`).
     bidder_options : dict, optional
         Options of a bidder given by name (e.g. ``{"half_life": 0.5}``).
-    improve : {"trade", "route", "none"}
+    improve : {"trade", "search", "route", "none"}
         Phase 3 after consensus (:mod:`mrta_opt.consensus.trading`):
         ``"trade"`` (default, :data:`DEFAULT_IMPROVE`), re-ordering plus
         trades between neighbours of ``graph`` (relocation of 1-3 tasks,
-        swap, SWAP*, cross-exchange, 2-opt*) until no neighbour pair has an
-        improving move; ``"route"``, each agent re-orders its own route (no
-        messages); ``"none"``, plain CBBA (the routes, rounds and messages of
-        consensus alone, as :class:`~mrta_opt.consensus.CbbaEngine` gives by
-        default). Phase-3 rounds and messages are counted in ``iterations``
-        and ``messages`` (``info`` splits them).
+        swap, SWAP*, cross-exchange, 2-opt*; cycles among three agents and
+        ejection chains) until none improves; ``"search"``, the same, then
+        ruin-and-recreate on each agent's neighbourhood until no agent finds
+        a shorter one (slower, closer to the optimum); ``"route"``, each
+        agent re-orders its own route (no messages); ``"none"``, plain CBBA
+        (the routes, rounds and messages of consensus alone, as
+        :class:`~mrta_opt.consensus.CbbaEngine` gives by default). Phase-3
+        rounds and messages are counted in ``iterations`` and ``messages``
+        (``info`` splits them).
     improve_rounds : int
         Round cap of Phase 3.
     improve_messages : int, optional

@@ -195,10 +195,11 @@ class CbbaEngine:
         :func:`~mrta_opt.consensus.phase2.release_outbid`.
     bidder_options : dict, optional
         Constructor options of a bidder given by name.
-    improve : {"none", "route", "trade"}
+    improve : {"none", "route", "trade", "search"}
         Phase 3 after consensus (:mod:`mrta_opt.consensus.trading`): nothing
         (default: the consensus routes, exactly), each agent re-orders its own
-        route, or re-orders and trades tasks with its neighbours.
+        route, re-orders and trades tasks with its neighbours (in pairs and
+        in groups), or also searches its neighbourhood by ruin-and-recreate.
     improve_rounds : int
         Round cap of Phase 3 (default 100).
     improve_messages : int, optional
