@@ -270,26 +270,28 @@ def raw_group_moves(
     i, j = np.nonzero(M > 0)
     if len(i):
         G = M[i, j][:, None] + M[j] + M[:, i].T  # (pairs, k): x=K[i], y=K[j], z=K[k]
-        co = coord[own[i][:, None], own[j][:, None], own[None, :]]
-        ok = (G > tol) & (co >= 0)
-        ok &= wanted[np.where(co >= 0, co, 0)]
-        for p, k in zip(*np.nonzero(ok)):
+        ps, ks = np.nonzero(G > tol)
+        co = coord[own[i[ps]], own[j[ps]], own[ks]]
+        keep = co >= 0
+        keep[keep] = wanted[co[keep]]
+        for p, k, c in zip(ps[keep], ks[keep], co[keep]):
             tk = (int(K[i[p]]), int(K[j[p]]), int(K[k]))
             owners = (int(own[i[p]]), int(own[j[p]]), int(own[k]))
-            found.append(RawGroupMove(float(G[p, k]), "cycle", tk, owners, int(co[p, k])))
+            found.append(RawGroupMove(float(G[p, k]), "cycle", tk, owners, int(c)))
     # chains: x from A to B, y from B to C (C has room)
     pair = S[:, None] + M  # (k, k)
     i, j = np.nonzero(pair + E.max(axis=1)[None, :] > tol)
     if len(i):
         H = pair[i, j][:, None] + E[j]  # (pairs, agents)
         H[own[i][:, None] == ag[None, :]] = -np.inf
-        co = coord[own[i][:, None], own[j][:, None], ag[None, :]]
-        ok = (H > tol) & (co >= 0)
-        ok &= wanted[np.where(co >= 0, co, 0)]
-        for p, c in zip(*np.nonzero(ok)):
+        ps, cs = np.nonzero(H > tol)
+        co = coord[own[i[ps]], own[j[ps]], ag[cs]]
+        keep = co >= 0
+        keep[keep] = wanted[co[keep]]
+        for p, c, w in zip(ps[keep], cs[keep], co[keep]):
             tk = (int(K[i[p]]), int(K[j[p]]))
             owners = (int(own[i[p]]), int(own[j[p]]), int(ag[c]))
-            found.append(RawGroupMove(float(H[p, c]), "chain", tk, owners, int(co[p, c])))
+            found.append(RawGroupMove(float(H[p, c]), "chain", tk, owners, int(w)))
     if long_chains > 2:
         found += _long_chains(S, M, E, K, own, ag, adj, wanted, tol, long_chains)
     found.sort(key=lambda f: (f.coordinator, -f.gain, f.kind != "cycle", f.tasks, f.owners))
