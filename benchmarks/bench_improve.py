@@ -185,8 +185,8 @@ def budget_table(
 def speed_table(repeats: int, configs: list[str]) -> None:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(
-        f"\n## Speed: 20 x 80 worlds, complete graph, median of {repeats} (second run timed), "
-        f"load average at start {load:.1f}\n"
+        f"\n## Speed: {repeats} worlds of 20 x 80, complete graph, median over worlds of the "
+        f"best of 3 runs (1 with search) after a warm-up run, load average at start {load:.1f}\n"
     )
     print("| capacity | " + " | ".join(configs) + " |")
     print("|---|" + "---|" * len(configs))
@@ -196,9 +196,12 @@ def speed_table(repeats: int, configs: list[str]) -> None:
             p = worlds.random_problem(20, 80, seed=2000 + k, capacity=capacity)
             for c in configs:
                 mrta_opt.solve(p, "cbba", **CONFIGS[c])
-                t = time.perf_counter()
-                mrta_opt.solve(p, "cbba", **CONFIGS[c])
-                ms[c].append(1000 * (time.perf_counter() - t))
+                best = np.inf
+                for _ in range(1 if "search" in c else 3):
+                    t = time.perf_counter()
+                    mrta_opt.solve(p, "cbba", **CONFIGS[c])
+                    best = min(best, time.perf_counter() - t)
+                ms[c].append(1000 * best)
         print(f"| {capacity} | " + " | ".join(f"{_med(ms[c]):.1f}" for c in configs) + " |")
 
 
@@ -252,7 +255,7 @@ def main(argv: list[str] | None = None) -> None:
         for capacity in args.capacities.split(","):
             budget_table(capacity, args.budget_size, args.budget_worlds, bconf, args)
     if args.speed_repeats > 0:
-        speed_table(args.speed_repeats, [c for c in configs if c != "none"] or configs)
+        speed_table(args.speed_repeats, configs)
 
 
 if __name__ == "__main__":
