@@ -125,10 +125,11 @@ class TradeStepResult:
         Total distance of ``routes``.
     cost_change : float
         ``cost`` minus the total distance before the round (never positive).
-    status : {"trading", "local_optimum", "round_cap"}
-        ``"local_optimum"`` after a quiet round (Phase 3 is over),
-        ``"round_cap"`` once ``improve_rounds`` rounds have run without one,
-        else ``"trading"``.
+    status : {"trading", "local_optimum", "message_cap", "round_cap"}
+        ``"local_optimum"`` after a quiet round (Phase 3 is over;
+        ``"message_cap"`` when the message budget held a message back in
+        it), ``"round_cap"`` once ``improve_rounds`` rounds have run without
+        one, else ``"trading"``.
     phase : str
         ``"improve"`` (a class constant, as :attr:`StepResult.phase`).
     """
