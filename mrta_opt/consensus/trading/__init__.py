@@ -26,6 +26,7 @@ One layer per module, each importing only those above it:
   agents (:class:`GroupMove`, :func:`group_moves`);
 - :mod:`~mrta_opt.consensus.trading.search`: ruin-and-recreate on a
   neighbourhood (:func:`neighbourhood_search`);
+- :mod:`~mrta_opt.consensus.trading.options`: the modes and ``improve_options``;
 - :mod:`~mrta_opt.consensus.trading.group`: the group commit (one
   coordinator, a vote from every member);
 - :mod:`~mrta_opt.consensus.trading.protocol`: what each agent knows and the
