@@ -1,4 +1,4 @@
-"""Phase 3 (issue 12): route re-ordering and neighbour trades after consensus."""
+"""Phase 3: route re-ordering and neighbour trades after consensus."""
 
 from __future__ import annotations
 
@@ -247,7 +247,7 @@ def test_options_are_checked():
         mrta_opt.solve(p, "cbba", improve="trade", improve_rounds=0)
 
 
-# -- the contract of issue 12 ----------------------------------------------------
+# -- what every Phase-3 round guarantees ----------------------------------------------------
 @pytest.mark.parametrize("graph", ["complete", "ring", "line", "geometric"])
 def test_none_gives_exactly_the_consensus_routes(graph):
     for seed in range(6):
