@@ -31,6 +31,7 @@ from mrta_opt._cli_args import method_options as _method_options
 from mrta_opt._cli_args import output_file as _output_file
 from mrta_opt._cli_args import parse_capacity as _parse_capacity
 from mrta_opt._cli_args import parse_option as _parse_option
+from mrta_opt._cli_plugins import add_plugin_commands
 from mrta_opt.algorithms import method_specs
 from mrta_opt.compare import (
     DEFAULT_COMPARE_METHODS,
@@ -514,51 +515,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_plot)
 
-    _add_plugin_commands(sub)  # `mrta-opt train` (the `learning` package)
+    add_plugin_commands(sub)  # `mrta-opt train` (the `learning` package)
     return parser
-
-
-# -- commands from other installed packages (`mrta_opt.commands` entry points) ------------
-PLUGIN_GROUP = "mrta_opt.commands"
-_TRAIN_HINT = (
-    "mrta-opt train needs the training package `learning`, registered as the "
-    f"`train` entry point of {PLUGIN_GROUP!r}: install it with "
-    "pip install -e '.[train]' in a source checkout (or pip install 'mrta-opt[train]')"
-)
-
-
-def _add_plugin_commands(sub: Any) -> None:
-    """Let each ``mrta_opt.commands`` entry point add its subcommand: ``register(sub)``."""
-    import importlib.metadata
-
-    names = set()
-    for ep in importlib.metadata.entry_points(group=PLUGIN_GROUP):
-        if ep.name in names or ep.name in sub.choices:
-            continue
-        try:
-            ep.load()(sub)
-        except Exception as exc:  # a broken plugin must not break the other commands
-            p = _any_arguments(sub, ep.name, f"(unavailable: {exc})")
-            p.set_defaults(func=_unavailable(f"mrta-opt {ep.name}: cannot load {ep.value}: {exc}"))
-        names.add(ep.name)
-    if "train" not in names:
-        p = _any_arguments(sub, "train", "train a neural bidder (needs the training package)")
-        p.set_defaults(func=_unavailable(_TRAIN_HINT))
-
-
-def _any_arguments(sub: Any, name: str, help: str) -> argparse.ArgumentParser:
-    """A subcommand that takes whatever follows it (to explain why it cannot run)."""
-    p = sub.add_parser(name, help=help, add_help=False, prefix_chars="\0")
-    p.add_argument("rest", nargs=argparse.REMAINDER)
-    return p
-
-
-def _unavailable(message: str) -> Any:
-    def command(args: argparse.Namespace) -> int:
-        print(f"mrta-opt: error: {message}", file=sys.stderr)
-        return 2
-
-    return command
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 
 from mrta_opt import cli
+from mrta_opt._cli_plugins import PLUGIN_GROUP
 
 ROOT = Path(__file__).resolve().parents[1]
-TRAIN = importlib.metadata.EntryPoint("train", "learning.cli:register", cli.PLUGIN_GROUP)
+TRAIN = importlib.metadata.EntryPoint("train", "learning.cli:register", PLUGIN_GROUP)
 
 
 def _entry_points(found):
@@ -28,7 +29,7 @@ def test_pyproject_registers_the_train_plugin():
     except ModuleNotFoundError:  # Python 3.10
         import tomli as tomllib
     doc = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
-    assert doc["project"]["entry-points"][cli.PLUGIN_GROUP] == {"train": TRAIN.value}
+    assert doc["project"]["entry-points"][PLUGIN_GROUP] == {"train": TRAIN.value}
     assert "learning*" in doc["tool"]["setuptools"]["packages"]["find"]["include"]
     assert doc["tool"]["setuptools"]["package-data"]["learning"] == ["configs/*.toml"]
     assert TRAIN.load().__name__ == "register"
@@ -98,7 +99,7 @@ def test_python_m_learning_train_reports_config_errors_the_same_way(tmp_path):
 
 
 def test_a_broken_plugin_does_not_break_the_other_commands(monkeypatch, capsys):
-    broken = importlib.metadata.EntryPoint("train", "no_such_module:register", cli.PLUGIN_GROUP)
+    broken = importlib.metadata.EntryPoint("train", "no_such_module:register", PLUGIN_GROUP)
     monkeypatch.setattr(importlib.metadata, "entry_points", _entry_points([broken]))
     assert cli.main(["methods"]) == 0
     assert cli.main(["train"]) == 2
