@@ -42,8 +42,9 @@ from learning.rewards import (
     optimality,
     reward,
 )
-from mrta_opt.bidders.base import Bids, LocalView
+from mrta_opt.bidders.base import Bids
 from mrta_opt.bidders.neural.observation import OBS_VERSION, Observation, observe
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine, StepResult, step_many
 
 __all__ = ["RoundOutcome", "VecCbbaEnv", "global_state"]

@@ -39,8 +39,9 @@ from pettingzoo import ParallelEnv
 from learning.data import TrainingWorld
 from learning.env import VecCbbaEnv
 from learning.rewards import RewardWeights
-from mrta_opt.bidders.base import Bids, LocalView
+from mrta_opt.bidders.base import Bids
 from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine
 
 __all__ = ["CbbaParallelEnv"]

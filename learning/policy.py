@@ -34,10 +34,11 @@ import torch
 from numpy.typing import NDArray
 from torch import Tensor, nn
 
-from mrta_opt.bidders.base import Bids, LocalView
+from mrta_opt.bidders.base import Bids
 from mrta_opt.bidders.marginal import WarpedBidder
 from mrta_opt.bidders.neural import OBS_VERSION, BidNet, learned_bids, observe_many, run_net
 from mrta_opt.bidders.neural.bidder import PAPER_OFFSET
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus.table import outbids
 
 __all__ = ["GLOBAL_FEATURES", "Actor", "Critic", "Decisions", "RolloutPolicy"]

@@ -20,11 +20,9 @@ from __future__ import annotations
 from typing import Any
 
 from mrta_opt.bidders.base import (
-    AgentArrays,
     BaseBidder,
     Bidder,
     Bids,
-    LocalView,
     as_bids,
     bid_scale,
     bid_views,
@@ -33,6 +31,7 @@ from mrta_opt.bidders.base import (
 from mrta_opt.bidders.classic import PathTimeBidder, TimeDiscountedBidder
 from mrta_opt.bidders.marginal import MarginalBidder, WarpedBidder
 from mrta_opt.bidders.shipped import shipped_models
+from mrta_opt.bidders.view import AgentArrays, LocalView
 from mrta_opt.errors import InvalidOptionError
 
 __all__ = [

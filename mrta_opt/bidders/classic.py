@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mrta_opt.bidders.base import BaseBidder, Bids, LocalView, length_margin
+from mrta_opt.bidders.base import BaseBidder, Bids, length_margin
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.registry import check_bool, check_number
 
 __all__ = ["PathTimeBidder", "TimeDiscountedBidder"]

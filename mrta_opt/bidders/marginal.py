@@ -11,7 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import BaseBidder, Bids, LocalView, length_margin
+from mrta_opt.bidders.base import BaseBidder, Bids, length_margin
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.registry import check_number
 
 __all__ = ["MarginalBidder", "WarpedBidder"]

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from mrta_opt.bidders.base import LocalView
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus.engine import CbbaEngine, StepResult, TradeStepResult
 
 __all__ = ["step_many"]

@@ -13,7 +13,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import Bidder, LocalView, as_bids
+from mrta_opt.bidders.base import Bidder, as_bids
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus.state import AgentState, route_lengths
 from mrta_opt.problem import Problem
 from mrta_opt.routing import insertion_values, path_edges

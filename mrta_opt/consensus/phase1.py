@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mrta_opt.bidders.base import Bidder, Bids, LocalView, as_bids, check_bids
+from mrta_opt.bidders.base import Bidder, Bids, as_bids, check_bids
+from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import outbids
 from mrta_opt.problem import Problem

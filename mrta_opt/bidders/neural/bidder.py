@@ -46,10 +46,11 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import BaseBidder, Bids, LocalView
+from mrta_opt.bidders.base import BaseBidder, Bids
 from mrta_opt.bidders.marginal import WarpedBidder
 from mrta_opt.bidders.neural.nets import BidNet
 from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of, observe
+from mrta_opt.bidders.view import LocalView
 
 __all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
 

@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.bidders.base import LocalView
 from mrta_opt.bidders.marginal import WarpedBidder
+from mrta_opt.bidders.view import LocalView
 
 __all__ = [
     "FEATURES",
