@@ -250,7 +250,7 @@ def test_read_vrplib_refuses_folders_garbage_and_bad_solutions(tmp_path):
 
 
 def test_vrplib_writer_checks_the_matrix_size_before_allocating(monkeypatch, tmp_path):
-    import mrta_opt.export as export
+    import mrta_opt.export.vrplib as export
 
     monkeypatch.setattr(export, "VRPLIB_MAX_MATRIX_LOCATIONS", 6)
     with pytest.raises(ProblemTooLargeError, match="at most 6 locations"):

@@ -1,7 +1,5 @@
-"""Formats other tools read: VRPLIB (routing solvers such as PyVRP) and CSV of routes.
+"""VRPLIB, the way PyVRP reads it.
 
-VRPLIB, the way PyVRP reads it
-------------------------------
 :func:`write_vrplib` writes the open multi-depot problem as a VRPLIB
 instance that ``pyvrp.read(path, round_func="exact")`` turns into the same
 problem:
@@ -39,18 +37,10 @@ the clients, one or more depots. A depot with ``VEHICLES`` but no
 ``VEHICLES_DEPOT_SECTION`` gives that many agents at the (first) depot.
 Closed-route instances (``CVRP``) are read as *open* routes: the return
 leg is not part of the cost here.
-
-CSV of routes
--------------
-:func:`write_routes_csv` writes one row per stop, columns ``agent, order,
-task, x, y``: order 0 is the agent's start (``task`` empty), then its tasks
-in route order from 1.
 """
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import os
 from collections.abc import Iterable
@@ -62,11 +52,11 @@ import numpy as np
 
 from mrta_opt.errors import (
     DataFormatError,
-    InvalidSolutionError,
     PathError,
     ProblemTooLargeError,
     SolverUnavailableError,
 )
+from mrta_opt.export.instance import split_instance
 from mrta_opt.files import atomic_write, check_output_path, read_regular_text
 from mrta_opt.io import SolvedInstance
 from mrta_opt.problem import Problem
@@ -77,12 +67,9 @@ __all__ = [
     "VRPLIB_MAX_MATRIX_LOCATIONS",
     "VRPLIB_MAX_WEIGHT",
     "VRPLIB_RESOLUTION",
-    "read_routes_csv",
     "read_vrplib",
-    "split_instance",
     "vrplib_instance",
     "vrplib_unit",
-    "write_routes_csv",
     "write_vrplib",
 ]
 
@@ -111,30 +98,6 @@ def _vrplib() -> Any:
             "VRPLIB files need the vrplib package: pip install 'mrta-opt[vrplib]'"
         ) from None
     return vrplib
-
-
-def split_instance(obj: Any, problem: Problem | None = None) -> tuple[Problem, Solution | None]:
-    """``(problem, solution or None)`` from a Problem, a SolvedInstance or a Solution + problem.
-
-    Raises
-    ------
-    InvalidSolutionError
-        For a Solution without ``problem`` or one that does not fit it.
-    TypeError
-        For anything else.
-    """
-    if isinstance(obj, SolvedInstance):
-        return obj.problem, obj.solution
-    if isinstance(obj, Problem):
-        return obj, None
-    if isinstance(obj, Solution):
-        if problem is None:
-            raise InvalidSolutionError(
-                "a Solution needs its problem: pass problem=, or a SolvedInstance"
-            )
-        obj.verify(problem)
-        return problem, obj
-    raise TypeError(f"expected a Problem, Solution or SolvedInstance, got {type(obj).__name__}")
 
 
 def vrplib_unit(problem: Problem) -> float:
@@ -470,72 +433,3 @@ def read_vrplib(path: PathLike, solution: PathLike | None = None) -> Problem | S
     except Exception as exc:
         raise DataFormatError(f"{solution}: does not fit its instance: {exc}") from None
     return SolvedInstance(problem, sol)
-
-
-def write_routes_csv(
-    obj: Any,
-    path: PathLike,
-    *,
-    problem: Problem | None = None,
-    sources: Iterable[PathLike] = (),
-) -> Path:
-    """Write the routes as CSV: ``agent, order, task, x, y``, one row per stop.
-
-    Order 0 is the agent's start (``task`` empty), then its tasks in route
-    order. Agents without tasks keep their start row.
-
-    Raises
-    ------
-    InvalidSolutionError
-        When ``obj`` holds no solution.
-    PathError
-        For an output that is not a regular file or new name, or one of
-        ``sources``.
-    """
-    prob, sol = split_instance(obj, problem)
-    if sol is None:
-        raise InvalidSolutionError("a CSV of routes needs a solution; solve the problem first")
-    rows = ["agent,order,task,x,y"]
-    for a, route in enumerate(sol.routes):
-        x, y = prob.agents[a]
-        rows.append(f"{a},0,,{float(x)!r},{float(y)!r}")
-        for k, j in enumerate(route, start=1):
-            x, y = prob.tasks[j]
-            rows.append(f"{a},{k},{j},{float(x)!r},{float(y)!r}")
-    text = "\n".join(rows) + "\n"
-    atomic_write(path, lambda tmp: tmp.write_text(text, encoding="utf-8"), sources=sources)
-    return Path(os.fspath(path))
-
-
-def read_routes_csv(path: PathLike) -> dict[int, list[int]]:
-    """The routes of a CSV written by :func:`write_routes_csv`: agent -> task list.
-
-    Raises
-    ------
-    DataFormatError
-        When a column is missing or an agent, order or task is not a
-        non-negative integer (and :class:`PathError` for a path that is not
-        a regular file).
-    """
-    text = read_regular_text(path, "routes CSV")
-    routes: dict[int, list[tuple[int, int]]] = {}
-    reader = csv.DictReader(io.StringIO(text, newline=""))
-    missing = {"agent", "order", "task"} - set(reader.fieldnames or ())
-    if missing:
-        raise DataFormatError(f"{path}: no column {', '.join(sorted(missing))} in the header")
-    for line, row in enumerate(reader, start=2):
-        try:
-            a = int(row["agent"])
-            order = int(row["order"])
-            task = None if row["task"] in ("", None) else int(row["task"])
-        except (TypeError, ValueError):
-            raise DataFormatError(
-                f"{path}: line {line}: agent, order and task must be integers, got "
-                f"{row.get('agent')!r}, {row.get('order')!r}, {row.get('task')!r}"
-            ) from None
-        if a < 0 or order < 0 or (task is not None and task < 0):
-            raise DataFormatError(f"{path}: line {line}: negative agent, order or task")
-        routes.setdefault(a, [])
-        if task is not None:
-            routes[a].append((order, task))
-    return {a: [j for _, j in sorted(stops)] for a, stops in routes.items()}
