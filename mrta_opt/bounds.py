@@ -14,7 +14,7 @@ from mrta_opt.problem import Problem
 
 __all__ = ["RELAXATIONS", "assignment_bound", "lower_bound"]
 
-RELAXATIONS: tuple[str, ...] = ("assignment", "lp", "lp+cuts")
+RELAXATIONS: tuple[str, ...] = ("assignment", "lp", "lp+cuts", "sp")
 
 
 def lower_bound(
@@ -32,19 +32,20 @@ def lower_bound(
     ----------
     problem : Problem
         The instance.
-    relaxation : {'assignment', 'lp', 'lp+cuts'}
+    relaxation : {'assignment', 'lp', 'lp+cuts', 'sp'}
         ``"assignment"``: every task gets a distinct cheapest predecessor
         (degree rows only, a linear assignment); ``"lp"``: the LP relaxation
         of ``formulation``; ``"lp+cuts"``: the root of ``solve(p, "milp")``
         with that formulation, the strongest: the LP after the cut loop
         (subtour and rounded-capacity cuts); for ``"load"``, the DFJ root
         loop, then the load model on the arcs reduced-cost fixing keeps, cut
-        again.
-    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
-        Model whose LP is used; ``"auto"`` (default) is ``"load"`` when the
-        capacity is tight (at most ``ceil(N_t / N_a) + 2``) and ``"dfj"``
-        otherwise, as for ``solve(p, "milp")``
-        (:func:`mrta_opt.cut_loop.resolve_formulation`).
+        again; ``"sp"``: ``"lp+cuts"`` of ``formulation="sp"``.
+    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz', 'sp'}
+        Model whose LP is used; ``"auto"`` (default) as for
+        ``solve(p, "milp")`` (:func:`mrta_opt.cut_loop.resolve_formulation`).
+        ``"sp"``: the route LP by column generation over ng-routes (a
+        Lagrangian bound if stopped early), with rounded capacity cuts for
+        ``"lp+cuts"``.
     backend, solver : str
         As for ``solve(p, "milp", ...)``.
     time_limit : float, optional
@@ -77,6 +78,14 @@ def lower_bound(
     cut_loop.check_milp_options(
         formulation=formulation, backend=backend, solver=solver, time_limit=time_limit
     )
+    if relaxation == "sp":
+        if formulation not in ("auto", cut_loop.SP_FORMULATION):
+            raise InvalidOptionError(
+                "relaxation 'sp' is the root of formulation 'sp'; got "
+                f"formulation={formulation!r} (leave it at 'auto', or ask for 'lp+cuts')"
+            )
+        relaxation, formulation = "lp+cuts", cut_loop.SP_FORMULATION
+        cut_loop.check_milp_options(formulation=formulation, backend=backend, solver=solver)
     formulation = cut_loop.resolve_formulation(problem, formulation, backend)
     if problem.n_tasks == 0:
         return 0.0
@@ -84,6 +93,13 @@ def lower_bound(
     unit, scale = cut_loop.normalise(problem)
     if relaxation == "assignment":
         return assignment_bound(unit) * scale
+    if formulation == cut_loop.SP_FORMULATION:
+        from mrta_opt.sp import sp_root_bound
+
+        bound, inc_cost = sp_root_bound(unit, time_limit=time_limit, cuts=relaxation == "lp+cuts")
+        if bound == -math.inf:
+            raise MrtaError("HiGHS did not solve the route LP relaxation")
+        return float(min(bound, inc_cost)) * scale
     setup = cut_loop.SolverSetup(backend, solver)
     if relaxation == "lp":
         loop = cut_loop.start_loop(unit, formulation, setup, time_limit)

@@ -47,6 +47,7 @@ from mrta_opt.formulation.model import MilpModel
 from mrta_opt.heuristics.insertion import sequential_greedy
 from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.problem import Problem
+from mrta_opt.registry import check_int
 from mrta_opt.routing import insertion_costs
 
 __all__ = [
@@ -54,6 +55,7 @@ __all__ = [
     "LOAD_SLACK",
     "MODEL_SCALE",
     "OPTIMALITY_TOL",
+    "SP_FORMULATION",
     "SolverSetup",
     "capacity_tight",
     "check_milp_options",
@@ -71,8 +73,11 @@ __all__ = [
     "start_loop",
 ]
 
-#: what ``formulation=`` accepts: ``"auto"`` and the model variants
-FORMULATION_CHOICES: tuple[str, ...] = ("auto", *FORMULATIONS)
+#: the route (set-partitioning) formulation, solved by :mod:`mrta_opt.sp` on HiGHS
+SP_FORMULATION = "sp"
+
+#: what ``formulation=`` accepts: ``"auto"``, the model variants and ``"sp"``
+FORMULATION_CHOICES: tuple[str, ...] = ("auto", *FORMULATIONS, SP_FORMULATION)
 Routes = tuple[tuple[int, ...], ...]
 
 
@@ -142,7 +147,7 @@ def resolve_formulation(problem: Problem, formulation: str, backend: str = "high
     """
     if formulation == "auto":
         return "load" if capacity_tight(problem) and backend != "scip" else "dfj"
-    if formulation not in FORMULATIONS:
+    if formulation not in FORMULATION_CHOICES:
         raise InvalidOptionError(
             f"unknown formulation {formulation!r}; "
             f"available formulations: {', '.join(FORMULATION_CHOICES)}"
@@ -189,12 +194,15 @@ def check_milp_options(
     root_cuts: Any = None,
     warm_start: Any = True,
     presolve: Any = None,
+    max_columns: Any = None,
 ) -> None:
     """Check every option of ``solve(p, "milp", ...)`` before anything is built.
 
     Parameters
     ----------
     formulation, backend, solver, time_limit, mip_gap, threads, root_cuts, warm_start, presolve
+        As for :func:`mrta_opt.algorithms.milp.solve_milp`.
+    max_columns
         As for :func:`mrta_opt.algorithms.milp.solve_milp`.
 
     Raises
@@ -230,6 +238,12 @@ def check_milp_options(
         if not (isinstance(value, bool) or (optional and value is None)):
             accepted = "True, False or None" if optional else "True or False"
             raise InvalidOptionError(f"{name} must be {accepted}, got {value!r}")
+    check_int("milp", "max_columns", max_columns, minimum=1, allow_none=True)
+    if formulation == SP_FORMULATION and (backend != "highs" or solver not in (None, "highs")):
+        raise InvalidOptionError(
+            "formulation 'sp' runs on HiGHS through highspy: use backend='highs' "
+            f"(solver None or 'highs'), got backend={backend!r}, solver={solver!r}"
+        )
 
 
 def mission_scale(problem: Problem) -> float:

@@ -168,10 +168,14 @@ BAD_OPTIONS: dict[str, dict[str, st.SearchStrategy]] = {
         "mip_gap": NOT_NUMBER | st.none() | _below(0) | st.floats(min_value=1.0),
         "formulation": st.text(max_size=4) | st.integers() | st.none(),
         "backend": st.text(max_size=4) | st.lists(st.text(max_size=2), max_size=1) | st.none(),
+        "max_columns": NOT_INT | st.integers(max_value=0),
     },
 }
 # values some generated strategies can hit that are legal after all
-LEGAL = {("cbba", "bidder"): {"warped", "marginal", "path_time"}}
+LEGAL = {
+    ("cbba", "bidder"): {"warped", "marginal", "path_time"},
+    ("milp", "formulation"): {"auto", "dfj", "flow", "mtz", "load", "sp"},
+}
 
 
 @st.composite

@@ -7,6 +7,7 @@ import time
 
 from mrta_opt.cut_loop import (
     OPTIMALITY_TOL,
+    SP_FORMULATION,
     SolverSetup,
     check_milp_options,
     mip_loop,
@@ -37,6 +38,7 @@ def solve_milp(
     root_cuts: bool | None = None,
     warm_start: bool = True,
     presolve: bool | None = None,
+    max_columns: int | None = None,
 ) -> MethodResult:
     """Exact MILP (a cut loop around the solver) on HiGHS, Pyomo, cvxpy or PuLP/CBC.
 
@@ -44,11 +46,13 @@ def solve_milp(
     ----------
     problem : Problem
         The instance.
-    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz'}
-        Model variant (see :mod:`mrta_opt.formulation.build`). ``"auto"``
-        (default): ``"load"`` when the capacity is tight (at most
-        ``ceil(N_t / N_a) + 2``), else ``"dfj"`` (see
-        :func:`resolve_formulation`); ``info["formulation"]``
+    formulation : {'auto', 'dfj', 'load', 'flow', 'mtz', 'sp'}
+        Model variant (see :mod:`mrta_opt.formulation.build`), or ``"sp"``:
+        set partitioning over routes, by column generation, rounded
+        capacity cuts and reduced-cost route enumeration
+        (:mod:`mrta_opt.sp`; HiGHS only), the fastest on tight capacities
+        and slow on loose ones. ``"auto"`` (default): see
+        :func:`~mrta_opt.cut_loop.resolve_formulation`; ``info["formulation"]``
         records the one used.
     backend : {'highs', 'pyomo', 'cvxpy', 'pulp', 'scip'}
         Modelling layer / solver interface.
@@ -70,12 +74,21 @@ def solve_milp(
     threads : int, optional
         Solver threads, an integer >= 1.
     root_cuts : bool, optional
-        Run the LP cut loop at the root (default: for ``dfj`` and ``load``).
+        Run the LP cut loop at the root (default: for ``dfj``, ``load`` and
+        ``sp``, whose cuts are the rounded capacity cuts on the route LP).
     warm_start : bool
         Give the solver the best known routes (greedy at first).
     presolve : bool, optional
         HiGHS presolve; default off for ``dfj``/``load`` (faster on these
-        models, measured), the solver's default otherwise.
+        models, measured), the solver's default otherwise (for ``sp``, in
+        its MIPs).
+    max_columns : int, optional
+        ``formulation="sp"`` only (ignored otherwise): the most enumerated
+        routes its final MIP may hold (default
+        :data:`mrta_opt.sp.MAX_COLUMNS`, 20000). When more routes lie within
+        the gap and the routes kept prove nothing, the ``load`` cut loop
+        (``dfj`` on loose capacities) finishes the solve from the SP
+        incumbent and bound; ``info["sp"]["fallback"]`` says so.
 
     Raises
     ------
@@ -93,6 +106,7 @@ def solve_milp(
         root_cuts=root_cuts,
         warm_start=warm_start,
         presolve=presolve,
+        max_columns=max_columns,
     )
     formulation = resolve_formulation(problem, formulation, backend)
     if problem.n_tasks == 0:
@@ -102,6 +116,9 @@ def solve_milp(
             bound=0.0,
             info={"formulation": formulation, "backend": backend, "rows": 0, "columns": 0},
         )
+    if formulation == SP_FORMULATION:
+        return _solve_sp(problem, time_limit, float(mip_gap), threads, root_cuts,
+                         warm_start, presolve, max_columns)  # fmt: skip
     if presolve is None and formulation in ("dfj", "load"):
         presolve = False
     t0 = time.perf_counter()
@@ -133,3 +150,62 @@ def solve_milp(
         if info.get(key) is not None:
             info[key] = info[key] * scale
     return MethodResult(routes=loop.incumbent, status=status, bound=bound, info=info)
+
+
+def _solve_sp(
+    problem: Problem,
+    time_limit: float | None,
+    mip_gap: float,
+    threads: int | None,
+    root_cuts: bool | None,
+    warm_start: bool,
+    presolve: bool | None,
+    max_columns: int | None,
+) -> MethodResult:
+    """``formulation="sp"``: the route formulation in mission units (:mod:`mrta_opt.sp`)."""
+    from mrta_opt.sp import MAX_COLUMNS, solve_sp
+
+    t0 = time.perf_counter()
+    unit, scale = normalise(problem)
+    res = solve_sp(
+        unit,
+        time_limit=time_limit,
+        mip_gap=mip_gap,
+        threads=threads,
+        max_columns=MAX_COLUMNS if max_columns is None else int(max_columns),
+        cuts=root_cuts is not False,
+        warm_start=warm_start,
+        presolve=presolve,
+    )
+    cost = problem.total_cost(res.routes)
+    bound = None if res.bound == -math.inf else min(res.bound * scale, cost)
+    gap = relative_gap(cost, bound)
+    if gap is not None and gap <= OPTIMALITY_TOL:
+        status = Status.OPTIMAL
+    elif res.stopped:
+        status = Status.FEASIBLE  # stopped at mip_gap
+    else:
+        status = Status.TIME_LIMIT
+    sp_info = dict(res.info)
+    for key in ("lp_bound", "root_bound", "enumeration_gap"):
+        if sp_info.get(key) is not None:
+            sp_info[key] = sp_info[key] * scale
+    info = {
+        "solver": _highs_version(),
+        "backend": "highs",
+        "formulation": SP_FORMULATION,
+        "columns": sp_info["columns"],
+        "cuts": sp_info["cuts"],
+        "lp_bound": sp_info["lp_bound"],
+        "root_bound": sp_info["root_bound"],
+        "scale": scale,
+        "total_s": time.perf_counter() - t0,
+        "sp": sp_info,
+    }
+    return MethodResult(routes=res.routes, status=status, bound=bound, info=info)
+
+
+def _highs_version() -> str:
+    from mrta_opt.backends.highs import new_highs
+
+    return f"HiGHS {new_highs().version()}"

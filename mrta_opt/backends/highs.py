@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from mrta_opt.backends.base import Session, SolveRequest, SolveResult
 from mrta_opt.formulation.model import MilpModel
 
-__all__ = ["HighsSession", "new_highs", "write_model"]
+__all__ = ["HighsSession", "new_highs", "use_threads", "write_model"]
 
 _banner_shown = False
 _scheduler_threads = 0  # threads the global HiGHS scheduler runs with (0: its default)
@@ -42,8 +42,9 @@ def new_highs() -> Any:
     return h
 
 
-def _use_threads(h: Any, threads: int | None) -> None:
-    """Set ``threads``; HiGHS's scheduler is global, so restart it when the count changes."""
+def use_threads(h: Any, threads: int | None) -> None:
+    """Set ``threads`` on ``h``; HiGHS's scheduler is global, so restart it when the count
+    changes (every ``highspy.Highs`` of the process must go through here)."""
     global _scheduler_threads
     import highspy
 
@@ -143,7 +144,7 @@ class HighsSession(Session):
         mip_gap, warm_start = request.mip_gap, request.warm_start
 
         h = self._highs(relax)
-        _use_threads(h, self.threads)
+        use_threads(h, self.threads)
         for key, value in self.options.items():
             h.setOptionValue(key, value)
         h.setOptionValue("time_limit", float("inf") if time_limit is None else float(time_limit))

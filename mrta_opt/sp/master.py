@@ -1,0 +1,365 @@
+"""The route master on HiGHS: columns are (agent, route) pairs.
+
+Rows, in this order:
+
+* ``cover[j]``: ``sum of the columns through task j == 1`` (a column that
+  visits ``j`` twice, an ng-route, counts 2);
+* ``agent[a]``: ``sum of agent a's columns <= 1``;
+* ``cut[S]``: ``sum of (arcs of the column into S) >= ceil(|S| / L_t)``, the
+  rounded capacity cuts, added as they are found.
+
+The LP is one ``highspy.Highs`` object kept for the whole column generation:
+columns and rows are added to it and it is re-solved from its last basis.
+:func:`solve_route_mip` builds a separate binary model over a chosen set of
+columns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from mrta_opt.backends.highs import new_highs, use_threads
+from mrta_opt.sp.cuts import inflow_coefficients
+
+__all__ = ["Columns", "LpResult", "MipResult", "RouteMaster", "solve_route_mip"]
+
+Route = tuple[int, ...]
+
+
+class Columns:
+    """A growing store of (agent, route) columns with their distances.
+
+    Routes are kept padded to ``L_t`` with -1 in :attr:`tasks`.
+    """
+
+    def __init__(self, length: int) -> None:
+        self.length = max(1, length)
+        self._agent: list[int] = []
+        self._tasks: list[NDArray[np.intp]] = []
+        self._cost: list[float] = []
+        self.index: dict[tuple[int, Route], int] = {}
+        self._cache: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]] | None = None
+
+    def __len__(self) -> int:
+        return len(self._agent)
+
+    def add(self, agent: int, route: Route, cost: float) -> int:
+        """Add a column unless present; its index either way."""
+        key = (int(agent), tuple(int(t) for t in route))
+        if key in self.index:
+            return self.index[key]
+        row = np.full(self.length, -1, dtype=np.intp)
+        row[: len(route)] = route
+        self.index[key] = len(self._agent)
+        self._agent.append(key[0])
+        self._tasks.append(row)
+        self._cost.append(float(cost))
+        self._cache = None
+        return self.index[key]
+
+    def arrays(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
+        """``(agent, tasks (n, L) padded with -1, cost)`` of every column."""
+        if self._cache is None:
+            self._cache = (
+                np.asarray(self._agent, dtype=np.intp),
+                np.vstack(self._tasks) if self._tasks else np.zeros((0, self.length), np.intp),
+                np.asarray(self._cost, dtype=np.float64),
+            )
+        return self._cache
+
+    def route(self, k: int) -> tuple[int, Route]:
+        """Agent and route of column ``k``."""
+        t = self._tasks[k]
+        return self._agent[k], tuple(int(v) for v in t[t >= 0])
+
+    def elementary(self) -> NDArray[np.bool_]:
+        """True for the columns that visit no task twice."""
+        _, tasks, _ = self.arrays()
+        s = np.sort(tasks, axis=1)
+        dup = (s[:, 1:] == s[:, :-1]) & (s[:, 1:] >= 0)
+        return ~dup.any(axis=1)
+
+
+def _matrix(
+    columns: Columns,
+    sel: NDArray[np.intp],
+    n_tasks: int,
+    n_agents: int,
+    cut_sets: NDArray[np.bool_],
+) -> sp.csc_matrix:
+    """Column-wise coefficients of columns ``sel`` in the cover, agent and cut rows."""
+    agent, tasks, _ = columns.arrays()
+    T = tasks[sel]
+    n = sel.size
+    col, pos = np.nonzero(T >= 0)
+    rows = [T[col, pos]]
+    cols = [col]
+    vals = [np.ones(col.size)]
+    rows.append(n_tasks + agent[sel])
+    cols.append(np.arange(n))
+    vals.append(np.ones(n))
+    if cut_sets.shape[0]:
+        coef = inflow_coefficients(cut_sets, T)  # (n_cuts, n)
+        ci, cj = np.nonzero(coef)
+        rows.append(n_tasks + n_agents + ci)
+        cols.append(cj)
+        vals.append(coef[ci, cj].astype(np.float64))
+    m = n_tasks + n_agents + cut_sets.shape[0]
+    A = sp.csc_matrix(
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n)
+    )
+    A.sum_duplicates()
+    return A
+
+
+@dataclass(frozen=True)
+class LpResult:
+    """One LP solve of the master.
+
+    Attributes
+    ----------
+    status : str
+        ``"optimal"``, ``"time_limit"`` or ``"error"``.
+    objective : float
+    values : ndarray
+        Column values.
+    task_duals, agent_duals, cut_duals : ndarray
+        Row duals, clipped to their valid signs (agent <= 0, cut >= 0).
+    dual_objective : float
+        ``sum(task_duals) + sum(agent_duals) + sum(cut_duals * k)``: with the
+        clipped duals, the value a Lagrangian bound starts from.
+    """
+
+    status: str
+    objective: float
+    values: NDArray[np.float64]
+    task_duals: NDArray[np.float64]
+    agent_duals: NDArray[np.float64]
+    cut_duals: NDArray[np.float64]
+    dual_objective: float
+
+
+class RouteMaster:
+    """The LP master: add columns and cuts, re-solve warm.
+
+    Parameters
+    ----------
+    n_agents, n_tasks, length : int
+        Sizes and ``L_t``.
+    threads : int, optional
+        HiGHS threads.
+    """
+
+    def __init__(self, n_agents: int, n_tasks: int, length: int, threads: int | None) -> None:
+        import highspy
+
+        self.n_agents, self.n_tasks, self.length = n_agents, n_tasks, length
+        self.columns = Columns(length)
+        self.cut_sets = np.zeros((0, n_tasks), dtype=bool)
+        self.cut_rhs = np.zeros(0)
+        self.threads = threads
+        self.h: Any = new_highs()
+        self._inf = highspy.kHighsInf
+        lo = np.concatenate([np.ones(n_tasks), np.full(n_agents, -self._inf)])
+        hi = np.ones(n_tasks + n_agents)
+        self.h.addRows(
+            n_tasks + n_agents, lo, hi, 0, np.zeros(n_tasks + n_agents, np.int32),
+            np.zeros(0, np.int32), np.zeros(0),
+        )  # fmt: skip
+        self._in_lp = 0  # columns already passed to HiGHS
+        self.lp_solves = 0
+
+    @property
+    def n_cuts(self) -> int:
+        """Capacity cuts in the model."""
+        return int(self.cut_sets.shape[0])
+
+    def add_columns(self, routes: list[tuple[int, Route, float]]) -> int:
+        """Add ``(agent, route, cost)`` columns (duplicates skipped); how many were new."""
+        before = len(self.columns)
+        for a, r, c in routes:
+            self.columns.add(a, r, c)
+        self._flush()
+        return len(self.columns) - before
+
+    def _flush(self) -> None:
+        n = len(self.columns)
+        if n == self._in_lp:
+            return
+        sel = np.arange(self._in_lp, n, dtype=np.intp)
+        A = _matrix(self.columns, sel, self.n_tasks, self.n_agents, self.cut_sets)
+        _, _, cost = self.columns.arrays()
+        self.h.addCols(
+            sel.size, cost[sel], np.zeros(sel.size), np.full(sel.size, self._inf),
+            int(A.nnz), A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data,
+        )  # fmt: skip
+        self._in_lp = n
+
+    def add_cuts(self, sets: list[tuple[int, ...]]) -> None:
+        """Add the rows ``inflow(S) >= ceil(|S| / L_t)`` for each set."""
+        if not sets:
+            return
+        member = np.zeros((len(sets), self.n_tasks), dtype=bool)
+        for k, S in enumerate(sets):
+            member[k, list(S)] = True
+        rhs = np.array([math.ceil(len(S) / self.length) for S in sets], dtype=np.float64)
+        _, tasks, _ = self.columns.arrays()
+        coef = sp.csr_matrix(inflow_coefficients(member, tasks).astype(np.float64))
+        self.h.addRows(
+            len(sets), rhs, np.full(len(sets), self._inf), int(coef.nnz),
+            coef.indptr.astype(np.int32), coef.indices.astype(np.int32), coef.data,
+        )  # fmt: skip
+        self.cut_sets = np.vstack([self.cut_sets, member])
+        self.cut_rhs = np.concatenate([self.cut_rhs, rhs])
+
+    def solve(self, time_limit: float | None) -> LpResult:
+        """Re-solve the LP from its last basis."""
+        import highspy
+
+        h = self.h
+        use_threads(h, self.threads)
+        h.setOptionValue("time_limit", math.inf if time_limit is None else float(time_limit))
+        h.run()
+        self.lp_solves += 1
+        ms = h.getModelStatus()
+        status = {
+            highspy.HighsModelStatus.kOptimal: "optimal",
+            highspy.HighsModelStatus.kTimeLimit: "time_limit",
+            highspy.HighsModelStatus.kInterrupt: "time_limit",
+        }.get(ms, "error")
+        sol = h.getSolution()
+        n_t, n_a = self.n_tasks, self.n_agents
+        y = np.asarray(sol.row_dual, dtype=np.float64)
+        if status != "optimal" or y.size != n_t + n_a + self.n_cuts:
+            empty = np.zeros(0)
+            return LpResult(status, math.nan, empty, empty, empty, empty, -math.inf)
+        pi = y[:n_t]
+        mu = np.minimum(y[n_t : n_t + n_a], 0.0)
+        sigma = np.maximum(y[n_t + n_a :], 0.0)
+        dual_obj = float(pi.sum() + mu.sum() + sigma @ self.cut_rhs)
+        return LpResult(
+            status,
+            float(h.getInfo().objective_function_value),
+            np.asarray(sol.col_value, dtype=np.float64),
+            pi,
+            mu,
+            sigma,
+            dual_obj,
+        )
+
+    def reduced_costs(self) -> NDArray[np.float64]:
+        """HiGHS's reduced costs of the columns at the last solve."""
+        return np.asarray(self.h.getSolution().col_dual, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class MipResult:
+    """A binary solve over chosen columns.
+
+    Attributes
+    ----------
+    status : str
+        ``"optimal"``, ``"time_limit"``, ``"infeasible"`` or ``"error"``.
+    chosen : list of int
+        Indices (into the columns given) of the columns set to 1, or empty.
+    objective : float
+        Cost of the chosen columns (``inf`` if none).
+    bound : float
+        HiGHS's dual bound over these columns (``-inf`` if none).
+    nodes : int
+    """
+
+    status: str
+    chosen: list[int]
+    objective: float
+    bound: float
+    nodes: int
+
+
+def solve_route_mip(
+    columns: Columns,
+    sel: NDArray[np.intp],
+    n_agents: int,
+    n_tasks: int,
+    cut_sets: NDArray[np.bool_],
+    cut_rhs: NDArray[np.float64],
+    *,
+    time_limit: float | None,
+    mip_gap: float,
+    threads: int | None,
+    warm: NDArray[np.intp] | None = None,
+    presolve: bool | None = None,
+) -> MipResult:
+    """Solve the binary master over columns ``sel`` (and the cuts) with HiGHS.
+
+    Parameters
+    ----------
+    columns : Columns
+        The column store.
+    sel : ndarray of intp
+        Columns of the model (elementary ones).
+    n_agents, n_tasks : int
+        Sizes.
+    cut_sets, cut_rhs : ndarray
+        Capacity cuts (membership and right-hand sides), valid for every
+        allocation, kept to tighten the relaxation.
+    time_limit : float, optional
+        Seconds.
+    mip_gap : float
+        HiGHS ``mip_rel_gap``.
+    threads : int, optional
+        HiGHS threads.
+    warm : ndarray of intp, optional
+        Positions in ``sel`` of a feasible allocation's columns.
+    presolve : bool, optional
+        HiGHS presolve (``None``: its default).
+    """
+    import highspy
+
+    A = _matrix(columns, sel, n_tasks, n_agents, cut_sets)
+    _, _, cost = columns.arrays()
+    inf = highspy.kHighsInf
+    n = sel.size
+    m = A.shape[0]
+    lo = np.concatenate([np.ones(n_tasks), np.full(n_agents, -inf), cut_rhs])
+    hi = np.concatenate([np.ones(n_tasks + n_agents), np.full(cut_rhs.size, inf)])
+    h = new_highs()
+    use_threads(h, threads)
+    h.passModel(
+        n, m, int(A.nnz), 1, 1, 0.0, cost[sel], np.zeros(n), np.ones(n), lo, hi,
+        A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data,
+        np.ones(n, dtype=np.int32),
+    )  # fmt: skip
+    h.setOptionValue("time_limit", math.inf if time_limit is None else float(time_limit))
+    h.setOptionValue("mip_rel_gap", float(mip_gap))
+    if presolve is not None:
+        h.setOptionValue("presolve", "on" if presolve else "off")
+    if warm is not None and len(warm):
+        x = np.zeros(n)
+        x[warm] = 1.0
+        h.setSolution(n, np.arange(n, dtype=np.int32), x)
+    h.run()
+    ms = h.getModelStatus()
+    status = {
+        highspy.HighsModelStatus.kOptimal: "optimal",
+        highspy.HighsModelStatus.kTimeLimit: "time_limit",
+        highspy.HighsModelStatus.kInterrupt: "time_limit",
+        highspy.HighsModelStatus.kInfeasible: "infeasible",
+    }.get(ms, "error")
+    info = h.getInfo()
+    bound = float(info.mip_dual_bound) if math.isfinite(info.mip_dual_bound) else -math.inf
+    if status == "infeasible":
+        bound = math.inf
+    chosen: list[int] = []
+    obj = math.inf
+    if int(info.primal_solution_status) == 2:
+        x = np.asarray(h.getSolution().col_value)
+        chosen = [int(k) for k in np.flatnonzero(x > 0.5)]
+        obj = float(cost[sel[chosen]].sum())
+    return MipResult(status, chosen, obj, bound, int(info.mip_node_count))
