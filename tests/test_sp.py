@@ -13,7 +13,13 @@ from hypothesis import strategies as st
 from mrta_opt import InvalidOptionError, Problem, lower_bound, solve
 from mrta_opt.cut_loop import OPTIMALITY_TOL, normalise
 from mrta_opt.sp import solve_sp
-from mrta_opt.sp.cuts import arc_flows, inflow_coefficients, separate_capacity_cuts
+from mrta_opt.sp.cuts import (
+    arc_flows,
+    inflow_coefficients,
+    separate_capacity_cuts,
+    separate_subset_rows,
+    subset_row_coefficients,
+)
 from mrta_opt.sp.enumerate import enumerate_routes
 from mrta_opt.sp.master import RouteMaster
 from mrta_opt.sp.pricing import (
@@ -41,17 +47,31 @@ def _route_rc(arcs, a: int, r: tuple[int, ...]) -> float:
     v = arcs.start[a, r[0]]
     for i, j in itertools.pairwise(r):
         v += arcs.task[i, j]
+    if arcs.sr_bits is not None:  # each subset-row cut the route meets twice
+        weights = arcs.penalty(np.left_shift(np.uint64(1), np.arange(64, dtype=np.uint64)))
+        bits = [int(arcs.sr_bits[t]) for t in r]
+        met = 0
+        for b in bits:
+            met |= b
+        for c in range(met.bit_length()):
+            hits = sum((b >> c) & 1 for b in bits)
+            v += weights[c] * (hits // 2)
     return float(v)
 
 
-def _random_duals(p: Problem, rng: np.random.Generator, n_cuts: int = 3):
+def _random_duals(p: Problem, rng: np.random.Generator, n_cuts: int = 3, n_sr: int = 4):
     n_a, n_t = p.n_agents, p.n_tasks
     scale = float(p.agent_task_dist.mean())
     pi = rng.uniform(0.0, 1.5 * scale, n_t)
     mu = -rng.uniform(0.0, 0.5 * scale, n_a)
     sets = rng.random((n_cuts, n_t)) < 0.5
     sigma = rng.uniform(0.0, 0.3 * scale, n_cuts)
-    return arc_costs(p.agent_task_dist, p.task_task_dist, pi, mu, sets, sigma), sets
+    triples = np.zeros((n_sr, n_t), dtype=bool)
+    for k in range(n_sr):
+        triples[k, rng.permutation(n_t)[:3]] = True
+    rho = -rng.uniform(0.0, 0.5 * scale, n_sr)
+    arcs = arc_costs(p.agent_task_dist, p.task_task_dist, pi, mu, sets, sigma, triples, rho)
+    return arcs, sets
 
 
 # -- pricing ---------------------------------------------------------------------------
@@ -118,11 +138,14 @@ def test_folded_duals_match_highs_reduced_costs():
         cols.append((a, r, unit.route_cost(a, r)))
     master.add_columns(cols)
     master.add_cuts([(0, 1, 2, 3, 4, 5), (2, 3, 7, 8, 9)])
+    master.add_subset_rows([(0, 1, 2), (3, 4, 5), (1, 6, 8)])
+    master.add_cuts([(4, 5, 6, 7, 8)])  # rows of both kinds, interleaved
     lp = master.solve(None)
     assert lp.status == "optimal"
+    c = master.cuts
     arcs = arc_costs(
         unit.agent_task_dist, unit.task_task_dist, lp.task_duals, lp.agent_duals,
-        master.cut_sets, lp.cut_duals,
+        c.cap_sets, lp.cut_duals, c.sr_sets, lp.sr_duals,
     )  # fmt: skip
     ours = np.array([_route_rc(arcs, *master.columns.route(k)) for k in range(len(cols))])
     np.testing.assert_allclose(ours, master.reduced_costs(), atol=1e-7)
@@ -155,6 +178,18 @@ def test_separation_finds_a_violated_capacity_cut():
     sets = separate_capacity_cuts(Y, 2)
     assert (0, 1, 2, 3) in sets  # y(S) = 3 > |S| - ceil(4 / 2) = 2
     assert separate_capacity_cuts(Y, 4) == []  # one route may hold all four
+
+
+def test_subset_row_cuts_separate_the_odd_cycle():
+    """Routes {0, 1}, {1, 2}, {0, 2} at 1/2 each: 1.5 on the triple's row."""
+    tasks = np.array([[0, 1, -1], [1, 2, -1], [2, 0, -1], [3, 4, 5]])
+    values = np.array([0.5, 0.5, 0.5, 1.0])
+    member = np.zeros((2, 6), dtype=bool)
+    member[0, [0, 1, 2]] = True
+    member[1, [3, 4, 5]] = True
+    assert subset_row_coefficients(member, tasks).tolist() == [[1, 1, 1, 0], [0, 0, 0, 1]]
+    assert separate_subset_rows(tasks, values, 6) == [(0, 1, 2)]
+    assert separate_subset_rows(tasks, values, 6, known={(0, 1, 2)}) == []
 
 
 def test_enumeration_holds_every_route_within_the_gap():
@@ -217,7 +252,7 @@ def test_sp_equals_load_and_dfj_on_small_tight_worlds(seed):
 
 
 def test_sp_on_a_twenty_agent_tight_world_uses_the_enumeration():
-    p = validation_set(20, 1, capacity="tight")[0]
+    p = validation_set(20, 13, capacity="tight")[12]  # the root leaves a gap
     s = solve(p, "milp", formulation="sp", threads=1)
     assert s.status == "optimal" and s.gap <= OPTIMALITY_TOL
     sp = s.info["sp"]

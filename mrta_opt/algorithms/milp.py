@@ -195,7 +195,7 @@ def _solve_sp(
         "backend": "highs",
         "formulation": SP_FORMULATION,
         "columns": sp_info["columns"],
-        "cuts": sp_info["cuts"],
+        "cuts": sp_info["cuts"] + sp_info.get("subset_rows", 0),
         "lp_bound": sp_info["lp_bound"],
         "root_bound": sp_info["root_bound"],
         "scale": scale,

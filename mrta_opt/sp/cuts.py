@@ -9,8 +9,8 @@ A column's coefficient is the number of its arcs entering ``S``. With every
 task covered once, ``inflow(S) = |S| - y(S)`` where ``y(S)`` is the flow on
 arcs inside ``S``, so the cut is violated when ``y(S) > |S| - k(S)``.
 Separation is heuristic (as in CVRPSEP): connected components of the
-fractional support, and greedy growth of a set from every task, adding the
-task most linked to it.
+support graph cut at several flow levels, and greedy growth of a set from
+every task, adding the task most linked to it, up to every task.
 """
 
 from __future__ import annotations
@@ -22,7 +22,13 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import connected_components
 
-__all__ = ["arc_flows", "inflow_coefficients", "separate_capacity_cuts"]
+__all__ = [
+    "arc_flows",
+    "inflow_coefficients",
+    "separate_capacity_cuts",
+    "separate_subset_rows",
+    "subset_row_coefficients",
+]
 
 
 def inflow_coefficients(member: NDArray[np.bool_], tasks: NDArray[np.intp]) -> NDArray[np.int64]:
@@ -50,6 +56,102 @@ def inflow_coefficients(member: NDArray[np.bool_], tasks: NDArray[np.intp]) -> N
     return coef
 
 
+def subset_row_coefficients(
+    member: NDArray[np.bool_], tasks: NDArray[np.intp]
+) -> NDArray[np.int64]:
+    """``floor(visits of T / 2)`` of each route for each triple ``T``.
+
+    Parameters
+    ----------
+    member : ndarray of bool, shape (n_sets, n_tasks)
+        The triples.
+    tasks : ndarray of intp, shape (n_routes, L)
+        Routes padded with -1.
+
+    Returns
+    -------
+    ndarray of int64, shape (n_sets, n_routes)
+    """
+    n_sets, n_t = member.shape
+    padded = np.zeros((n_sets, n_t + 1), dtype=bool)
+    padded[:, :n_t] = member
+    T = np.where(tasks >= 0, tasks, n_t)
+    return padded[:, T].sum(axis=2, dtype=np.int64) // 2
+
+
+def separate_subset_rows(
+    tasks: NDArray[np.intp],
+    values: NDArray[np.float64],
+    n_tasks: int,
+    *,
+    tol: float = 1e-3,
+    max_cuts: int = 16,
+    known: set[tuple[int, ...]] | None = None,
+) -> list[tuple[int, ...]]:
+    """Task triples ``T`` whose subset-row cut ``sum floor(|r & T| / 2) x_r <= 1``
+    the LP point violates, most violated first.
+
+    Every triple is scanned: for elementary routes, ``[|r & T| >= 2] =
+    [ij] + [ik] + [jk] - 2 [ijk]``, so the left-hand sides come from the
+    pair and triple co-occurrence of the fractional routes.
+
+    Parameters
+    ----------
+    tasks : ndarray of intp, shape (n_routes, L)
+        The columns' routes, padded with -1.
+    values : ndarray
+        Their LP values.
+    n_tasks : int
+        Tasks in the problem.
+    tol : float
+        Least violation reported.
+    max_cuts : int
+        At most this many triples.
+    known : set of tuple, optional
+        Triples already in the model (skipped).
+
+    Returns
+    -------
+    list of tuple of int
+    """
+    use = (values > 1e-9) & (values < 1.0 - 1e-9)
+    if use.sum() < 2 or n_tasks < 3:
+        return []
+    T, w = tasks[use], values[use]
+    M = np.zeros((T.shape[0], n_tasks + 1))
+    np.add.at(
+        M, (np.repeat(np.arange(T.shape[0]), T.shape[1]), np.where(T >= 0, T, n_tasks).ravel()), 1.0
+    )
+    M = np.minimum(M[:, :n_tasks], 1.0)
+    active = np.flatnonzero(M.sum(axis=0) > 0)
+    if active.size < 3:
+        return []
+    M = M[:, active]
+    pair = (M.T * w) @ M
+    found: list[tuple[float, tuple[int, ...]]] = []
+    known = known or set()
+    n = active.size
+    for a in range(n - 2):
+        triple = (M[:, a + 1 :].T * (w * M[:, a])) @ M[:, a + 1 :]  # [ijk] for i = a
+        lhs = pair[a, a + 1 :, None] + pair[a, None, a + 1 :] + pair[a + 1 :, a + 1 :] - 2 * triple
+        jj, kk = np.nonzero(np.triu(lhs, 1) > 1.0 + tol)
+        for j, k in zip(jj, kk):
+            key = (int(active[a]), int(active[a + 1 + j]), int(active[a + 1 + k]))
+            if key not in known:
+                found.append((float(lhs[j, k]) - 1.0, key))
+    found.sort(key=lambda f: -f[0])
+    out: list[tuple[int, ...]] = []
+    used = np.zeros(n_tasks, dtype=np.int64)
+    for _, key in found:
+        if len(out) >= max_cuts:
+            break
+        if used[list(key)].max() >= 2:
+            continue  # spread the cuts over the tasks
+        used[list(key)] += 1
+        out.append(key)
+    return out
+
+
 def arc_flows(
     tasks: NDArray[np.intp], values: NDArray[np.float64], n_tasks: int
 ) -> NDArray[np.float64]:
@@ -63,6 +165,10 @@ def arc_flows(
     ok = dst >= 0
     np.add.at(Y, (src[ok], dst[ok]), np.broadcast_to(v[:, None], src.shape)[ok])
     return Y
+
+
+#: the support graph is cut at these arc flows; each level's components are candidates
+_SUPPORT_LEVELS = (1e-9, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9)
 
 
 def _need(size: int, length: int) -> int:
@@ -138,12 +244,13 @@ def separate_capacity_cuts(
         return []  # one route may hold every task: k(S) = 1 always holds
     W = Y + Y.T
     candidates: list[NDArray[np.intp]] = []
-    n_comp, labels = connected_components(sp.csr_matrix(W > 1e-9), directed=False)
-    for c in range(n_comp):
-        S = np.flatnonzero(labels == c)
-        if S.size > length:
-            candidates.append(S)
-    candidates += _grown_sets(W, length, min(n_t, 3 * length + 1), tol)
+    for level in _SUPPORT_LEVELS:
+        n_comp, labels = connected_components(sp.csr_matrix(W > level), directed=False)
+        for c in range(n_comp):
+            S = np.flatnonzero(labels == c)
+            if S.size > length:
+                candidates.append(S)
+    candidates += _grown_sets(W, length, n_t, tol)
     scored: dict[tuple[int, ...], float] = {}
     known = known or set()
     for S in candidates:

@@ -10,7 +10,8 @@ Only the cheapest order of each (agent, task set) can be in an optimum, and
 the agent enters only at the first task, so partial paths with the same
 first task and the same task set are merged to the shortest (by distance,
 not reduced cost). The enumeration is backward, like the pricing DP, with
-the same completion bounds; it lowers the gap itself when the labels or the
+the same completion bounds and subset-row penalties (which depend only on
+the task set); it lowers the gap itself when the labels or the
 routes would pass their budgets, and says so (:attr:`Enumeration.gap`).
 """
 
@@ -118,11 +119,13 @@ def enumerate_routes(
     paths = np.arange(n_t, dtype=np.intp)[:, None]
     value = np.zeros(n_t)
     cost = np.zeros(n_t)
+    no_sr = np.zeros(n_t, dtype=np.uint64)
+    sr_bits = arcs.sr_bits if arcs.sr_bits is not None else no_sr
     keep = H[:, length - 1] <= gap
-    levels = [(paths[keep], value[keep], cost[keep])]
+    levels = [(paths[keep], value[keep], cost[keep], sr_bits[keep])]
     n_labels = int(keep.sum())
     for k in range(2, length + 1):
-        P, v, c = levels[-1]
+        P, v, c, sr = levels[-1]
         if not P.shape[0]:
             break
         room = H[:, length - k]
@@ -142,15 +145,21 @@ def enumerate_routes(
         nv, nb = np.concatenate(parts_v), np.concatenate(parts_b)
         if not li.size:
             break
+        if arcs.sr_bits is not None:
+            pen = arcs.penalty(sr[li] & sr_bits[j])
+            nv, nb = nv + pen, nb + pen
+            ok = nb <= gap
+            li, j, nv, nb = li[ok], j[ok], nv[ok], nb[ok]
         NP = np.column_stack([j, P[li]])
         nc = task_dist[j, P[li, 0]] + c[li]
+        nsr = sr[li] ^ sr_bits[j]
         idx = _merge(NP, nv, nc)
         gap = _cap(nb[idx], gap, max_labels)
         idx = idx[nb[idx] <= gap]
         n_labels += int(idx.size)
-        levels.append((NP[idx], nv[idx], nc[idx]))
+        levels.append((NP[idx], nv[idx], nc[idx], nsr[idx]))
     agents, tasks, rcs, costs = [], [], [], []
-    for P, v, c in levels:
+    for P, v, c, _ in levels:
         if not P.shape[0]:
             continue
         step = max(1, _BLOCK // n_a)

@@ -6,7 +6,8 @@ Rows, in this order:
   visits ``j`` twice, an ng-route, counts 2);
 * ``agent[a]``: ``sum of agent a's columns <= 1``;
 * ``cut[S]``: ``sum of (arcs of the column into S) >= ceil(|S| / L_t)``, the
-  rounded capacity cuts, added as they are found.
+  rounded capacity cuts, and ``sr[T]``: ``sum of floor(|column & T| / 2) <= 1``,
+  the subset-row cuts on task triples, both added as they are found.
 
 The LP is one ``highspy.Highs`` object kept for the whole column generation:
 columns and rows are added to it and it is re-solved from its last basis.
@@ -25,9 +26,9 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mrta_opt.backends.highs import new_highs, use_threads
-from mrta_opt.sp.cuts import inflow_coefficients
+from mrta_opt.sp.cuts import inflow_coefficients, subset_row_coefficients
 
-__all__ = ["Columns", "LpResult", "MipResult", "RouteMaster", "solve_route_mip"]
+__all__ = ["Columns", "CutRows", "LpResult", "MipResult", "RouteMaster", "solve_route_mip"]
 
 Route = tuple[int, ...]
 
@@ -91,7 +92,8 @@ def _matrix(
     sel: NDArray[np.intp],
     n_tasks: int,
     n_agents: int,
-    cut_sets: NDArray[np.bool_],
+    cuts: CutRows,
+    n_rows: int,
 ) -> sp.csc_matrix:
     """Column-wise coefficients of columns ``sel`` in the cover, agent and cut rows."""
     agent, tasks, _ = columns.arrays()
@@ -104,18 +106,64 @@ def _matrix(
     rows.append(n_tasks + agent[sel])
     cols.append(np.arange(n))
     vals.append(np.ones(n))
-    if cut_sets.shape[0]:
-        coef = inflow_coefficients(cut_sets, T)  # (n_cuts, n)
-        ci, cj = np.nonzero(coef)
-        rows.append(n_tasks + n_agents + ci)
-        cols.append(cj)
-        vals.append(coef[ci, cj].astype(np.float64))
-    m = n_tasks + n_agents + cut_sets.shape[0]
+    for member, where, coefficients in (
+        (cuts.cap_sets, cuts.cap_rows, inflow_coefficients),
+        (cuts.sr_sets, cuts.sr_rows, subset_row_coefficients),
+    ):
+        if member.shape[0]:
+            coef = coefficients(member, T)  # (n_cuts, n)
+            ci, cj = np.nonzero(coef)
+            rows.append(where[ci])
+            cols.append(cj)
+            vals.append(coef[ci, cj].astype(np.float64))
     A = sp.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(m, n)
+        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n_rows, n)
     )
     A.sum_duplicates()
     return A
+
+
+@dataclass
+class CutRows:
+    """The cuts of a master and the rows they hold.
+
+    Attributes
+    ----------
+    cap_sets : ndarray of bool, shape (n_cap, n_tasks)
+        Rounded capacity cuts ``inflow(S) >= cap_rhs``.
+    cap_rhs : ndarray
+        ``ceil(|S| / L_t)``.
+    cap_rows : ndarray of intp
+        Their rows.
+    sr_sets : ndarray of bool, shape (n_sr, n_tasks)
+        Subset-row triples (``<= 1``).
+    sr_rows : ndarray of intp
+        Their rows.
+    """
+
+    cap_sets: NDArray[np.bool_]
+    cap_rhs: NDArray[np.float64]
+    cap_rows: NDArray[np.intp]
+    sr_sets: NDArray[np.bool_]
+    sr_rows: NDArray[np.intp]
+
+    @classmethod
+    def empty(cls, n_tasks: int) -> CutRows:
+        """No cuts."""
+        none = np.zeros((0, n_tasks), dtype=bool)
+        idx = np.zeros(0, dtype=np.intp)
+        return cls(none, np.zeros(0), idx, none.copy(), idx.copy())
+
+    def stacked(self, first_row: int) -> CutRows:
+        """The same cuts on consecutive rows from ``first_row`` (capacity, then subset-row)."""
+        n_cap = self.cap_sets.shape[0]
+        return CutRows(
+            self.cap_sets,
+            self.cap_rhs,
+            first_row + np.arange(n_cap, dtype=np.intp),
+            self.sr_sets,
+            first_row + n_cap + np.arange(self.sr_sets.shape[0], dtype=np.intp),
+        )
 
 
 @dataclass(frozen=True)
@@ -129,11 +177,13 @@ class LpResult:
     objective : float
     values : ndarray
         Column values.
-    task_duals, agent_duals, cut_duals : ndarray
-        Row duals, clipped to their valid signs (agent <= 0, cut >= 0).
+    task_duals, agent_duals, cut_duals, sr_duals : ndarray
+        Row duals, clipped to their valid signs (agent <= 0, capacity cut
+        >= 0, subset-row cut <= 0).
     dual_objective : float
-        ``sum(task_duals) + sum(agent_duals) + sum(cut_duals * k)``: with the
-        clipped duals, the value a Lagrangian bound starts from.
+        ``sum(task_duals) + sum(agent_duals) + sum(cut_duals * k) +
+        sum(sr_duals)``: with the clipped duals, the value a Lagrangian bound
+        starts from.
     """
 
     status: str
@@ -142,6 +192,7 @@ class LpResult:
     task_duals: NDArray[np.float64]
     agent_duals: NDArray[np.float64]
     cut_duals: NDArray[np.float64]
+    sr_duals: NDArray[np.float64]
     dual_objective: float
 
 
@@ -161,8 +212,8 @@ class RouteMaster:
 
         self.n_agents, self.n_tasks, self.length = n_agents, n_tasks, length
         self.columns = Columns(length)
-        self.cut_sets = np.zeros((0, n_tasks), dtype=bool)
-        self.cut_rhs = np.zeros(0)
+        self.cuts = CutRows.empty(n_tasks)
+        self.n_rows = n_tasks + n_agents
         self.threads = threads
         self.h: Any = new_highs()
         self._inf = highspy.kHighsInf
@@ -178,7 +229,12 @@ class RouteMaster:
     @property
     def n_cuts(self) -> int:
         """Capacity cuts in the model."""
-        return int(self.cut_sets.shape[0])
+        return int(self.cuts.cap_sets.shape[0])
+
+    @property
+    def n_sr(self) -> int:
+        """Subset-row cuts in the model."""
+        return int(self.cuts.sr_sets.shape[0])
 
     def add_columns(self, routes: list[tuple[int, Route, float]]) -> int:
         """Add ``(agent, route, cost)`` columns (duplicates skipped); how many were new."""
@@ -193,7 +249,7 @@ class RouteMaster:
         if n == self._in_lp:
             return
         sel = np.arange(self._in_lp, n, dtype=np.intp)
-        A = _matrix(self.columns, sel, self.n_tasks, self.n_agents, self.cut_sets)
+        A = _matrix(self.columns, sel, self.n_tasks, self.n_agents, self.cuts, self.n_rows)
         _, _, cost = self.columns.arrays()
         self.h.addCols(
             sel.size, cost[sel], np.zeros(sel.size), np.full(sel.size, self._inf),
@@ -201,22 +257,51 @@ class RouteMaster:
         )  # fmt: skip
         self._in_lp = n
 
+    def _add_rows(
+        self, member: NDArray[np.bool_], coef: NDArray[np.int64], lo: NDArray[np.float64],
+        hi: NDArray[np.float64],
+    ) -> NDArray[np.intp]:  # fmt: skip
+        rows = sp.csr_matrix(coef.astype(np.float64))
+        self.h.addRows(
+            member.shape[0], lo, hi, int(rows.nnz), rows.indptr.astype(np.int32),
+            rows.indices.astype(np.int32), rows.data,
+        )  # fmt: skip
+        where = self.n_rows + np.arange(member.shape[0], dtype=np.intp)
+        self.n_rows += member.shape[0]
+        return where
+
+    def _members(self, sets: list[tuple[int, ...]]) -> NDArray[np.bool_]:
+        member = np.zeros((len(sets), self.n_tasks), dtype=bool)
+        for k, S in enumerate(sets):
+            member[k, list(S)] = True
+        return member
+
     def add_cuts(self, sets: list[tuple[int, ...]]) -> None:
         """Add the rows ``inflow(S) >= ceil(|S| / L_t)`` for each set."""
         if not sets:
             return
-        member = np.zeros((len(sets), self.n_tasks), dtype=bool)
-        for k, S in enumerate(sets):
-            member[k, list(S)] = True
+        member = self._members(sets)
         rhs = np.array([math.ceil(len(S) / self.length) for S in sets], dtype=np.float64)
         _, tasks, _ = self.columns.arrays()
-        coef = sp.csr_matrix(inflow_coefficients(member, tasks).astype(np.float64))
-        self.h.addRows(
-            len(sets), rhs, np.full(len(sets), self._inf), int(coef.nnz),
-            coef.indptr.astype(np.int32), coef.indices.astype(np.int32), coef.data,
-        )  # fmt: skip
-        self.cut_sets = np.vstack([self.cut_sets, member])
-        self.cut_rhs = np.concatenate([self.cut_rhs, rhs])
+        coef = inflow_coefficients(member, tasks)
+        where = self._add_rows(member, coef, rhs, np.full(len(sets), self._inf))
+        c = self.cuts
+        c.cap_sets = np.vstack([c.cap_sets, member])
+        c.cap_rhs = np.concatenate([c.cap_rhs, rhs])
+        c.cap_rows = np.concatenate([c.cap_rows, where])
+
+    def add_subset_rows(self, triples: list[tuple[int, ...]]) -> None:
+        """Add the rows ``sum of floor(|route & T| / 2) <= 1`` for each triple ``T``."""
+        if not triples:
+            return
+        member = self._members(triples)
+        _, tasks, _ = self.columns.arrays()
+        coef = subset_row_coefficients(member, tasks)
+        n = len(triples)
+        where = self._add_rows(member, coef, np.full(n, -self._inf), np.ones(n))
+        c = self.cuts
+        c.sr_sets = np.vstack([c.sr_sets, member])
+        c.sr_rows = np.concatenate([c.sr_rows, where])
 
     def solve(self, time_limit: float | None) -> LpResult:
         """Re-solve the LP from its last basis."""
@@ -236,13 +321,14 @@ class RouteMaster:
         sol = h.getSolution()
         n_t, n_a = self.n_tasks, self.n_agents
         y = np.asarray(sol.row_dual, dtype=np.float64)
-        if status != "optimal" or y.size != n_t + n_a + self.n_cuts:
+        if status != "optimal" or y.size != self.n_rows:
             empty = np.zeros(0)
-            return LpResult(status, math.nan, empty, empty, empty, empty, -math.inf)
+            return LpResult(status, math.nan, empty, empty, empty, empty, empty, -math.inf)
         pi = y[:n_t]
         mu = np.minimum(y[n_t : n_t + n_a], 0.0)
-        sigma = np.maximum(y[n_t + n_a :], 0.0)
-        dual_obj = float(pi.sum() + mu.sum() + sigma @ self.cut_rhs)
+        sigma = np.maximum(y[self.cuts.cap_rows], 0.0)
+        sr = np.minimum(y[self.cuts.sr_rows], 0.0)
+        dual_obj = float(pi.sum() + mu.sum() + sigma @ self.cuts.cap_rhs + sr.sum())
         return LpResult(
             status,
             float(h.getInfo().objective_function_value),
@@ -250,6 +336,7 @@ class RouteMaster:
             pi,
             mu,
             sigma,
+            sr,
             dual_obj,
         )
 
@@ -287,8 +374,7 @@ def solve_route_mip(
     sel: NDArray[np.intp],
     n_agents: int,
     n_tasks: int,
-    cut_sets: NDArray[np.bool_],
-    cut_rhs: NDArray[np.float64],
+    cuts: CutRows,
     *,
     time_limit: float | None,
     mip_gap: float,
@@ -306,9 +392,9 @@ def solve_route_mip(
         Columns of the model (elementary ones).
     n_agents, n_tasks : int
         Sizes.
-    cut_sets, cut_rhs : ndarray
-        Capacity cuts (membership and right-hand sides), valid for every
-        allocation, kept to tighten the relaxation.
+    cuts : CutRows
+        Capacity and subset-row cuts, valid for every allocation, kept to
+        tighten the relaxation.
     time_limit : float, optional
         Seconds.
     mip_gap : float
@@ -322,13 +408,17 @@ def solve_route_mip(
     """
     import highspy
 
-    A = _matrix(columns, sel, n_tasks, n_agents, cut_sets)
+    rows = cuts.stacked(n_tasks + n_agents)
+    n_cap, n_sr = rows.cap_sets.shape[0], rows.sr_sets.shape[0]
+    m = n_tasks + n_agents + n_cap + n_sr
+    A = _matrix(columns, sel, n_tasks, n_agents, rows, m)
     _, _, cost = columns.arrays()
     inf = highspy.kHighsInf
     n = sel.size
-    m = A.shape[0]
-    lo = np.concatenate([np.ones(n_tasks), np.full(n_agents, -inf), cut_rhs])
-    hi = np.concatenate([np.ones(n_tasks + n_agents), np.full(cut_rhs.size, inf)])
+    lo = np.concatenate(
+        [np.ones(n_tasks), np.full(n_agents, -inf), rows.cap_rhs, np.full(n_sr, -inf)]
+    )
+    hi = np.concatenate([np.ones(n_tasks + n_agents), np.full(n_cap, inf), np.ones(n_sr)])
     h = new_highs()
     use_threads(h, threads)
     h.passModel(

@@ -13,8 +13,13 @@ ng-routes (Baldacci, Mingozzi, Roberti 2011): each task remembers its
 in the memory, so short cycles among near tasks are excluded and far ones
 (never cheap) are allowed. The ng-routes are a superset of the elementary
 routes, so the least reduced cost over them is a valid lower bound for the
-elementary pricing problem. Labels with the same first task, length and
-memory are merged (the cheaper one dominates), and a label is dropped when
+elementary pricing problem.
+
+Subset-row cuts (Jepsen, Petersen, Spoorendonk, Pisinger 2008) on task
+triples make a route pay minus the cut's dual when it reaches the second
+task of the triple; each label carries one parity bit per cut. Labels with
+the same first task, length, memory and parities are merged (the cheaper one
+dominates), and a label is dropped when
 even the cheapest way to put tasks and a start in front of it
 (:func:`completion_bounds`, a walk relaxation) cannot bring it below the
 threshold.
@@ -60,10 +65,26 @@ class ArcCosts:
     task : ndarray, shape (n_tasks, n_tasks)
         Task ``i`` to task ``j``: ``d(i, j) - pi_j - sum of the duals of the
         cuts whose set holds j but not i``; ``inf`` on the diagonal.
+    sr_bits : ndarray of uint64, shape (n_tasks,), optional
+        Bit ``s`` set when subset-row cut ``s`` holds the task.
+    sr_table : ndarray, shape (n_bytes, 256), optional
+        ``sr_table[b, v]``: the penalty of the cuts of byte ``b`` of a bit
+        word whose byte is ``v`` (minus their duals, so ``>= 0``).
     """
 
     start: NDArray[np.float64]
     task: NDArray[np.float64]
+    sr_bits: NDArray[np.uint64] | None = None
+    sr_table: NDArray[np.float64] | None = None
+
+    def penalty(self, bits: NDArray[np.uint64]) -> NDArray[np.float64]:
+        """Summed penalty of the subset-row cuts whose bit is set in ``bits``."""
+        out = np.zeros(bits.shape)
+        if self.sr_table is None:
+            return out
+        for b in range(self.sr_table.shape[0]):
+            out += self.sr_table[b, ((bits >> np.uint64(8 * b)) & np.uint64(255)).astype(np.intp)]
+        return out
 
 
 def arc_costs(
@@ -73,6 +94,8 @@ def arc_costs(
     agent_duals: NDArray[np.float64],
     cut_sets: NDArray[np.bool_] | None = None,
     cut_duals: NDArray[np.float64] | None = None,
+    sr_sets: NDArray[np.bool_] | None = None,
+    sr_duals: NDArray[np.float64] | None = None,
 ) -> ArcCosts:
     """Fold the master's duals into the arc costs.
 
@@ -88,6 +111,11 @@ def arc_costs(
         Membership of each capacity cut's set.
     cut_duals : ndarray, shape (n_cuts,), optional
         Duals of the ``inflow(S) >= k(S)`` rows (``>= 0``).
+    sr_sets : ndarray of bool, shape (n_sr, n_t), optional
+        Task triples of the subset-row cuts (at most 64).
+    sr_duals : ndarray, shape (n_sr,), optional
+        Duals of their ``<= 1`` rows (``<= 0``): a route pays ``-dual`` each
+        time it reaches a second task of the triple.
 
     Returns
     -------
@@ -103,7 +131,24 @@ def arc_costs(
     start = start_dist - enter[None, :] - np.asarray(agent_duals, dtype=np.float64)[:, None]
     task = task_dist - enter[None, :] + inner
     np.fill_diagonal(task, np.inf)
-    return ArcCosts(start=start, task=task)
+    if sr_sets is None or sr_duals is None or not len(sr_duals):
+        return ArcCosts(start=start, task=task)
+    n_sr = len(sr_duals)
+    if n_sr > 64:
+        raise ValueError(f"at most 64 subset-row cuts, got {n_sr}")
+    weights = np.maximum(-np.asarray(sr_duals, dtype=np.float64), 0.0)
+    one = np.uint64(1)
+    bits = np.zeros(n_t, dtype=np.uint64)
+    for c in range(n_sr):
+        bits[sr_sets[c]] |= one << np.uint64(c)
+    n_bytes = (n_sr + 7) // 8
+    table = np.zeros((n_bytes, 256))
+    for b in range(n_bytes):
+        for bit in range(8):
+            c = 8 * b + bit
+            if c < n_sr:
+                table[b, (np.arange(256) >> bit) & 1 == 1] += weights[c]
+    return ArcCosts(start=start, task=task, sr_bits=bits, sr_table=table)
 
 
 @dataclass(frozen=True)
@@ -165,12 +210,15 @@ class Level:
         Index of the rest of the path in the previous level (-1 at length 1).
     mask : ndarray of uint8
         ng-memory over ``neighbours[task]``.
+    sr : ndarray of uint64
+        Parity, per subset-row cut, of the path's tasks in its triple.
     """
 
     task: NDArray[np.intp]
     value: NDArray[np.float64]
     parent: NDArray[np.intp]
     mask: NDArray[np.uint8]
+    sr: NDArray[np.uint64]
 
     def __len__(self) -> int:
         return int(self.task.size)
@@ -180,7 +228,8 @@ def completion_bounds(arcs: ArcCosts, length: int) -> NDArray[np.float64]:
     """``H[j, r]``: least reduced cost of a walk from some start to ``j`` with at most
     ``r`` tasks before ``j`` (``j``'s own arc in), for ``r = 0 .. length - 1``.
 
-    A walk relaxation: it may repeat tasks, so it bounds every route's prefix.
+    A walk relaxation: it may repeat tasks, so it bounds every route's
+    prefix (subset-row penalties, never negative, are left out).
     """
     h = arcs.start.min(axis=0)
     out = np.empty((h.size, max(length, 1)))
@@ -230,10 +279,20 @@ def _extend(
         pos = ng.position[prev.task[li_all], j]
         seen = (pos >= 0) & ((prev.mask[li_all] >> np.maximum(pos, 0)) & 1).astype(bool)
         keep = ~seen
-        out_l.append(li_all[keep])
-        out_j.append(j[keep])
-        out_v.append(val[li[keep], j[keep]])
-        out_b.append(bound[li[keep], j[keep]])
+        li_k, j_k = li[keep], j[keep]
+        v, b = val[li_k, j_k], bound[li_k, j_k]
+        if arcs.sr_bits is not None:
+            pen = arcs.penalty(prev.sr[li_all[keep]] & arcs.sr_bits[j_k])
+            v, b = v + pen, b + pen
+            ok = b < threshold
+            keep_idx = np.flatnonzero(keep)[ok]
+            li_k, j_k, v, b = li[keep_idx], j_k[ok], v[ok], b[ok]
+            out_l.append(li_k + lo)
+        else:
+            out_l.append(li_all[keep])
+        out_j.append(j_k)
+        out_v.append(v)
+        out_b.append(b)
     if not out_l:
         empty_i, empty_f = np.zeros(0, np.intp), np.zeros(0)
         return empty_i, empty_i.copy(), empty_f, empty_f.copy()
@@ -286,6 +345,11 @@ def ng_levels(
             value=np.zeros(int(keep.sum())),
             parent=np.full(int(keep.sum()), -1, dtype=np.intp),
             mask=np.zeros(int(keep.sum()), dtype=np.uint8),
+            sr=(
+                arcs.sr_bits[keep]
+                if arcs.sr_bits is not None
+                else np.zeros(int(keep.sum()), dtype=np.uint64)
+            ),
         )
     ]
     capped = False
@@ -298,16 +362,25 @@ def ng_levels(
             break
         mask = ng.successor[prev.task[li], j, prev.mask[li]]
         key = j.astype(np.int64) * 256 + mask
-        order = np.lexsort((val, key))
-        ks = key[order]
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = ks[1:] != ks[:-1]
+        if arcs.sr_bits is not None:
+            sr = prev.sr[li] ^ arcs.sr_bits[j]
+            order = np.lexsort((val, sr, key))
+            first = np.ones(order.size, dtype=bool)
+            first[1:] = (key[order][1:] != key[order][:-1]) | (sr[order][1:] != sr[order][:-1])
+        else:
+            sr = np.zeros(li.size, dtype=np.uint64)
+            order = np.lexsort((val, key))
+            ks = key[order]
+            first = np.ones(order.size, dtype=bool)
+            first[1:] = ks[1:] != ks[:-1]
         order = order[first]
         if max_labels is not None and order.size > max_labels:
             part = np.argpartition(bound[order], max_labels - 1)[:max_labels]
             order = order[np.sort(part)]
             capped = True
-        levels.append(Level(task=j[order], value=val[order], parent=li[order], mask=mask[order]))
+        levels.append(
+            Level(task=j[order], value=val[order], parent=li[order], mask=mask[order], sr=sr[order])
+        )
     return levels, capped
 
 

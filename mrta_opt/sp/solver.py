@@ -7,27 +7,31 @@ Stages, on a problem in mission units (:func:`mrta_opt.cut_loop.normalise`):
    (:mod:`mrta_opt.sp.pricing`) adds negative reduced-cost ng-routes, first
    with a capped (heuristic) DP, then exactly, until none is left; then the
    rounded capacity cuts violated by the LP point (:mod:`mrta_opt.sp.cuts`)
-   are added and pricing starts again, until no cut is found or the bound
-   stalls. The root bound is the Lagrangian bound of the last exact pricing.
-2. **Upper bound.** Price-and-branch: the binary master over the generated
-   columns, warm started from the incumbent.
-3. **Proof.** Every elementary route of reduced cost within
-   ``UB - root bound`` (:mod:`mrta_opt.sp.enumerate`); the binary master over
-   them has the optimum. The routes are solved in stages of doubling size
-   (least reduced cost first): the MIP over the routes within ``gap_s``
-   proves optimality as soon as its optimum is at most ``root + gap_s``.
-4. **Fallback.** When the routes within the gap pass ``max_columns`` and the
-   stages prove nothing, the capacity-indexed cut loop (``load``, or
-   ``dfj`` on loose capacities) takes over with the incumbent and the bound
-   so far; ``info["sp"]["fallback"]`` names it.
+   are added, or when there are none, subset-row cuts on task triples (at
+   most :data:`MAX_SUBSET_ROWS`), and pricing starts again, until no cut is
+   found or the bound stalls. The root bound is the Lagrangian bound of the
+   last exact pricing.
+2. **Proof.** Every elementary route of reduced cost within a gap ``g``
+   (:mod:`mrta_opt.sp.enumerate`), solved as a binary master with HiGHS
+   (warm started from the incumbent, which it may improve). Its optimum is
+   proven once it is at most ``root + g``; else ``g`` doubles, from
+   :data:`FIRST_GAP` of the root bound up to ``UB - root``, where the routes
+   hold the optimum. The first stage is also the upper-bound heuristic: a
+   price-and-branch over the generated columns was slower on every measured
+   world (its MIP holds 2-5 times the columns) and the greedy + local-search
+   start is 3-16 % above the root, too far to enumerate against.
+3. **Fallback.** When the routes within the gap pass ``max_columns`` and the
+   MIP over those kept proves nothing, the capacity-indexed cut loop
+   (``load``, or ``dfj`` on loose capacities) takes over with the incumbent
+   and the bound so far; ``info["sp"]["fallback"]`` names it.
 
 Bounds: every bound reported is valid at any time. Before the first LP it
 is the sum over tasks of the shortest arc into each; then the Lagrangian
 bound ``sum(duals * rhs) + sum over agents of min(0, least route reduced
 cost)``, the least reduced cost bounded below by walks
 (:func:`~mrta_opt.sp.pricing.route_lower_bounds`); after an exact pricing it
-uses the DP's own minimum. In stage 3, the bound is
-``min(MIP bound over the routes, root + gap_s)``.
+uses the DP's own minimum. In stage 2, the bound is
+``min(MIP bound over the routes, root + g)``.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ from mrta_opt.cut_loop import (
 from mrta_opt.heuristics.insertion import sequential_greedy
 from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.problem import Problem
-from mrta_opt.sp.cuts import arc_flows, separate_capacity_cuts
+from mrta_opt.sp.cuts import arc_flows, separate_capacity_cuts, separate_subset_rows
 from mrta_opt.sp.enumerate import Enumeration, enumerate_routes
 from mrta_opt.sp.master import Columns, RouteMaster, solve_route_mip
 from mrta_opt.sp.pricing import (
@@ -69,11 +73,14 @@ Routes = tuple[tuple[int, ...], ...]
 #: default most routes of the final MIP (``max_columns``)
 MAX_COLUMNS = 20_000
 
-#: first MIP stage over the enumerated routes; each next stage doubles it
-FIRST_STAGE = 2_000
+#: first reduced-cost gap enumerated, relative to the root bound; it doubles until proof
+FIRST_GAP = 0.0025
 
 #: reduced costs below ``-_RC_TOL * UB`` count as negative
 _RC_TOL = 1e-9
+
+#: most subset-row cuts at the root (their parities are one 64-bit word per label)
+MAX_SUBSET_ROWS = 64
 
 #: cut rounds at the root, and the stall rule (relative gain over 3 rounds)
 _MAX_CUT_ROUNDS = 50
@@ -151,6 +158,9 @@ class _Run:
         self.timings: dict[str, float] = {}
         self.raise_bound(_predecessor_bound(problem), "predecessor")
 
+    def clock(self, key: str, since: float) -> None:
+        self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - since
+
     def left(self) -> float | None:
         if self.deadline is None:
             return None
@@ -211,7 +221,11 @@ def _price(
     nothing. The bound uses the DP's least reduced cost per agent when the
     DP was exact, else the walk bound.
     """
-    arcs = arc_costs(run.D0, run.D, lp.task_duals, lp.agent_duals, master.cut_sets, lp.cut_duals)
+    c = master.cuts
+    arcs = arc_costs(
+        run.D0, run.D, lp.task_duals, lp.agent_duals, c.cap_sets, lp.cut_duals,
+        c.sr_sets, lp.sr_duals,
+    )  # fmt: skip
     n_t, L = run.p.n_tasks, run.L
     max_routes = max(n_t, 20)
     levels, capped = ng_levels(arcs, ng, L, threshold=0.0, max_labels=max(200, 4 * n_t))
@@ -236,12 +250,17 @@ def _root(run: _Run, cuts: bool) -> _Root:
     root = _Root(master, None, -math.inf)
     history: list[float] = []
     known: set[tuple[int, ...]] = set()
+    known_sr: set[tuple[int, ...]] = set()
     while not run.out_of_time():
+        t = time.perf_counter()
         lp = master.solve(run.left())
+        run.clock("lp_s", t)
         if lp.status != "optimal":
             break
         run.info["pricing_rounds"] += 1
+        t = time.perf_counter()
         found, arcs, lag = _price(run, master, lp, ng)
+        run.clock("pricing_s", t)
         run.raise_bound(lag, "lagrangian")
         if found:
             if master.add_columns([(a, r, p.route_cost(a, r)) for a, r, _ in found]) == 0:
@@ -261,14 +280,25 @@ def _root(run: _Run, cuts: bool) -> _Root:
             break
         _, tasks, _ = master.columns.arrays()
         Y = arc_flows(tasks, lp.values, p.n_tasks)
+        t = time.perf_counter()
         sets = separate_capacity_cuts(Y, run.L, tol=1e-6, known=known)
-        if not sets:
+        triples: list[tuple[int, ...]] = []
+        if not sets and master.n_sr < MAX_SUBSET_ROWS:
+            triples = separate_subset_rows(
+                tasks, lp.values, p.n_tasks, known=known_sr,
+                max_cuts=min(16, MAX_SUBSET_ROWS - master.n_sr),
+            )  # fmt: skip
+        run.clock("separation_s", t)
+        if not sets and not triples:
             break
         known.update(sets)
+        known_sr.update(triples)
         master.add_cuts(sets)
+        master.add_subset_rows(triples)
         run.info["cut_rounds"] += 1
     run.info["columns"] = len(master.columns)
     run.info["cuts"] = master.n_cuts
+    run.info["subset_rows"] = master.n_sr
     return root
 
 
@@ -296,55 +326,63 @@ def _mip(
     sel = np.unique(np.concatenate([sel, np.asarray(warm_idx, dtype=np.intp)]))
     warm = np.searchsorted(sel, warm_idx) if warm_start else None
     res = solve_route_mip(
-        columns, sel, run.p.n_agents, run.p.n_tasks, master.cut_sets, master.cut_rhs,
+        columns, sel, run.p.n_agents, run.p.n_tasks, master.cuts,
         time_limit=time_limit, mip_gap=run.mip_gap, threads=run.threads, warm=warm,
         presolve=presolve,
     )  # fmt: skip
     if res.chosen:
-        run.offer(improve_routes(run.p, run.allocation(columns, [int(sel[k]) for k in res.chosen])))
+        run.offer(run.allocation(columns, [int(sel[k]) for k in res.chosen]))
     run.info["mip_columns"].append(int(sel.size))
     return res
 
 
-def _stages(enum: Enumeration) -> list[tuple[int, float]]:
-    """``(count, gap)`` of each MIP stage: the routes of reduced cost ``<= gap``."""
-    out = []
-    n = len(enum)
-    size = FIRST_STAGE
-    while size < n:
-        nxt = float(enum.reduced_cost[size])
-        count = int(np.searchsorted(enum.reduced_cost, nxt, side="left"))
-        if count > 0:
-            out.append((count, float(np.nextafter(nxt, -np.inf))))
-        size *= 2
-    out.append((n, enum.gap))
-    return out
+def _prove(
+    run: _Run,
+    root: _Root,
+    max_columns: int,
+    warm_start: bool,
+    presolve: bool | None,
+    first_gap: float,
+) -> Enumeration | None:
+    """Stage 2: the routes within a reduced-cost gap, solved as a MIP; the gap doubles.
 
-
-def _prove(run: _Run, root: _Root, max_columns: int, warm_start: bool, presolve: bool | None):
-    """Stage 3: enumerate the routes within the gap and solve them in growing stages."""
+    The MIP over the routes of reduced cost ``<= g`` (and the incumbent's)
+    proves its optimum once that is at most ``root + g``; else it may give
+    a better incumbent, and ``g`` doubles, up to ``UB - root``, where the
+    route set holds the optimum.
+    """
     if root.arcs is None or run.done() or run.out_of_time():
         return None
     slack = 1e-9 * abs(run.ub)
-    enum = enumerate_routes(
-        root.arcs, run.D0, run.D, run.L, run.ub - root.bound + slack, max_routes=max_columns
-    )
-    run.info["enumerated"] = len(enum)
-    run.info["enumeration_gap"] = enum.gap
-    run.info["enumeration_complete"] = enum.complete
-    columns = Columns(run.L)
-    for a, T, c in zip(enum.agent, enum.tasks, enum.cost):
-        columns.add(int(a), tuple(int(t) for t in T[T >= 0]), float(c))
-    for count, gap in _stages(enum):
-        if run.out_of_time():
+    gap = first_gap
+    enum = None
+    last: Any = None
+    while not run.out_of_time():
+        full = run.ub - root.bound + slack
+        gap = min(gap, full)
+        t = time.perf_counter()
+        enum = enumerate_routes(root.arcs, run.D0, run.D, run.L, gap, max_routes=max_columns)
+        run.clock("enumerate_s", t)
+        run.info["enumerated"] = len(enum)
+        run.info["enumeration_gap"] = enum.gap
+        run.info["enumeration_complete"] = enum.complete
+        if last is not None and len(enum) == last[0]:
+            res = last[1]  # the same routes (the sets are nested): the same MIP
+        else:
+            columns = Columns(run.L)
+            for a, T, c in zip(enum.agent, enum.tasks, enum.cost):
+                columns.add(int(a), tuple(int(v) for v in T[T >= 0]), float(c))
+            t = time.perf_counter()
+            res = _mip(
+                run, columns, np.arange(len(enum), dtype=np.intp), root.master, run.left(),
+                warm_start, presolve,
+            )  # fmt: skip
+            run.clock("mip_s", t)
+            last = (len(enum), res)
+        run.raise_bound(min(res.bound, root.bound + enum.gap), "enumeration")
+        if run.done() or res.status != "optimal" or not enum.complete or gap >= full:
             break
-        res = _mip(
-            run, columns, np.arange(count, dtype=np.intp), root.master, run.left(),
-            warm_start, presolve,
-        )  # fmt: skip
-        run.raise_bound(min(res.bound, root.bound + gap), "enumeration")
-        if run.done() or res.status != "optimal":
-            break
+        gap *= 2.0
     return enum
 
 
@@ -386,7 +424,7 @@ def solve_sp(
     max_columns : int
         Most enumerated routes in the final MIP; beyond them the cut loop takes over.
     cuts : bool
-        Separate rounded capacity cuts at the root.
+        Separate rounded capacity and subset-row cuts at the root.
     warm_start : bool
         Start the MIPs from the incumbent.
     presolve : bool, optional
@@ -404,13 +442,7 @@ def solve_sp(
     root = _root(run, cuts)
     run.timings["root_s"] = time.perf_counter() - t
     t = time.perf_counter()
-    if not run.done() and root.arcs is not None and not run.out_of_time():
-        elem = np.flatnonzero(root.master.columns.elementary())
-        left = run.left()
-        _mip(run, root.master.columns, elem, root.master, left, warm_start, presolve)
-    run.timings["price_and_branch_s"] = time.perf_counter() - t
-    t = time.perf_counter()
-    enum = _prove(run, root, max_columns, warm_start, presolve)
+    enum = _prove(run, root, max_columns, warm_start, presolve, FIRST_GAP * abs(root.bound))
     run.timings["enumeration_s"] = time.perf_counter() - t
     if not run.done() and not run.out_of_time() and enum is not None and not enum.complete:
         formulation = "load" if capacity_tight(problem) else "dfj"
@@ -430,7 +462,7 @@ def sp_root_bound(
     threads: int | None = None,
     cuts: bool = True,
 ) -> tuple[float, float]:
-    """The root bound of :func:`solve_sp`: the route LP, with capacity cuts if ``cuts``.
+    """The root bound of :func:`solve_sp`: the route LP, with its cuts if ``cuts``.
 
     Returns
     -------
