@@ -1,13 +1,18 @@
 """Time to proven optimality: formulation x backend x swarm size, loose and tight.
 
 Prints, per capacity policy and swarm size (paper validation distribution:
-N_t uniform in [2 N_u, 4 N_u]), the median / max seconds of every
-``backend:formulation`` configuration, its timeouts at the cap, and the ratio
-of its median to the PuLP/CBC + MTZ baseline; then the LP and LP+cuts gaps
-to the optimum; then larger single loose instances. Timings are wall clock
-on a shared machine: rerun before trusting small differences.
+N_t uniform in [2 N_u, 4 N_u]), the median / p95 / max seconds of every
+``backend:formulation`` configuration, how many worlds it proved optimal
+within the cap, and the ratio of its median to the PuLP/CBC + MTZ baseline;
+then the LP and LP+cuts gaps to the optimum; then larger single loose
+instances. ``--config-worlds`` runs a slow configuration on the first worlds
+only (the table says how many). Timings are wall clock on a shared machine:
+rerun before trusting small differences.
 
     python benchmarks/bench_milp.py --worlds 10 --sizes 5,10,15,20
+    python benchmarks/bench_milp.py --capacity tight --sizes 10,15,20 --worlds 50 \
+        --configs highs:sp,highs:load,highs:dfj,pulp:mtz \
+        --config-worlds highs:load=10,highs:dfj=5,pulp:mtz=5 --no-gaps --large ''
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import statistics
 import sys
 import time
 
+import numpy as np
 from tabulate import tabulate
 
 from mrta_opt import lower_bound, solve
@@ -43,11 +49,20 @@ def main(argv=None) -> int:
         help="backend:formulation list (formulation 'auto' allowed; scip:dfj is SCIP's "
         "branch-and-cut); pulp:mtz is the baseline",
     )
+    ap.add_argument(
+        "--config-worlds",
+        default="",
+        help="CONFIG=N,...: run CONFIG on the first N worlds of each row only",
+    )
+    ap.add_argument("--no-gaps", action="store_true", help="skip the root-gap table")
     ap.add_argument("--cap", type=float, default=60.0, help="time limit per solve (s)")
     ap.add_argument("--large", default="50x200,100x400", help="single loose instances, or ''")
     ap.add_argument("--large-cap", type=float, default=120.0)
     args = ap.parse_args(argv)
     configs = args.configs.split(",")
+    limit = {
+        c: int(n) for c, n in (kv.split("=") for kv in args.config_worlds.split(",") if kv)
+    }
     print("command: python benchmarks/bench_milp.py " + " ".join(argv or sys.argv[1:]))
     rows, gaps = [], []
     for cap_policy in args.capacity.split(","):
@@ -58,6 +73,8 @@ def main(argv=None) -> int:
             best: list[float | None] = [None] * len(worlds)
             for k, p in enumerate(worlds):
                 for c in configs:
+                    if k >= limit.get(c, len(worlds)):
+                        continue
                     t, s = _run(p, c, args.cap)
                     times[c].append(t)
                     if s.status != "optimal":
@@ -69,23 +86,29 @@ def main(argv=None) -> int:
             base = statistics.median(times[BASELINE]) if BASELINE in times else None
             for c in configs:
                 med = statistics.median(times[c])
-                rows.append([cap_policy, n_a, c, f"{med:.2f}", f"{max(times[c]):.2f}",
-                             outs[c], "-" if base is None else f"{med / base:.3f}"])
+                n = len(times[c])
+                rows.append([cap_policy, n_a, c, n, f"{med:.2f}",
+                             f"{float(np.percentile(times[c], 95)):.2f}", f"{max(times[c]):.2f}",
+                             f"{n - outs[c]}/{n}", "-" if base is None else f"{med / base:.3f}"])
             lp, cuts = [], []
             for p, opt in zip(worlds, best):
+                if args.no_gaps:
+                    break
                 if opt:
                     lp.append(100 * (opt - lower_bound(p, "lp", formulation="dfj")) / opt)
                     cuts.append(100 * (opt - lower_bound(p, "lp+cuts", formulation="dfj")) / opt)
             if lp:
                 gaps.append([cap_policy, n_a, f"{statistics.median(lp):.2f}", f"{max(lp):.2f}",
                              f"{statistics.median(cuts):.2f}", f"{max(cuts):.2f}"])
-    print(f"\nseconds to proven optimality, {args.worlds} worlds per row, cap {args.cap:g} s; "
-          f"ratio = median / median of {BASELINE}")
-    print(tabulate(rows, headers=["capacity", "agents", "backend:formulation", "median s",
-                                  "max s", "timeouts", "ratio"]))
-    print("\nroot gaps to the optimum (%), dfj LP and LP + cuts")
-    print(tabulate(gaps, headers=["capacity", "agents", "LP median", "LP max",
-                                  "LP+cuts median", "LP+cuts max"]))
+    print(f"\nseconds to proven optimality, up to {args.worlds} worlds per row, cap {args.cap:g} s;"
+          f" proven = optimal within the cap; ratio = median / median of {BASELINE}")
+    print(tabulate(rows, headers=["capacity", "agents", "backend:formulation", "worlds",
+                                  "median s", "p95 s", "max s", "proven", "ratio"],
+                   tablefmt="github"))
+    if gaps:
+        print("\nroot gaps to the optimum (%), dfj LP and LP + cuts")
+        print(tabulate(gaps, headers=["capacity", "agents", "LP median", "LP max",
+                                      "LP+cuts median", "LP+cuts max"]))
     if args.large:
         big = []
         for spec in args.large.split(","):

@@ -10,7 +10,7 @@ task covered once, ``inflow(S) = |S| - y(S)`` where ``y(S)`` is the flow on
 arcs inside ``S``, so the cut is violated when ``y(S) > |S| - k(S)``.
 Separation is heuristic (as in CVRPSEP): connected components of the
 support graph cut at several flow levels, and greedy growth of a set from
-every task, adding the task most linked to it, up to every task.
+every task, adding the task most linked to it, up to ``6 L_t + 1`` tasks.
 """
 
 from __future__ import annotations
@@ -180,8 +180,11 @@ def _violation(Y: NDArray[np.float64], S: NDArray[np.intp], length: int) -> floa
     return inside - (S.size - _need(S.size, length))
 
 
-def _grown_sets(W: NDArray[np.float64], length: int, max_size: int, tol: float) -> list:
-    """From every seed at once, add the task most linked to the set; the most violated prefix."""
+def _grown_sets(
+    W: NDArray[np.float64], length: int, max_size: int, tol: float
+) -> tuple[list[NDArray[np.intp]], list[float]]:
+    """From every seed at once, add the task most linked to the set; the most
+    violated prefix of each, with its violation."""
     n_t = W.shape[0]
     seeds = np.arange(n_t)
     in_set = np.zeros((n_t, n_t), dtype=bool)
@@ -209,7 +212,8 @@ def _grown_sets(W: NDArray[np.float64], length: int, max_size: int, tol: float) 
         best[better] = viol[better]
         best_size[better] = size
     picks = np.stack(order, axis=1)
-    return [np.sort(picks[s, : best_size[s]]) for s in range(n_t) if best_size[s]]
+    keep = np.flatnonzero(best_size)
+    return [np.sort(picks[s, : best_size[s]]) for s in keep], [float(best[s]) for s in keep]
 
 
 def separate_capacity_cuts(
@@ -250,15 +254,18 @@ def separate_capacity_cuts(
             S = np.flatnonzero(labels == c)
             if S.size > length:
                 candidates.append(S)
-    candidates += _grown_sets(W, length, n_t, tol)
     scored: dict[tuple[int, ...], float] = {}
     known = known or set()
     for S in candidates:
         key = tuple(int(v) for v in S)
-        if key in scored or key in known or len(key) <= length:
+        if key in scored or key in known:
             continue
         v = _violation(Y, np.asarray(key, dtype=np.intp), length)
         if v > tol:
+            scored[key] = v
+    for S, v in zip(*_grown_sets(W, length, min(n_t, 6 * length + 1), tol)):
+        key = tuple(int(t) for t in S)
+        if len(key) > length and key not in known:
             scored[key] = v
     ranked = sorted(scored, key=lambda k: -scored[k])
     return ranked[:max_cuts]

@@ -41,43 +41,43 @@ class Columns:
 
     def __init__(self, length: int) -> None:
         self.length = max(1, length)
-        self._agent: list[int] = []
-        self._tasks: list[NDArray[np.intp]] = []
-        self._cost: list[float] = []
+        self._n = 0
+        self._agent = np.zeros(64, dtype=np.intp)
+        self._tasks = np.full((64, self.length), -1, dtype=np.intp)
+        self._cost = np.zeros(64)
+        self._routes: list[tuple[int, Route]] = []
         self.index: dict[tuple[int, Route], int] = {}
-        self._cache: tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]] | None = None
 
     def __len__(self) -> int:
-        return len(self._agent)
+        return self._n
 
     def add(self, agent: int, route: Route, cost: float) -> int:
         """Add a column unless present; its index either way."""
         key = (int(agent), tuple(int(t) for t in route))
-        if key in self.index:
-            return self.index[key]
-        row = np.full(self.length, -1, dtype=np.intp)
-        row[: len(route)] = route
-        self.index[key] = len(self._agent)
-        self._agent.append(key[0])
-        self._tasks.append(row)
-        self._cost.append(float(cost))
-        self._cache = None
-        return self.index[key]
+        k = self.index.get(key)
+        if k is not None:
+            return k
+        k = self._n
+        if k == self._agent.size:  # grow geometrically: amortised O(1) per column
+            self._agent = np.concatenate([self._agent, np.zeros(k, dtype=np.intp)])
+            self._tasks = np.vstack([self._tasks, np.full((k, self.length), -1, dtype=np.intp)])
+            self._cost = np.concatenate([self._cost, np.zeros(k)])
+        self._agent[k] = key[0]
+        self._tasks[k, : len(route)] = key[1]
+        self._cost[k] = cost
+        self._routes.append(key)
+        self.index[key] = k
+        self._n += 1
+        return k
 
     def arrays(self) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64]]:
-        """``(agent, tasks (n, L) padded with -1, cost)`` of every column."""
-        if self._cache is None:
-            self._cache = (
-                np.asarray(self._agent, dtype=np.intp),
-                np.vstack(self._tasks) if self._tasks else np.zeros((0, self.length), np.intp),
-                np.asarray(self._cost, dtype=np.float64),
-            )
-        return self._cache
+        """``(agent, tasks (n, L) padded with -1, cost)`` of every column (views)."""
+        n = self._n
+        return self._agent[:n], self._tasks[:n], self._cost[:n]
 
     def route(self, k: int) -> tuple[int, Route]:
         """Agent and route of column ``k``."""
-        t = self._tasks[k]
-        return self._agent[k], tuple(int(v) for v in t[t >= 0])
+        return self._routes[k]
 
     def elementary(self) -> NDArray[np.bool_]:
         """True for the columns that visit no task twice."""
@@ -352,7 +352,9 @@ class MipResult:
     Attributes
     ----------
     status : str
-        ``"optimal"``, ``"time_limit"``, ``"infeasible"`` or ``"error"``.
+        ``"optimal"``, ``"time_limit"``, ``"infeasible"`` or ``"error"``
+        (including a result HiGHS calls optimal whose objective is not that
+        of its point).
     chosen : list of int
         Indices (into the columns given) of the columns set to 1, or empty.
     objective : float
@@ -402,7 +404,11 @@ def solve_route_mip(
     threads : int, optional
         HiGHS threads.
     warm : ndarray of intp, optional
-        Positions in ``sel`` of a feasible allocation's columns.
+        Positions in ``sel`` of a feasible allocation's columns. With
+        presolve on, HiGHS 1.16 can return the start as "optimal" with the
+        objective of its reduced space (seen on a 50 x 120 world): a result
+        whose reported objective is not the returned point's comes back as
+        ``"error"`` with no bound.
     presolve : bool, optional
         HiGHS presolve (``None``: its default).
     """
@@ -452,4 +458,10 @@ def solve_route_mip(
         x = np.asarray(h.getSolution().col_value)
         chosen = [int(k) for k in np.flatnonzero(x > 0.5)]
         obj = float(cost[sel[chosen]].sum())
+    reported = float(info.objective_function_value)
+    if status == "optimal" and not math.isclose(obj, reported, rel_tol=1e-7, abs_tol=1e-7):
+        # the objective HiGHS reports is not that of the point it returns (seen
+        # with presolve and a MIP start, HiGHS 1.16): trust neither its bound
+        # nor its optimality, only the point
+        status, bound = "error", -math.inf
     return MipResult(status, chosen, obj, bound, int(info.mip_node_count))

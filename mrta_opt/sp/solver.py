@@ -36,6 +36,7 @@ uses the DP's own minimum. In stage 2, the bound is
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -51,7 +52,6 @@ from mrta_opt.cut_loop import (
     root_stage,
 )
 from mrta_opt.heuristics.insertion import sequential_greedy
-from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.problem import Problem
 from mrta_opt.sp.cuts import arc_flows, separate_capacity_cuts, separate_subset_rows
 from mrta_opt.sp.enumerate import Enumeration, enumerate_routes
@@ -84,7 +84,7 @@ MAX_SUBSET_ROWS = 64
 
 #: cut rounds at the root, and the stall rule (relative gain over 3 rounds)
 _MAX_CUT_ROUNDS = 50
-_STALL_TOL = 1e-6
+_STALL_TOL = 1e-4
 
 
 @dataclass
@@ -135,7 +135,12 @@ class _Run:
         self.D0 = problem.agent_task_dist
         self.D = problem.task_task_dist
         self.L = problem.max_route_length
-        start = improve_routes(problem, sequential_greedy(problem))
+        self.d0_list: list[list[float]] = self.D0.tolist()
+        self.d_list: list[list[float]] = self.D.tolist()
+        # greedy alone: the MIP stages find better allocations than local search
+        # would (which cost 0.1-0.2 s a world of 20 agents), and the columns of
+        # the LP's first basis only need some feasible allocation
+        start = sequential_greedy(problem)
         self.routes: Routes = start
         self.ub = problem.total_cost(start)
         self.bound = -math.inf
@@ -157,6 +162,14 @@ class _Run:
         }
         self.timings: dict[str, float] = {}
         self.raise_bound(_predecessor_bound(problem), "predecessor")
+
+    def cost(self, agent: int, route: tuple[int, ...]) -> float:
+        """Length of ``route`` for ``agent`` (plain floats: routes are short)."""
+        d0, d = self.d0_list, self.d_list
+        c = d0[agent][route[0]]
+        for i, j in itertools.pairwise(route):
+            c += d[i][j]
+        return c
 
     def clock(self, key: str, since: float) -> None:
         self.timings[key] = self.timings.get(key, 0.0) + time.perf_counter() - since
@@ -263,7 +276,7 @@ def _root(run: _Run, cuts: bool) -> _Root:
         run.clock("pricing_s", t)
         run.raise_bound(lag, "lagrangian")
         if found:
-            if master.add_columns([(a, r, p.route_cost(a, r)) for a, r, _ in found]) == 0:
+            if master.add_columns([(a, r, run.cost(a, r)) for a, r, _ in found]) == 0:
                 found = []  # every route is in already: the LP's tolerance, converged
             else:
                 continue
@@ -322,9 +335,12 @@ def _mip(
     presolve: bool | None,
 ) -> Any:
     """Binary master over ``sel`` (the incumbent's routes added), offering its solution."""
-    warm_idx = [columns.add(a, r, run.p.route_cost(a, r)) for a, r in enumerate(run.routes) if r]
+    warm_idx = [columns.add(a, r, run.cost(a, r)) for a, r in enumerate(run.routes) if r]
     sel = np.unique(np.concatenate([sel, np.asarray(warm_idx, dtype=np.intp)]))
-    warm = np.searchsorted(sel, warm_idx) if warm_start else None
+    # a MIP start only without presolve: HiGHS 1.16 with presolve and a start
+    # returned the start as optimal on a 50 x 120 world (0.25 % above a
+    # proven optimum in its columns); its own heuristics find the start anyway
+    warm = np.searchsorted(sel, warm_idx) if warm_start and presolve is False else None
     res = solve_route_mip(
         columns, sel, run.p.n_agents, run.p.n_tasks, master.cuts,
         time_limit=time_limit, mip_gap=run.mip_gap, threads=run.threads, warm=warm,
@@ -426,7 +442,8 @@ def solve_sp(
     cuts : bool
         Separate rounded capacity and subset-row cuts at the root.
     warm_start : bool
-        Start the MIPs from the incumbent.
+        Start the MIPs from the incumbent (only with ``presolve=False``, see
+        :func:`~mrta_opt.sp.master.solve_route_mip`).
     presolve : bool, optional
         HiGHS presolve in the MIPs (``None``: its default).
 
@@ -444,7 +461,8 @@ def solve_sp(
     t = time.perf_counter()
     enum = _prove(run, root, max_columns, warm_start, presolve, FIRST_GAP * abs(root.bound))
     run.timings["enumeration_s"] = time.perf_counter() - t
-    if not run.done() and not run.out_of_time() and enum is not None and not enum.complete:
+    if not run.done() and not run.out_of_time() and enum is not None:
+        # the routes within the gap passed max_columns, or HiGHS failed on their MIP
         formulation = "load" if capacity_tight(problem) else "dfj"
         run.info["fallback"] = formulation
         t = time.perf_counter()
