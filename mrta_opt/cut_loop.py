@@ -13,13 +13,15 @@ Every MIP of step 2 is a relaxation of the true problem, so its dual bound
 is a valid lower bound at any time; an incumbent (greedy at first) always
 exists, so a time limit returns a verified allocation with a bound and gap.
 
-``formulation="auto"`` (the default) is ``"load"`` when the capacity is
-tight -- at most ``ceil(N_t / N_a) + 2`` (:data:`LOAD_SLACK`): the DFJ root
-first, then the capacity-indexed model on the arcs reduced-cost fixing
-keeps -- and ``"dfj"`` otherwise, including capacities that bind only
-loosely (:func:`resolve_formulation`, :func:`root_stage`). The registered
-method is :mod:`mrta_opt.algorithms.milp`; :func:`mrta_opt.lower_bound`
-(:mod:`mrta_opt.bounds`) uses the same root.
+``formulation="auto"`` (the default) is ``"sp"`` on HiGHS when the capacity
+binds and is tight -- at most ``ceil(N_t / N_a) + 2`` (:data:`LOAD_SLACK`) --
+or at most :data:`SP_MAX_ROUTE` tasks: the route formulation of
+:mod:`mrta_opt.sp`. On other backends a tight capacity gets ``"load"``: the
+DFJ root first, then the capacity-indexed model on the arcs reduced-cost
+fixing keeps. Everything else gets ``"dfj"``, including capacities that bind
+only loosely (:func:`resolve_formulation`, :func:`root_stage`). The
+registered method is :mod:`mrta_opt.algorithms.milp`;
+:func:`mrta_opt.lower_bound` (:mod:`mrta_opt.bounds`) uses the same root.
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ __all__ = [
     "MODEL_SCALE",
     "OPTIMALITY_TOL",
     "SP_FORMULATION",
+    "SP_MAX_ROUTE",
     "SolverSetup",
     "capacity_tight",
     "check_milp_options",
@@ -70,6 +73,7 @@ __all__ = [
     "resolve_formulation",
     "root_cut_loop",
     "root_stage",
+    "sp_suits",
     "start_loop",
 ]
 
@@ -85,6 +89,11 @@ Routes = tuple[tuple[int, ...], ...]
 #: tasks above ``ceil(N_t / N_a)``, the fewest per agent any allocation needs
 #: (see :func:`resolve_formulation` for the measurement behind it)
 LOAD_SLACK = 2
+
+#: ``"auto"`` also uses ``"sp"`` (on HiGHS) when a binding capacity is at most
+#: this many tasks, however many tasks there are per agent (see
+#: :func:`resolve_formulation`)
+SP_MAX_ROUTE = 8
 
 #: relative gap at or below which an incumbent counts as proven optimal; every
 #: tolerance of the loop is relative to the incumbent's cost, never absolute
@@ -103,42 +112,21 @@ _IMPROVE_TOL = 1e-12
 def resolve_formulation(problem: Problem, formulation: str, backend: str = "highs") -> str:
     """The formulation ``formulation="auto"`` stands for on ``problem``, else ``formulation``.
 
-    ``"auto"`` is ``"load"`` (the capacity-indexed model, built on the arcs
-    the DFJ root leaves) when the capacity is tight::
+    With ``c = ceil(N_t / N_a)`` and ``L`` the capacity, ``"auto"`` is::
 
-        N_t > L  and  L <= ceil(N_t / N_a) + LOAD_SLACK      (LOAD_SLACK = 2)
+        "sp"    backend "highs", the capacity binds, and
+                L <= c + LOAD_SLACK  or  L <= SP_MAX_ROUTE     (2 and 8)
+        "load"  another backend (not scip), the capacity binds, L <= c + LOAD_SLACK
+        "dfj"   otherwise (a capacity that does not bind or binds loosely; scip)
 
-    and ``"dfj"`` otherwise: when the capacity does not bind
-    (:attr:`Problem.capacity_binding` is false) and also when it binds only
-    loosely, where few capacity cuts are needed, the 2-index model is
-    small and the load model (one copy of every arc per load level, up to
-    L) only costs time. With ``backend="scip"`` it is always ``"dfj"``:
-    SCIP's branch-and-cut separates the capacity cuts inside its search
-    (:mod:`mrta_opt.backends.scip`). The rule reads only ``N_t``, ``N_a``
-    and ``L``: cheap and deterministic.
-
-    Measured (``c = ceil(N_t / N_a)``; HiGHS, ``threads=1``, 60 s cap, one
-    solve at a time on a shared 2-core machine; the 8 worlds of
-    ``validation_set(n, 8)``, N_t in [2n, 4n]; median / max s, timeouts)::
-
-        python benchmarks/bench_auto_formulation.py --sizes 10,20 --worlds 8
-
-        agents  L       dfj                  load
-        10      c+1     3.88 / 28.1   0      0.79 / 2.08   0
-        10      c+2     0.27 / 22.3   0      0.18 / 6.74   0
-        10      2c      0.06 / 0.18   0      0.12 / 0.37   0
-        10      3c      0.05 / 0.07   0      0.13 / 0.27   0
-        10      N_t-1   0.06 / 0.07   0      0.42 / 2.12   0
-        20      c+1     60.0 / 60.3   5      7.32 / 35.7   0
-        20      c+2     3.32 / 60.1   2      1.91 / 16.9   0
-        20      2c      0.29 / 6.44   0      2.18 / 4.09   0
-        20      3c      0.21 / 1.82   0      0.82 / 3.41   0
-        20      N_t-1   0.17 / 0.26   0      5.30 / 60.1   1
-
-    ``load`` wins at ``L <= c + 2``, by far on the hard worlds (the dfj
-    timeouts); from ``2c`` on (``c + 3`` or more when ``c >= 3``) dfj is
-    faster on most worlds and never times out. At ``c = 2``, ``2c = c + 2``
-    and load was faster there too (20x40, L = 4: 2.8 s against 6.4 s).
+    The rule reads only ``N_t``, ``N_a`` and ``L``: cheap and
+    deterministic. The measurements behind it are in ``docs/design.md``,
+    section "formulation='auto'" (`docs/design.md#formulationauto-the-default`):
+    set partitioning is fastest on every measured world with ``L <= c + 2``
+    and on most with ``L <= 8``; its routes and labels grow with ``L``, so
+    ``dfj`` wins from ``L = 12`` on and on loose capacities by 10-100x.
+    With ``backend="scip"`` it is always ``"dfj"``: SCIP's branch-and-cut
+    separates the capacity cuts inside its search (:mod:`mrta_opt.backends.scip`).
 
     Raises
     ------
@@ -146,6 +134,8 @@ def resolve_formulation(problem: Problem, formulation: str, backend: str = "high
         For an unknown formulation, naming the available ones.
     """
     if formulation == "auto":
+        if backend == "highs" and sp_suits(problem):
+            return SP_FORMULATION
         return "load" if capacity_tight(problem) and backend != "scip" else "dfj"
     if formulation not in FORMULATION_CHOICES:
         raise InvalidOptionError(
@@ -160,6 +150,14 @@ def capacity_tight(problem: Problem) -> bool:
     if not problem.capacity_binding:
         return False
     return problem.capacity <= -(-problem.n_tasks // problem.n_agents) + LOAD_SLACK
+
+
+def sp_suits(problem: Problem) -> bool:
+    """True when the capacity binds and is tight (:func:`capacity_tight`) or at most
+    :data:`SP_MAX_ROUTE` tasks: where ``"auto"`` picks ``"sp"`` on HiGHS."""
+    if not problem.capacity_binding:
+        return False
+    return capacity_tight(problem) or problem.capacity <= SP_MAX_ROUTE
 
 
 def _is_real(value: Any) -> bool:

@@ -17,7 +17,7 @@ def test_bounds_below_optimum_and_ordered(capacity):
         p = random_problem(3, 9, seed=seed, capacity=capacity)
         opt = solve(p, "bruteforce").cost
         a = lower_bound(p, "assignment")
-        lps = {f: lower_bound(p, "lp", formulation=f) for f in ("dfj", "flow", "mtz", "load")}
+        lps = {f: lower_bound(p, "lp", formulation=f) for f in ("dfj", "flow", "mtz", "load", "sp")}
         cuts = lower_bound(p, "lp+cuts")
         assert a <= opt + TOL
         assert all(v <= opt + TOL for v in lps.values()), lps
@@ -35,15 +35,16 @@ def test_bounds_beyond_bruteforce():
 def test_auto_bound_is_the_formulation_it_picks():
     loose = random_problem(3, 9, seed=4, capacity="loose")
     tight = random_problem(3, 9, seed=4, capacity="tight")
-    barely = Problem(tight.agents, tight.tasks, capacity=7)  # binds, but 7 > ceil(9/3) + 2
-    for p, picked in ((loose, "dfj"), (tight, "load"), (barely, "dfj")):
+    barely = Problem(tight.agents, tight.tasks, capacity=7)  # binds, 7 > ceil(9/3) + 2 but <= 8
+    for p, picked in ((loose, "dfj"), (tight, "sp"), (barely, "sp")):
         opt = solve(p, "bruteforce").cost
         for relaxation in ("lp", "lp+cuts"):
             auto = lower_bound(p, relaxation)
             assert math.isclose(auto, lower_bound(p, relaxation, formulation=picked), abs_tol=1e-9)
             assert auto <= opt + TOL
     # the load root starts from the dfj one, so it is never weaker
-    assert lower_bound(tight, "lp+cuts") >= lower_bound(tight, "lp+cuts", formulation="dfj") - TOL
+    load = lower_bound(tight, "lp+cuts", formulation="load")
+    assert load >= lower_bound(tight, "lp+cuts", formulation="dfj") - TOL
 
 
 def test_zero_tasks_and_bad_relaxation():

@@ -7,7 +7,7 @@ import pytest
 import mrta_opt
 from mrta_opt import Problem, solve
 from mrta_opt.backends import available_backends, to_cvxpy, to_pyomo, write_model
-from mrta_opt.cut_loop import LOAD_SLACK, capacity_tight, resolve_formulation
+from mrta_opt.cut_loop import LOAD_SLACK, SP_MAX_ROUTE, capacity_tight, resolve_formulation
 from mrta_opt.errors import InvalidOptionError, SolverUnavailableError
 from mrta_opt.formulation import FORMULATIONS
 from mrta_opt.worlds import random_problem
@@ -70,22 +70,29 @@ def test_formulations_agree_beyond_bruteforce(formulation):
         assert _close(solve(p, "milp", formulation=formulation).cost, ref)
 
 
-def test_auto_picks_load_only_when_the_capacity_is_tight():
+def test_auto_picks_sp_or_load_only_when_the_capacity_is_tight():
     loose = random_problem(3, 9, seed=1, capacity="loose")
     tight = random_problem(3, 9, seed=1, capacity="tight")
     assert not loose.capacity_binding and tight.capacity_binding
-    # ceil(9 / 3) = 3: load up to L = 3 + LOAD_SLACK = 5, dfj above, binding or not
-    assert LOAD_SLACK == 2
-    cases = [(loose, "dfj"), (tight, "load")]
-    cases += [(Problem(tight.agents, tight.tasks, capacity=L), "load") for L in (3, 5)]
-    cases += [(Problem(tight.agents, tight.tasks, capacity=L), "dfj") for L in (6, 8, 9)]
-    for p, picked in cases:
-        assert capacity_tight(p) == (picked == "load")
+    # ceil(9 / 3) = 3: sp on HiGHS (load elsewhere) up to L = 3 + LOAD_SLACK = 5;
+    # sp on HiGHS still up to SP_MAX_ROUTE = 8 (here every binding L), dfj when it does not bind
+    assert LOAD_SLACK == 2 and SP_MAX_ROUTE == 8
+    cases = [(loose, "dfj", "dfj"), (tight, "sp", "load")]
+    cases += [(Problem(tight.agents, tight.tasks, capacity=L), "sp", "load") for L in (3, 5)]
+    cases += [(Problem(tight.agents, tight.tasks, capacity=L), "sp", "dfj") for L in (6, 8)]
+    cases += [(Problem(tight.agents, tight.tasks, capacity=9), "dfj", "dfj")]
+    for p, picked, elsewhere in cases:
+        assert capacity_tight(p) == (elsewhere == "load")
         assert resolve_formulation(p, "auto", "scip") == "dfj"
+        assert resolve_formulation(p, "auto", "pulp") == elsewhere
         best = solve(p, "bruteforce").cost
         for s in (solve(p, "milp"), solve(p, "milp", formulation="auto")):
             assert s.info["formulation"] == picked
             assert s.status == "optimal" and _close(s.cost, best)
+    # beyond SP_MAX_ROUTE and c + 2 (c = 10 here): dfj
+    wide = random_problem(2, 20, seed=1)
+    for L, picked in ((12, "sp"), (13, "dfj"), (19, "dfj"), (20, "dfj")):
+        assert resolve_formulation(Problem(wide.agents, wide.tasks, L), "auto") == picked
     assert solve(Problem([[0, 0]], [], capacity=1), "milp").info["formulation"] == "dfj"
 
 
@@ -118,6 +125,8 @@ def test_bad_options_are_clear():
         solve(p, "milp", backend="gurobi")
     with pytest.raises(InvalidOptionError, match="available formulations: auto, dfj"):
         solve(p, "milp", formulation="miller")
+    with pytest.raises(InvalidOptionError, match="formulation 'sp' runs on HiGHS"):
+        solve(p, "milp", formulation="sp", backend="pulp")
     with pytest.raises(InvalidOptionError, match="its solvers are"):
         solve(p, "milp", backend="pulp", solver="XPRESS")
     with pytest.raises(InvalidOptionError, match="time_limit"):

@@ -17,6 +17,7 @@ routes would pass their budgets, and says so (:attr:`Enumeration.gap`).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,7 @@ def enumerate_routes(
     *,
     max_routes: int,
     max_labels: int | None = None,
+    deadline: float | None = None,
 ) -> Enumeration:
     """Enumerate the elementary routes of reduced cost at most ``gap``.
 
@@ -107,6 +109,9 @@ def enumerate_routes(
         Most routes returned; above it the gap is lowered.
     max_labels : int, optional
         Most partial paths of one length (default ``4 * max_routes``).
+    deadline : float, optional
+        A ``time.perf_counter()`` value: once it passes, the enumeration stops
+        with ``gap = -inf`` (its routes then prove nothing).
 
     Returns
     -------
@@ -132,6 +137,9 @@ def enumerate_routes(
         step = max(1, _BLOCK // n_t)
         parts_l, parts_j, parts_v, parts_b = [], [], [], []
         for lo in range(0, P.shape[0], step):
+            if deadline is not None and time.perf_counter() > deadline:
+                gap = -np.inf
+                break
             val = arcs.task[:, P[lo : lo + step, 0]].T + v[lo : lo + step, None]
             bound = val + room[None, :]
             li, j = np.nonzero(bound <= gap)
@@ -141,6 +149,8 @@ def enumerate_routes(
             parts_j.append(j)
             parts_v.append(val[li, j])
             parts_b.append(bound[li, j])
+        if gap == -np.inf or not parts_l:
+            break
         li, j = np.concatenate(parts_l), np.concatenate(parts_j)
         nv, nb = np.concatenate(parts_v), np.concatenate(parts_b)
         if not li.size:

@@ -27,6 +27,7 @@ threshold.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -260,15 +261,21 @@ def _extend(
     ng: NgMemory,
     room: NDArray[np.float64],
     threshold: float,
-) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]]:
+    deadline: float | None = None,
+) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.float64], NDArray[np.float64], bool]:
     """Every allowed ``(label, j)`` whose completion bound stays below ``threshold``.
 
-    Returns ``(label index, j, value, bound)``.
+    Returns ``(label index, j, value, bound, cut short)``; cut short when
+    ``deadline`` (a ``time.perf_counter()`` value) passed first.
     """
     n_t = arcs.task.shape[0]
     out_l, out_j, out_v, out_b = [], [], [], []
     step = max(1, _BLOCK // max(n_t, 1))
+    short = False
     for lo in range(0, len(prev), step):
+        if deadline is not None and time.perf_counter() > deadline:
+            short = True
+            break
         sl = slice(lo, lo + step)
         val = arcs.task[:, prev.task[sl]].T + prev.value[sl, None]  # (block, n_t)
         bound = val + room[None, :]
@@ -295,12 +302,13 @@ def _extend(
         out_b.append(b)
     if not out_l:
         empty_i, empty_f = np.zeros(0, np.intp), np.zeros(0)
-        return empty_i, empty_i.copy(), empty_f, empty_f.copy()
+        return empty_i, empty_i.copy(), empty_f, empty_f.copy(), short
     return (
         np.concatenate(out_l),
         np.concatenate(out_j),
         np.concatenate(out_v),
         np.concatenate(out_b),
+        short,
     )
 
 
@@ -310,6 +318,7 @@ def ng_levels(
     length: int,
     threshold: float = 0.0,
     max_labels: int | None = None,
+    deadline: float | None = None,
 ) -> tuple[list[Level], bool]:
     """Backward label-setting DP over ng-paths of 1 .. ``length`` tasks.
 
@@ -327,13 +336,16 @@ def ng_levels(
     max_labels : int, optional
         Keep at most this many labels per length (those with the lowest
         completion bound): a heuristic, fast pricing. ``None``: exact.
+    deadline : float, optional
+        A ``time.perf_counter()`` value: stop extending once it passes.
 
     Returns
     -------
     levels : list of Level
         ``levels[k]`` holds the paths of ``k + 1`` tasks.
     capped : bool
-        True when ``max_labels`` dropped a label (the result is not exact).
+        True when ``max_labels`` dropped a label or the deadline stopped the
+        DP (the result is not exact).
     """
     n_t = arcs.task.shape[0]
     H = completion_bounds(arcs, length)
@@ -357,7 +369,8 @@ def ng_levels(
         prev = levels[-1]
         if len(prev) == 0:
             break
-        li, j, val, bound = _extend(prev, arcs, ng, H[:, length - k], threshold)
+        li, j, val, bound, short = _extend(prev, arcs, ng, H[:, length - k], threshold, deadline)
+        capped = capped or short
         if li.size == 0:
             break
         mask = ng.successor[prev.task[li], j, prev.mask[li]]

@@ -241,10 +241,12 @@ def _price(
     )  # fmt: skip
     n_t, L = run.p.n_tasks, run.L
     max_routes = max(n_t, 20)
-    levels, capped = ng_levels(arcs, ng, L, threshold=0.0, max_labels=max(200, 4 * n_t))
+    levels, capped = ng_levels(
+        arcs, ng, L, threshold=0.0, max_labels=max(200, 4 * n_t), deadline=run.deadline
+    )
     found = best_routes(levels, arcs, tol=run.tol, max_routes=max_routes)
-    if not found and capped:
-        levels, capped = ng_levels(arcs, ng, L, threshold=0.0)
+    if not found and capped and not run.out_of_time():
+        levels, capped = ng_levels(arcs, ng, L, threshold=0.0, deadline=run.deadline)
         found = best_routes(levels, arcs, tol=run.tol, max_routes=max_routes)
     if capped:
         least = route_lower_bounds(arcs, L)
@@ -377,11 +379,15 @@ def _prove(
         full = run.ub - root.bound + slack
         gap = min(gap, full)
         t = time.perf_counter()
-        enum = enumerate_routes(root.arcs, run.D0, run.D, run.L, gap, max_routes=max_columns)
+        enum = enumerate_routes(
+            root.arcs, run.D0, run.D, run.L, gap, max_routes=max_columns, deadline=run.deadline
+        )
         run.clock("enumerate_s", t)
         run.info["enumerated"] = len(enum)
         run.info["enumeration_gap"] = enum.gap
         run.info["enumeration_complete"] = enum.complete
+        if enum.gap == -math.inf:
+            break  # the deadline stopped the enumeration
         if last is not None and len(enum) == last[0]:
             res = last[1]  # the same routes (the sets are nested): the same MIP
         else:
