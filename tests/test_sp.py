@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from mrta_opt import InvalidOptionError, Problem, lower_bound, solve
 from mrta_opt.cut_loop import OPTIMALITY_TOL, normalise
 from mrta_opt.sp import solve_sp
+from mrta_opt.sp.arcs import NgMemory, arc_costs
 from mrta_opt.sp.cuts import (
     arc_flows,
     inflow_coefficients,
@@ -23,8 +24,6 @@ from mrta_opt.sp.cuts import (
 from mrta_opt.sp.enumerate import enumerate_routes
 from mrta_opt.sp.master import RouteMaster
 from mrta_opt.sp.pricing import (
-    NgMemory,
-    arc_costs,
     best_routes,
     min_reduced_costs,
     ng_levels,

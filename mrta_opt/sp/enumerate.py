@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.sp.pricing import ArcCosts, completion_bounds
+from mrta_opt.sp.arcs import ArcCosts
+from mrta_opt.sp.pricing import completion_bounds
 
 __all__ = ["Enumeration", "enumerate_routes"]
 
