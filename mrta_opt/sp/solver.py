@@ -16,10 +16,11 @@ Stages, on a problem in mission units (:func:`mrta_opt.cut_loop.normalise`):
    (warm started from the incumbent, which it may improve). Its optimum is
    proven once it is at most ``root + g``; else ``g`` doubles, from
    :data:`FIRST_GAP` of the root bound up to ``UB - root``, where the routes
-   hold the optimum. The first stage is also the upper-bound heuristic: a
-   price-and-branch over the generated columns was slower on every measured
-   world (its MIP holds 2-5 times the columns) and the greedy + local-search
-   start is 3-16 % above the root, too far to enumerate against.
+   hold the optimum. The first stage is also the upper-bound heuristic
+   (see ``docs/design.md``, "Set partitioning"): a price-and-branch MIP over
+   the generated columns first made the solve slower overall, and the
+   greedy + local-search start is 3-16 % above the root, too far to
+   enumerate against.
 3. **Fallback.** When the routes within the gap pass ``max_columns`` and the
    MIP over those kept proves nothing, the capacity-indexed cut loop
    (``load``, or ``dfj`` on loose capacities) takes over with the incumbent
