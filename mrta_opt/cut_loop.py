@@ -46,6 +46,7 @@ from mrta_opt.formulation import (
 )
 from mrta_opt.formulation.decode import Decoded
 from mrta_opt.formulation.model import MilpModel
+from mrta_opt.formulation.scale import milp_unit
 from mrta_opt.heuristics.insertion import sequential_greedy
 from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.problem import Problem
@@ -55,7 +56,6 @@ from mrta_opt.routing import insertion_costs
 __all__ = [
     "FORMULATION_CHOICES",
     "LOAD_SLACK",
-    "MODEL_SCALE",
     "OPTIMALITY_TOL",
     "SP_FORMULATION",
     "SP_MAX_ROUTE",
@@ -65,7 +65,6 @@ __all__ = [
     "check_options",
     "info",
     "mip_loop",
-    "mission_scale",
     "normalise",
     "proves",
     "relative_gap",
@@ -98,12 +97,6 @@ SP_MAX_ROUTE = 8
 #: relative gap at or below which an incumbent counts as proven optimal; every
 #: tolerance of the loop is relative to the incumbent's cost, never absolute
 OPTIMALITY_TOL = 1e-6
-
-#: the model is solved in units where the greedy start costs this much (see
-#: :func:`normalise`), so the solvers' absolute tolerances (HiGHS
-#: ``mip_abs_gap`` 1e-6, feasibility 1e-7) stay ~1e-9 of the objective at any
-#: coordinate scale
-MODEL_SCALE = 1000.0
 
 #: an offered allocation replaces the incumbent only when cheaper by this fraction
 _IMPROVE_TOL = 1e-12
@@ -244,32 +237,13 @@ def check_milp_options(
         )
 
 
-def mission_scale(problem: Problem) -> float:
-    """The length unit the MILP is solved in: the greedy start costs :data:`MODEL_SCALE` in it.
-
-    Unit-free: scaling every coordinate by ``f`` scales the result by ``f``
-    (up to rounding), because the greedy start is computed on the problem
-    divided by its bounding-box diagonal. Falls back to the diagonal when
-    the greedy start costs nothing, and to 1 for a world that is one point.
-    """
-    points = np.vstack([problem.agents, problem.tasks])
-    diag = float(np.hypot(*(points.max(axis=0) - points.min(axis=0))))
-    if not (math.isfinite(diag) and diag > 0):
-        return 1.0
-    unit = Problem(problem.agents / diag, problem.tasks / diag, problem.capacity)
-    start = unit.total_cost(sequential_greedy(unit))
-    if not (math.isfinite(start) and start > 0):
-        return diag
-    return diag * start / MODEL_SCALE
-
-
 def normalise(problem: Problem) -> tuple[Problem, float]:
-    """``(problem / scale, scale)`` with ``scale = mission_scale(problem)``.
+    """``(problem / scale, scale)`` with ``scale = milp_unit(problem)``.
 
     The routes of the normalised problem are routes of ``problem``; its
     costs and bounds times ``scale`` are those of ``problem``.
     """
-    scale = mission_scale(problem)
+    scale = milp_unit(problem)
     if scale == 1.0:
         return problem, 1.0
     return Problem(problem.agents / scale, problem.tasks / scale, problem.capacity), scale

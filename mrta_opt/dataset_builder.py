@@ -212,7 +212,7 @@ def build_dataset(
         Size and capacity policy of a paper set.
     method : str
         Solver method (``"milp"``: proven optima; its default
-        ``formulation="auto"`` is ``"load"`` where the capacity is tight, else ``"dfj"``).
+        ``formulation="auto"``: see :func:`mrta_opt.cut_loop.resolve_formulation`).
     options : dict, optional
         Method options, e.g. ``{"time_limit": 60}``. ``milp`` defaults to
         ``threads=1`` (one process per core).
@@ -337,7 +337,7 @@ def add_dataset_parser(subparsers: Any) -> None:
     b.add_argument("--time-limit", type=float, help="seconds per world (milp time_limit)")
     b.add_argument(
         "--formulation",
-        help="milp formulation (default: auto = load when the capacity is tight, else dfj)",
+        help="milp formulation (default: auto = sp where the capacity binds tightly, else dfj)",
     )
     b.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     b.set_defaults(func=_cmd_dataset_build)

@@ -78,12 +78,12 @@ def test_pyomo_and_cvxpy_models_solve_to_the_optimum_at_every_scale(f):
 
 
 def test_the_export_unit_is_the_milp_unit_and_scales_with_the_world():
-    from mrta_opt.cut_loop import mission_scale as milp_scale
-    from mrta_opt.formulation.scale import mission_scale
+    from mrta_opt.cut_loop import normalise
+    from mrta_opt.formulation.scale import milp_unit
 
     for base in BASE:
-        unit = mission_scale(base)
-        assert unit == milp_scale(base)
+        unit = milp_unit(base)
+        assert unit == normalise(base)[1]
         for f in SCALES:
             model = export_model(scaled(base, f))
             assert math.isclose(model.scale, unit * f, rel_tol=1e-12)

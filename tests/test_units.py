@@ -16,7 +16,8 @@ import pytest
 
 import mrta_opt
 from mrta_opt import InvalidOptionError, Problem, solve, worlds
-from mrta_opt.cut_loop import OPTIMALITY_TOL, mission_scale
+from mrta_opt.cut_loop import OPTIMALITY_TOL
+from mrta_opt.formulation.scale import milp_unit
 
 FACTORS = (1e-9, 1e-6, 1e-3, 1.0, 1e3, 1e6, 1e9)
 FORMULATIONS = ("auto", "dfj", "load", "flow", "mtz")
@@ -116,13 +117,13 @@ def test_lower_bound_unit_free(relaxation):
         assert b <= exact * f * (1 + 1e-9)
 
 
-def test_mission_scale_is_equivariant():
+def test_milp_unit_is_equivariant():
     p = worlds.random_problem(4, 9, seed=5, capacity="tight")
-    s = mission_scale(p)
+    s = milp_unit(p)
     for f in FACTORS:
-        assert math.isclose(mission_scale(scaled(p, f)), s * f, rel_tol=1e-9)
+        assert math.isclose(milp_unit(scaled(p, f)), s * f, rel_tol=1e-9)
     one_point = Problem([[2.0, 3.0]], [[2.0, 3.0]])
-    assert mission_scale(one_point) == 1.0
+    assert milp_unit(one_point) == 1.0
     assert solve(one_point, "milp").status == "optimal"
 
 

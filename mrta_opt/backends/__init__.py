@@ -32,7 +32,7 @@ Exported models are in mission units
 ------------------------------------
 The costs are written in *mission units*, the unit ``solve(method="milp")``
 solves in: the greedy start costs 1000 of them
-(:func:`mrta_opt.formulation.scale.mission_scale`). A model in the world's
+(:func:`mrta_opt.formulation.scale.milp_unit`). A model in the world's
 own units is ill-conditioned at small or large scales -- with coordinates
 near 1e-9 every cost is below the solvers' absolute tolerances and plain
 HiGHS returns routes 30-80 % above the optimum. **Multiply the objective by
@@ -117,9 +117,9 @@ def _all_subset_rows(model: Any) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]
 
 def _in_mission_units(model: Any) -> Any:
     """``model`` with its costs in mission units (a copy where they are not yet)."""
-    from mrta_opt.formulation.scale import mission_scale
+    from mrta_opt.formulation.scale import milp_unit
 
-    scale = mission_scale(model.problem)
+    scale = milp_unit(model.problem)
     if model.scale == scale:
         return model
     out = model.copy()

@@ -103,12 +103,12 @@ def _vrplib() -> Any:
 def vrplib_unit(problem: Problem) -> float:
     """The length of one VRPLIB weight unit: the greedy start costs 10^9 of them.
 
-    ``mission_scale(problem) / VRPLIB_RESOLUTION``; unit-free, so the
+    ``milp_unit(problem) / VRPLIB_RESOLUTION``; unit-free, so the
     integer weights of a world are the same at any coordinate scale.
     """
-    from mrta_opt.formulation.scale import mission_scale
+    from mrta_opt.formulation.scale import milp_unit
 
-    return mission_scale(problem) / VRPLIB_RESOLUTION
+    return milp_unit(problem) / VRPLIB_RESOLUTION
 
 
 def _weights(problem: Problem, unit: float) -> np.ndarray:

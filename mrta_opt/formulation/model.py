@@ -82,7 +82,7 @@ class MilpModel:
         The length of one cost unit: ``c @ x * scale`` is the total distance.
         1 for a model built from a problem (costs are distances); exported
         models are written in mission units
-        (:func:`mrta_opt.formulation.scale.mission_scale`).
+        (:func:`mrta_opt.formulation.scale.milp_unit`).
     """
 
     problem: Problem
