@@ -27,7 +27,6 @@ registered method is :mod:`mrta_opt.algorithms.milp`;
 from __future__ import annotations
 
 import math
-import numbers
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -50,7 +49,7 @@ from mrta_opt.formulation.scale import milp_unit
 from mrta_opt.heuristics.insertion import sequential_greedy
 from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.problem import Problem
-from mrta_opt.registry import check_int
+from mrta_opt.registry import check_bool, check_choice, check_int, check_number
 from mrta_opt.routing import insertion_costs
 
 __all__ = [
@@ -59,14 +58,15 @@ __all__ = [
     "OPTIMALITY_TOL",
     "SP_FORMULATION",
     "SP_MAX_ROUTE",
+    "CutLoop",
     "SolverSetup",
     "capacity_tight",
     "check_milp_options",
-    "check_options",
     "info",
     "mip_loop",
     "normalise",
     "proves",
+    "prune_masks",
     "relative_gap",
     "repair",
     "resolve_formulation",
@@ -153,27 +153,6 @@ def sp_suits(problem: Problem) -> bool:
     return capacity_tight(problem) or problem.capacity <= SP_MAX_ROUTE
 
 
-def _is_real(value: Any) -> bool:
-    return isinstance(value, numbers.Real) and not isinstance(value, (bool, np.bool_))
-
-
-def check_options(time_limit: float | None, mip_gap: float) -> None:
-    """Raise :class:`InvalidOptionError` for a bad ``time_limit`` or ``mip_gap``.
-
-    ``time_limit`` must be ``None`` or a finite number of seconds above 0
-    (not a bool); ``mip_gap`` a number in ``[0, 1)`` (not a bool).
-    """
-    if time_limit is not None and not (
-        _is_real(time_limit) and math.isfinite(time_limit) and time_limit > 0
-    ):
-        raise InvalidOptionError(
-            "time_limit must be None (no limit) or a finite number of seconds > 0, "
-            f"got {time_limit!r}"
-        )
-    if not (_is_real(mip_gap) and math.isfinite(mip_gap) and 0 <= mip_gap < 1):
-        raise InvalidOptionError(f"mip_gap must be a number in [0, 1), got {mip_gap!r}")
-
-
 def check_milp_options(
     *,
     formulation: Any = "auto",
@@ -201,35 +180,21 @@ def check_milp_options(
     InvalidOptionError
         Naming the option and the values it accepts.
     """
-    if not isinstance(formulation, str) or formulation not in FORMULATION_CHOICES:
-        raise InvalidOptionError(
-            f"unknown formulation {formulation!r}; "
-            f"available formulations: {', '.join(FORMULATION_CHOICES)}"
-        )
-    if not isinstance(backend, str) or backend not in BACKENDS:
-        raise InvalidOptionError(
-            f"unknown backend {backend!r}; available backends: {', '.join(BACKENDS)}"
-        )
+    w = "milp"
+    check_choice(w, "formulation", formulation, FORMULATION_CHOICES)
+    check_choice(w, "backend", backend, BACKENDS)
     if solver is not None and not isinstance(solver, str):
-        raise InvalidOptionError(f"solver must be None or a solver name (str), got {solver!r}")
-    check_options(time_limit, mip_gap)
-    if threads is not None and not (
-        isinstance(threads, numbers.Integral)
-        and not isinstance(threads, (bool, np.bool_))
-        and threads >= 1
-    ):
         raise InvalidOptionError(
-            f"threads must be None (the solver's default) or an integer >= 1, got {threads!r}"
+            f"milp: option solver={solver!r} is invalid; accepted: None or a solver name (str)"
         )
-    for name, value, optional in (
-        ("root_cuts", root_cuts, True),
-        ("warm_start", warm_start, False),
-        ("presolve", presolve, True),
-    ):
-        if not (isinstance(value, bool) or (optional and value is None)):
-            accepted = "True, False or None" if optional else "True or False"
-            raise InvalidOptionError(f"{name} must be {accepted}, got {value!r}")
-    check_int("milp", "max_columns", max_columns, minimum=1, allow_none=True)
+    check_number(w, "time_limit", time_limit, low=0.0, low_open=True, allow_none=True)
+    check_number(w, "mip_gap", mip_gap, low=0.0, high=1.0, high_open=True)
+    check_int(w, "threads", threads, minimum=1, allow_none=True)
+    for name, value in (("root_cuts", root_cuts), ("presolve", presolve)):
+        if value is not None:
+            check_bool(w, name, value)
+    check_bool(w, "warm_start", warm_start)
+    check_int(w, "max_columns", max_columns, minimum=1, allow_none=True)
     if formulation == SP_FORMULATION and (backend != "highs" or solver not in (None, "highs")):
         raise InvalidOptionError(
             "formulation 'sp' runs on HiGHS through highspy: use backend='highs' "
@@ -311,8 +276,34 @@ class SolverSetup:
 
 
 @dataclass
-class _Loop:
-    """State of a cut loop: incumbent, bound, counters."""
+class CutLoop:
+    """One exact solve in progress: the model in its solver session, and what is known.
+
+    :func:`start_loop` (or :func:`root_stage`) makes one; :func:`root_cut_loop`,
+    :func:`mip_loop` and :func:`prune_masks` advance it; :func:`proves` and
+    :func:`info` read it.
+
+    Attributes
+    ----------
+    problem : Problem
+        The world, in mission units (:func:`normalise`).
+    model, session
+        The model and the solver session holding it (rows are added as cuts).
+    deadline : float or None
+        ``time.perf_counter()`` value at which the solve stops.
+    incumbent, inc_cost
+        The best verified routes and their cost.
+    bound, lp_bound
+        The best proven lower bound, and the root LP's.
+    root_rounds, root_cuts, mip_rounds, mip_cuts, nodes
+        Counters of the cut rounds, cuts and branch-and-bound nodes.
+    pruned : bool
+        Arcs were fixed by reduced costs.
+    cut_sets : list of tuple of int
+        Task sets of the capacity and subtour cuts added so far.
+    last_lp, timings
+        The last LP solution, and seconds per stage.
+    """
 
     problem: Problem
     model: MilpModel
@@ -333,19 +324,22 @@ class _Loop:
     timings: dict[str, Any] = field(default_factory=dict)
 
     def left(self) -> float | None:
+        """Seconds left before the deadline (``None``: no deadline)."""
         return remaining(self.deadline, time.perf_counter())
 
     def out_of_time(self) -> bool:
+        """Whether the deadline has passed."""
         return self.deadline is not None and time.perf_counter() >= self.deadline
 
     def offer(self, routes: Routes) -> None:
+        """Keep ``routes`` as the incumbent if they are cheaper."""
         cost = self.problem.total_cost(routes)
         if cost < self.inc_cost - _IMPROVE_TOL * abs(self.inc_cost):
             self.incumbent, self.inc_cost = routes, cost
 
 
 def root_cut_loop(
-    loop: _Loop, max_rounds: int = 100, stall_rounds: int = 5, stall_tol: float = 1e-5
+    loop: CutLoop, max_rounds: int = 100, stall_rounds: int = 5, stall_tol: float = 1e-5
 ) -> None:
     """Tighten the LP relaxation with separated cuts (updates ``loop.bound``)."""
     history: list[float] = []
@@ -377,7 +371,7 @@ def root_cut_loop(
         loop.root_cuts += len(sets)
 
 
-def mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]:
+def mip_loop(loop: CutLoop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]:
     """Solve, cut, repeat. Returns ``(proven, timed_out)``."""
     problem, model = loop.problem, loop.model
     L = problem.max_route_length
@@ -426,7 +420,7 @@ def mip_loop(loop: _Loop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]
             return False, True
 
 
-def prune_masks(loop: _Loop) -> tuple[np.ndarray, np.ndarray] | None:
+def prune_masks(loop: CutLoop) -> tuple[np.ndarray, np.ndarray] | None:
     """Reduced-cost fixing: the ``x``/``y`` columns a solution cheaper than the
     incumbent may still use, from the last root LP (``None`` if unavailable)."""
     res = loop.last_lp
@@ -442,13 +436,13 @@ def prune_masks(loop: _Loop) -> tuple[np.ndarray, np.ndarray] | None:
     return starts, arcs
 
 
-def _restage(loop: _Loop, formulation: str, setup: SolverSetup) -> _Loop:
+def _restage(loop: CutLoop, formulation: str, setup: SolverSetup) -> CutLoop:
     """Rebuild ``formulation`` on the arcs left by reduced-cost fixing, with the cuts so far."""
     masks = prune_masks(loop)
     starts, arcs = masks if masks is not None else (None, None)
     model = build_model(loop.problem, formulation, starts=starts, arcs=arcs)
     session = setup.open(model)
-    new = _Loop(loop.problem, model, session, loop.deadline, loop.incumbent, loop.inc_cost)
+    new = CutLoop(loop.problem, model, session, loop.deadline, loop.incumbent, loop.inc_cost)
     new.bound, new.lp_bound, new.pruned = loop.bound, loop.lp_bound, masks is not None
     new.root_rounds, new.root_cuts = loop.root_rounds, loop.root_cuts
     new.timings = dict(loop.timings)
@@ -462,7 +456,7 @@ def _restage(loop: _Loop, formulation: str, setup: SolverSetup) -> _Loop:
 
 def start_loop(
     problem: Problem, formulation: str, setup: SolverSetup, time_limit: float | None
-) -> _Loop:
+) -> CutLoop:
     """Build and load the model, with a greedy + local-search incumbent."""
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
@@ -470,12 +464,12 @@ def start_loop(
     t1 = time.perf_counter()
     session = setup.open(model)
     start = improve_routes(problem, sequential_greedy(problem))
-    loop = _Loop(problem, model, session, deadline, start, problem.total_cost(start))
+    loop = CutLoop(problem, model, session, deadline, start, problem.total_cost(start))
     loop.timings["build_s"] = t1 - t0
     return loop
 
 
-def info(loop: _Loop, formulation: str, backend: str) -> dict[str, Any]:
+def info(loop: CutLoop, formulation: str, backend: str) -> dict[str, Any]:
     m = loop.model
     return {
         "solver": loop.session.version,
@@ -505,7 +499,7 @@ def root_stage(
     setup: SolverSetup,
     time_limit: float | None,
     root_cuts: bool | None = None,
-) -> _Loop:
+) -> CutLoop:
     """Load the model of ``formulation`` and run its root, as ``solve`` does.
 
     ``"load"``: the cheap DFJ root cut loop first, then, unless it already
@@ -520,7 +514,7 @@ def root_stage(
 
     Returns
     -------
-    _Loop
+    CutLoop
         Session, incumbent and root bound (``-inf`` if no LP was solved).
     """
     if setup.backend == "scip" and root_cuts is None:
@@ -547,6 +541,6 @@ def root_stage(
     return loop
 
 
-def proves(loop: _Loop) -> bool:
+def proves(loop: CutLoop) -> bool:
     """The bound meets the incumbent (relative tolerance :data:`OPTIMALITY_TOL`)."""
     return loop.bound >= loop.inc_cost - OPTIMALITY_TOL * abs(loop.inc_cost)

@@ -51,5 +51,5 @@ def test_zero_tasks_and_bad_relaxation():
     assert lower_bound(Problem([[0, 0]], []), "lp+cuts") == 0.0
     with pytest.raises(InvalidOptionError, match="assignment, lp, lp\\+cuts"):
         lower_bound(random_problem(1, 3, seed=0), "sdp")
-    with pytest.raises(InvalidOptionError, match="available formulations: auto"):
+    with pytest.raises(InvalidOptionError, match="formulation=.miller. is invalid"):
         lower_bound(random_problem(1, 3, seed=0), "lp", formulation="miller")

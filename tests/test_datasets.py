@@ -38,7 +38,7 @@ def test_build_solves_and_caches(tmp_path):
 def test_build_uses_the_auto_formulation(tmp_path):
     problems = [random_problem(2, 6, seed=1, capacity=c) for c in ("tight", "loose")]
     ds = build_dataset("auto", problems, cache_dir=tmp_path, workers=1, progress=False)
-    assert [s.info["formulation"] for s in ds.solutions["milp"]] == ["load", "dfj"]
+    assert [s.info["formulation"] for s in ds.solutions["milp"]] == ["sp", "dfj"]
 
 
 def test_corrupt_or_foreign_records_are_redone(tmp_path):

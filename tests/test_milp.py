@@ -121,9 +121,9 @@ def test_mip_gap_gives_feasible_with_gap():
 
 def test_bad_options_are_clear():
     p = random_problem(2, 4, seed=0)
-    with pytest.raises(InvalidOptionError, match="available backends: highs"):
+    with pytest.raises(InvalidOptionError, match="option backend='gurobi' .* one of 'highs'"):
         solve(p, "milp", backend="gurobi")
-    with pytest.raises(InvalidOptionError, match="available formulations: auto, dfj"):
+    with pytest.raises(InvalidOptionError, match="formulation='miller' .* 'auto', 'dfj'"):
         solve(p, "milp", formulation="miller")
     with pytest.raises(InvalidOptionError, match="formulation 'sp' runs on HiGHS"):
         solve(p, "milp", formulation="sp", backend="pulp")
