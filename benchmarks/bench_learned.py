@@ -149,7 +149,7 @@ def validation_tables(args: argparse.Namespace, methods: list) -> None:
             t0 = time.perf_counter()
             sols = _run(problems, methods, args.workers, nowarp_worlds=args.nowarp_worlds)
             rows = [_row(label, sols[label], ref, sols["cbba/warped"][: len(sols[label])])
-                    for label, _, _ in methods]  # fmt: skip
+                    for label, _, _ in methods if sols[label]]  # fmt: skip
             nowarp = min(len(problems), args.nowarp_worlds)
             _print(
                 f"{n_a} agents, {capacity} capacity: {len(problems)} worlds of {path.name} "
