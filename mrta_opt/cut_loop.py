@@ -140,6 +140,15 @@ def resolve_formulation(problem: Problem, formulation: str, backend: str = "high
     InvalidOptionError
         For an unknown formulation, naming the available ones.
     """
+    if not problem.uniform_capacity:
+        # per-agent route limits: only the flow and load models bound each agent's route
+        if formulation == "auto":
+            return "load" if capacity_tight(problem) else "flow"
+        if formulation in ("dfj", "mtz"):
+            raise InvalidOptionError(
+                f"formulation {formulation!r} knows one capacity for all agents; this "
+                "problem has per-agent capacities: use 'load', 'flow' or 'auto'"
+            )
     if formulation == "auto":
         return "load" if capacity_tight(problem) and backend != "scip" else "dfj"
     if formulation not in FORMULATIONS:
@@ -154,7 +163,7 @@ def capacity_tight(problem: Problem) -> bool:
     """True when the capacity binds and is at most ``ceil(N_t / N_a) + LOAD_SLACK``."""
     if not problem.capacity_binding:
         return False
-    return problem.capacity <= -(-problem.n_tasks // problem.n_agents) + LOAD_SLACK
+    return problem.max_route_length <= -(-problem.n_tasks // problem.n_agents) + LOAD_SLACK
 
 
 def _is_real(value: Any) -> bool:
@@ -244,7 +253,7 @@ def mission_scale(problem: Problem) -> float:
     diag = float(np.hypot(*(points.max(axis=0) - points.min(axis=0))))
     if not (math.isfinite(diag) and diag > 0):
         return 1.0
-    unit = Problem(problem.agents / diag, problem.tasks / diag, problem.capacity)
+    unit = problem.scaled(diag)
     start = unit.total_cost(sequential_greedy(unit))
     if not (math.isfinite(start) and start > 0):
         return diag
@@ -260,7 +269,7 @@ def normalise(problem: Problem) -> tuple[Problem, float]:
     scale = mission_scale(problem)
     if scale == 1.0:
         return problem, 1.0
-    return Problem(problem.agents / scale, problem.tasks / scale, problem.capacity), scale
+    return problem.scaled(scale), scale
 
 
 def relative_gap(cost: float, bound: float | None) -> float | None:
@@ -278,13 +287,14 @@ def repair(problem: Problem, decoded: Decoded) -> Routes:
     Routes are cut to ``L_t`` tasks; the cut-off tasks and the subtours' tasks
     are inserted one at a time where they add least (cheapest insertion).
     """
-    L = problem.max_route_length
-    paths = [list(r[:L]) for r in decoded.routes]
-    loose = [t for r in decoded.routes for t in r[L:]] + [t for c in decoded.cycles for t in c]
+    lim = problem.route_limits
+    paths = [list(r[: lim[a]]) for a, r in enumerate(decoded.routes)]
+    loose = [t for a, r in enumerate(decoded.routes) for t in r[lim[a] :]]
+    loose += [t for c in decoded.cycles for t in c]
     pending = set(loose)
     while pending:
         delta, pos = insertion_costs(problem, paths)
-        full = np.array([len(p) >= L for p in paths])
+        full = np.array([len(p) >= lim[a] for a, p in enumerate(paths)])
         delta[full] = np.inf
         cols = np.array(sorted(pending))
         sub = delta[:, cols]

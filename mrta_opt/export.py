@@ -62,6 +62,7 @@ import numpy as np
 
 from mrta_opt.errors import (
     DataFormatError,
+    InvalidProblemError,
     InvalidSolutionError,
     PathError,
     ProblemTooLargeError,
@@ -186,6 +187,10 @@ def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
             f"a VRPLIB FULL_MATRIX of {n_a + n_t} locations holds {(n_a + n_t) ** 2:.3g} "
             f"weights; at most {VRPLIB_MAX_MATRIX_LOCATIONS} locations (agents + tasks) are "
             "written"
+        )
+    if not problem.uniform_capacity:
+        raise InvalidProblemError(
+            "VRPLIB gives every vehicle one CAPACITY; this problem has per-agent capacities"
         )
     unit = vrplib_unit(problem)
     points = np.vstack([problem.agents, problem.tasks])

@@ -59,7 +59,10 @@ Saveable = Problem | Solution | Dataset | SolvedInstance
 
 # -- encoding --------------------------------------------------------------
 def _problem_dict(p: Problem) -> dict[str, Any]:
-    return {"agents": p.agents.tolist(), "tasks": p.tasks.tolist(), "capacity": p.capacity}
+    doc = {"agents": p.agents.tolist(), "tasks": p.tasks.tolist(), "capacity": p.capacity}
+    if p.capacities is not None:  # per-agent capacities (optional field)
+        doc["capacities"] = p.capacities.tolist()
+    return doc
 
 
 def _solution_dict(s: Solution) -> dict[str, Any]:
@@ -202,6 +205,7 @@ def _parse_problem(doc: Any, where: str) -> Problem:
             _points(_field(doc, "agents", where), "agents", where),
             _points(_field(doc, "tasks", where), "tasks", where),
             _field(doc, "capacity", where),
+            capacities=doc.get("capacities"),
         )
     except DataFormatError:
         raise

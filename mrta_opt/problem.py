@@ -90,6 +90,32 @@ def _as_capacity(capacity: Any) -> int | None:
     return capacity
 
 
+def _as_capacities(capacities: Any, capacity: int | None, n_agents: int) -> NDArray[np.intp] | None:
+    if capacities is None:
+        return None
+    if capacity is None:
+        raise InvalidProblemError(
+            "capacities (per agent) need a capacity: each agent's capacity is at most L_t"
+        )
+    try:
+        raw = np.asarray(capacities)
+    except (TypeError, ValueError) as exc:  # pragma: no cover - numpy accepts most input
+        raise InvalidProblemError(f"capacities must be integers: {exc}") from None
+    if raw.dtype.kind == "f" and np.isfinite(raw).all() and (raw == np.round(raw)).all():
+        raw = raw.astype(np.intp)
+    if raw.dtype.kind not in "iu" or raw.shape != (n_agents,):
+        raise InvalidProblemError(
+            f"capacities must be {n_agents} integers (one per agent), got {capacities!r}"
+        )
+    arr = raw.astype(np.intp)
+    if (arr < 0).any() or (arr > capacity).any():
+        raise InvalidProblemError(
+            f"capacities must lie in [0, capacity={capacity}], got {arr.tolist()}"
+        )
+    arr.setflags(write=False)
+    return arr
+
+
 class Problem:
     """An immutable, validated min-sum ST-SR-TA instance.
 
@@ -101,6 +127,12 @@ class Problem:
         Task positions. May be empty.
     capacity : int or None, optional
         ``L_t``, the most tasks one agent may do; ``None`` means no limit.
+    capacities : array_like of int, shape (n_agents,), optional
+        Remaining capacity of each agent, each in ``[0, capacity]`` (needs a
+        ``capacity``), e.g. after an agent has done some of its tasks in a
+        mission (:mod:`mrta_opt.dynamic`). :attr:`route_limits` gives the
+        limits in force; methods that cannot honour limits that differ
+        between agents refuse such a problem (see :attr:`uniform_capacity`).
 
     Raises
     ------
@@ -108,8 +140,10 @@ class Problem:
         On wrong shapes, coordinates that are not real numbers (strings,
         booleans, bytes, complex), non-finite coordinates or coordinates
         beyond ``MAX_COORDINATE`` (1e150, so every distance is finite), a
-        capacity that is not a positive integer, or ``n_agents * capacity <
-        n_tasks`` (infeasible).
+        capacity that is not a positive integer, per-agent capacities that
+        are not integers in ``[0, capacity]``, or fewer places than tasks
+        (``n_agents * capacity``, or the sum of ``capacities``, below
+        ``n_tasks``: infeasible).
 
     Examples
     --------
@@ -118,11 +152,24 @@ class Problem:
     5.0
     """
 
-    def __init__(self, agents: ArrayLike, tasks: ArrayLike, capacity: int | None = None) -> None:
+    def __init__(
+        self,
+        agents: ArrayLike,
+        tasks: ArrayLike,
+        capacity: int | None = None,
+        *,
+        capacities: ArrayLike | None = None,
+    ) -> None:
         set_field = object.__setattr__
         set_field(self, "_agents", _as_points("agents", agents, allow_empty=False))
         set_field(self, "_tasks", _as_points("tasks", tasks, allow_empty=True))
         set_field(self, "_capacity", _as_capacity(capacity))
+        set_field(self, "_capacities", _as_capacities(capacities, self._capacity, self.n_agents))
+        if self._capacities is not None and int(self._capacities.sum()) < self.n_tasks:
+            raise InvalidProblemError(
+                f"infeasible instance: the agents' remaining capacities sum to "
+                f"{int(self._capacities.sum())} < {self.n_tasks} tasks"
+            )
         if self._capacity is not None and self.n_agents * self._capacity < self.n_tasks:
             raise InvalidProblemError(
                 f"infeasible instance: {self.n_agents} agents x capacity "
@@ -147,6 +194,35 @@ class Problem:
         return self._capacity
 
     @property
+    def capacities(self) -> NDArray[np.intp] | None:
+        """Per-agent capacities as given (``None``: every agent has ``capacity``)."""
+        return self._capacities
+
+    @cached_property
+    def route_limits(self) -> NDArray[np.intp]:
+        """Most tasks each agent's route may hold now, shape ``(n_agents,)``, read-only.
+
+        ``min(capacities[i], n_tasks)``, or :attr:`max_route_length` for every
+        agent without per-agent capacities.
+        """
+        if self._capacities is None:
+            out = np.full(self.n_agents, self.max_route_length, dtype=np.intp)
+        else:
+            out = np.minimum(self._capacities, self.n_tasks).astype(np.intp)
+        out.setflags(write=False)
+        return out
+
+    @property
+    def uniform_capacity(self) -> bool:
+        """Every agent has the same route limit (always true without ``capacities``).
+
+        A method that knows only one ``L_t`` (``max_route_length``) is exact
+        on a problem where this holds, whatever ``capacities`` says.
+        """
+        lim = self.route_limits
+        return bool((lim == lim[0]).all())
+
+    @property
     def n_agents(self) -> int:
         """Number of agents ``N_u``."""
         return int(self._agents.shape[0])
@@ -158,12 +234,20 @@ class Problem:
 
     @property
     def max_route_length(self) -> int:
-        """Effective capacity: ``capacity``, or ``n_tasks`` when unlimited."""
+        """Effective capacity: ``capacity``, or ``n_tasks`` when unlimited.
+
+        With per-agent ``capacities``, the largest route limit (so it bounds
+        every route; :attr:`route_limits` has each agent's own).
+        """
+        if self._capacities is not None:
+            return int(min(int(self._capacities.max()), self.n_tasks))
         return self.n_tasks if self._capacity is None else min(self._capacity, self.n_tasks)
 
     @property
     def capacity_binding(self) -> bool:
         """True when the capacity can actually restrict a route."""
+        if self._capacities is not None:
+            return bool((self._capacities < self.n_tasks).any())
         return self._capacity is not None and self._capacity < self.n_tasks
 
     # -- distances (computed once) ----------------------------------------
@@ -206,19 +290,42 @@ class Problem:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Problem):
             return NotImplemented
+        mine, theirs = self._capacities, other._capacities
         return (
             self._capacity == other._capacity
+            and (mine is None) == (theirs is None)
+            and (mine is None or np.array_equal(mine, theirs))
             and np.array_equal(self._agents, other._agents)
             and np.array_equal(self._tasks, other._tasks)
         )
 
     def __hash__(self) -> int:
-        return hash((self._agents.tobytes(), self._tasks.tobytes(), self._capacity))
+        caps = None if self._capacities is None else self._capacities.tobytes()
+        return hash((self._agents.tobytes(), self._tasks.tobytes(), self._capacity, caps))
 
     def __repr__(self) -> str:
+        caps = "" if self._capacities is None else f", capacities={self._capacities.tolist()}"
         return (
-            f"Problem(n_agents={self.n_agents}, n_tasks={self.n_tasks}, capacity={self._capacity})"
+            f"Problem(n_agents={self.n_agents}, n_tasks={self.n_tasks}, "
+            f"capacity={self._capacity}{caps})"
         )
 
+    def scaled(self, divisor: float) -> Problem:
+        """The same problem with every coordinate divided by ``divisor`` (capacities kept)."""
+        return Problem(
+            self._agents / divisor, self._tasks / divisor, self._capacity,
+            capacities=self._capacities,
+        )  # fmt: skip
+
     def __reduce__(self) -> tuple[Any, ...]:
-        return (Problem, (self._agents, self._tasks, self._capacity))
+        if self._capacities is None:
+            return (Problem, (self._agents, self._tasks, self._capacity))
+        return (_rebuild, (self._agents, self._tasks, self._capacity, self._capacities))
+
+
+def _rebuild(
+    agents: NDArray[np.float64], tasks: NDArray[np.float64], capacity: int | None,
+    capacities: NDArray[np.intp],
+) -> Problem:  # fmt: skip
+    """Unpickle a problem with per-agent capacities (keyword-only in ``Problem``)."""
+    return Problem(agents, tasks, capacity, capacities=capacities)

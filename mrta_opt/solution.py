@@ -79,10 +79,9 @@ def check_routes(problem: Problem, routes: Routes) -> None:
                 raise InvalidSolutionError(
                     f"agent {a} visits task {t}, out of range for {problem.n_tasks} tasks"
                 )
-        if len(route) > problem.max_route_length:
-            raise InvalidSolutionError(
-                f"agent {a} does {len(route)} tasks, above capacity {problem.capacity}"
-            )
+        if len(route) > problem.route_limits[a]:
+            limit = problem.capacity if problem.capacities is None else problem.capacities[a]
+            raise InvalidSolutionError(f"agent {a} does {len(route)} tasks, above capacity {limit}")
         for t in route:
             if t in seen:
                 who = "twice by agent" if seen[t] == a else f"by agents {seen[t]} and"
@@ -336,9 +335,7 @@ class Solution:
             )
         if show_tasks:
             for j, (x, y) in enumerate(tasks):
-                ax.annotate(
-                    str(j), (x, y), textcoords="offset points", xytext=(3, -9), fontsize=7
-                )
+                ax.annotate(str(j), (x, y), textcoords="offset points", xytext=(3, -9), fontsize=7)
         if legend and handles:
             ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.85)
         ax.set_aspect("equal")

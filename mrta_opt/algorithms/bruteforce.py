@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mrta_opt.errors import ProblemTooLargeError
+from mrta_opt.errors import InvalidProblemError, ProblemTooLargeError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.solution import Status
@@ -61,6 +61,11 @@ def _route(mask: int, first: int, succ: np.ndarray) -> tuple[int, ...]:
 def solve_bruteforce(problem: Problem) -> MethodResult:
     """Exact exhaustive dynamic program for tiny instances (at most 11 tasks)."""
     n_t, n_a, cap = problem.n_tasks, problem.n_agents, problem.max_route_length
+    if not problem.uniform_capacity:
+        raise InvalidProblemError(
+            "bruteforce knows one capacity for all agents; this problem has per-agent "
+            "capacities (use method='milp')"
+        )
     if n_t > MAX_BRUTEFORCE_TASKS:
         raise ProblemTooLargeError(
             f"bruteforce enumerates every subset of tasks and handles at most "

@@ -17,7 +17,7 @@ import numpy as np
 
 from mrta_opt.backends.base import require
 from mrta_opt.cut_loop import OPTIMALITY_TOL, relative_gap
-from mrta_opt.errors import InvalidOptionError, MrtaError
+from mrta_opt.errors import InvalidOptionError, InvalidProblemError, MrtaError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import (
     MethodResult,
@@ -117,6 +117,11 @@ def solve_pyvrp(
     if scale is not None:
         scale = check_number(w, "scale", scale, low=0.0, low_open=True)
     n_a, n_t, L = problem.n_agents, problem.n_tasks, problem.max_route_length
+    if not problem.uniform_capacity:
+        raise InvalidProblemError(
+            "pyvrp: this adapter gives every vehicle one capacity; this problem has "
+            "per-agent capacities (use method='milp')"
+        )
     if n_t == 0:
         return MethodResult(routes=[()] * n_a, status=Status.OPTIMAL, bound=0.0)
     pyvrp = require("pyvrp", "pyvrp", "method 'pyvrp'")

@@ -58,7 +58,7 @@ def final_routes(
 
 
 def _complete_greedily(problem: Problem, paths: list[list[int]], missing: np.ndarray) -> None:
-    cap = problem.max_route_length
+    limit = problem.route_limits
     arr = path_array(paths, problem.max_route_length)
     agents = np.arange(problem.n_agents)
     width = max((len(p) for p in paths), default=0)
@@ -66,7 +66,7 @@ def _complete_greedily(problem: Problem, paths: list[list[int]], missing: np.nda
     todo = np.zeros(problem.n_tasks, dtype=bool)
     todo[missing] = True
     for _ in range(missing.size):
-        room = np.array([len(p) < cap for p in paths])
+        room = np.array([len(p) < limit[a] for a, p in enumerate(paths)])
         cost = np.where(room[:, None] & todo[None, :], delta, np.inf)
         a, t = divmod(int(np.argmin(cost)), problem.n_tasks)
         paths[a].insert(int(pos[a, t]), t)

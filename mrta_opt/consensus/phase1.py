@@ -122,7 +122,8 @@ def bundle_steps(
     n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
     added = np.zeros(n_a, dtype=np.intp)
     picks = np.full((n_a, cap), -1, dtype=np.intp)
-    rows = np.flatnonzero(state.length < cap)
+    limit = problem.route_limits  # each agent's own capacity (per-agent after a mission event)
+    rows = np.flatnonzero(state.length < limit)
     if rows.size == 0 or n_t == 0:
         return added, picks
     if fixed is not None:
@@ -177,7 +178,7 @@ def bundle_steps(
         picks[rows, added[rows]] = tasks
         added[rows] += 1
         step += 1
-        room = state.length[rows] < cap
+        room = state.length[rows] < limit[rows]
         if not room.all():
             rows, vals, prio = rows[room], vals[room], prio[room]
         if recompute and rows.size:

@@ -118,6 +118,7 @@ def build_model(
 
     # -- columns x, y -------------------------------------------------------
     start_mask = np.ones((n_a, n_t), dtype=bool) if starts is None else np.asarray(starts, bool)
+    start_mask = start_mask & (problem.route_limits > 0)[:, None]  # no route: no start arc
     xa, xj = np.nonzero(start_mask)
     x_col = np.full((n_a, n_t), -1, dtype=np.intp)
     x_col[xa, xj] = np.arange(xa.size)
@@ -167,7 +168,9 @@ def build_model(
         n_cols += n_x + n_y
         cost.append(np.zeros(n_x + n_y))
         lo.append(np.zeros(n_x + n_y))
-        hi.append(np.concatenate([np.full(n_x, float(L)), np.full(n_y, float(L - 1))]))
+        # a start arc carries the agent's own route limit (per-agent capacities)
+        x_cap = problem.route_limits[xa].astype(np.float64)
+        hi.append(np.concatenate([x_cap, np.full(n_y, float(L - 1))]))
         integer.append(np.zeros(n_x + n_y, dtype=bool))
         # conservation: inflow - outflow == 1 at every task
         rows.block(
@@ -180,13 +183,13 @@ def build_model(
             1.0,
         )
         for name, flow, arc, cap, n in (
-            ("g", g_cols, x_cols, float(L), n_x),
-            ("f", f_cols, y_cols, float(L - 1), n_y),
+            ("g", g_cols, x_cols, x_cap, n_x),
+            ("f", f_cols, y_cols, np.full(n_y, float(L - 1)), n_y),
         ):
             k = np.arange(n)
             both = np.concatenate([k, k])
             cols = np.concatenate([flow, arc])
-            rows.block(f"{name}cap", n, both, cols, np.r_[np.ones(n), -cap * np.ones(n)], -INF, 0.0)
+            rows.block(f"{name}cap", n, both, cols, np.r_[np.ones(n), -cap], -INF, 0.0)
             rows.block(f"{name}min", n, both, cols, np.r_[np.ones(n), -np.ones(n)], 0.0, INF)
     elif formulation == "mtz":
         u_cols = n_cols + np.arange(n_t)
@@ -264,7 +267,9 @@ def _load_indexed(
     n_new = xq_base.size + yq_base.size
     cost.append(np.zeros(n_new))
     lo.append(np.zeros(n_new))
-    hi.append(np.ones(n_new))
+    # an agent starts only routes within its own limit (per-agent capacities)
+    xq_ok = xq_q <= problem.route_limits[xk[xq_base, 0]]
+    hi.append(np.concatenate([xq_ok.astype(np.float64), np.ones(yq_base.size)]))
     integer.append(np.zeros(n_new, dtype=bool))
     # linking: x - sum_q xq == 0, y - sum_q yq == 0
     rows.block(

@@ -115,6 +115,6 @@ def decode(model: MilpModel, values: NDArray[np.float64], tol: float = INTEGRALI
             if node < 0:  # cannot happen with in-degree 1 everywhere
                 raise InvalidSolutionError("solver solution has a path not reached by any agent")
         cycles.append(tuple(cycle))
-    L = model.problem.max_route_length
-    long_routes = tuple(a for a, r in enumerate(routes) if len(r) > L)
+    lim = model.problem.route_limits
+    long_routes = tuple(a for a, r in enumerate(routes) if len(r) > lim[a])
     return Decoded(routes=tuple(routes), cycles=tuple(cycles), long_routes=long_routes)

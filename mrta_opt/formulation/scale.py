@@ -49,7 +49,7 @@ def mission_scale(problem: Problem) -> float:
     diag = float(np.hypot(*(points.max(axis=0) - points.min(axis=0))))
     if not (math.isfinite(diag) and diag > 0):
         return 1.0
-    unit = Problem(problem.agents / diag, problem.tasks / diag, problem.capacity)
+    unit = problem.scaled(diag)
     start = unit.total_cost(sequential_greedy(unit))
     if not (math.isfinite(start) and start > 0):
         return diag

@@ -51,14 +51,14 @@ def sequential_greedy(
         One route per agent, every task assigned.
     """
     score = score or _negative_insertion_cost
-    n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
+    n_a, n_t, lim = problem.n_agents, problem.n_tasks, problem.route_limits
     paths: list[tuple[int, ...]] = [() for _ in range(n_a)]
     delta, position = insertion_costs(problem, paths)
     scores = np.vstack([score(problem, a, (), delta[a]) for a in range(n_a)])
     taken = np.zeros(n_t, dtype=bool)
     for _ in range(n_t):
         masked = np.where(taken[None, :], -np.inf, scores)
-        full = np.fromiter((len(p) >= cap for p in paths), bool, n_a)
+        full = np.fromiter((len(p) >= lim[a] for a, p in enumerate(paths)), bool, n_a)
         masked[full] = -np.inf
         flat = int(np.argmax(masked))  # row-major: lowest agent, then lowest task
         agent, task = divmod(flat, n_t)

@@ -23,7 +23,7 @@ _EPS = 1e-9
 
 def _relocate(problem: Problem, paths: list[list[int]]) -> bool:
     improved = False
-    L = problem.max_route_length
+    lim = problem.route_limits
     owner = {t: a for a, p in enumerate(paths) for t in p}
     for t in range(problem.n_tasks):
         a = owner[t]
@@ -34,7 +34,7 @@ def _relocate(problem: Problem, paths: list[list[int]]) -> bool:
         gain = before - problem.route_cost(a, without)
         trial = [p if b != a else without for b, p in enumerate(paths)]
         delta, pos = insertion_costs(problem, trial)
-        full = np.array([len(p) >= L for p in trial])
+        full = np.array([len(p) >= lim[b] for b, p in enumerate(trial)])
         delta[full, t] = np.inf
         b = int(np.argmin(delta[:, t]))
         if delta[b, t] < gain - _EPS:
@@ -93,7 +93,7 @@ def _two_opt(problem: Problem, paths: list[list[int]]) -> bool:
 
 def _tails(problem: Problem, paths: list[list[int]]) -> bool:
     """2-opt*: two routes exchange their tails (best exchange applied)."""
-    L = problem.max_route_length
+    lim = problem.route_limits
     dat, dtt = problem.agent_task_dist, problem.task_task_dist
 
     def link(a: int, p: list[int], i: int, tail_head: int | None) -> float:
@@ -113,7 +113,7 @@ def _tails(problem: Problem, paths: list[list[int]]) -> bool:
                 ha = pa[i] if i < len(pa) else None
                 old_a = link(a, pa, i, ha)
                 for k in range(len(pb) + 1):
-                    if i + len(pb) - k > L or k + len(pa) - i > L:
+                    if i + len(pb) - k > lim[a] or k + len(pa) - i > lim[b]:
                         continue
                     hb = pb[k] if k < len(pb) else None
                     if ha is None and hb is None:

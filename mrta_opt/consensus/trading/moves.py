@@ -430,17 +430,27 @@ def _grouped_pair_moves(
         w = 1 + max(max(map(len, rl), default=0), max(map(len, rh), default=0))
         P = _side(rl, lo[sel], w + 3, dn, problem.n_agents)
         Q = _side(rh, hi[sel], w + 3, dn, problem.n_agents)
-        yield sel, _pair_moves(problem, P, Q, w, dn)
+        lim = problem.route_limits  # each agent's own capacity
+        yield sel, _pair_moves(problem, P, Q, w, dn, lim[lo[sel]], lim[hi[sel]])
 
 
-def _pair_moves(problem: Problem, P: _Side, Q: _Side, w: int, dn: NDArray[np.float64]) -> _Grid:
+def _pair_moves(
+    problem: Problem,
+    P: _Side,
+    Q: _Side,
+    w: int,
+    dn: NDArray[np.float64],
+    cap_p: NDArray[np.intp],
+    cap_q: NDArray[np.intp],
+) -> _Grid:
     """The gains of the whole move set on one group of pairs, routes ``P`` and ``Q``.
 
-    ``w``: the grid width (one more than the longest route of the group).
+    ``w``: the grid width (one more than the longest route of the group);
+    ``cap_p``, ``cap_q``: the route limits of each pair's two agents.
     """
     n_e = len(P.R)
     W = w + 3
-    cap = problem.max_route_length
+    cp, cq = cap_p[:, None, None], cap_q[:, None, None]
     dtt = problem.task_task_dist
     m, n = P.ln[:, None, None], Q.ln[:, None, None]
     # I_pq[e, s, d]: node before Q's position d -> P[s]; I_qp likewise; D_pq: P[s] -> Q[d]
@@ -452,7 +462,7 @@ def _pair_moves(problem: Problem, P: _Side, Q: _Side, w: int, dn: NDArray[np.flo
     gy = np.arange(w)[None, None, :]  # second grid index
     grids: dict[tuple[MoveKind, int, int], NDArray[np.float64]] = {}
 
-    def segments(S: _Side, D: _Side, into, dd, ns, nd, one: MoveKind, block: MoveKind) -> None:
+    def segments(S: _Side, D: _Side, into, dd, ns, nd, cap, one: MoveKind, block: MoveKind) -> None:
         """Gains of moving S[s : s+l] (l = 1, 2, 3, both ways) into D at position p."""
         before = np.arange(W)[None, None, :] < D.ln[:, None, None]
         tail = np.where(before, dd - D.leg[:, None, :], 0.0)[:, :, :w]
@@ -466,8 +476,8 @@ def _pair_moves(problem: Problem, P: _Side, Q: _Side, w: int, dn: NDArray[np.flo
                 slot = (one, 0, 0) if seg == 1 else (block, seg, int(first > 0))
                 grids[slot] = np.where(ok, save - ins, -np.inf)
 
-    segments(P, Q, I_pq, D_pq, m, n, MoveKind.RELOCATE_PQ, MoveKind.SEGMENT_PQ)
-    segments(Q, P, I_qp, D_qp, n, m, MoveKind.RELOCATE_QP, MoveKind.SEGMENT_QP)
+    segments(P, Q, I_pq, D_pq, m, n, cq, MoveKind.RELOCATE_PQ, MoveKind.SEGMENT_PQ)
+    segments(Q, P, I_qp, D_qp, n, m, cp, MoveKind.RELOCATE_QP, MoveKind.SEGMENT_QP)
     # swap*: the plain insertion cost of each task into the whole other route
     tail_q = np.where(np.arange(W)[None, None, :] < n, D_pq - Q.leg[:, None, :], 0.0)
     tail_p = np.where(np.arange(W)[None, None, :] < m, D_qp - P.leg[:, None, :], 0.0)
@@ -487,7 +497,7 @@ def _pair_moves(problem: Problem, P: _Side, Q: _Side, w: int, dn: NDArray[np.flo
         )[:, None, :]
         back_p = np.where(gx + a < m, D_qp[:, b - 1 : b - 1 + w, a : a + w].transpose(0, 2, 1), 0.0)
         back_q = np.where(gy + b < n, D_pq[:, a - 1 : a - 1 + w, b : b + w], 0.0)
-        ok = (gx + a <= m) & (gy + b <= n) & (m - a + b <= cap) & (n - b + a <= cap)
+        ok = (gx + a <= m) & (gy + b <= n) & (m - a + b <= cp) & (n - b + a <= cq)
         slot = (MoveKind.SWAP, 0, 0) if (a, b) == (1, 1) else (MoveKind.CROSS, a, b)
         grids[slot] = np.where(ok, old - Iqp_t - back_p - Ipq - back_q, -np.inf)
     # tails: cut P at x (0..m) and Q at y (0..n), each new tail forward or reversed
@@ -504,7 +514,7 @@ def _pair_moves(problem: Problem, P: _Side, Q: _Side, w: int, dn: NDArray[np.flo
     }
     old_t = P.leg[:, :w, None] + Q.leg[:, None, :w]
     ok = (gx <= m) & (gy <= n) & ~((gx == m) & (gy == n))
-    ok &= (gx + n - gy <= cap) & (gy + m - gx <= cap)
+    ok &= (gx + n - gy <= cp) & (gy + m - gx <= cq)
     grids[MoveKind.TAILS, 0, 0] = np.where(ok, old_t - (into_p[0] + into_q[0]), -np.inf)
     for ru, rv in ((1, 1), (1, 0), (0, 1)):
         grids[MoveKind.TAILS_REVERSED, ru, rv] = np.where(
