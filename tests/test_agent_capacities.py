@@ -78,7 +78,7 @@ def test_milp_is_exact(formulation: str) -> None:
     sol = mrta_opt.solve(p, "milp", formulation=formulation)
     assert sol.status.value == "optimal"
     assert sol.cost == pytest.approx(_exhaustive(p), rel=1e-6)
-    assert [len(r) for r in sol.routes][0] == 0
+    assert len(sol.routes[0]) == 0
 
 
 @pytest.mark.parametrize("method", ["greedy", "cbba"])

@@ -252,8 +252,16 @@ class CbbaEngine:
         self._improver: Improver | None = None
 
     # -- lifecycle --------------------------------------------------------
-    def reset(self, problem: Problem) -> CbbaEngine:
+    def reset(self, problem: Problem, warm: AgentState | None = None) -> CbbaEngine:
         """Start over on ``problem`` (empty bundles, round 0); returns ``self``.
+
+        ``warm``: start consensus from this state instead of empty bundles (a
+        warm start, e.g. the surviving bundles of a mission after an event,
+        see :mod:`mrta_opt.dynamic`). It must be shaped for ``problem``
+        (``n_agents`` rows, ``n_tasks`` columns, ``max_route_length`` bundle
+        slots) and is copied; its timestamps should not exceed 0, so that
+        every round of this run (1, 2, ...) is news. Rounds and messages are
+        counted from 0 as in any run.
 
         The tie tolerance used on this world is ``eps = tie_eps *
         bid_scale(bidder, scale)``: relative to the mission scale for the
@@ -267,7 +275,7 @@ class CbbaEngine:
             self.graph_spec, problem, comm_range=self.comm_range
         )
         self.patience = self._patience_opt or max(1, self.graph.diameter)
-        self.state = AgentState.empty(problem)
+        self.state = AgentState.empty(problem) if warm is None else _warm_state(problem, warm)
         self.scale = mission_scale(problem)
         # a run bids with its own copy of the bidder (its memory), so one bidder serves many runs
         self.bidder = run_bidder(self._bidder, problem.n_agents, problem.n_tasks)
@@ -538,3 +546,20 @@ class CbbaEngine:
             if r.phase == "consensus" and r.changed.any():
                 return r.round
         return 0
+
+
+def _warm_state(problem: Problem, warm: AgentState) -> AgentState:
+    """A copy of ``warm`` after checking it fits ``problem`` (see ``CbbaEngine.reset``)."""
+    n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
+    if not isinstance(warm, AgentState):
+        raise InvalidOptionError(f"cbba: warm must be an AgentState, got {type(warm).__name__}")
+    shapes = {"y": (n_a, n_t), "z": (n_a, n_t), "s": (n_a, n_a), "bundle": (n_a, cap)}
+    for name, shape in shapes.items():
+        if getattr(warm, name).shape != shape:
+            raise InvalidOptionError(
+                f"cbba: warm state {name} has shape {getattr(warm, name).shape}, expected "
+                f"{shape} for {problem!r}"
+            )
+    if (warm.length > problem.route_limits).any():
+        raise InvalidOptionError("cbba: warm state holds a bundle above its agent's capacity")
+    return warm.copy()

@@ -1,0 +1,238 @@
+"""Scenario runner: apply a sequence of events under several policies, one row per event.
+
+::
+
+    events = standard_events(problem, seed=0)   # done, +10 % tasks, failure, join, +10 %
+    table = simulate(problem, events, policies=("warm", "cold"), graph="ring", drop_prob=0.2)
+
+``eta`` is the new problem's optimum over the policy's cost (``milp``,
+cached per problem: policies that see the same problem share one solve);
+``proven`` says whether that optimum was proven within the time limit.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from mrta_opt.dynamic.events import (
+    AgentFails,
+    AgentJoins,
+    Event,
+    MissionEventError,
+    TasksAppear,
+    TasksDone,
+)
+from mrta_opt.dynamic.mission import Mission
+from mrta_opt.problem import Problem
+from mrta_opt.solution import Status
+from mrta_opt.solve import solve
+
+__all__ = [
+    "SCENARIO_COLUMNS",
+    "DoneByRandomAgent",
+    "FailRandomAgent",
+    "random_events",
+    "simulate",
+    "standard_events",
+]
+
+#: Something ``simulate`` applies: an event, or a callable choosing one from the mission.
+Step = Event | Callable[[Mission], Event]
+
+SCENARIO_COLUMNS = (
+    "world", "seed", "step", "event", "policy", "n_agents", "n_tasks", "cost", "optimum",
+    "proven", "eta", "rounds", "messages", "wall_s", "status", "lost", "error",
+)  # fmt: skip
+
+
+@dataclass(frozen=True)
+class DoneByRandomAgent:
+    """Choose, when applied, a random agent with a route; it finishes ``count`` tasks."""
+
+    seed: int
+    count: int = 1
+
+    def __call__(self, mission: Mission) -> TasksDone:
+        """The :class:`TasksDone` of a seeded choice among agents with a route."""
+        busy = [i for i, r in enumerate(mission.solution.routes) if len(r) >= self.count]
+        rng = np.random.default_rng(self.seed)
+        pick = busy[int(rng.integers(len(busy)))] if busy else 0
+        return TasksDone(agent=int(mission.agent_ids[pick]), count=self.count)
+
+
+@dataclass(frozen=True)
+class FailRandomAgent:
+    """Choose, when applied, a random agent (seeded) that fails."""
+
+    seed: int
+
+    def __call__(self, mission: Mission) -> AgentFails:
+        """The :class:`AgentFails` of a seeded choice among the current agents."""
+        ids = mission.agent_ids
+        return AgentFails(agent=int(ids[np.random.default_rng(self.seed).integers(ids.size)]))
+
+
+def _new_tasks(problem: Problem, k: int, rng: np.random.Generator) -> TasksAppear:
+    pts = np.vstack([problem.agents, problem.tasks])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return TasksAppear(tasks=_rows(rng.uniform(lo, hi, size=(k, 2))))
+
+
+def _rows(points: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    """Points as tuples, so that generated events compare and hash by value."""
+    return tuple(tuple(float(v) for v in row) for row in np.atleast_2d(points))
+
+
+def standard_events(problem: Problem, seed: int = 0, share: float = 0.1) -> list[Step]:
+    """The benchmark's five events: a task done, ``share`` new tasks, a failure, a join, again new.
+
+    New tasks (``ceil(share * n_tasks)``) and the newcomer are uniform in the
+    world's bounding box; the failing agent and the one finishing a task are
+    drawn when applied (seeded).
+    """
+    rng = np.random.default_rng([seed, 7])
+    k = max(1, math.ceil(share * problem.n_tasks))
+    pts = np.vstack([problem.agents, problem.tasks])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    return [
+        DoneByRandomAgent(seed=seed),
+        _new_tasks(problem, k, rng),
+        FailRandomAgent(seed=seed + 1),
+        AgentJoins(start=_rows(rng.uniform(lo, hi))[0]),
+        _new_tasks(problem, k, rng),
+    ]
+
+
+def random_events(
+    problem: Problem,
+    *,
+    seed: int = 0,
+    n_events: int = 10,
+    arrival_rate: float | None = None,
+    p_done: float = 0.3,
+    p_fail: float = 0.1,
+    p_join: float = 0.1,
+) -> list[Step]:
+    """A seeded random event sequence: Poisson task arrivals, failures, joins, tasks done.
+
+    At each of ``n_events`` steps one event happens: a task done with
+    probability ``p_done``, a failure ``p_fail``, a join ``p_join``, else new
+    tasks, Poisson with mean ``arrival_rate`` (default 5 % of the tasks; at
+    least one). Failures keep at least one agent; an event the mission
+    cannot take (e.g. capacity) is recorded by :func:`simulate` and skipped.
+    """
+    rng = np.random.default_rng([seed, 11])
+    rate = arrival_rate if arrival_rate is not None else max(1.0, 0.05 * problem.n_tasks)
+    pts = np.vstack([problem.agents, problem.tasks])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    out: list[Step] = []
+    alive = problem.n_agents
+    for _ in range(n_events):
+        u = rng.random()
+        if u < p_done:
+            out.append(DoneByRandomAgent(seed=int(rng.integers(2**31)), count=1))
+        elif u < p_done + p_fail and alive > 1:
+            out.append(FailRandomAgent(seed=int(rng.integers(2**31))))
+            alive -= 1
+        elif u < p_done + p_fail + p_join:
+            out.append(AgentJoins(start=_rows(rng.uniform(lo, hi))[0]))
+            alive += 1
+        else:
+            k = max(1, int(rng.poisson(rate)))
+            out.append(TasksAppear(tasks=_rows(rng.uniform(lo, hi, size=(k, 2)))))
+    return out
+
+
+def _label(event: Event) -> str:
+    return type(event).__name__
+
+
+def simulate(
+    problem: Problem,
+    events: Sequence[Step],
+    *,
+    policies: Sequence[str] = ("warm", "cold"),
+    reference: bool = True,
+    milp_options: dict[str, Any] | None = None,
+    world: Any = 0,
+    seed: int | None = None,
+    **options: Any,
+) -> pd.DataFrame:
+    """Run ``events`` on one mission per policy; a tidy table, one row per event and policy.
+
+    Parameters
+    ----------
+    problem : Problem
+        The world at the start (every policy starts from the same first CBBA allocation).
+    events : sequence of Event or callable
+        Events, or callables ``mission -> Event`` (e.g. :class:`DoneByRandomAgent`).
+    policies : sequence of str
+        Re-allocation policies (:data:`~mrta_opt.dynamic.POLICIES`).
+    reference : bool
+        Solve each new problem exactly (``milp``) for ``optimum`` and ``eta``.
+    milp_options : dict, optional
+        Options of those solves (default ``{"time_limit": 60}``).
+    world, seed
+        Labels copied to every row (``seed`` is also CBBA's message-loss seed).
+    **options
+        CBBA options (``bidder``, ``graph``, ``drop_prob``, ...).
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`SCENARIO_COLUMNS`. ``lost`` counts tasks missing or
+        duplicated in the allocation (0 by construction: it is verified);
+        ``error`` names an event the mission refused (its row has no cost).
+    """
+    mopts = {"time_limit": 60.0, **(milp_options or {})}
+    cache: dict[Problem, tuple[float, bool]] = {}
+
+    def optimum(p: Problem) -> tuple[float, bool]:
+        if p not in cache:
+            sol = solve(p, "milp", **mopts)
+            cache[p] = (sol.cost, sol.status == Status.OPTIMAL)
+        return cache[p]
+
+    rows: list[dict[str, Any]] = []
+    for policy in policies:
+        mission = Mission(problem, replan=policy, milp_options=mopts, seed=seed, **options)
+        for i, step in enumerate(events, start=1):
+            event = step(mission) if callable(step) else step
+            row: dict[str, Any] = {
+                "world": world, "seed": seed, "step": i, "event": _label(event),
+                "policy": policy, "error": None,
+            }  # fmt: skip
+            t0 = time.perf_counter()
+            try:
+                r = mission.apply(event)
+            except MissionEventError as exc:
+                row.update(error=f"{type(exc).__name__}: {exc}", wall_s=time.perf_counter() - t0)
+                rows.append(row)
+                continue
+            p, sol = mission.problem, r.solution
+            seen = [t for route in sol.routes for t in route]
+            lost = (p.n_tasks - len(set(seen))) + (len(seen) - len(set(seen)))
+            opt, proven = optimum(p) if reference else (math.nan, False)
+            eta = 1.0 if sol.cost <= 0 else min(opt, sol.cost) / sol.cost
+            row.update(
+                n_agents=p.n_agents,
+                n_tasks=p.n_tasks,
+                cost=sol.cost,
+                optimum=opt,
+                proven=proven,
+                eta=eta if reference else math.nan,
+                rounds=r.iterations,
+                messages=r.messages,
+                wall_s=r.wall_s,
+                status=sol.status.value,
+                lost=lost,
+            )
+            rows.append(row)
+    return pd.DataFrame(rows, columns=list(SCENARIO_COLUMNS))
