@@ -13,10 +13,17 @@ nbclient = pytest.importorskip("nbclient")
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
-EXPECTED = ["01-quickstart", "02-exact-and-bounds", "03-consensus", "04-paper-study", "05-training"]
+EXPECTED = [
+    "01-quickstart",
+    "02-exact-and-bounds",
+    "03-consensus",
+    "04-paper-study",
+    "05-training",
+    "06-dynamic",
+]
 
 
-def test_the_five_notebooks_exist_with_stripped_outputs():
+def test_the_notebooks_exist_with_stripped_outputs():
     assert [p.stem for p in NOTEBOOKS] == EXPECTED
     for path in NOTEBOOKS:
         nb = nbformat.read(path, as_version=4)
