@@ -246,3 +246,17 @@ def test_simulate_table_and_generators() -> None:
     assert len(ev) == 6 and ev == random_events(p, seed=3, n_events=6)
     quick = simulate(p, ev, policies=("warm",), reference=False, graph="ring")
     assert len(quick) == 6 and quick["eta"].isna().all()
+
+
+def test_studies_hook_runs_seeded_worlds_and_sequences() -> None:
+    from mrta_opt.studies import dynamic_study
+
+    worlds = [_world(4, 8, 4, seed=s) for s in range(2)]
+    kw = {"scenario": "random", "seeds": (0, 1), "n_events": 3, "reference": False}
+    t = dynamic_study(worlds, graph="ring", drop_prob=0.2, **kw)
+    assert len(t) == 2 * 2 * 3 * 2 and set(t["world"]) == {0, 1} and set(t["seed"]) == {0, 1}
+    assert (t["lost"].fillna(0) == 0).all()
+    again = dynamic_study(worlds, graph="ring", drop_prob=0.2, **kw)
+    assert t.drop(columns="wall_s").equals(again.drop(columns="wall_s"))
+    with pytest.raises(InvalidOptionError, match="unknown scenario"):
+        dynamic_study(worlds, scenario="chaos")

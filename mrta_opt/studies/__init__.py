@@ -57,6 +57,7 @@ its files), :mod:`~mrta_opt.studies.figures`. ``mrta-opt study`` is in
 from __future__ import annotations
 
 from mrta_opt.studies.config import MethodEntry, StudyConfig, WorldSet, load_config
+from mrta_opt.studies.dynamic import SCENARIOS, dynamic_study
 from mrta_opt.studies.figures import (
     plot_eta_boxes,
     plot_eta_vs_loss,
@@ -70,9 +71,11 @@ from mrta_opt.studies.worlds import study_worlds
 
 __all__ = [
     "COLUMNS",
+    "SCENARIOS",
     "MethodEntry",
     "StudyConfig",
     "WorldSet",
+    "dynamic_study",
     "load_config",
     "load_table",
     "plot_eta_boxes",
