@@ -88,6 +88,20 @@ def test_heuristics_respect_limits(method: str) -> None:
     assert all(len(r) <= lim for r, lim in zip(sol.routes, p.route_limits))
 
 
+@pytest.mark.parametrize("improve", ["trade", "search"])
+@pytest.mark.parametrize("seed", range(6))
+def test_phase3_group_moves_and_search_respect_each_agents_limit(improve: str, seed: int) -> None:
+    # cycles, chains and ruin-and-recreate move tasks between three or more agents:
+    # each receiving route must stay within its own agent's limit, not the largest
+    rng = np.random.default_rng(seed)
+    n_a, n_t = 6, 16
+    limits = rng.integers(1, 5, size=n_a)
+    limits[0] = n_t  # one roomy agent, so the limits are unequal and feasible
+    p = Problem(rng.random((n_a, 2)) * 50, rng.random((n_t, 2)) * 50, n_t, capacities=limits)
+    sol = mrta_opt.solve(p, "cbba", improve=improve, seed=seed)  # verified on return
+    assert all(len(r) <= lim for r, lim in zip(sol.routes, p.route_limits))
+
+
 def test_methods_that_know_one_capacity_refuse() -> None:
     p = _tiny()
     with pytest.raises(InvalidProblemError, match="per-agent"):

@@ -109,7 +109,7 @@ def route_block(
     tail = np.zeros((n_t, n + 1))
     tail[:, :n] = problem.task_task_dist[:, r] - leg[None]
     insm = head + tail  # insertion of t before position pos (pos = n: at the end)
-    full = n >= problem.max_route_length
+    full = n >= problem.route_limits[agent]  # each agent's own capacity
     ins = np.full(n_t, np.inf) if full else insm.min(axis=1)
     if n == 0:
         return RouteBlock(np.zeros(0), ins, np.zeros((n_t, 0)))

@@ -89,11 +89,11 @@ def _insert_all(
     noise: float,
 ) -> bool:
     """Put ``removed`` back (in place) where each adds least, noisily; False if no room."""
-    dat, dtt, cap = problem.agent_task_dist, problem.task_task_dist, problem.max_route_length
+    dat, dtt, limits = problem.agent_task_dist, problem.task_task_dist, problem.route_limits
     for t in removed:
         best, where = np.inf, None
         for m, r in routes.items():
-            if len(r) >= cap:
+            if len(r) >= limits[m]:
                 continue
             scale = 1.0 + noise * rng.random()
             for pos in range(len(r) + 1):
