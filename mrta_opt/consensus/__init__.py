@@ -9,10 +9,11 @@ the agreed allocation by route re-ordering and neighbour trades.
 """
 
 from mrta_opt.consensus.allocation import final_routes
-from mrta_opt.consensus.engine import CbbaEngine, CbbaResult, StepResult, TradeStepResult
+from mrta_opt.consensus.engine import CbbaEngine
 from mrta_opt.consensus.graphs import CommGraph, communication_graph
 from mrta_opt.consensus.lockstep import step_many
 from mrta_opt.consensus.oracle import as_greedy_score
+from mrta_opt.consensus.results import CbbaResult, StepResult, TradeStepResult
 from mrta_opt.consensus.state import NO_AGENT, AgentState
 from mrta_opt.consensus.table import LEAVE, RESET, UPDATE, outbids, table_action, table_case
 from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, TradeRecord, reorder_route

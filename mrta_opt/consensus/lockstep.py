@@ -12,7 +12,8 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from mrta_opt.bidders.view import LocalView
-from mrta_opt.consensus.engine import CbbaEngine, StepResult, TradeStepResult
+from mrta_opt.consensus.engine import CbbaEngine
+from mrta_opt.consensus.results import StepResult, TradeStepResult
 
 __all__ = ["step_many"]
 
