@@ -9,14 +9,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrta_opt.errors import InvalidOptionError
+from mrta_opt._toml import loads_toml
+from mrta_opt.errors import DataFormatError, InvalidOptionError
 from mrta_opt.files import read_regular_text
 from mrta_opt.registry import check_bool, check_choice, check_int, check_number
-
-try:  # Python 3.11+
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
-    import tomli as tomllib  # type: ignore[no-redef]
 
 __all__ = [
     "CONFIG_DIR",
@@ -285,9 +281,9 @@ def load_config(path: str | Path, **overrides: Any) -> TrainConfig:
     """
     file = find_config(path)
     try:
-        doc = tomllib.loads(read_regular_text(file, "config"))
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{file}: not valid TOML: {exc}") from None
+        doc = loads_toml(read_regular_text(file, "config"), str(file))
+    except DataFormatError as exc:
+        raise ConfigError(str(exc)) from None
     doc.update({k: v for k, v in overrides.items() if v is not None})
     known = {f.name for f in dataclasses.fields(TrainConfig)}
     unknown = sorted(set(doc) - known)
