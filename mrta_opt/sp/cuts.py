@@ -31,6 +31,14 @@ __all__ = [
 ]
 
 
+def _visits(member: NDArray[np.bool_], tasks: NDArray[np.intp]) -> NDArray[np.bool_]:
+    """``(n_sets, n_routes, L)``: whether each route's stop lies in each set (padding never)."""
+    n_sets, n_t = member.shape
+    padded = np.zeros((n_sets, n_t + 1), dtype=bool)
+    padded[:, :n_t] = member
+    return padded[:, np.where(tasks >= 0, tasks, n_t)]
+
+
 def inflow_coefficients(member: NDArray[np.bool_], tasks: NDArray[np.intp]) -> NDArray[np.int64]:
     """Arcs of each route entering each set.
 
@@ -45,13 +53,9 @@ def inflow_coefficients(member: NDArray[np.bool_], tasks: NDArray[np.intp]) -> N
     -------
     ndarray of int64, shape (n_sets, n_routes)
     """
-    n_sets, n_t = member.shape
-    padded = np.zeros((n_sets, n_t + 1), dtype=bool)
-    padded[:, :n_t] = member
-    T = np.where(tasks >= 0, tasks, n_t)
-    inside = padded[:, T]  # (n_sets, n_routes, L)
+    inside = _visits(member, tasks)
     coef = inside[:, :, 0].astype(np.int64)
-    if T.shape[1] > 1:
+    if tasks.shape[1] > 1:
         coef += (inside[:, :, 1:] & ~inside[:, :, :-1]).sum(axis=2)
     return coef
 
@@ -72,11 +76,7 @@ def subset_row_coefficients(
     -------
     ndarray of int64, shape (n_sets, n_routes)
     """
-    n_sets, n_t = member.shape
-    padded = np.zeros((n_sets, n_t + 1), dtype=bool)
-    padded[:, :n_t] = member
-    T = np.where(tasks >= 0, tasks, n_t)
-    return padded[:, T].sum(axis=2, dtype=np.int64) // 2
+    return _visits(member, tasks).sum(axis=2, dtype=np.int64) // 2
 
 
 def separate_subset_rows(
