@@ -67,7 +67,8 @@ def plot_curves(curves: dict, path: Path) -> None:
     fig.tight_layout()
     from mrta_opt.files import atomic_write
 
-    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=130))
+    fmt = Path(path).suffix[1:].lower() or "png"
+    atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=130, format=fmt))
     plt.close(fig)
 
 

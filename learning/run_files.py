@@ -123,7 +123,7 @@ def plot_run(run_dir: Path) -> None:
     ax.set_title(run_dir.name)
     fig = ax.figure
     fig.tight_layout()
-    atomic_write(run_dir / "curve.png", lambda tmp: fig.savefig(tmp, dpi=120))
+    atomic_write(run_dir / "curve.png", lambda tmp: fig.savefig(tmp, dpi=120, format="png"))
     plt.close(fig)
 
 

@@ -385,7 +385,11 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         )
     fig = obj.plot(labels=args.labels or False).figure
     atomic_write(
-        out, lambda tmp: fig.savefig(tmp, dpi=args.dpi, bbox_inches="tight"), sources=[args.file]
+        out,
+        lambda tmp: fig.savefig(
+            tmp, dpi=args.dpi, bbox_inches="tight", format=out.suffix[1:].lower()
+        ),
+        sources=[args.file],
     )
     print(f"wrote {out}")
     return 0

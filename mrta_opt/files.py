@@ -138,8 +138,10 @@ def atomic_write(
 ) -> Path:
     """Write a file atomically through ``write(temporary_path)``.
 
-    ``write`` creates the content at the temporary path it is given (which
-    keeps the target's suffix, for writers that pick a format by it). The
+    ``write`` creates the content at the temporary path it is given, a
+    hidden name ending in ``.tmp`` (so a crash never leaves a file that a
+    glob for the target's kind, such as ``*.json``, would pick up; a writer
+    that picks its format by the suffix must be told the format). The
     temporary file is then flushed to disk and renamed over the target.
     Parent folders are created.
 
@@ -170,7 +172,7 @@ def atomic_write(
         raise PathError(f"{path}: cannot create its folder: {exc.strerror}") from None
     try:
         fd, tmp_name = tempfile.mkstemp(
-            dir=target.parent, prefix=f".{target.name}.", suffix=f".tmp{target.suffix}"
+            dir=target.parent, prefix=f".{target.name}.", suffix=".tmp"
         )
     except OSError as exc:
         raise PathError(f"{path}: cannot write in {target.parent}: {exc.strerror}") from None

@@ -126,10 +126,18 @@ def test_a_failing_writer_leaves_the_old_file_whole(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.txt"]
 
 
-def test_the_temporary_file_keeps_the_suffix(tmp_path: Path) -> None:
-    seen: list[str] = []
-    atomic_write(tmp_path / "m.mps", lambda tmp: (seen.append(tmp.suffix), tmp.write_text("")))
-    assert seen == [".mps"]
+def test_the_temporary_file_is_hidden_from_globs_of_the_targets_kind(tmp_path: Path) -> None:
+    # a SIGKILL mid-write leaves the temporary file: it must not pass for a record
+    seen: list[bool] = []
+
+    def write(tmp: Path) -> None:
+        tmp.write_text("{}")
+        seen.append(tmp in set(tmp_path.glob("*.json")))
+        raise KeyboardInterrupt  # the write dies before the rename
+
+    with pytest.raises(KeyboardInterrupt):
+        atomic_write(tmp_path / "000001.json", write)
+    assert seen == [False]
 
 
 def test_readers_refuse_a_fifo_without_blocking(tmp_path: Path) -> None:

@@ -255,7 +255,7 @@ def write_figures(
     def save(ax: Axes, name: str) -> None:
         try:
             ax.figure.tight_layout()
-            atomic_write(out / name, lambda tmp: ax.figure.savefig(tmp, dpi=130))
+            atomic_write(out / name, lambda tmp: ax.figure.savefig(tmp, dpi=130, format="png"))
         finally:
             plt.close(ax.figure)
         written.append(out / name)
