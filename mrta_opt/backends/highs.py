@@ -16,7 +16,7 @@ from mrta_opt.backends.base import Session, SolveRequest, SolveResult
 from mrta_opt.errors import PathError
 from mrta_opt.formulation.model import MilpModel
 
-__all__ = ["HighsSession", "new_highs", "use_threads", "write_model"]
+__all__ = ["HighsSession", "model_status", "new_highs", "use_threads", "write_model"]
 
 _banner_shown = False
 _scheduler_threads = 0  # threads the global HiGHS scheduler runs with (0: its default)
@@ -43,6 +43,22 @@ def new_highs() -> Any:
         _banner_shown = True
     h.setOptionValue("output_flag", False)
     return h
+
+
+def model_status(h: Any) -> str:
+    """The toolkit's name for the status of ``h``'s last run.
+
+    ``"optimal"``, ``"time_limit"`` (the limit or an interrupt), ``"infeasible"``,
+    else ``"error"``.
+    """
+    import highspy
+
+    return {
+        highspy.HighsModelStatus.kOptimal: "optimal",
+        highspy.HighsModelStatus.kTimeLimit: "time_limit",
+        highspy.HighsModelStatus.kInterrupt: "time_limit",
+        highspy.HighsModelStatus.kInfeasible: "infeasible",
+    }.get(h.getModelStatus(), "error")
 
 
 def use_threads(h: Any, threads: int | None) -> None:
@@ -176,7 +192,6 @@ class HighsSession(Session):
         return self._mip
 
     def _solve(self, request: SolveRequest) -> SolveResult:
-        import highspy
 
         relax, time_limit = request.relax, request.time_limit
         mip_gap, warm_start = request.mip_gap, request.warm_start
@@ -192,14 +207,8 @@ class HighsSession(Session):
                 idx = np.arange(self.model.n_cols, dtype=np.int32)
                 h.setSolution(self.model.n_cols, idx, np.asarray(warm_start, dtype=np.float64))
         h.run()
-        ms = h.getModelStatus()
         info = h.getInfo()
-        status = {
-            highspy.HighsModelStatus.kOptimal: "optimal",
-            highspy.HighsModelStatus.kTimeLimit: "time_limit",
-            highspy.HighsModelStatus.kInfeasible: "infeasible",
-            highspy.HighsModelStatus.kInterrupt: "time_limit",
-        }.get(ms, "error")
+        status = model_status(h)
         has_point = int(info.primal_solution_status) == 2
         values = np.array(h.getSolution().col_value) if has_point else None
         if relax:

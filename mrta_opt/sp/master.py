@@ -25,7 +25,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from mrta_opt.backends.highs import new_highs, use_threads
+from mrta_opt.backends.highs import model_status, new_highs, use_threads
 from mrta_opt.sp.columns import Columns, CutRows, column_matrix
 from mrta_opt.sp.cuts import inflow_coefficients, subset_row_coefficients
 
@@ -41,7 +41,7 @@ class LpResult:
     Attributes
     ----------
     status : str
-        ``"optimal"``, ``"time_limit"`` or ``"error"``.
+        ``"optimal"``, ``"time_limit"``, ``"infeasible"`` or ``"error"``.
     objective : float
     values : ndarray
         Column values.
@@ -173,19 +173,13 @@ class RouteMaster:
 
     def solve(self, time_limit: float | None) -> LpResult:
         """Re-solve the LP from its last basis."""
-        import highspy
 
         h = self.h
         use_threads(h, self.threads)
         h.setOptionValue("time_limit", math.inf if time_limit is None else float(time_limit))
         h.run()
         self.lp_solves += 1
-        ms = h.getModelStatus()
-        status = {
-            highspy.HighsModelStatus.kOptimal: "optimal",
-            highspy.HighsModelStatus.kTimeLimit: "time_limit",
-            highspy.HighsModelStatus.kInterrupt: "time_limit",
-        }.get(ms, "error")
+        status = model_status(h)
         sol = h.getSolution()
         n_t, n_a = self.n_tasks, self.n_agents
         y = np.asarray(sol.row_dual, dtype=np.float64)
@@ -309,13 +303,7 @@ def solve_route_mip(
         x[warm] = 1.0
         h.setSolution(n, np.arange(n, dtype=np.int32), x)
     h.run()
-    ms = h.getModelStatus()
-    status = {
-        highspy.HighsModelStatus.kOptimal: "optimal",
-        highspy.HighsModelStatus.kTimeLimit: "time_limit",
-        highspy.HighsModelStatus.kInterrupt: "time_limit",
-        highspy.HighsModelStatus.kInfeasible: "infeasible",
-    }.get(ms, "error")
+    status = model_status(h)
     info = h.getInfo()
     bound = float(info.mip_dual_bound) if math.isfinite(info.mip_dual_bound) else -math.inf
     if status == "infeasible":
