@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_trading import _valid
 
 import mrta_opt
 from mrta_opt import worlds
@@ -25,12 +26,6 @@ from mrta_opt.consensus.trading.search import neighbourhood_search
 from mrta_opt.errors import InvalidOptionError
 
 TOL = 1e-7
-
-
-def _valid(problem, routes):
-    flat = [t for r in routes for t in r]
-    assert sorted(flat) == list(range(problem.n_tasks)), "a task is lost or duplicated"
-    assert all(len(r) <= problem.max_route_length for r in routes)
 
 
 def _complete(n):
