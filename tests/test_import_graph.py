@@ -157,3 +157,16 @@ def test_training_package_is_a_dag_above_the_runtime():
             elif isinstance(node, ast.ImportFrom) and not node.level:
                 names = [node.module or ""]
             assert not any(n.split(".")[0] == "learning" for n in names), module
+
+
+def test_the_cli_and_missions_work_without_the_studies_extra():
+    # pandas comes with the `studies` extra: the core install (the CLI, a mission)
+    # must neither import it nor need it
+    code = (
+        "import sys; sys.modules['pandas'] = None; "
+        "import mrta_opt.cli, mrta_opt.dynamic; from mrta_opt import worlds; "
+        "m = mrta_opt.dynamic.Mission(worlds.random_problem(3, 6, seed=0)); "
+        "m.apply(mrta_opt.dynamic.AgentJoins(start=[1.0, 2.0])); print('ok')"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.split() == ["ok"], out.stderr

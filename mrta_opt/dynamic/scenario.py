@@ -16,10 +16,9 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from mrta_opt.dynamic.events import (
     AgentFails,
@@ -33,6 +32,9 @@ from mrta_opt.dynamic.mission import Mission
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Status
 from mrta_opt.solve import solve
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "SCENARIO_COLUMNS",
@@ -235,4 +237,6 @@ def simulate(
                 lost=lost,
             )
             rows.append(row)
+    import pandas as pd  # the table needs the studies extra, the mission does not
+
     return pd.DataFrame(rows, columns=list(SCENARIO_COLUMNS))

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from mrta_opt.problem import Problem
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["SCENARIOS", "dynamic_study"]
 
@@ -66,4 +67,6 @@ def dynamic_study(
                 milp_options=milp_options, world=w, seed=int(s), **options,
             )  # fmt: skip
             frames.append(table)
+    import pandas as pd
+
     return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
