@@ -30,7 +30,7 @@ CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 #: what a resumed run may not change: the network, its bid form, its data and its seed
 FIXED_ON_RESUME = (
     "arch", "net", "residual", "warp", "obs_version", "learn_tau", "datasets", "held_out",
-    "eval_worlds", "seed", "selection", "select_on",
+    "eval_worlds", "seed", "selection", "select_on", "init_from",
 )  # fmt: skip
 
 _POSITIVE_INTS = (
@@ -95,6 +95,12 @@ class TrainConfig:
         warped in every group's median).
     Episode
         ``max_rounds``.
+    Start
+        ``init_from`` (``None``: the network starts at zero output, bidding
+        exactly the classic warped bid; a shipped model's name or a saved
+        model's ``.pt``: the network starts from its weights, which must fit
+        ``arch``, ``net`` and ``obs_version``; ``net`` may add a
+        ``load_gate``, which has no weights).
     Run
         ``seed``, ``eval_every``, ``checkpoint_every``, ``time_budget_s``
         (stop after this wall time), ``out_dir``, ``workers`` (processes
@@ -140,6 +146,7 @@ class TrainConfig:
     selection: str = "mean"
     dataset_weights: list[float] | None = None
     max_rounds: int = 30
+    init_from: str | None = None
     seed: int = 1
     eval_every: int = 10
     checkpoint_every: int = 10
@@ -182,6 +189,10 @@ class TrainConfig:
             )
         self.datasets = list(self.datasets)
         self.dataset_weights = _check_weights(self.dataset_weights, self.datasets)
+        if self.init_from is not None and (not isinstance(self.init_from, str)
+                                           or not self.init_from):  # fmt: skip
+            raise ConfigError(f"config: option init_from={self.init_from!r} is invalid; "
+                              "accepted: a shipped model's name or a .pt file")  # fmt: skip
         for name in ("data_dir", "out_dir"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ConfigError(f"config: option {name}={getattr(self, name)!r} is invalid; "
@@ -226,7 +237,7 @@ def _check_weights(weights: Any, datasets: list[str]) -> list[float] | None:
 
 def _check_net(arch: str, net: Any) -> dict[str, Any]:
     """``net`` if it names sizes the architecture's constructor takes, with sane values."""
-    from mrta_opt.bidders.neural.nets import ARCHITECTURES
+    from mrta_opt.bidders.neural.nets import ARCHITECTURES, check_net_config
 
     if not isinstance(net, dict):
         raise ConfigError(f"config: option net={net!r} is invalid; accepted: a table of sizes")
@@ -237,9 +248,13 @@ def _check_net(arch: str, net: Any) -> dict[str, Any]:
             raise ConfigError(
                 f"config: [net] {key!r} is not a size of {arch!r}; known: {', '.join(known)}"
             )
-        if isinstance(value, str):
+        if isinstance(value, str) or key == "load_gate":
             continue
         check_int("config", f"net.{key}", value, minimum=0)
+    try:
+        check_net_config(arch, 1, net)
+    except ValueError as exc:
+        raise ConfigError(f"config: [net] {exc}") from None
     return dict(net)
 
 

@@ -8,10 +8,19 @@ per task, ``(B, N)``, and a recurrent state (``None`` for feed-forward nets)::
 
 The last layer of every network starts at zero, so an untrained network
 outputs 0 everywhere: a residual bidder then bids exactly the classic bid.
+
+Load gate (optional, every architecture): with ``load_gate=(lo, hi)`` the
+output is multiplied by ``clip((lf - lo) / (hi - lo), 0, 1)``, where ``lf``
+is the ``load_factor`` feature ``N_t / (N_u L_t)``. Where capacity does not
+bind (``lf <= lo``) the correction is exactly 0, so a residual bidder bids
+exactly the classic warped bid there, whatever the weights; above ``hi`` the
+network's correction is used in full. The gate has no weights: it is part of
+the architecture, stored in the model's ``net_config``.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import torch
@@ -19,6 +28,7 @@ from torch import Tensor, nn
 
 __all__ = [
     "ARCHITECTURES",
+    "LOAD_FACTOR_COLUMN",
     "SIZE_LIMITS",
     "BidNet",
     "HybridNet",
@@ -27,7 +37,12 @@ __all__ = [
     "SetTransformerNet",
     "build_net",
     "check_net_config",
+    "load_gate_factor",
 ]
+
+#: the column of ``load_factor`` in every observation version (the first columns
+#: of every version are ``FEATURES``, in order)
+LOAD_FACTOR_COLUMN = 6
 
 State = tuple[Tensor, Tensor] | None
 
@@ -48,13 +63,35 @@ class BidNet(nn.Module):
     recurrent = False
     arch = "base"
 
-    def __init__(self, **config: Any) -> None:
+    def __init__(self, load_gate: Sequence[float] | None = None, **config: Any) -> None:
         super().__init__()
         self.config = dict(config)
+        self.load_gate: tuple[float, float] | None = None
+        if load_gate is not None:
+            lo, hi = (float(v) for v in load_gate)
+            self.load_gate = (lo, hi)
+            self.config["load_gate"] = [lo, hi]
 
     def initial_state(self, batch: int, n_tasks: int) -> State:
         """The state before the first call (``None`` for feed-forward nets)."""
         return None
+
+    def correction(self, x: Tensor, real: Tensor, state: State) -> tuple[Tensor, State]:
+        """The network's own output ``(B, N)`` (0 on padding) and its new state."""
+        raise NotImplementedError
+
+    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
+        """``(B, N, F) -> (B, N)`` and the new state: the correction, times the load gate."""
+        g, new = self.correction(x, real, state)
+        if self.load_gate is not None:
+            g = g * load_gate_factor(x[..., LOAD_FACTOR_COLUMN], self.load_gate)
+        return g, new
+
+
+def load_gate_factor(load_factor: Tensor, gate: tuple[float, float]) -> Tensor:
+    """``clip((lf - lo) / (hi - lo), 0, 1)``: 0 where capacity does not bind, 1 where it does."""
+    lo, hi = gate
+    return ((load_factor - lo) / (hi - lo)).clamp(0.0, 1.0)
 
 
 def _zero(layer: nn.Linear) -> nn.Linear:
@@ -92,8 +129,9 @@ class NamNet(BidNet):
 
     arch = "nam"
 
-    def __init__(self, n_features: int, hidden: int = 16, unit: str = "relu") -> None:
-        super().__init__(n_features=n_features, hidden=hidden, unit=unit)
+    def __init__(self, n_features: int, hidden: int = 16, unit: str = "relu",
+                 load_gate: Sequence[float] | None = None) -> None:  # fmt: skip
+        super().__init__(load_gate, n_features=n_features, hidden=hidden, unit=unit)
         if unit not in ("relu", "exu"):
             raise ValueError(f"unit must be 'relu' or 'exu', got {unit!r}")
         self.unit = unit
@@ -122,8 +160,7 @@ class NamNet(BidNet):
         h = torch.relu(torch.einsum("...fh,fhk->...fk", h, self.w2) + self.b2)
         return (h * self.w3).sum(-1)
 
-    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
-        """``(B, N, F) -> (B, N)``."""
+    def correction(self, x: Tensor, real: Tensor, state: State) -> tuple[Tensor, State]:
         g = self.contributions(x).sum(-1) + self.bias
         return g.masked_fill(~real, 0.0), None
 
@@ -144,8 +181,9 @@ class LstmNet(BidNet):
     recurrent = True
     arch = "lstm"
 
-    def __init__(self, n_features: int, hidden: int = 64) -> None:
-        super().__init__(n_features=n_features, hidden=hidden)
+    def __init__(self, n_features: int, hidden: int = 64,
+                 load_gate: Sequence[float] | None = None) -> None:  # fmt: skip
+        super().__init__(load_gate, n_features=n_features, hidden=hidden)
         self.hidden = hidden
         self.encode = nn.Sequential(nn.Linear(n_features, hidden), nn.ReLU())
         self.cell = nn.LSTMCell(hidden, hidden)
@@ -166,8 +204,7 @@ class LstmNet(BidNet):
         g = self.head(torch.cat([h, x], dim=-1)).squeeze(-1)
         return g.masked_fill(~real, 0.0), (h, c)
 
-    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
-        """``(B, N, F) -> (B, N)`` and the new state."""
+    def correction(self, x: Tensor, real: Tensor, state: State) -> tuple[Tensor, State]:
         return self.step(self.encode(x), x, real, state)
 
 
@@ -227,11 +264,13 @@ class SetTransformerNet(BidNet):
     arch = "set_transformer"
 
     def __init__(
-        self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2, inducing: int = 0
-    ) -> None:
+        self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2,
+        inducing: int = 0, load_gate: Sequence[float] | None = None,
+    ) -> None:  # fmt: skip
         super().__init__(
-            n_features=n_features, hidden=hidden, heads=heads, blocks=blocks, inducing=inducing
-        )
+            load_gate, n_features=n_features, hidden=hidden, heads=heads, blocks=blocks,
+            inducing=inducing,
+        )  # fmt: skip
         self.embed = nn.Linear(n_features, hidden)
         self.blocks = nn.ModuleList(
             _InducedBlock(hidden, heads, inducing) if inducing else _SetBlock(hidden, heads)
@@ -251,8 +290,7 @@ class SetTransformerNet(BidNet):
             h = block(h, pad)
         return self.norm(h)
 
-    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
-        """``(B, N, F) -> (B, N)``."""
+    def correction(self, x: Tensor, real: Tensor, state: State) -> tuple[Tensor, State]:
         g = self.head(torch.cat([self.encode(x, real), x], dim=-1)).squeeze(-1)
         return g.masked_fill(~real, 0.0), None
 
@@ -264,11 +302,13 @@ class HybridNet(BidNet):
     arch = "hybrid"
 
     def __init__(
-        self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2, inducing: int = 0
-    ) -> None:
+        self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2,
+        inducing: int = 0, load_gate: Sequence[float] | None = None,
+    ) -> None:  # fmt: skip
         super().__init__(
-            n_features=n_features, hidden=hidden, heads=heads, blocks=blocks, inducing=inducing
-        )
+            load_gate, n_features=n_features, hidden=hidden, heads=heads, blocks=blocks,
+            inducing=inducing,
+        )  # fmt: skip
         self.encoder = SetTransformerNet(n_features, hidden, heads, blocks, inducing)
         self.lstm = LstmNet(n_features, hidden)
         del self.encoder.head  # only the encoder is used
@@ -276,8 +316,7 @@ class HybridNet(BidNet):
     def initial_state(self, batch: int, n_tasks: int) -> State:
         return self.lstm.initial_state(batch, n_tasks)
 
-    def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
-        """``(B, N, F) -> (B, N)`` and the new state."""
+    def correction(self, x: Tensor, real: Tensor, state: State) -> tuple[Tensor, State]:
         return self.lstm.step(self.encoder.encode(x, real), x, real, state)
 
 
@@ -335,11 +374,12 @@ def check_net_config(arch: str, n_features: int, sizes: dict[str, Any]) -> dict[
     ValueError
         Naming the field: an unknown architecture or size, a size that is not
         an integer or lies outside its limits, ``heads`` not dividing
-        ``hidden``, or an unknown ``unit``.
+        ``hidden``, an unknown ``unit``, or a ``load_gate`` that is not two
+        load factors ``0 <= lo < hi <= 1``.
     """
     if not isinstance(arch, str) or arch not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}")
-    allowed = _SIZES[arch] + (("unit",) if arch == "nam" else ())
+    allowed = _SIZES[arch] + (("unit",) if arch == "nam" else ()) + ("load_gate",)
     unknown = sorted(set(sizes) - set(allowed))
     if unknown:
         raise ValueError(
@@ -354,6 +394,8 @@ def check_net_config(arch: str, n_features: int, sizes: dict[str, Any]) -> dict[
             raise ValueError(f"{key} must be an integer, got {value!r}")
         if not lo <= value <= hi:
             raise ValueError(f"{key} must be between {lo} and {hi}, got {value}")
+    if sizes.get("load_gate") is not None:
+        _check_load_gate(sizes["load_gate"])
     if "unit" in sizes and sizes["unit"] not in _UNITS:
         raise ValueError(f"unit must be 'relu' or 'exu', got {sizes['unit']!r}")
     if arch in ("set_transformer", "hybrid"):
@@ -361,6 +403,19 @@ def check_net_config(arch: str, n_features: int, sizes: dict[str, Any]) -> dict[
         if hidden % heads:
             raise ValueError(f"heads ({heads}) must divide hidden ({hidden})")
     return dict(sizes)
+
+
+def _check_load_gate(gate: Any) -> None:
+    """``gate`` is two real numbers ``lo < hi`` in ``[0, 1]`` (load factors)."""
+    ok = (
+        isinstance(gate, (list, tuple))
+        and len(gate) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in gate)
+    )
+    if not ok or not 0.0 <= gate[0] < gate[1] <= 1.0:
+        raise ValueError(
+            f"load_gate must be two load factors [lo, hi] with 0 <= lo < hi <= 1, got {gate!r}"
+        )
 
 
 def build_net(arch: str, n_features: int, **sizes: Any) -> BidNet:
