@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from learning.config import TrainConfig, config_changes, load_config
+from learning.config import ConfigError, TrainConfig, config_changes, load_config
 from learning.data import load_worlds, sample_mixture, split
 from learning.evaluation import (
     eval_fields,
@@ -62,7 +62,8 @@ from learning.run_files import (
     trim_csv,
 )
 from learning.workers import RolloutSpec, RolloutWorkers
-from mrta_opt.bidders.neural import BidNet, build_net, features_of, save_model
+from mrta_opt.bidders.neural import BidNet, build_net, features_of, save_model, shipped_models
+from mrta_opt.bidders.neural.store import load_net
 from mrta_opt.files import atomic_write, atomic_write_bytes, atomic_write_text
 
 __all__ = ["CheckpointError", "evaluate", "main", "run_command", "train"]
@@ -82,6 +83,37 @@ def _save_best(run_dir: Path, net: BidNet, cfg: TrainConfig, record: dict[str, A
                             obs_version=cfg.obs_version, record=record)  # fmt: skip
         atomic_write_bytes(run_dir / "best.pt", pt.read_bytes())
         atomic_write_bytes(run_dir / "best.json", js.read_bytes())
+
+
+def start_weights(cfg: TrainConfig, net: BidNet) -> dict[str, Any] | None:
+    """Load ``cfg.init_from``'s weights into ``net``; what the record says of the start.
+
+    Raises
+    ------
+    ConfigError
+        When the model does not fit the config: another architecture,
+        observation version, bid form or network size (a ``load_gate`` may
+        be added or changed: it has no weights).
+    """
+    if cfg.init_from is None:
+        return None
+    shipped = shipped_models()
+    path = shipped.get(cfg.init_from, cfg.init_from)
+    start, doc = load_net(path)
+    sizes = {k: v for k, v in start.config.items() if k != "load_gate"}
+    wanted = {k: v for k, v in net.config.items() if k != "load_gate"}
+    mine = {"arch": cfg.arch, "obs_version": cfg.obs_version, "residual": cfg.residual,
+            "warp": cfg.warp, "net": wanted}  # fmt: skip
+    theirs = {"arch": doc["arch"], "obs_version": doc["obs_version"],
+              "residual": doc["residual"], "warp": doc["warp"], "net": sizes}  # fmt: skip
+    diff = [k for k in mine if mine[k] != theirs[k]]
+    if diff:
+        raise ConfigError(
+            f"config: init_from={cfg.init_from!r} does not fit this config: "
+            + "; ".join(f"{k} {theirs[k]!r} (config: {mine[k]!r})" for k in diff)
+        )
+    net.load_state_dict(start.state_dict())
+    return {"model": cfg.init_from, "weights_sha256": doc.get("weights_sha256")}
 
 
 @dataclass
@@ -121,6 +153,7 @@ class _Run:
                            max_rounds=cfg.max_rounds)  # fmt: skip
         self.spec = spec
         self.net = build_net(cfg.arch, len(features_of(cfg.obs_version)), **cfg.net)
+        self.start = start_weights(cfg, self.net)
         self.actor = Actor(self.net, residual=cfg.residual, warp=cfg.warp, tau=cfg.tau,
                            learn_tau=cfg.learn_tau, obs_version=cfg.obs_version)  # fmt: skip
         self.critic = Critic()
@@ -207,6 +240,7 @@ class _Run:
                     "env_steps": p.env_steps, "wall_s": self.wall(), "commit": git_commit(),
                     "data": {n: len(w) for n, w in self.sets.items()},
                     "held_out_worlds": len(self.held), "eval_worlds": len(self.eval_worlds),
+                    "init_from": self.start,
                     "selection": {"rule": cfg.selection, "on": cfg.select_on,
                                   "score": list(score)},
                 },

@@ -245,3 +245,70 @@ def test_a_log_with_older_columns_is_rewritten_with_the_new_ones(tmp_path):
     rows = read_csv(path)
     assert [r["update"] for r in rows] == ["0", "10"]
     assert rows[0]["mean_eta_trade"] == "" and rows[1]["mean_eta_trade"] == "99.0"
+
+
+def _saved_start(tmp_path, **sizes):
+    """A saved NAM with random weights (so its bids differ from warped CBBA's)."""
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    net = build_net("nam", N_FEATURES, hidden=8, **sizes)
+    gen = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen))
+    pt, _ = save_model(net, tmp_path / "start", obs_version="phi-v3")
+    return net, pt
+
+
+def test_a_run_starts_from_a_saved_model_and_records_it(tmp_path):
+    from learning.train import start_weights
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, model_record
+
+    start, pt = _saved_start(tmp_path)
+    cfg = TrainConfig(arch="nam", net={"hidden": 8, "load_gate": [0.4, 0.6]},
+                      obs_version="phi-v3", init_from=str(pt))  # fmt: skip
+    net = build_net("nam", N_FEATURES, **cfg.net)
+    entry = start_weights(cfg, net)
+    assert entry == {"model": str(pt), "weights_sha256": model_record(pt)["weights_sha256"]}
+    for key, value in start.state_dict().items():
+        torch.testing.assert_close(net.state_dict()[key], value, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("change, named", [
+    ({"arch": "lstm", "net": {"hidden": 8}}, "arch"),
+    ({"net": {"hidden": 16}}, "net"),
+    ({"obs_version": "phi-v4"}, "obs_version"),
+    ({"residual": False}, "residual"),
+])  # fmt: skip
+def test_a_start_that_does_not_fit_the_config_is_refused_naming_what(tmp_path, change, named):
+    from learning.train import start_weights
+    from mrta_opt.bidders.neural import build_net, features_of
+
+    _, pt = _saved_start(tmp_path)
+    base = dict(arch="nam", net={"hidden": 8}, obs_version="phi-v3", init_from=str(pt))
+    cfg = TrainConfig(**{**base, **change})
+    net = build_net(cfg.arch, len(features_of(cfg.obs_version)), **cfg.net)
+    with pytest.raises(ConfigError, match=f"does not fit this config: {named}"):
+        start_weights(cfg, net)
+
+
+@pytest.mark.parametrize("value", ["", 3, ["lstm"]])
+def test_init_from_of_the_wrong_type_is_refused(value):
+    with pytest.raises(ConfigError, match="init_from"):
+        TrainConfig(init_from=value)
+
+
+def test_a_gated_run_from_a_start_is_warped_cbba_on_loose_worlds(two_groups, tmp_path):
+    """3-agent worlds: loose load factor 1/3 (gate [0.4, 0.6] closed), tight 8/12 (open).
+    The start's random correction never shows on loose worlds, at any evaluation."""
+    torch.set_num_threads(1)
+    _, pt = _saved_start(tmp_path, load_gate=[0.4, 0.6])
+    run = train(_config(two_groups, tmp_path / "run", obs_version="phi-v3", init_from=str(pt),
+                        net={"hidden": 8, "load_gate": [0.4, 0.6]}), progress=False)  # fmt: skip
+    with (run / "eval.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    for row in rows:
+        assert float(row["delta/3-loose"]) == 0.0 and float(row["delta_trade/3-loose"]) == 0.0
+    record = load_bidder(run / "best.pt").metadata
+    assert record["training"]["init_from"]["model"] == str(pt)
+    assert record["net_config"]["load_gate"] == [0.4, 0.6]
