@@ -15,11 +15,21 @@ optimum when the MILP proves it within ``--milp-limit`` seconds, else the
 bound on the true eta, and the pair's difference keeps its sign). The
 ``ref`` column says which: ``opt``, ``lb`` or ``opt k/n`` (k worlds proven).
 
+``--validation DIR`` runs the paper's validation sets instead (the solved
+datasets ``paper-validation-<n>.json`` and ``paper-validation-<n>-tight.json``
+of ``mrta-opt dataset build`` in ``DIR``; family ``paper``, 5-20 agents, the
+first ``--worlds`` loose and ``--tight-worlds`` tight worlds of each): the
+reference is each world's stored proven optimum, and worlds without one are
+left out and counted.
+
 Usage (from the project root)::
 
     python benchmarks/bench_generalise.py --model lstm-team [--worlds 30]
         [--sizes 5,10,15,20,30,50] [--families uniform,clustered,rectangular]
         [--capacities loose,tight] [--milp-limit 20] [--workers 2]
+
+    python benchmarks/bench_generalise.py --model learned --validation mrta-datasets
+        [--worlds 1000] [--tight-worlds 300] [--sizes 5,10,15,20]
 
 ``--model`` is a shipped model's name or a ``.pt`` path.
 """
@@ -45,13 +55,37 @@ FAMILIES = ("uniform", "clustered", "rectangular")
 SIZES = (5, 10, 15, 20, 30, 50)
 
 
-def reference(problem: mrta_opt.Problem, milp_limit: float) -> tuple[float, bool]:
-    """``(ref, proven)``: the MILP optimum when proven within the limit, else ``lp+cuts``."""
+def references(
+    problems: list[mrta_opt.Problem], milp_limit: float, workers: int
+) -> list[tuple[float, bool]]:
+    """Per world ``(ref, proven)``: the MILP optimum when proven within the limit, else
+    the ``lp+cuts`` bound; solved in the process pool."""
+    out: list[tuple[float, bool] | None] = [None] * len(problems)
     if milp_limit > 0:
-        s = mrta_opt.solve(problem, "milp", time_limit=milp_limit)
-        if s.status == "optimal" and s.cost > 0:
-            return float(s.cost), True
-    return float(mrta_opt.lower_bound(problem, "lp+cuts", time_limit=max(milp_limit, 1.0))), False
+        jobs = [Job(p, "milp", {"time_limit": milp_limit}) for p in problems]
+        for res in run_jobs(jobs, workers=workers):
+            s = res.solution
+            if s is not None and s.status == "optimal" and s.cost > 0:
+                out[res.index] = (float(s.cost), True)
+    for k, p in enumerate(problems):
+        if out[k] is None:
+            bound = mrta_opt.lower_bound(p, "lp+cuts", time_limit=max(milp_limit, 1.0))
+            out[k] = (float(bound), False)
+    return [r for r in out if r is not None]
+
+
+def validation_cells(folder: Path, sizes: list[int], n_loose: int, n_tight: int):
+    """``(capacity, n_agents, problems, refs, unproven)`` of the solved validation sets."""
+    from mrta_opt.io import load
+
+    for n_agents in sizes:
+        for capacity, n in (("loose", n_loose), ("tight", n_tight)):
+            name = f"paper-validation-{n_agents}{'-tight' if capacity == 'tight' else ''}"
+            ds = load(folder / f"{name}.json")
+            pairs = [(p, c) for p, c in zip(ds.problems[:n], ds.optimal_costs[:n])]
+            proven = [(p, float(c)) for p, c in pairs if c is not None and c > 0]
+            yield (capacity, n_agents, [p for p, _ in proven], [(c, True) for _, c in proven],
+                   len(pairs) - len(proven))  # fmt: skip
 
 
 def _ref_label(proven: list[bool]) -> str:
@@ -63,9 +97,9 @@ def _eta(ref: float, cost: float) -> float:
     return 100.0 if cost <= 0 else 100.0 * ref / cost
 
 
-def row(problems: list, model: str, milp_limit: float, workers: int) -> dict[str, Any]:
+def row(problems: list, model: str, refs: list[tuple[float, bool]], workers: int
+        ) -> dict[str, Any]:  # fmt: skip
     """The paired statistics of one (family, size, capacity) cell."""
-    refs = [reference(p, milp_limit) for p in problems]
     opts = {"max_iterations": 100, "improve": "trade"}
     jobs = [Job(p, "cbba", dict(opts, bidder=b)) for b in ("warped", model) for p in problems]
     sols: list[Any] = [None] * len(jobs)
@@ -89,6 +123,12 @@ def _cells(stats: dict[str, float]) -> list[str]:
             f"{100 * stats['within_1pct']:.0f}", f"{stats['p_worse']:.3f}"]  # fmt: skip
 
 
+def _print_row(family: str, n_agents: int, capacity: str, r: dict[str, Any]) -> None:
+    cells = [family, str(n_agents), capacity, str(r["worlds"]), r["ref"],
+             *_cells(r["bids"]), *_cells(r["trade"])]  # fmt: skip
+    print("| " + " | ".join(cells) + " |", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -100,6 +140,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--milp-limit", type=float, default=20.0,
                     help="seconds for the MILP reference (0: lp+cuts only)")  # fmt: skip
     ap.add_argument("--workers", type=int, default=2, help="process-pool size for the solves")
+    ap.add_argument("--validation", type=Path,
+                    help="folder of the solved paper validation sets (instead of families)")
+    ap.add_argument("--tight-worlds", type=int, default=300,
+                    help="tight worlds per size with --validation")  # fmt: skip
     args = ap.parse_args(argv)
     shown = sys.argv if argv is None else ["benchmarks/bench_generalise.py", *argv]
     print("command: python " + " ".join(shown))
@@ -111,14 +155,23 @@ def main(argv: list[str] | None = None) -> int:
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     t0 = time.perf_counter()
-    for family in args.families.split(","):
-        for n_agents in (int(s) for s in args.sizes.split(",")):
-            for capacity in args.capacities.split(","):
-                problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
-                r = row(problems, args.model, args.milp_limit, args.workers)
-                cells = [family, str(n_agents), capacity, str(r["worlds"]), r["ref"],
-                         *_cells(r["bids"]), *_cells(r["trade"])]  # fmt: skip
-                print("| " + " | ".join(cells) + " |", flush=True)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    if args.validation is not None:
+        unproven = 0
+        for capacity, n_agents, problems, refs, missing in validation_cells(
+            args.validation, sizes, args.worlds, args.tight_worlds
+        ):
+            unproven += missing
+            _print_row("paper", n_agents, capacity, row(problems, args.model, refs, args.workers))
+        print(f"\nworlds without a proven optimum (left out): {unproven}")
+    else:
+        for family in args.families.split(","):
+            for n_agents in sizes:
+                for capacity in args.capacities.split(","):
+                    problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
+                    refs = references(problems, args.milp_limit, args.workers)
+                    r = row(problems, args.model, refs, args.workers)
+                    _print_row(family, n_agents, capacity, r)
     print(f"\n{time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -35,3 +35,25 @@ def test_bench_generalise_pairs_an_untrained_model_with_warped(tmp_path, capsys,
     # bids alone and bids + trade: no difference, all within 1 %, no evidence of harm
     assert cells[6:10] == ["+0.00", "+0.00", "100", "1.000"]
     assert cells[11:15] == ["+0.00", "+0.00", "100", "1.000"]
+
+
+def test_bench_generalise_on_solved_validation_sets_uses_their_optima(tmp_path, capsys):
+    from mrta_opt import worlds
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+    from mrta_opt.dataset_builder import build_dataset
+
+    for name, cap in (("paper-validation-3", "loose"), ("paper-validation-3-tight", "tight")):
+        build_dataset(name, worlds.validation_set(3, 4, seed=9, capacity=cap),
+                      cache_dir=tmp_path, workers=1, progress=False)  # fmt: skip
+    model = tmp_path / "untrained.pt"
+    save_model(build_net("nam", N_FEATURES), model)
+    argv = ["--model", str(model), "--validation", str(tmp_path), "--sizes", "3",
+            "--worlds", "4", "--tight-worlds", "2", "--workers", "1"]  # fmt: skip
+    assert _bench().main(argv) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith("| paper")]
+    cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
+    assert [c[:5] for c in cells] == [["paper", "3", "loose", "4", "opt"],
+                                      ["paper", "3", "tight", "2", "opt"]]  # fmt: skip
+    assert all(c[6] == "+0.00" and c[11] == "+0.00" for c in cells)
+    assert "without a proven optimum (left out): 0" in out
