@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mrta_opt.algorithms import methods
-from mrta_opt.compare import DEFAULT_COMPARE_METHODS
+from mrta_opt.compare import DEFAULT_COMPARE_METHODS, LEARNED_COMPARE_METHODS, method_of
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.files import check_output_path
 from mrta_opt.studies.config import capacity_policy, check_method_options
@@ -26,11 +26,14 @@ __all__ = [
     "chosen_methods",
     "command_line",
     "csv_items",
+    "default_compare_methods",
     "int_items",
     "method_options",
     "output_file",
     "parse_capacity",
     "parse_option",
+    "split_methods",
+    "variant_options",
 ]
 
 
@@ -73,30 +76,81 @@ def int_items(flag: str, text: str, what: str, minimum: int = 1) -> list[int]:
         except ValueError:
             value = None
         if value is None or value < minimum:
-            raise InvalidOptionError(
-                f"{flag} {text!r}: {item!r} is not an integer >= {minimum}"
-            )
+            raise InvalidOptionError(f"{flag} {text!r}: {item!r} is not an integer >= {minimum}")
         out.append(value)
     return out
 
 
+def default_compare_methods() -> list[str]:
+    """The default ``compare`` rows: the compare set, with the default learned bidder's
+    rows beside warped CBBA's (bids alone, then with trade) when it can run."""
+    from importlib.util import find_spec
+
+    from mrta_opt.bidders.shipped import LEARNED, shipped_models
+
+    available = set(methods())
+    rows = [m for m in DEFAULT_COMPARE_METHODS if method_of(m) in available]
+    if "cbba" in available and LEARNED in shipped_models() and find_spec("torch") is not None:
+        alone, traded = LEARNED_COMPARE_METHODS
+        rows.insert(rows.index("cbba[improve=none]") + 1, alone)
+        rows.append(traded)
+    return rows
+
+
+def split_methods(text: str) -> list[str]:
+    """``--methods``: the comma-separated entries, a comma inside ``[...]`` kept."""
+    out, depth, start = [], 0, 0
+    for k, ch in enumerate(text):
+        depth += {"[": 1, "]": -1}.get(ch, 0)
+        if ch == "," and depth == 0:
+            out.append(text[start:k])
+            start = k + 1
+    out.append(text[start:])
+    return [m.strip() for m in out if m.strip()]
+
+
+def variant_options(label: str) -> dict[str, Any]:
+    """The options written in a row label: ``cbba[bidder=learned,improve=none]`` gives
+    ``{"bidder": "learned", "improve": "none"}`` (values parsed as JSON if they can be)."""
+    method, bracket, rest = label.partition("[")
+    if not bracket:
+        return {}
+    if not method or not rest.endswith("]") or "[" in rest or "]" in rest[:-1]:
+        raise MrtaError(f"--methods entry {label!r}: write a variant as METHOD[KEY=VALUE,...]")
+    out: dict[str, Any] = {}
+    for item in (t.strip() for t in rest[:-1].split(",")):
+        key, sep, _ = item.partition("=")
+        if not sep or not key.strip():
+            raise MrtaError(f"--methods entry {label!r}: {item!r} is not KEY=VALUE")
+        key, value = parse_option(item)
+        if key.strip() in out:
+            raise MrtaError(f"--methods entry {label!r} sets {key.strip()!r} twice")
+        out[key.strip()] = value
+    if not out:
+        raise MrtaError(f"--methods entry {label!r} sets no option")
+    return out
+
+
 def chosen_methods(text: str | None) -> list[str]:
-    """``--methods``: known names, at least one, no repeats; default the compare set."""
+    """``--methods``: row labels, each a known method or a variant of one
+    (``cbba[bidder=learned]``) taking the options it sets; at least one, no
+    repeats; default :func:`default_compare_methods`."""
     available = set(methods())
     if text is None:
-        return [m for m in DEFAULT_COMPARE_METHODS if m in available]
-    chosen = [m.strip() for m in text.split(",") if m.strip()]
+        return default_compare_methods()
+    chosen = split_methods(text)
     if not chosen:
         raise MrtaError(
             f"--methods {text!r} names no method; give a comma-separated list of: "
             f"{', '.join(sorted(available))}"
         )
     for m in chosen:
-        if m not in available:
+        if method_of(m) not in available:
             raise MrtaError(
-                f"unknown method {m!r} in --methods; available methods: "
+                f"unknown method {method_of(m)!r} in --methods; available methods: "
                 f"{', '.join(sorted(available))}"
             )
+        check_method_options(method_of(m), variant_options(m), f"--methods {m}")
     if len(set(chosen)) != len(chosen):
         raise MrtaError(f"--methods {text!r} names a method twice")
     return chosen
@@ -105,19 +159,28 @@ def chosen_methods(text: str | None) -> list[str]:
 def method_options(
     pairs: Sequence[tuple[str, Any]], chosen: Sequence[str]
 ) -> dict[str, dict[str, Any]]:
-    """``-O METHOD.KEY=VALUE``: the method must be in the run and take the option."""
-    opts: dict[str, dict[str, Any]] = {}
+    """Each row's options: ``-O METHOD.KEY=VALUE`` for every row of that method (the
+    method must be in the run and take the option), then the row's own
+    ``METHOD[KEY=VALUE]`` options, which win."""
+    run_methods = {method_of(m) for m in chosen}
+    given: dict[str, dict[str, Any]] = {}
     for key, value in pairs:
         method, dot, name = key.partition(".")
         if not dot or not method or not name:
             raise InvalidOptionError(f"-O options are METHOD.KEY=VALUE, got {key!r}")
-        if method not in chosen:
+        if method not in run_methods:
             where = "an unknown method" if method not in methods() else "a method not in this run"
             raise InvalidOptionError(
-                f"-O {key}: {method!r} is {where}; the run's methods are: {', '.join(chosen)}"
+                f"-O {key}: {method!r} is {where}; the run's methods are: "
+                f"{', '.join(sorted(run_methods))}"
             )
         check_method_options(method, [name], f"-O {key}")
-        opts.setdefault(method, {})[name] = value
+        given.setdefault(method, {})[name] = value
+    opts: dict[str, dict[str, Any]] = {}
+    for label in chosen:
+        merged = {**given.get(method_of(label), {}), **variant_options(label)}
+        if merged:
+            opts[label] = merged
     return opts
 
 

@@ -34,9 +34,9 @@ from mrta_opt._cli_args import parse_option as _parse_option
 from mrta_opt._cli_plugins import add_plugin_commands
 from mrta_opt.algorithms import method_specs
 from mrta_opt.compare import (
-    DEFAULT_COMPARE_METHODS,
     compare,
     default_worlds,
+    method_of,
     reference_costs,
     summary_table,
 )
@@ -143,10 +143,10 @@ def config_from_flags(args: Any) -> StudyConfig:
     A ``-O METHOD.KEY=[...]`` JSON list sweeps the option.
     """
     chosen = _chosen_methods(args.methods)
-    entries = {m: MethodEntry(m) for m in chosen}
-    for method, opts in _method_options(args.option or [], chosen).items():
+    entries = {m: MethodEntry(method_of(m), label=m) for m in chosen}
+    for label, opts in _method_options(args.option or [], chosen).items():
         for name, value in opts.items():
-            table = entries[method].sweep if isinstance(value, list) else entries[method].options
+            table = entries[label].sweep if isinstance(value, list) else entries[label].options
             table[name] = value
     ws = WorldSet(
         source=args.paper,
@@ -431,9 +431,7 @@ def _add_study_parser(sub: Any) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``mrta-opt``."""
-    parser = _Parser(
-        prog="mrta-opt", description="Multi-robot task allocation (min-sum ST-SR-TA)."
-    )
+    parser = _Parser(prog="mrta-opt", description="Multi-robot task allocation (min-sum ST-SR-TA).")
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -471,7 +469,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="*", help="problem/dataset JSON files (default: embedded set)")
     p.add_argument(
         "--methods",
-        help=f"comma-separated (default: {','.join(DEFAULT_COMPARE_METHODS)} where registered)",
+        help="comma-separated methods or variants METHOD[KEY=VALUE,...] (default: greedy, "
+        "bruteforce, milp, cbba bids alone and with trade, each for warped and, with torch, "
+        "the default learned bidder)",
     )
     _option_flag(p, "METHOD.KEY=VALUE, e.g. milp.time_limit=10")
     p.add_argument("-o", "--output", help="write every solution as a dataset JSON")

@@ -29,7 +29,14 @@ __all__ = [
     "summary_table",
 ]
 
-DEFAULT_COMPARE_METHODS = ("greedy", "bruteforce", "milp", "cbba")
+DEFAULT_COMPARE_METHODS = ("greedy", "bruteforce", "milp", "cbba[improve=none]", "cbba")
+#: the rows added to the default set when the default learned bidder can run (torch installed)
+LEARNED_COMPARE_METHODS = ("cbba[bidder=learned,improve=none]", "cbba[bidder=learned]")
+
+
+def method_of(label: str) -> str:
+    """The method a row label runs: ``"cbba[bidder=learned]"`` runs ``"cbba"``."""
+    return label.partition("[")[0]
 
 
 def default_worlds() -> Dataset:
@@ -52,6 +59,10 @@ def compare(
 ) -> tuple[dict[str, list[Solution | None]], dict[str, list[str]]]:
     """Solve every problem of ``dataset`` with every method.
 
+    ``method_names`` are row labels: a method name, or a variant of one such
+    as ``"cbba[bidder=learned]"`` (see :func:`method_of`); ``options`` maps a
+    label to the options its row runs with.
+
     ``workers > 1`` (or an ``executor``, see :func:`mrta_opt.batch.run_jobs`)
     solves in parallel; runtimes are then measured under that contention.
 
@@ -61,7 +72,8 @@ def compare(
     from tqdm.auto import tqdm
 
     options = options or {}
-    jobs = [Job(p, m, options.get(m, {})) for m in method_names for p in dataset.problems]
+    jobs = [Job(p, method_of(m), options.get(m, {})) for m in method_names
+            for p in dataset.problems]  # fmt: skip
     n = len(dataset)
     solutions: dict[str, list[Solution | None]] = {m: [None] * n for m in method_names}
     skipped: dict[str, list[str]] = {m: [] for m in method_names}
