@@ -55,7 +55,7 @@ import torch
 from mrta_opt.bidders.neural.bidder import NeuralBidder
 from mrta_opt.bidders.neural.nets import ARCHITECTURES, BidNet, build_net, check_net_config
 from mrta_opt.bidders.neural.observation import OBS_VERSION, OBS_VERSIONS, features_of
-from mrta_opt.bidders.shipped import shipped_models
+from mrta_opt.bidders.shipped import model_aliases, shipped_models
 from mrta_opt.errors import ModelFormatError
 from mrta_opt.files import atomic_write_bytes, atomic_write_text, read_regular_bytes, regular_file
 
@@ -381,6 +381,13 @@ def load_bidder(
     path = shipped[spec] if is_shipped else spec
     net, doc = _load_cached(path)
     pt, _ = _paths(path)
+    alias = model_aliases().get(spec) if is_shipped else None
+    if alias is not None and alias["weights_sha256"] != doc.get("weights_sha256"):
+        raise ModelFormatError(
+            f"bidder {spec!r} names model {alias['model']!r} with weights "
+            f"{alias['weights_sha256'][:12] or '(none)'}, but {pt.name} holds "
+            f"{str(doc.get('weights_sha256'))[:12]}: the alias is stale (models/aliases.json)"
+        )
     return NeuralBidder(
         net,
         residual=doc["residual"] if residual is None else residual,
