@@ -54,6 +54,7 @@ from learning.evaluation import paired_stats
 from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import shipped_models
+from mrta_opt.bidders.shipped import model_aliases
 
 SWARMS = (5, 10, 15, 20)
 
@@ -226,7 +227,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="20 x 80 worlds per capacity in the speed table (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
     args.sizes = tuple(int(s) for s in args.sizes.split(","))
-    bidders = args.bidders.split(",") if args.bidders else list(shipped_models())
+    aliases = model_aliases()  # another name for a shipped model: one row each
+    bidders = (args.bidders.split(",") if args.bidders
+               else [n for n in shipped_models() if n not in aliases])  # fmt: skip
     print("command: python " + " ".join(sys.argv))
     print(f"learned bidders: {', '.join(bidders) or 'none shipped'}")
     methods = _methods(bidders)

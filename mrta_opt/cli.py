@@ -211,8 +211,11 @@ def _cmd_methods(args: argparse.Namespace) -> int:
         opts = ", ".join(f"{k}={v!r}" for k, v in spec.options.items()) or "no options"
         print(f"{spec.name:14s} {spec.description}\n{'':14s} options: {opts}")
     from mrta_opt.bidders import BIDDERS, shipped_models
+    from mrta_opt.bidders.shipped import model_aliases
 
-    learned = ", ".join(shipped_models()) or "none shipped"
+    aliases = model_aliases()
+    names = [f"{n} (= {aliases[n]['model']})" if n in aliases else n for n in shipped_models()]
+    learned = ", ".join(names) or "none shipped"
     print(f"\ncbba bidders:  classic: {', '.join(BIDDERS)}; learned: {learned}; "
           "or a path to a trained model (.pt)")  # fmt: skip
     return 0
