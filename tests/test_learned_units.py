@@ -27,9 +27,10 @@ from mrta_opt.bidders.neural import (
     model_record,
     observe,
 )
+from mrta_opt.bidders.shipped import model_aliases
 from mrta_opt.consensus import CbbaEngine
 
-SHIPPED = sorted(shipped_models())
+SHIPPED = sorted(set(shipped_models()) - set(model_aliases()))  # each model once
 #: powers of ten and factors that are not powers of two (their products round)
 FACTORS = (1e-9, 3.7e-7, 1e-3, 0.37, 3.3, 1e3, 7.1e5, 1e9)
 

@@ -12,8 +12,10 @@ import mrta_opt
 from learning.ship import check_worlds
 from mrta_opt.bidders import available_bidders, shipped_models
 from mrta_opt.bidders.neural import OBS_VERSIONS, model_record
+from mrta_opt.bidders.shipped import model_aliases
 
-SHIPPED = shipped_models()
+# each model once (an alias such as "learned" names one of them; tested in test_compare_variants)
+SHIPPED = {n: p for n, p in shipped_models().items() if n not in model_aliases()}
 
 
 def test_models_are_shipped():
