@@ -147,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     shown = sys.argv if argv is None else ["benchmarks/bench_generalise.py", *argv]
     print("command: python " + " ".join(shown))
-    print(f"model: {args.model}; {args.worlds} worlds per row; Δ = eta learned - eta warped "
+    per_row = (f"the first {args.worlds} loose and {args.tight_worlds} tight worlds of each "
+               "validation set" if args.validation is not None else f"{args.worlds} worlds per row")
+    print(f"model: {args.model}; {per_row}; Δ = eta learned - eta warped "
           "(points), paired per world; p(worse): one-sided Wilcoxon\n")  # fmt: skip
     header = ["family", "agents", "capacity", "worlds", "ref"]
     for figure in ("bids", "bids+trade"):
