@@ -12,8 +12,11 @@ p-value for "learned worse than warped" (small p: harm).
 eta is ``100 * ref / cost``. The reference ``ref`` of a world is its MILP
 optimum when the MILP proves it within ``--milp-limit`` seconds, else the
 ``lp+cuts`` lower bound (:func:`mrta_opt.lower_bound`; eta is then a lower
-bound on the true eta, and the pair's difference keeps its sign). The
-``ref`` column says which: ``opt``, ``lb`` or ``opt k/n`` (k worlds proven).
+bound on the true eta, and the pair's difference keeps its sign). Where
+the ``lp+cuts`` LP does not finish within that time either, the reference
+is the weaker ``assignment`` bound. The ``ref`` column says which: ``opt``,
+``lb`` or ``opt k/n`` (k worlds proven), with ``asg m`` where m worlds fell
+back to the assignment bound.
 
 ``--validation DIR`` runs the paper's validation sets instead (the solved
 datasets ``paper-validation-<n>.json`` and ``paper-validation-<n>-tight.json``
@@ -69,9 +72,17 @@ def references(
                 out[res.index] = (float(s.cost), True)
     for k, p in enumerate(problems):
         if out[k] is None:
-            bound = mrta_opt.lower_bound(p, "lp+cuts", time_limit=max(milp_limit, 1.0))
+            try:
+                bound = mrta_opt.lower_bound(p, "lp+cuts", time_limit=max(milp_limit, 1.0))
+            except mrta_opt.MrtaError:  # the LP did not finish in time: the assignment bound
+                bound = mrta_opt.lower_bound(p, "assignment")
+                fallbacks.append(k)
             out[k] = (float(bound), False)
     return [r for r in out if r is not None]
+
+
+#: worlds of the current cell whose reference is the assignment bound (lp+cuts ran out of time)
+fallbacks: list[int] = []
 
 
 def validation_cells(folder: Path, sizes: list[int], n_loose: int, n_tight: int):
@@ -90,7 +101,8 @@ def validation_cells(folder: Path, sizes: list[int], n_loose: int, n_tight: int)
 
 def _ref_label(proven: list[bool]) -> str:
     k, n = sum(proven), len(proven)
-    return "opt" if k == n else "lb" if k == 0 else f"opt {k}/{n}"
+    label = "opt" if k == n else "lb" if k == 0 else f"opt {k}/{n}"
+    return label + (f", asg {len(fallbacks)}" if fallbacks else "")
 
 
 def _eta(ref: float, cost: float) -> float:
@@ -171,6 +183,7 @@ def main(argv: list[str] | None = None) -> int:
             for n_agents in sizes:
                 for capacity in args.capacities.split(","):
                     problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
+                    fallbacks.clear()
                     refs = references(problems, args.milp_limit, args.workers)
                     r = row(problems, args.model, refs, args.workers)
                     _print_row(family, n_agents, capacity, r)

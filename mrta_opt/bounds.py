@@ -111,7 +111,8 @@ def lower_bound(
         return float(min(res.objective, loop.inc_cost)) * scale
     loop = cut_loop.root_stage(unit, formulation, setup, time_limit, root_cuts=True)
     if loop.bound == -math.inf:
-        raise MrtaError(f"{loop.session.version} did not solve the LP relaxation")
+        within = "" if time_limit is None else f" within time_limit={time_limit:g} s"
+        raise MrtaError(f"{loop.session.version} did not solve the LP relaxation{within}")
     # with pruned arcs the bound holds for allocations cheaper than the incumbent
     return float(min(loop.bound, loop.inc_cost)) * scale
 
