@@ -3,8 +3,9 @@
 ``python -m learning.curves RUNS_DIR -o docs/figures/training-curves.png``
 reads every ``RUNS_DIR/<arch>-s<seed>/eval.csv`` and draws one line per
 architecture (the mean over its seeds, with a ±1 std band where there are
-several), beside the start (update 0: warped CBBA for an untrained network,
-the starting model's figure for a run with ``init_from``) as a dashed line.
+several), beside a dashed line: warped CBBA (0) for a paired difference,
+else the start (update 0: warped CBBA for an untrained network, the
+starting model's figure for a run with ``init_from``).
 ``--column`` picks the figure: ``mean_eta`` (default, bids alone),
 ``mean_eta_trade`` (after Phase 3) or a paired difference against warped
 CBBA such as ``mean_delta_trade``.
@@ -70,7 +71,9 @@ def plot_curves(curves: dict, path: Path, column: str = "mean_eta") -> None:
         if len(seeds) > 1:
             ax.fill_between(common, mean - std, mean + std, alpha=0.2, color=line[0].get_color())
         start = mean[0] if common[0] == 0 else start
-    if start is not None:
+    if column.startswith("mean_delta"):
+        ax.axhline(0.0, ls="--", color="grey", lw=1, label="warped CBBA (Δ = 0)")
+    elif start is not None:
         ax.axhline(start, ls="--", color="grey", lw=1, label="update 0 (the start)")
     ax.set_xlabel("PPO update")
     ax.set_ylabel(_LABELS.get(column, f"held-out {column}"))
@@ -88,8 +91,8 @@ def plot_curves(curves: dict, path: Path, column: str = "mean_eta") -> None:
 _LABELS = {
     "mean_eta": "held-out mean eta, bids alone (%)",
     "mean_eta_trade": "held-out mean eta, bids + trade (%)",
-    "mean_delta": "held-out mean paired Δ eta vs warped, bids alone (points)",
-    "mean_delta_trade": "held-out mean paired Δ eta vs warped, bids + trade (points)",
+    "mean_delta": "mean Δ eta vs warped, bids alone (points)",
+    "mean_delta_trade": "mean Δ eta vs warped, bids + trade (points)",
 }
 
 
