@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -105,3 +106,18 @@ def test_a_bad_gate_is_refused_naming_it(gate):
         build_net("nam", N_FEATURES, load_gate=gate)
     with pytest.raises(ConfigError, match="load_gate"):
         TrainConfig(arch="nam", net={"hidden": 8, "load_gate": gate})
+
+
+@pytest.mark.parametrize("n_tasks", [8, 9, 10, 14])
+def test_skipping_a_closed_gate_changes_nothing(n_tasks, monkeypatch):
+    """3 agents of capacity 10: load factors 0.267, 0.3 (= lo), 0.333, 0.467. The bidder
+    skips the network where the gate is closed; forcing it to run gives the same routes."""
+    from mrta_opt import Problem
+
+    gated = _randomise_checked("lstm", seed=4)
+    rng = np.random.default_rng(n_tasks)
+    p = Problem(rng.uniform(0, 10, (3, 2)), rng.uniform(0, 10, (n_tasks, 2)), capacity=10)
+    skipped = mrta_opt.solve(p, "cbba", bidder=NeuralBidder(gated), improve="none")
+    monkeypatch.setattr(NeuralBidder, "_gate_closed", lambda self, view: False)
+    forced = mrta_opt.solve(p, "cbba", bidder=NeuralBidder(gated), improve="none")
+    assert skipped.routes == forced.routes and skipped.iterations == forced.iterations

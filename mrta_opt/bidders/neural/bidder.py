@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from mrta_opt.bidders.base import BaseBidder, Bids
 from mrta_opt.bidders.marginal import WarpedBidder
 from mrta_opt.bidders.neural.nets import BidNet
-from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of, observe
+from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of, load_factor, observe
 from mrta_opt.bidders.view import LocalView
 
 __all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
@@ -223,8 +223,19 @@ class NeuralBidder(BaseBidder):
         run.reset(n_agents, n_tasks)
         return run
 
+    def _gate_closed(self, view: LocalView) -> bool:
+        """Whether the network's load gate makes its output 0 on this world: then the
+        network (and the observation) need not run. The margin keeps this exactly the
+        network's own float32 decision."""
+        gate = getattr(self.net, "load_gate", None)
+        return gate is not None and float(np.float32(load_factor(view))) < gate[0] - 1e-6
+
     def _evaluate(self, view: LocalView) -> None:
         """Run the network on the view's agents; store their corrections (and state)."""
+        assert self._g is not None
+        if self._gate_closed(view):
+            self._g[view.agents] = np.minimum(self._g[view.agents], 0.0)
+            return
         obs = observe(view, version=self.obs_version)
         rows = view.agents
         state = None

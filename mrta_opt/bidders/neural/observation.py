@@ -54,6 +54,7 @@ __all__ = [
     "TEAM_OBS_VERSION",
     "Observation",
     "features_of",
+    "load_factor",
     "observe",
     "observe_many",
 ]
@@ -187,6 +188,12 @@ def _neighbour_table(task_dist: NDArray[np.float64]) -> NDArray[np.intp]:
     return table
 
 
+def load_factor(view: LocalView) -> float:
+    """``N_t / (N_u L_t)``: how tight capacity is, from what every agent knows (the
+    ``load_factor`` feature)."""
+    return view.n_tasks / (view.timestamps.shape[1] * float(view.capacity))
+
+
 def observe(
     view: LocalView, reward: float | None = None, version: str = OBS_VERSION
 ) -> Observation:
@@ -227,7 +234,6 @@ def observe(
     me = view.agents[:, None]
     length = view.length.astype(np.float64)
     cap = float(view.capacity)
-    n_agents = view.timestamps.shape[1]
 
     def put(name: str, value: NDArray[np.float64] | float) -> None:
         feats[:, :, names.index(name)] = value
@@ -238,7 +244,7 @@ def observe(
     put("route_length", (view.route_length / s)[:, None])
     put("bundle_fill", (length / cap)[:, None])
     put("capacity_left", ((cap - length) / cap)[:, None])
-    put("load_factor", n / (n_agents * cap))
+    put("load_factor", load_factor(view))
     none = z < 0
     if offset:
         y = np.where(none, 0.0, y - offset)  # a held task's bid less the margin; none: 0
