@@ -210,12 +210,10 @@ def _cmd_methods(args: argparse.Namespace) -> int:
     for spec in method_specs():
         opts = ", ".join(f"{k}={v!r}" for k, v in spec.options.items()) or "no options"
         print(f"{spec.name:14s} {spec.description}\n{'':14s} options: {opts}")
-    from mrta_opt.bidders import BIDDERS, shipped_models
-    from mrta_opt.bidders.shipped import model_aliases
+    from mrta_opt.bidders import BIDDERS
+    from mrta_opt.bidders.shipped import shipped_names
 
-    aliases = model_aliases()
-    names = [f"{n} (= {aliases[n]['model']})" if n in aliases else n for n in shipped_models()]
-    learned = ", ".join(names) or "none shipped"
+    learned = ", ".join(shipped_names()) or "none shipped"
     print(f"\ncbba bidders:  classic: {', '.join(BIDDERS)}; learned: {learned}; "
           "or a path to a trained model (.pt)")  # fmt: skip
     return 0
@@ -472,9 +470,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("files", nargs="*", help="problem/dataset JSON files (default: embedded set)")
     p.add_argument(
         "--methods",
-        help="comma-separated methods or variants METHOD[KEY=VALUE,...] (default: greedy, "
-        "bruteforce, milp, cbba bids alone and with trade, each for warped and, with torch, "
-        "the default learned bidder)",
+        help="comma-separated methods or variants METHOD[KEY=VALUE,...] (default: "
+        "greedy, bruteforce, milp, cbba alone and with trade, warped and learned)",
     )
     _option_flag(p, "METHOD.KEY=VALUE, e.g. milp.time_limit=10")
     p.add_argument("-o", "--output", help="write every solution as a dataset JSON")

@@ -14,7 +14,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-__all__ = ["LEARNED", "model_aliases", "shipped_models"]
+__all__ = ["LEARNED", "model_aliases", "shipped_models", "shipped_names"]
 
 #: the alias of the default learned bidder (``solve(p, "cbba", bidder="learned")``)
 LEARNED = "learned"
@@ -66,3 +66,10 @@ def shipped_models() -> dict[str, Path]:
     for alias, target in model_aliases().items():
         models[alias] = models[target["model"]]
     return dict(sorted(models.items()))
+
+
+def shipped_names() -> list[str]:
+    """The shipped names as listed to users: an alias says what it names
+    (``"learned (= lstm-gated)"``)."""
+    aliases = model_aliases()
+    return [f"{n} (= {aliases[n]['model']})" if n in aliases else n for n in shipped_models()]
