@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from learning.config import ConfigError, TrainConfig, find_config, load_config
+from learning.config import CONFIG_DIR, ConfigError, TrainConfig, find_config, load_config
 from learning.data import TrainingWorld, load_worlds
 from learning.env import VecCbbaEnv
 from learning.policy import Actor, Critic, RolloutPolicy
@@ -366,7 +366,9 @@ def test_config_files_load_and_bad_keys_are_named(tmp_path):
         assert cfg.arch == arch
         assert load_config(arch) == cfg  # a shipped config by name
     assert find_config("lstm-team").name == "lstm-team.toml"
-    with pytest.raises(FileNotFoundError, match="shipped configs: hybrid, lstm"):
+    for path in CONFIG_DIR.glob("*.toml"):  # every shipped config is valid
+        assert load_config(path.stem) == load_config(path)
+    with pytest.raises(FileNotFoundError, match="shipped configs: hybrid, hybrid-gated, lstm"):
         find_config("gru")
     bad = tmp_path / "bad.toml"
     bad.write_text('arch = "lstm"\nlearning_rate = 1\n')
