@@ -60,29 +60,25 @@ SIZES = (5, 10, 15, 20, 30, 50)
 
 def references(
     problems: list[mrta_opt.Problem], milp_limit: float, workers: int
-) -> list[tuple[float, bool]]:
-    """Per world ``(ref, proven)``: the MILP optimum when proven within the limit, else
-    the ``lp+cuts`` bound; solved in the process pool."""
-    out: list[tuple[float, bool] | None] = [None] * len(problems)
+) -> list[tuple[float, str]]:
+    """Per world ``(ref, kind)``: the MILP optimum when proven within the limit
+    (``"opt"``), else the ``lp+cuts`` bound (``"lb"``), or the assignment bound
+    where that LP does not finish in time (``"asg"``); MILPs solved in the pool."""
+    out: list[tuple[float, str] | None] = [None] * len(problems)
     if milp_limit > 0:
         jobs = [Job(p, "milp", {"time_limit": milp_limit}) for p in problems]
         for res in run_jobs(jobs, workers=workers):
             s = res.solution
             if s is not None and s.status == "optimal" and s.cost > 0:
-                out[res.index] = (float(s.cost), True)
+                out[res.index] = (float(s.cost), "opt")
     for k, p in enumerate(problems):
         if out[k] is None:
             try:
                 bound = mrta_opt.lower_bound(p, "lp+cuts", time_limit=max(milp_limit, 1.0))
-            except mrta_opt.MrtaError:  # the LP did not finish in time: the assignment bound
-                bound = mrta_opt.lower_bound(p, "assignment")
-                fallbacks.append(k)
-            out[k] = (float(bound), False)
+                out[k] = (float(bound), "lb")
+            except mrta_opt.MrtaError:  # the LP did not finish in time
+                out[k] = (float(mrta_opt.lower_bound(p, "assignment")), "asg")
     return [r for r in out if r is not None]
-
-
-#: worlds of the current cell whose reference is the assignment bound (lp+cuts ran out of time)
-fallbacks: list[int] = []
 
 
 def validation_cells(folder: Path, sizes: list[int], n_loose: int, n_tight: int):
@@ -95,21 +91,21 @@ def validation_cells(folder: Path, sizes: list[int], n_loose: int, n_tight: int)
             ds = load(folder / f"{name}.json")
             pairs = [(p, c) for p, c in zip(ds.problems[:n], ds.optimal_costs[:n])]
             proven = [(p, float(c)) for p, c in pairs if c is not None and c > 0]
-            yield (capacity, n_agents, [p for p, _ in proven], [(c, True) for _, c in proven],
+            yield (capacity, n_agents, [p for p, _ in proven], [(c, "opt") for _, c in proven],
                    len(pairs) - len(proven))  # fmt: skip
 
 
-def _ref_label(proven: list[bool]) -> str:
-    k, n = sum(proven), len(proven)
+def _ref_label(kinds: list[str]) -> str:
+    k, n, asg = kinds.count("opt"), len(kinds), kinds.count("asg")
     label = "opt" if k == n else "lb" if k == 0 else f"opt {k}/{n}"
-    return label + (f", asg {len(fallbacks)}" if fallbacks else "")
+    return label + (f", asg {asg}" if asg else "")
 
 
 def _eta(ref: float, cost: float) -> float:
     return 100.0 if cost <= 0 else 100.0 * ref / cost
 
 
-def row(problems: list, model: str, refs: list[tuple[float, bool]], workers: int
+def row(problems: list, model: str, refs: list[tuple[float, str]], workers: int
         ) -> dict[str, Any]:  # fmt: skip
     """The paired statistics of one (family, size, capacity) cell."""
     opts = {"max_iterations": 100, "improve": "trade"}
@@ -123,7 +119,7 @@ def row(problems: list, model: str, refs: list[tuple[float, bool]], workers: int
         ref = [r for r, _ in refs]
         etas["bids"][name] = [_eta(r, s.info["cost_before_improve"]) for r, s in zip(ref, part)]
         etas["trade"][name] = [_eta(r, s.cost) for r, s in zip(ref, part)]
-    out: dict[str, Any] = {"worlds": n, "ref": _ref_label([pr for _, pr in refs])}
+    out: dict[str, Any] = {"worlds": n, "ref": _ref_label([kind for _, kind in refs])}
     for figure, e in etas.items():
         out[figure] = paired_stats(e["learned"], e["warped"])
         out[figure]["warped"] = float(np.median(e["warped"]))
@@ -183,7 +179,6 @@ def main(argv: list[str] | None = None) -> int:
             for n_agents in sizes:
                 for capacity in args.capacities.split(","):
                     problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
-                    fallbacks.clear()
                     refs = references(problems, args.milp_limit, args.workers)
                     r = row(problems, args.model, refs, args.workers)
                     _print_row(family, n_agents, capacity, r)

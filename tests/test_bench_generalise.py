@@ -57,3 +57,23 @@ def test_bench_generalise_on_solved_validation_sets_uses_their_optima(tmp_path, 
                                       ["paper", "3", "tight", "2", "opt"]]  # fmt: skip
     assert all(c[6] == "+0.00" and c[11] == "+0.00" for c in cells)
     assert "without a proven optimum (left out): 0" in out
+
+
+def test_a_bound_that_runs_out_of_time_falls_back_to_the_assignment_bound(monkeypatch):
+    import mrta_opt
+    from mrta_opt import worlds
+
+    bench = _bench()
+    real = mrta_opt.lower_bound
+
+    def no_lp(problem, relaxation="lp+cuts", **kw):
+        if relaxation == "lp+cuts":
+            raise mrta_opt.MrtaError("HiGHS did not solve the LP relaxation within time_limit=1 s")
+        return real(problem, relaxation, **kw)
+
+    monkeypatch.setattr(bench.mrta_opt, "lower_bound", no_lp)
+    problems = worlds.family_set("uniform", 3, 3, capacity="tight")
+    refs = bench.references(problems, milp_limit=0, workers=1)
+    assert [kind for _, kind in refs] == ["asg"] * 3
+    assert all(ref == real(p, "assignment") for (ref, _), p in zip(refs, problems))
+    assert bench._ref_label([kind for _, kind in refs]) == "lb, asg 3"

@@ -42,6 +42,10 @@ def model_aliases() -> dict[str, dict[str, str]]:
     Aliases whose model is not shipped are left out; a malformed file gives no
     aliases (the test suite checks the shipped one).
     """
+    return _aliases(_models())
+
+
+def _aliases(models: dict[str, Path]) -> dict[str, dict[str, str]]:
     item = _folder() / "aliases.json"
     if not item.is_file():
         return {}
@@ -49,7 +53,6 @@ def model_aliases() -> dict[str, dict[str, str]]:
         doc = json.loads(item.read_text("utf-8"))
     except (OSError, ValueError):
         return {}
-    models = _models()
     out = {}
     for alias, target in doc.items() if isinstance(doc, dict) else ():
         ok = isinstance(target, dict) and isinstance(target.get("model"), str)
@@ -63,7 +66,7 @@ def shipped_models() -> dict[str, Path]:
     """Names of the shipped models and their weight files, aliases included (an alias
     maps to its model's file)."""
     models = _models()
-    for alias, target in model_aliases().items():
+    for alias, target in _aliases(models).items():
         models[alias] = models[target["model"]]
     return dict(sorted(models.items()))
 

@@ -227,7 +227,7 @@ class NeuralBidder(BaseBidder):
         """Whether the network's load gate makes its output 0 on this world: then the
         network (and the observation) need not run. The margin keeps this exactly the
         network's own float32 decision."""
-        gate = getattr(self.net, "load_gate", None)
+        gate = self.net.load_gate
         return gate is not None and float(np.float32(load_factor(view))) < gate[0] - 1e-6
 
     def _evaluate(self, view: LocalView) -> None:
