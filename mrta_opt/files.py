@@ -11,6 +11,9 @@ target is replaced, as ``open(path, "w")`` would write through it.
 
 The readers open only regular files, so a FIFO or a device given as an
 input is refused instead of blocking or streaming forever.
+
+:func:`settled_identity` lets a cache skip reading a file again while it is
+unchanged.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import os
 import stat
 import tempfile
+import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
@@ -31,9 +35,14 @@ __all__ = [
     "read_regular_bytes",
     "read_regular_text",
     "regular_file",
+    "settled_identity",
 ]
 
 PathLike = str | os.PathLike[str]
+
+#: a file changed less than this long ago (ns) may change again within one timestamp
+#: tick unseen, so :func:`settled_identity` does not vouch for it
+SETTLE_NS = 2_000_000_000
 
 
 def _as_path(path: PathLike, role: str) -> Path:
@@ -256,3 +265,20 @@ def read_regular_text(path: PathLike, role: str = "input") -> str:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DataFormatError(f"{path}: cannot read: not UTF-8 text ({exc})") from None
+
+
+def settled_identity(path: PathLike, *, folder: bool = False) -> tuple[int, ...] | None:
+    """What changes when a file is written or replaced (device, inode, size, mtime and
+    ctime; for a folder, when its entries change), or ``None`` where it cannot vouch:
+    nothing there, not a regular file (not a folder, with ``folder=True``), or changed
+    within the last :data:`SETTLE_NS`, where a second write in the same timestamp tick
+    could go unseen (git's "racy" index entries). A cache may skip reading again
+    while the identity it read with is unchanged and not ``None``."""
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError, TypeError):
+        return None
+    kind_ok = stat.S_ISDIR(st.st_mode) if folder else stat.S_ISREG(st.st_mode)
+    if not kind_ok or time.time_ns() - max(st.st_mtime_ns, st.st_ctime_ns) <= SETTLE_NS:
+        return None
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, st.st_ctime_ns)

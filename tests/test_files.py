@@ -170,3 +170,25 @@ def test_readers_refuse_folders_devices_and_name_missing_files(tmp_path: Path) -
     (tmp_path / "bad.txt").write_bytes(b"\xff\xfe")
     with pytest.raises(DataFormatError, match="UTF-8"):
         read_regular_text(tmp_path / "bad.txt")
+
+
+def test_settled_identity_vouches_only_for_unchanged_settled_files(tmp_path, monkeypatch):
+    from mrta_opt import files
+
+    f = tmp_path / "a.bin"
+    f.write_bytes(b"12345")
+    assert files.settled_identity(f) is None  # just written: not settled
+    monkeypatch.setattr(files, "SETTLE_NS", -1)
+    first = files.settled_identity(f)
+    assert first is not None and files.settled_identity(f) == first
+    f.write_bytes(b"54321")  # same size, new bytes (a distinct mtime even on coarse clocks)
+    os.utime(f, ns=(first[3] - 10**9, first[3] - 10**9))
+    assert files.settled_identity(f) not in (None, first)
+    os.mkfifo(tmp_path / "fifo")
+    assert files.settled_identity(tmp_path / "fifo") is None
+    assert files.settled_identity(tmp_path / "missing") is None
+    assert files.settled_identity(tmp_path) is None
+    listing = files.settled_identity(tmp_path, folder=True)
+    (tmp_path / "new").write_text("x")
+    os.utime(tmp_path, ns=(listing[3] - 10**9, listing[3] - 10**9))
+    assert listing is not None and files.settled_identity(tmp_path, folder=True) != listing

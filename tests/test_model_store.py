@@ -297,3 +297,40 @@ def test_symlink_loops_and_nul_paths_are_path_errors(tmp_path):
     (tmp_path / "d.json").mkdir()
     with pytest.raises(PathError, match="folder"):
         load_bidder(tmp_path / "d.pt")
+
+
+def test_a_settled_model_is_not_read_again_until_it_changes(tmp_path, monkeypatch):
+    """The cache trusts an unchanged file identity; a rewrite is read anew."""
+    from mrta_opt import files
+    from mrta_opt.bidders.neural import store
+
+    monkeypatch.setattr(files, "SETTLE_NS", -1)
+    reads = []
+    real_read = store._read_model
+    monkeypatch.setattr(store, "_read_model", lambda p: reads.append(p) or real_read(p))
+    pt, js = save_model(_net(seed=1), tmp_path / "m")
+    first = _routes(str(pt))
+    assert _routes(str(pt)) == first and len(reads) == 1
+    other_pt, other_js = save_model(_net(seed=2), tmp_path / "other")
+    old = pt.stat().st_mtime_ns
+    shutil.copyfile(other_pt, pt)  # same size, new bytes: the identity changes
+    shutil.copyfile(other_js, js)
+    os.utime(pt, ns=(old - 10**9, old - 10**9))  # distinct, even where timestamps are coarse
+    assert _routes(str(pt)) == _routes(str(other_pt)) != first
+    assert len(reads) == 3
+
+
+def test_a_just_written_model_is_read_every_time(tmp_path, monkeypatch):
+    """Within the settle time the identity is not trusted: a second write in the same
+    timestamp tick could not be told apart."""
+    from mrta_opt import files
+    from mrta_opt.bidders.neural import store
+
+    monkeypatch.setattr(files, "SETTLE_NS", 3600 * 10**9)
+    reads = []
+    real_read = store._read_model
+    monkeypatch.setattr(store, "_read_model", lambda p: reads.append(p) or real_read(p))
+    pt, _ = save_model(_net(seed=1), tmp_path / "m")
+    load_bidder(pt)
+    load_bidder(pt)
+    assert len(reads) == 2

@@ -98,3 +98,35 @@ def test_training_set_hashes_are_those_of_their_worlds():
     assert worlds_sha256(TRAINING_SETS["train-10"]()) == entry["sha256"]
     probs = TRAINING_SETS["train-10"]()[:3]
     assert worlds_sha256(probs) != worlds_sha256(probs[::-1])  # order is part of the content
+
+
+def test_the_models_folder_and_its_aliases_are_read_again_when_they_change(tmp_path, monkeypatch):
+    """Listings are memoised on the folder's and aliases.json's file identity."""
+    import os
+    import shutil
+
+    from mrta_opt import files
+    from mrta_opt.bidders import shipped as shipped_module
+
+    monkeypatch.setattr(files, "SETTLE_NS", -1)  # trust identities at once
+    folder = tmp_path / "models"
+    shutil.copytree(shipped_module._folder(), folder)
+    monkeypatch.setattr(shipped_module, "_folder", lambda: folder)
+    def touched(path):  # a distinct mtime, even where timestamps are coarse
+        touched.t -= 10**9
+        os.utime(path, ns=(touched.t, touched.t))
+
+    touched.t = folder.stat().st_mtime_ns
+    aliases = folder / "aliases.json"
+    aliases.write_text(json.dumps({"learned": {"model": "lstm"}}))
+    assert shipped_module.model_aliases()["learned"]["model"] == "lstm"
+    aliases.write_text(json.dumps({"learned": {"model": "nam"}}))
+    touched(aliases)
+    assert shipped_module.model_aliases()["learned"]["model"] == "nam"
+    shutil.copyfile(folder / "nam.pt", folder / "nam-copy.pt")
+    shutil.copyfile(folder / "nam.json", folder / "nam-copy.json")
+    touched(folder)
+    assert "nam-copy" in shipped_module.shipped_models()
+    (folder / "nam-copy.pt").unlink()
+    touched(folder)
+    assert "nam-copy" not in shipped_module.shipped_models()

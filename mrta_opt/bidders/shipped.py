@@ -14,6 +14,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from mrta_opt.files import settled_identity
+
 __all__ = ["LEARNED", "model_aliases", "shipped_models", "shipped_names"]
 
 #: the alias of the default learned bidder (``solve(p, "cbba", bidder="learned")``)
@@ -24,8 +26,27 @@ def _folder() -> Any:
     return resources.files("mrta_opt") / "models"
 
 
+#: what the last listing found, keyed by the folder and its identity
+_listing: tuple[tuple[str, tuple[int, ...]], dict[str, Path]] | None = None
+#: the last aliases.json read, keyed by its path and file identity
+_alias_doc: tuple[tuple[str, tuple[int, ...]], Any] | None = None
+
+
 def _models() -> dict[str, Path]:
+    """The shipped ``NAME -> NAME.pt``, listed again only when the folder changes."""
+    global _listing
     folder = _folder()
+    stamp = settled_identity(str(folder), folder=True)
+    key = (str(folder), stamp) if stamp is not None else None
+    if key is not None and _listing is not None and _listing[0] == key:
+        return dict(_listing[1])
+    out = _list_models(folder)
+    if key is not None:
+        _listing = (key, dict(out))
+    return out
+
+
+def _list_models(folder: Any) -> dict[str, Path]:
     if not folder.is_dir():
         return {}
     out = {}
@@ -46,13 +67,7 @@ def model_aliases() -> dict[str, dict[str, str]]:
 
 
 def _aliases(models: dict[str, Path]) -> dict[str, dict[str, str]]:
-    item = _folder() / "aliases.json"
-    if not item.is_file():
-        return {}
-    try:
-        doc = json.loads(item.read_text("utf-8"))
-    except (OSError, ValueError):
-        return {}
+    doc = _read_aliases(_folder() / "aliases.json")
     out = {}
     for alias, target in doc.items() if isinstance(doc, dict) else ():
         ok = isinstance(target, dict) and isinstance(target.get("model"), str)
@@ -60,6 +75,25 @@ def _aliases(models: dict[str, Path]) -> dict[str, dict[str, str]]:
             out[alias] = {"model": target["model"],
                           "weights_sha256": str(target.get("weights_sha256", ""))}  # fmt: skip
     return out
+
+
+def _read_aliases(item: Any) -> Any:
+    """The parsed ``aliases.json`` (``{}`` if missing or malformed), read again only
+    when the file changes."""
+    global _alias_doc
+    stamp = settled_identity(str(item))
+    key = (str(item), stamp) if stamp is not None else None
+    if key is not None and _alias_doc is not None and _alias_doc[0] == key:
+        return _alias_doc[1]
+    if not item.is_file():
+        return {}
+    try:
+        doc = json.loads(item.read_text("utf-8"))
+    except (OSError, ValueError):
+        doc = {}
+    if key is not None:
+        _alias_doc = (key, doc)
+    return doc
 
 
 def shipped_models() -> dict[str, Path]:

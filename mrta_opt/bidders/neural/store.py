@@ -38,7 +38,6 @@ only read by the bidders that use it.
 
 from __future__ import annotations
 
-import copy
 import hashlib
 import io
 import json
@@ -57,7 +56,13 @@ from mrta_opt.bidders.neural.nets import ARCHITECTURES, BidNet, build_net, check
 from mrta_opt.bidders.neural.observation import OBS_VERSION, OBS_VERSIONS, features_of
 from mrta_opt.bidders.shipped import model_aliases, shipped_models
 from mrta_opt.errors import ModelFormatError
-from mrta_opt.files import atomic_write_bytes, atomic_write_text, read_regular_bytes, regular_file
+from mrta_opt.files import (
+    atomic_write_bytes,
+    atomic_write_text,
+    read_regular_bytes,
+    regular_file,
+    settled_identity,
+)
 
 __all__ = [
     "FORMAT",
@@ -331,11 +336,31 @@ def load_net(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
 
 _cache: OrderedDict[tuple[str, bytes], tuple[BidNet, dict[str, Any]]] = OrderedDict()
 _cache_lock = threading.Lock()
+#: (weight path, record path) -> (their file identities, the content key of _cache)
+_seen: dict[tuple[str, str], tuple[tuple[tuple[int, ...], ...], tuple[str, bytes]]] = {}
 
 
 def _load_cached(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
     """``load_net`` once per content: the key is the SHA-256 of the weight bytes read and
-    the record's text, so a replaced file is read again and never served stale."""
+    the record's text, so a replaced file is read again and never served stale.
+
+    Files whose identity (:func:`mrta_opt.files.settled_identity`) is unchanged
+    since they were read are not read again: any write or replace changes it,
+    and a file changed within the last two seconds is always read.
+
+    The record is shared by every bidder of that content: callers must not
+    change it (:class:`NeuralBidder` copies it on first access).
+    """
+    pt, js = _paths(path)
+    names = (str(pt), str(js))
+    ids = (settled_identity(pt), settled_identity(js))
+    with _cache_lock:
+        seen = _seen.get(names)
+        trusted = seen is not None and None not in ids and seen[0] == ids
+        hit = _cache.get(seen[1]) if trusted else None  # type: ignore[index]
+        if hit is not None:
+            _cache.move_to_end(seen[1])  # type: ignore[index]
+            return hit
     pt, data, record, doc = _read_model(path)
     key = (_sha256(data), record)
     with _cache_lock:
@@ -348,8 +373,12 @@ def _load_cached(path: str | os.PathLike[str]) -> tuple[BidNet, dict[str, Any]]:
             _cache[key] = hit
             while len(_cache) > _CACHE_SIZE:
                 _cache.popitem(last=False)
-    net, cached_doc = hit
-    return net, copy.deepcopy(cached_doc)
+    with _cache_lock:
+        if None not in ids:
+            _seen[names] = (ids, key)  # type: ignore[assignment]
+            while len(_seen) > 4 * _CACHE_SIZE:
+                _seen.pop(next(iter(_seen)))
+    return hit
 
 
 def load_bidder(
