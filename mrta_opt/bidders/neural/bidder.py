@@ -190,7 +190,8 @@ class NeuralBidder(BaseBidder):
         self.warp = warp
         self.name = name or f"neural-{net.arch}"
         self.threads = threads
-        self.metadata = dict(metadata or {})
+        self._record: dict[str, Any] = metadata or {}
+        self._metadata: dict[str, Any] | None = None
         self.obs_version = obs_version
         self._classic = WarpedBidder()
         self._g: NDArray[np.float64] | None = None
@@ -201,6 +202,14 @@ class NeuralBidder(BaseBidder):
             f"NeuralBidder(name={self.name!r}, arch={self.net.arch!r}, "
             f"residual={self.residual}, warp={self.warp}, obs_version={self.obs_version!r})"
         )
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        """The model's record (training config, evaluation): this bidder's own copy,
+        made on first access, so changing it changes no other bidder."""
+        if self._metadata is None:
+            self._metadata = copy.deepcopy(self._record)
+        return self._metadata
 
     def bid_scale(self, scale: float) -> float:
         """Bids are lengths (the classic score plus ``S g``): ties are relative to the scale."""
@@ -239,13 +248,23 @@ class NeuralBidder(BaseBidder):
         obs = observe(view, version=self.obs_version)
         rows = view.agents
         state = None
+        every_agent = False
         if self._state is not None:
-            idx = torch.from_numpy(rows)
-            state = (self._state[0][idx], self._state[1][idx])
+            n = self._state[0].shape[0]
+            every_agent = len(rows) == n and bool((rows == np.arange(n)).all())
+            if every_agent:  # the usual lockstep request: no gather, no scatter
+                state = self._state
+            else:
+                idx = torch.from_numpy(rows)
+                state = (self._state[0][idx], self._state[1][idx])
         with _intra_op_threads(self.threads), torch.inference_mode():
             g, new = run_net(self.net, obs.features, obs.real, state)
-        if new is not None and self._state is not None:
-            self._state[0][idx], self._state[1][idx] = new
+            # in inference mode: the state may hold inference tensors from a full step
+            if new is not None and self._state is not None:
+                if every_agent:
+                    self._state = (new[0], new[1])
+                else:
+                    self._state[0][idx], self._state[1][idx] = new
         assert self._g is not None
         self._g[rows] = np.minimum(self._g[rows], g)
 
