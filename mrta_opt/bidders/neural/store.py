@@ -31,9 +31,12 @@ for a path that is not a regular file):
   by other valid ones; save the model again to add the checksum.
 
 A loaded network is cached by content (the SHA-256 of the weight bytes read
-and the record's text), never by file time: a file replaced in place is
-read again, and names for the same bytes share one network. A network is
-only read by the bidders that use it.
+and the record's text): a file replaced in place is read again, and names
+for the same bytes share one network. A network is only read by the
+bidders that use it. Files are not read again while their identity (inode,
+size, modification and change times) is unchanged and was already older
+than two seconds when they were read, so a second write within one
+timestamp tick is never missed (:func:`mrta_opt.files.settled_identity`).
 """
 
 from __future__ import annotations
