@@ -7,7 +7,10 @@ before Phase 3 is *bids alone*, after it *bids + trade*. The columns are the
 paired per-world differences ``eta_learned - eta_warped`` in eta points: the
 median, the 10th percentile, the share of worlds where the learned cost is
 within 1 % of warped's (or better), and the one-sided Wilcoxon signed-rank
-p-value for "learned worse than warped" (small p: harm).
+p-value for "learned worse than warped" (small p: harm). The last column is
+the share of worlds where warped CBBA + trade already reaches the reference:
+where that is the optimum, no bidder can gain there, so a share of half or
+more caps the median Δ after trade at 0.
 
 eta is ``100 * ref / cost``. The reference ``ref`` of a world is its MILP
 optimum when the MILP proves it within ``--milp-limit`` seconds, else the
@@ -95,6 +98,10 @@ def validation_cells(folder: Path, sizes: list[int], n_loose: int, n_tight: int)
                    len(pairs) - len(proven))  # fmt: skip
 
 
+#: eta at or above this is at the reference (the optimum: nothing left to gain)
+AT_REF = 100.0 - 1e-6
+
+
 def _ref_label(kinds: list[str]) -> str:
     k, n, asg = kinds.count("opt"), len(kinds), kinds.count("asg")
     label = "opt" if k == n else "lb" if k == 0 else f"opt {k}/{n}"
@@ -123,6 +130,7 @@ def row(problems: list, model: str, refs: list[tuple[float, str]], workers: int
     for figure, e in etas.items():
         out[figure] = paired_stats(e["learned"], e["warped"])
         out[figure]["warped"] = float(np.median(e["warped"]))
+    out["warped_at_ref"] = float(np.mean([eta >= AT_REF for eta in etas["trade"]["warped"]]))
     return out
 
 
@@ -132,8 +140,9 @@ def _cells(stats: dict[str, float]) -> list[str]:
 
 
 def _print_row(family: str, n_agents: int, capacity: str, r: dict[str, Any]) -> None:
+    at_ref = f"{100 * r['warped_at_ref']:.0f}"
     cells = [family, str(n_agents), capacity, str(r["worlds"]), r["ref"],
-             *_cells(r["bids"]), *_cells(r["trade"])]  # fmt: skip
+             *_cells(r["bids"]), *_cells(r["trade"]), at_ref]  # fmt: skip
     print("| " + " | ".join(cells) + " |", flush=True)
 
 
@@ -162,6 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     header = ["family", "agents", "capacity", "worlds", "ref"]
     for figure in ("bids", "bids+trade"):
         header += [f"{figure} warped med", "Δ med", "Δ p10", "≤1% (%)", "p(worse)"]
+    header.append("warped+trade at ref (%)")
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     t0 = time.perf_counter()

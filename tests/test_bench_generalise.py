@@ -35,6 +35,7 @@ def test_bench_generalise_pairs_an_untrained_model_with_warped(tmp_path, capsys,
     # bids alone and bids + trade: no difference, all within 1 %, no evidence of harm
     assert cells[6:10] == ["+0.00", "+0.00", "100", "1.000"]
     assert cells[11:15] == ["+0.00", "+0.00", "100", "1.000"]
+    assert 0 <= int(cells[15]) <= 100 and len(cells) == 16
 
 
 def test_bench_generalise_on_solved_validation_sets_uses_their_optima(tmp_path, capsys):
