@@ -1,0 +1,186 @@
+"""Choose among trained bidders on a config's held-out split: ``python -m learning.choose``.
+
+::
+
+    python -m learning.choose --config learning/configs/lstm-gated.toml \\
+        --data-dir mrta-datasets lstm-gated runs/a/best.pt runs/b/best.pt [--workers 2]
+
+Every candidate (a shipped model's name or a ``.pt`` path) and warped CBBA
+solve every held-out world of the config's training sets (the last
+``held_out`` share of each, as :mod:`learning.train` splits them; never the
+validation sets) with ``solve(p, "cbba", bidder=..., improve="trade")``. Per
+(size, capacity) group the table gives the paired differences
+``eta_candidate - eta_warped`` in points, bids alone and after Phase-3
+trade: median, mean and the one-sided Wilcoxon p-value for "worse than
+warped" (:func:`learning.evaluation.paired_stats`).
+
+The rule (:func:`choose`): a candidate is *eligible* when it does no harm in
+every group and on both figures (median >= 0 and p(worse) >= 0.05); among
+the eligible, the best is the one with the highest worst-group median on
+bids alone, then the highest mean after trade over all held-out worlds,
+then the highest mean on bids alone. With no eligible candidate nothing is
+chosen (exit status 1).
+
+The training runs select their checkpoints on a sample of these worlds
+(``eval_worlds``); this compares finished candidates on all of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from learning.config import ConfigError, load_config
+from learning.data import TrainingWorld, load_worlds, split
+from learning.evaluation import _group_order, paired_stats, world_group
+from mrta_opt.batch import Job, run_jobs
+from mrta_opt.bidders import make_bidder
+from mrta_opt.errors import MrtaError
+
+__all__ = ["Candidate", "choose", "evaluate_candidates", "main"]
+
+#: p(worse) below this is harm (a one-sided test at 5 %)
+HARM_P = 0.05
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """A candidate's paired statistics against warped CBBA on the held-out worlds.
+
+    Attributes
+    ----------
+    name : str
+        As given (a shipped name or a path).
+    groups : dict
+        ``group -> {"bids": stats, "trade": stats}`` with the keys of
+        :func:`learning.evaluation.paired_stats` plus ``mean`` and ``n`` (worlds).
+    mean_bids, mean_trade : float
+        The mean paired difference over every held-out world.
+    """
+
+    name: str
+    groups: dict[str, dict[str, dict[str, float]]]
+    mean_bids: float
+    mean_trade: float
+
+    @property
+    def eligible(self) -> bool:
+        """No harm in any group, bids alone or after trade."""
+        return all(s["median"] >= 0 and s["p_worse"] >= HARM_P
+                   for g in self.groups.values() for s in g.values())  # fmt: skip
+
+    @property
+    def worst_bids(self) -> float:
+        """The worst group's median difference, bids alone."""
+        return min(g["bids"]["median"] for g in self.groups.values())
+
+
+def _etas(worlds: Sequence[TrainingWorld], bidder: str, workers: int) -> tuple[Any, Any]:
+    """eta (percent) of every world, after consensus and after Phase 3."""
+    jobs = [Job(w.problem, "cbba", {"bidder": bidder, "improve": "trade", "max_iterations": 100})
+            for w in worlds]  # fmt: skip
+    bids, trade = np.zeros(len(worlds)), np.zeros(len(worlds))
+    for res in run_jobs(jobs, workers=workers):
+        s, opt = res.solution, worlds[res.index].optimum
+        if s is None:
+            raise RuntimeError(f"{bidder}: world {res.index} failed: {res.error}")
+        bids[res.index] = 100.0 * opt / s.info["cost_before_improve"]
+        trade[res.index] = 100.0 * opt / s.cost
+    return bids, trade
+
+
+def evaluate_candidates(
+    names: Sequence[str], worlds: Sequence[TrainingWorld], *, workers: int = 1
+) -> list[Candidate]:
+    """Each candidate's :class:`Candidate` against warped CBBA on ``worlds``."""
+    groups = [world_group(w) for w in worlds]
+    order = sorted(set(groups), key=_group_order)
+    ref_bids, ref_trade = _etas(worlds, "warped", workers)
+    out = []
+    for name in names:
+        bids, trade = _etas(worlds, name, workers)
+        per: dict[str, dict[str, dict[str, float]]] = {}
+        for g in order:
+            mask = np.array([x == g for x in groups])
+            per[g] = {}
+            for figure, mine, ref in (("bids", bids, ref_bids), ("trade", trade, ref_trade)):
+                stats = paired_stats(mine[mask], ref[mask])
+                stats["mean"] = float((mine[mask] - ref[mask]).mean())
+                stats["n"] = float(mask.sum())
+                per[g][figure] = stats
+        out.append(Candidate(name, per, float((bids - ref_bids).mean()),
+                             float((trade - ref_trade).mean())))  # fmt: skip
+    return out
+
+
+def choose(candidates: Sequence[Candidate]) -> Candidate | None:
+    """The best eligible candidate by the module's rule, or ``None``."""
+    eligible = [c for c in candidates if c.eligible]
+    if not eligible:
+        return None
+    return max(eligible, key=lambda c: (c.worst_bids, c.mean_trade, c.mean_bids))
+
+
+def _table(candidates: Sequence[Candidate]) -> str:
+    lines = ["| candidate | group | worlds | bids Δ med | bids Δ mean | bids p(worse) "
+             "| trade Δ med | trade Δ mean | trade p(worse) |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for c in candidates:
+        for g, figures in c.groups.items():
+            b, t = figures["bids"], figures["trade"]
+            lines.append(
+                f"| {c.name} | {g} | {int(b['n'])} | {b['median']:+.2f} | {b['mean']:+.2f} "
+                f"| {b['p_worse']:.3f} | {t['median']:+.2f} | {t['mean']:+.2f} "
+                f"| {t['p_worse']:.3f} |"
+            )
+        lines.append(f"| {c.name} | all | | | {c.mean_bids:+.2f} | | | {c.mean_trade:+.2f} | |")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--config", required=True, help="the training config whose split to use")
+    ap.add_argument("--data-dir", help="where the solved training sets are (default: config's)")
+    ap.add_argument("--workers", type=int, default=1, help="process-pool size for the solves")
+    ap.add_argument("candidates", nargs="+", help="shipped model names or .pt paths")
+    args = ap.parse_args(argv)
+    if args.workers < 1:
+        ap.error(f"--workers must be at least 1, got {args.workers}")
+    try:
+        cfg = load_config(args.config)
+    except (ConfigError, OSError) as exc:
+        ap.error(str(exc))
+    for name in args.candidates:
+        try:
+            make_bidder(name)
+        except MrtaError as exc:
+            ap.error(f"candidate {name}: {exc}")
+    data_dir = args.data_dir or cfg.data_dir
+    sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
+    _, held = split(sets, cfg.held_out)
+    shown = sys.argv if argv is None else ["learning.choose", *argv]
+    print("command: python -m " + " ".join(shown))
+    print(f"held-out worlds: {len(held)} (the last {cfg.held_out:g} of "
+          f"{', '.join(cfg.datasets)}); Δ = eta candidate - eta warped, paired per world\n")
+    candidates = evaluate_candidates(args.candidates, held, workers=args.workers)
+    print(_table(candidates))
+    best = choose(candidates)
+    print()
+    for c in candidates:
+        print(f"{c.name}: {'eligible' if c.eligible else 'harms'}, worst-group bids median "
+              f"{c.worst_bids:+.2f}, mean after trade {c.mean_trade:+.2f}")
+    if best is None:
+        print("\nchosen: none (every candidate harms in some group)")
+        return 1
+    print(f"\nchosen: {best.name}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""learning.choose: the rule that picks among trained bidders on the held-out split,
+and the command on a tiny split."""
+
+from __future__ import annotations
+
+import pytest
+
+from learning.choose import Candidate, choose, main
+from mrta_opt import worlds
+from mrta_opt.dataset_builder import build_dataset
+
+
+def _stats(median: float, p_worse: float = 1.0, mean: float = 0.0) -> dict[str, float]:
+    return {"median": median, "p10": 0.0, "within_1pct": 1.0, "p_worse": p_worse,
+            "mean": mean, "n": 30.0}  # fmt: skip
+
+
+def _candidate(name, bids, trade, mean_trade=0.0, mean_bids=0.0):
+    groups = {g: {"bids": b, "trade": t} for g, b, t in zip(("5-tight", "10-tight"), bids, trade)}
+    return Candidate(name, groups, mean_bids, mean_trade)
+
+
+def test_the_rule_wants_no_harm_then_the_worst_size_on_bids_then_the_gain_after_trade():
+    harmful = _candidate("harms", [_stats(3.0), _stats(2.0)], [_stats(0.0), _stats(-0.1)], 1.0)
+    significant = _candidate("p", [_stats(3.0), _stats(2.0, p_worse=0.01)],
+                             [_stats(0.0), _stats(0.0)], 1.0)  # fmt: skip
+    small = _candidate("small", [_stats(0.5), _stats(0.4)], [_stats(0.0), _stats(0.0)], 0.9)
+    steady = _candidate("steady", [_stats(0.6), _stats(0.4)], [_stats(0.0), _stats(0.0)], 0.1)
+    better = _candidate("better", [_stats(0.5), _stats(0.5)], [_stats(0.0), _stats(0.0)], 0.3)
+    assert not harmful.eligible and not significant.eligible
+    assert small.eligible and small.worst_bids == 0.4
+    assert choose([harmful, significant, small, steady, better]) is better
+    assert choose([harmful, significant, small, steady]) is small  # equal worst size: trade
+    assert choose([harmful, significant]) is None
+
+
+@pytest.fixture(scope="module")
+def tiny_split(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("choose")
+    for name, cap in (("tight", "tight"), ("loose", "loose")):
+        build_dataset(name, worlds.validation_set(3, 6, seed=41, capacity=cap),
+                      cache_dir=folder, workers=1, progress=False)  # fmt: skip
+    config = folder / "cfg.toml"
+    config.write_text(
+        f'arch = "nam"\ndatasets = ["{folder / "tight.json"}", "{folder / "loose.json"}"]\n'
+        f'data_dir = "{folder}"\nheld_out = 0.5\n'
+    )
+    return folder, config
+
+
+def test_an_untrained_model_is_warped_on_every_held_out_world(tiny_split, capsys):
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    folder, config = tiny_split
+    model = folder / "untrained.pt"
+    save_model(build_net("nam", N_FEATURES), model)
+    assert main(["--config", str(config), str(model)]) == 0
+    out = capsys.readouterr().out
+    assert "held-out worlds: 6" in out
+    rows = [r for r in out.splitlines() if r.startswith(f"| {model} | 3-")]
+    assert len(rows) == 2  # 3-loose and 3-tight
+    for r in rows:
+        cells = [c.strip() for c in r.strip("|").split("|")]
+        assert cells[2] == "3" and cells[3] == "+0.00" and cells[6] == "+0.00"
+    assert out.rstrip().endswith(f"chosen: {model}")
+
+
+def test_bad_arguments_are_named(tiny_split, capsys):
+    folder, config = tiny_split
+    with pytest.raises(SystemExit):
+        main(["--config", str(folder / "missing.toml"), "lstm"])
+    assert "missing.toml" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--config", str(config), "--workers", "0", "lstm"])
+    assert "--workers must be at least 1" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--config", str(config), "no-such-model"])
+    assert "candidate no-such-model: unknown bidder" in capsys.readouterr().err
