@@ -164,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     data_dir = args.data_dir or cfg.data_dir
     sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
     _, held = split(sets, cfg.held_out)
-    shown = sys.argv if argv is None else ["learning.choose", *argv]
+    shown = ["learning.choose", *(sys.argv[1:] if argv is None else argv)]
     print("command: python -m " + " ".join(shown))
     print(f"held-out worlds: {len(held)} (the last {cfg.held_out:g} of "
           f"{', '.join(cfg.datasets)}); Δ = eta candidate - eta warped, paired per world\n")
