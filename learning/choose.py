@@ -3,12 +3,16 @@
 ::
 
     python -m learning.choose --config learning/configs/lstm-gated.toml \\
-        --data-dir mrta-datasets lstm-gated runs/a/best.pt runs/b/best.pt [--workers 2]
+        --data-dir mrta-datasets [--extra select-15-tight ...] [--workers 2] \\
+        lstm-gated runs/a/best.pt runs/b/best.pt
 
 Every candidate (a shipped model's name or a ``.pt`` path) and warped CBBA
 solve every held-out world of the config's training sets (the last
 ``held_out`` share of each, as :mod:`learning.train` splits them; never the
-validation sets) with ``solve(p, "cbba", bidder=..., improve="trade")``. Per
+validation sets), and every world of each ``--extra`` set (the
+``select-<n>-tight`` sets of :data:`learning.data.SELECTION_SETS`, which no
+config trains on, or solved dataset files), with
+``solve(p, "cbba", bidder=..., improve="trade")``. Per
 (size, capacity) group the table gives the paired differences
 ``eta_candidate - eta_warped`` in points, bids alone and after Phase-3
 trade: median, mean and the one-sided Wilcoxon p-value for "worse than
@@ -21,8 +25,10 @@ bids alone, then the highest mean after trade over all held-out worlds,
 then the highest mean on bids alone. With no eligible candidate nothing is
 chosen (exit status 1).
 
-The training runs select their checkpoints on a sample of these worlds
-(``eval_worlds``); this compares finished candidates on all of them.
+The training runs select their checkpoints on a sample of the held-out
+worlds (``eval_worlds``); this compares finished candidates on all of them,
+and on the extra sets, which make the small groups (30 held-out worlds of
+the 150-world 15- and 20-agent sets) less noisy.
 """
 
 from __future__ import annotations
@@ -147,6 +153,8 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--config", required=True, help="the training config whose split to use")
     ap.add_argument("--data-dir", help="where the solved training sets are (default: config's)")
+    ap.add_argument("--extra", action="append", default=[], metavar="SET",
+                    help="a further set to use whole (e.g. select-15-tight), repeatable")
     ap.add_argument("--workers", type=int, default=1, help="process-pool size for the solves")
     ap.add_argument("candidates", nargs="+", help="shipped model names or .pt paths")
     args = ap.parse_args(argv)
@@ -164,11 +172,20 @@ def main(argv: list[str] | None = None) -> int:
     data_dir = args.data_dir or cfg.data_dir
     sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
     _, held = split(sets, cfg.held_out)
+    trained = [name for name in args.extra if name in cfg.datasets]
+    if trained:
+        ap.error(f"--extra {', '.join(trained)}: a training set of the config (its held-out "
+                 "part is already used)")
+    try:
+        extra = [w for name in args.extra for w in load_worlds(name, data_dir)]
+    except KeyError as exc:
+        ap.error(f"--extra: {exc.args[0]}")
     shown = ["learning.choose", *(sys.argv[1:] if argv is None else argv)]
     print("command: python -m " + " ".join(shown))
+    also = f", and all {len(extra)} of {', '.join(args.extra)}" if extra else ""
     print(f"held-out worlds: {len(held)} (the last {cfg.held_out:g} of "
-          f"{', '.join(cfg.datasets)}); Δ = eta candidate - eta warped, paired per world\n")
-    candidates = evaluate_candidates(args.candidates, held, workers=args.workers)
+          f"{', '.join(cfg.datasets)}){also}; Δ = eta candidate - eta warped, paired per world\n")
+    candidates = evaluate_candidates(args.candidates, [*held, *extra], workers=args.workers)
     print(_table(candidates))
     best = choose(candidates)
     print()

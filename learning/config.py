@@ -188,6 +188,14 @@ class TrainConfig:
                 "list of training set names or dataset files"
             )
         self.datasets = list(self.datasets)
+        from learning.data import SELECTION_SETS
+
+        kept = [d for d in self.datasets if d in SELECTION_SETS]
+        if kept:
+            raise ConfigError(
+                f"config: option datasets names {', '.join(kept)}, kept for choosing among "
+                "finished models (python -m learning.choose --extra), not for training"
+            )
         self.dataset_weights = _check_weights(self.dataset_weights, self.datasets)
         if self.init_from is not None and (not isinstance(self.init_from, str)
                                            or not self.init_from):  # fmt: skip

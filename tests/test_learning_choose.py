@@ -37,8 +37,9 @@ def test_the_rule_wants_no_harm_then_the_worst_size_on_bids_then_the_gain_after_
 @pytest.fixture(scope="module")
 def tiny_split(tmp_path_factory):
     folder = tmp_path_factory.mktemp("choose")
-    for name, cap in (("tight", "tight"), ("loose", "loose")):
-        build_dataset(name, worlds.validation_set(3, 6, seed=41, capacity=cap),
+    for name, cap, seed in (("tight", "tight", 41), ("loose", "loose", 41),
+                            ("more", "tight", 42)):  # fmt: skip
+        build_dataset(name, worlds.validation_set(3, 6, seed=seed, capacity=cap),
                       cache_dir=folder, workers=1, progress=False)  # fmt: skip
     config = folder / "cfg.toml"
     config.write_text(
@@ -63,6 +64,13 @@ def test_an_untrained_model_is_warped_on_every_held_out_world(tiny_split, capsys
         cells = [c.strip() for c in r.strip("|").split("|")]
         assert cells[2] == "3" and cells[3] == "+0.00" and cells[6] == "+0.00"
     assert out.rstrip().endswith(f"chosen: {model}")
+    more = str(folder / "more.json")
+    assert main(["--config", str(config), "--extra", more, str(model)]) == 0
+    out = capsys.readouterr().out
+    assert f"held-out worlds: 6 (the last 0.5 of {folder / 'tight.json'}" in out
+    assert f"and all 6 of {more}" in out
+    tight = [r for r in out.splitlines() if r.startswith(f"| {model} | 3-tight")]
+    assert [c.strip() for c in tight[0].strip("|").split("|")][2] == "9"  # 3 held out + 6
 
 
 def test_bad_arguments_are_named(tiny_split, capsys):
@@ -76,3 +84,15 @@ def test_bad_arguments_are_named(tiny_split, capsys):
     with pytest.raises(SystemExit):
         main(["--config", str(config), "no-such-model"])
     assert "candidate no-such-model: unknown bidder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--config", str(config), "--extra", str(folder / "tight.json"), "lstm"])
+    assert "a training set of the config" in capsys.readouterr().err
+
+
+def test_a_training_config_may_not_train_on_a_selection_set():
+    from learning.config import ConfigError, TrainConfig
+    from learning.data import SELECTION_SETS
+
+    assert set(SELECTION_SETS) == {"select-10-tight", "select-15-tight", "select-20-tight"}
+    with pytest.raises(ConfigError, match="select-15-tight, kept for choosing"):
+        TrainConfig(datasets=["paper-training", "select-15-tight"])
