@@ -202,12 +202,16 @@ def speed_table(args: argparse.Namespace, methods: list) -> None:
             mrta_opt.solve(p, method, **opts)
             ms[label].append(1000 * (time.perf_counter() - t0))
     base = np.median(ms["cbba/warped"])
+    tight = np.array([p.capacity_binding for p in problems])
     print(f"\n## Speed: 20 x 80, {len(problems)} worlds (half loose, half tight), one thread, "
           "interleaved\n")  # fmt: skip
-    print("| method | ms median | ms p90 | x warped |\n|---|---|---|---|")
+    print("| method | ms median | ms p90 | x warped | ms median loose | ms median tight |")
+    print("|---|---|---|---|---|---|")
     for label, values in ms.items():
-        med = np.median(values)
-        print(f"| {label} | {med:.1f} | {np.percentile(values, 90):.1f} | {med / base:.2f} |")
+        v = np.array(values)
+        med = np.median(v)
+        print(f"| {label} | {med:.1f} | {np.percentile(v, 90):.1f} | {med / base:.2f} "
+              f"| {np.median(v[~tight]):.1f} | {np.median(v[tight]):.1f} |")
 
 
 def main(argv: list[str] | None = None) -> int:
