@@ -190,7 +190,7 @@ class NeuralBidder(BaseBidder):
         self.warp = warp
         self.name = name or f"neural-{net.arch}"
         self.threads = threads
-        self._record: dict[str, Any] = metadata or {}
+        self._record: dict[str, Any] = dict(metadata or {})
         self._metadata: dict[str, Any] | None = None
         self.obs_version = obs_version
         self._classic = WarpedBidder()
