@@ -10,6 +10,8 @@ is refused through the alias instead of silently served.
 from __future__ import annotations
 
 import json
+import threading
+from collections.abc import Callable
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -26,24 +28,32 @@ def _folder() -> Any:
     return resources.files("mrta_opt") / "models"
 
 
-#: what the last listing found, keyed by the folder and its identity
-_listing: tuple[tuple[str, tuple[int, ...]], dict[str, Path]] | None = None
-#: the last aliases.json read, keyed by its path and file identity
-_alias_doc: tuple[tuple[str, tuple[int, ...]], Any] | None = None
+#: path -> (the identity it was read with, what was read); see _unless_changed
+_memo: dict[str, tuple[tuple[int, ...], Any]] = {}
+_MEMO_SIZE = 8
+_memo_lock = threading.Lock()
+
+
+def _unless_changed(path: str, read: Callable[[], Any], *, folder: bool = False) -> Any:
+    """``read()``, or what it returned last time for ``path`` while the file (or the
+    folder's entries) keeps a settled identity (:func:`mrta_opt.files.settled_identity`)."""
+    stamp = settled_identity(path, folder=folder)
+    hit = _memo.get(path)
+    if stamp is not None and hit is not None and hit[0] == stamp:
+        return hit[1]
+    value = read()
+    if stamp is not None:
+        with _memo_lock:
+            _memo[path] = (stamp, value)
+            while len(_memo) > _MEMO_SIZE:
+                _memo.pop(next(iter(_memo)))
+    return value
 
 
 def _models() -> dict[str, Path]:
     """The shipped ``NAME -> NAME.pt``, listed again only when the folder changes."""
-    global _listing
     folder = _folder()
-    stamp = settled_identity(str(folder), folder=True)
-    key = (str(folder), stamp) if stamp is not None else None
-    if key is not None and _listing is not None and _listing[0] == key:
-        return dict(_listing[1])
-    out = _list_models(folder)
-    if key is not None:
-        _listing = (key, dict(out))
-    return out
+    return dict(_unless_changed(str(folder), lambda: _list_models(folder), folder=True))
 
 
 def _list_models(folder: Any) -> dict[str, Path]:
@@ -80,20 +90,16 @@ def _aliases(models: dict[str, Path]) -> dict[str, dict[str, str]]:
 def _read_aliases(item: Any) -> Any:
     """The parsed ``aliases.json`` (``{}`` if missing or malformed), read again only
     when the file changes."""
-    global _alias_doc
-    stamp = settled_identity(str(item))
-    key = (str(item), stamp) if stamp is not None else None
-    if key is not None and _alias_doc is not None and _alias_doc[0] == key:
-        return _alias_doc[1]
-    if not item.is_file():
-        return {}
-    try:
-        doc = json.loads(item.read_text("utf-8"))
-    except (OSError, ValueError):
-        doc = {}
-    if key is not None:
-        _alias_doc = (key, doc)
-    return doc
+
+    def read() -> Any:
+        if not item.is_file():
+            return {}
+        try:
+            return json.loads(item.read_text("utf-8"))
+        except (OSError, ValueError):
+            return {}
+
+    return _unless_changed(str(item), read)
 
 
 def shipped_models() -> dict[str, Path]:
