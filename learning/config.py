@@ -81,8 +81,12 @@ class TrainConfig:
         ``"trade"`` (the per-round terms plus, on the last round,
         ``w_distance * (eta_trade - eta_consensus)``: the engine runs Phase 3
         after consensus, as ``solve(p, "cbba")`` does, and the distance terms
-        telescope to the eta after trade) or ``"trade-terminal"`` (one
-        reward on the last round: eta after trade minus eta before any bid).
+        telescope to the eta after trade), ``"trade-terminal"`` (one
+        reward on the last round: eta after trade minus eta before any bid)
+        or ``"margin"`` (one reward on the last consensus round:
+        ``tanh((eta - eta_warped) / 0.02)`` against warped CBBA on the same
+        world, which follows the share of worlds that beat warped rather
+        than the mean gain; the reward weights are then unused).
     Selection
         Every evaluation runs the deterministic bidder on the held-out worlds,
         bids alone and bids followed by Phase-3 trade, next to warped CBBA on

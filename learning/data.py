@@ -22,8 +22,8 @@ in every update.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -45,6 +45,7 @@ __all__ = [
     "mixture_counts",
     "sample_mixture",
     "split",
+    "with_warped_eta",
 ]
 
 _SEED = worlds.TRAINING_SEED * 1000  # + n_agents: disjoint from the validation seeds
@@ -85,12 +86,17 @@ class TrainingWorld:
         The agent of each task in the optimal allocation.
     source : str
         The set it came from.
+    warped_eta : float
+        ``D* / D`` of warped CBBA's allocation on this world, bids alone (the
+        ``"margin"`` objective's reference, :func:`with_warped_eta`); NaN
+        where it has not been computed.
     """
 
     problem: Problem
     optimum: float
     owner: NDArray[np.intp]
     source: str
+    warped_eta: float = math.nan
 
 
 def _owners(routes: tuple[tuple[int, ...], ...], n_tasks: int) -> NDArray[np.intp]:
@@ -138,6 +144,20 @@ def _proven(ds: Dataset, name: str) -> list[TrainingWorld]:
         if cost is None or sol is None or cost <= 0 or sol.status != "optimal":
             continue
         out.append(TrainingWorld(problem, float(cost), _owners(sol.routes, problem.n_tasks), name))
+    return out
+
+
+def with_warped_eta(worlds_: Sequence[TrainingWorld]) -> list[TrainingWorld]:
+    """``worlds_`` with :attr:`TrainingWorld.warped_eta` set: warped CBBA run on each
+    (``solve(p, "cbba", bidder="warped", improve="none")``; deterministic)."""
+    from learning.rewards import optimality
+    from mrta_opt.consensus import CbbaEngine
+
+    engine = CbbaEngine("warped", improve="none")
+    out = []
+    for w in worlds_:
+        routes = engine.reset(w.problem).run(100).routes
+        out.append(replace(w, warped_eta=optimality(w.problem.total_cost(routes), w.optimum)))
     return out
 
 

@@ -21,7 +21,10 @@ exactly as ``solve(p, "cbba")`` does after consensus (``engine.step()``
 until ``engine.done``; a Phase-3 round makes no bid request), and its last
 step carries the terminal reward on the allocation after trade. The round
 cap then ends the episode for real (Phase 3 has run), so it is not
-bootstrapped.
+bootstrapped. Under the ``"margin"`` objective an episode is paid once, on
+the allocation consensus returns, against warped CBBA's on the same world
+(:attr:`learning.data.TrainingWorld.warped_eta`); the round cap ends it for
+real too, since that allocation is what ``solve`` returns at the cap.
 """
 
 from __future__ import annotations
@@ -35,9 +38,11 @@ from numpy.typing import NDArray
 from learning.data import TrainingWorld
 from learning.rewards import (
     OBJECTIVES,
+    TRADE_OBJECTIVES,
     Measures,
     RewardWeights,
     final_reward,
+    margin_reward,
     measure,
     optimality,
     reward,
@@ -103,9 +108,11 @@ class VecCbbaEnv:
     weights : RewardWeights
     max_rounds : int
         Rounds after which a world is truncated.
-    objective : {"consensus", "trade", "trade-terminal"}
+    objective : {"consensus", "trade", "trade-terminal", "margin"}
         What the episode is judged on (:mod:`learning.rewards`). A trade
-        objective needs engines with Phase 3 (``CbbaEngine(improve="trade")``).
+        objective needs engines with Phase 3 (``CbbaEngine(improve="trade")``);
+        ``"margin"`` needs every world's ``warped_eta``
+        (:func:`learning.data.with_warped_eta`).
     """
 
     def __init__(
@@ -120,6 +127,9 @@ class VecCbbaEnv:
             raise ValueError(f"unknown objective {objective!r}; known: {', '.join(OBJECTIVES)}")
         self.objective = objective
         self.worlds = list(worlds)
+        if objective == "margin" and not all(np.isfinite(w.warped_eta) for w in self.worlds):
+            raise ValueError("objective 'margin' needs each world's warped_eta: pass the worlds "
+                             "through learning.data.with_warped_eta first")  # fmt: skip
         self.make_engine = make_engine
         self.weights = weights
         self.max_rounds = max_rounds
@@ -145,7 +155,7 @@ class VecCbbaEnv:
         self.engines = []
         for k, w in enumerate(self.worlds):
             engine = self.make_engine()
-            if self.objective != "consensus" and engine.improve == "none":
+            if self.objective in TRADE_OBJECTIVES and engine.improve == "none":
                 raise ValueError(
                     f"objective {self.objective!r} needs engines with Phase 3: make_engine "
                     "must build CbbaEngine(..., improve='trade')"
@@ -201,7 +211,9 @@ class VecCbbaEnv:
             done = res.converged or truncated
             self.done[k] = done
             eta_trade, trade_term = None, 0.0
-            if self.objective != "consensus":
+            if self.objective == "margin":
+                r = margin_reward(after.eta, w.warped_eta) if done else 0.0
+            elif self.objective in TRADE_OBJECTIVES:
                 if done:
                     eta_trade = self._trade(k)
                     trade_term = eta_trade - after.eta

@@ -33,10 +33,19 @@ is judged on:
 - ``"trade-terminal"``: no per-round reward; the last round's reward is
   ``eta_trade - eta_0`` (``eta_0``, before any bid, does not depend on the
   policy), so the return is the eta after trade alone.
+- ``"margin"``: no per-round reward; the last consensus round's reward is
+  ``tanh((eta_T - eta_warped) / MARGIN_SCALE)``, where ``eta_warped`` is the
+  eta warped CBBA reaches on the same world (bids alone, a constant of the
+  world). The return saturates a few points either side of warped, so a
+  world counts by whether it beats warped more than by how far: the gradient
+  follows the share of worlds won, which moves the median paired difference
+  against warped, where the linear terms follow the mean, which a few worlds
+  of large gain can carry.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,17 +54,24 @@ from mrta_opt.consensus import AgentState, final_routes
 from mrta_opt.problem import Problem
 
 __all__ = [
+    "MARGIN_SCALE",
     "OBJECTIVES",
+    "TRADE_OBJECTIVES",
     "Measures",
     "RewardWeights",
     "final_reward",
+    "margin_reward",
     "measure",
     "optimality",
     "reward",
 ]
 
 #: what an episode is judged on (see the module docstring)
-OBJECTIVES = ("consensus", "trade", "trade-terminal")
+OBJECTIVES = ("consensus", "trade", "trade-terminal", "margin")
+#: the objectives that judge the allocation after Phase 3 (engines with ``improve="trade"``)
+TRADE_OBJECTIVES = ("trade", "trade-terminal")
+#: the eta difference against warped CBBA at which the ``"margin"`` reward is tanh(1) ~ 0.76
+MARGIN_SCALE = 0.02
 
 
 @dataclass(frozen=True)
@@ -121,6 +137,14 @@ def reward(
     return r, r_d, r_c, r_a
 
 
+def margin_reward(eta: float, warped_eta: float) -> float:
+    """The ``"margin"`` objective's last-round reward: ``tanh((eta - warped_eta) / MARGIN_SCALE)``.
+
+    Both are fractions (:func:`optimality`); equal etas give exactly 0.
+    """
+    return math.tanh((eta - warped_eta) / MARGIN_SCALE)
+
+
 def final_reward(
     objective: str,
     round_reward: float,
@@ -130,11 +154,12 @@ def final_reward(
     eta_consensus: float,
     eta_trade: float,
 ) -> float:
-    """The reward of an episode's last round under ``objective`` (see the module docstring).
+    """The reward of an episode's last round under a trade objective (see the module docstring).
 
     Parameters
     ----------
     objective : {"consensus", "trade", "trade-terminal"}
+        (``"margin"`` is paid by :func:`margin_reward`.)
     round_reward : float
         The round's own reward (:func:`reward`).
     weights : RewardWeights

@@ -50,9 +50,9 @@ class Episodes:
     ``reward_terms``, ``trade_terms``, ``truncations``, ``step_world``,
     ``step_round`` (as in :class:`Rollout`). ``cut_world`` and ``cut_state``:
     the episodes truncated at the round cap that GAE bootstraps from, with
-    the global state after their last round (none under a trade objective,
-    whose episodes end with Phase 3). One entry per episode: ``final_eta``,
-    ``final_eta_trade``, ``rounds``. ``truncated`` counts the truncated
+    the global state after their last round (only under the ``"consensus"``
+    objective: under the others the last round is paid for real). One entry
+    per episode: ``final_eta``, ``final_eta_trade``, ``rounds``. ``truncated`` counts the truncated
     episodes; ``decisions`` holds the actor's choices and network inputs.
     """
 
@@ -195,7 +195,7 @@ def play(
         :class:`~learning.policy.RolloutPolicy`).
     sample : bool
         Sample choices (training) or take the mode.
-    objective : {"consensus", "trade", "trade-terminal"}
+    objective : {"consensus", "trade", "trade-terminal", "margin"}
         What the episode is judged on (:mod:`learning.rewards`).
     """
     env = VecCbbaEnv(worlds, make_engine, weights, max_rounds, objective=objective)

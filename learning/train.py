@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from learning.config import ConfigError, TrainConfig, config_changes, load_config
-from learning.data import load_worlds, sample_mixture, split
+from learning.data import load_worlds, sample_mixture, split, with_warped_eta
 from learning.evaluation import (
     eval_fields,
     evaluate,
@@ -143,6 +143,8 @@ class _Run:
         self.rng = np.random.default_rng(cfg.seed)
         self.sets = {name: load_worlds(name, cfg.data_dir) for name in cfg.datasets}
         self.train_worlds, self.held = split(self.sets, cfg.held_out)
+        if cfg.objective == "margin":
+            self.train_worlds = with_warped_eta(self.train_worlds)
         self.eval_worlds = pick_eval_worlds(self.held, cfg.eval_worlds)
         self.eval_fields = eval_fields([world_group(w) for w in self.eval_worlds])
         self.reference = run_bidder("warped", self.eval_worlds)  # deterministic: once per run

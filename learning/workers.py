@@ -35,7 +35,7 @@ import torch
 
 from learning.data import TrainingWorld
 from learning.policy import Actor
-from learning.rewards import RewardWeights
+from learning.rewards import TRADE_OBJECTIVES, RewardWeights
 from learning.rollout import Episodes, merge_episodes, play
 from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of
 from mrta_opt.consensus import CbbaEngine
@@ -64,7 +64,7 @@ class RolloutSpec:
 
     def engine_factory(self, actor: Actor) -> Any:
         """``make_engine()`` with ``actor``'s network (Phase 3 on for a trade objective)."""
-        improve = "none" if self.objective == "consensus" else "trade"
+        improve = "trade" if self.objective in TRADE_OBJECTIVES else "none"
 
         def make_engine() -> CbbaEngine:
             bidder = NeuralBidder(actor.net, residual=self.residual, warp=self.warp,
