@@ -15,6 +15,7 @@ and gradient-norm clipping.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -58,10 +59,32 @@ def _network_outputs(actor: Actor, d: Decisions, obs_rows: NDArray[np.intp]) -> 
     order it ran (a recurrent network from a zero state), and the ratchet of
     :class:`~mrta_opt.bidders.neural.NeuralBidder` is applied: the correction
     at a round is the least the network gave up to that round (``cummin``).
+    The sequences run in buckets of worlds with the same task count, so a
+    mixture of small and large worlds is not padded to the largest (in a
+    5-20 agent mixture that computes about half the rows); columns past a
+    world's tasks are 0.
     """
-    width = max(d.features[r].shape[0] for r in obs_rows)
+    world = np.asarray(d.world)[obs_rows]
+    n_rows = np.array([d.features[r].shape[0] for r in obs_rows], dtype=np.intp)
+    worlds_, inverse = np.unique(world, return_inverse=True)
+    world_width = np.zeros(len(worlds_), dtype=np.intp)
+    np.maximum.at(world_width, inverse, n_rows)
+    width = int(world_width.max())
+    row_width = world_width[inverse]
+    order, parts = [], []
+    for w in np.unique(row_width):
+        sel = np.flatnonzero(row_width == w)
+        g = _sequence_outputs(actor.net, d, obs_rows[sel], int(w))
+        parts.append(torch.nn.functional.pad(g, (0, width - int(w))))
+        order.append(sel)
+    position = np.empty(len(obs_rows), dtype=np.intp)
+    position[np.concatenate(order)] = np.arange(len(obs_rows))
+    return torch.cat(parts)[torch.from_numpy(position)]
+
+
+def _sequence_outputs(net: Any, d: Decisions, obs_rows: NDArray[np.intp], width: int) -> Tensor:
+    """:func:`_network_outputs` for rows whose worlds have at most ``width`` tasks."""
     n_f = d.features[obs_rows[0]].shape[1]
-    net = actor.net
     world = np.asarray(d.world)[obs_rows]
     agent = np.asarray(d.agent)[obs_rows]
     step = np.asarray(d.seq_step)[obs_rows]
