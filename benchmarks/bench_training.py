@@ -6,13 +6,16 @@ bundle-building step), then the PPO update (``--epochs`` x ``--minibatches``).
 An environment step is one consensus round of one world. The update runs in
 this process with one torch thread; the rollout too with ``--workers 1``, or in
 N worker processes (``TrainConfig.workers``, :mod:`learning.workers`; the
-pool is started before the timing), on 5-agent paper training worlds (loose
-and tight). ``--objective trade`` adds Phase 3 after each episode.
+pool is started before the timing), on the training sets ``--sets`` (by
+default the 5-agent paper sets, loose and tight), each update drawing an
+equal share of its worlds from each set. ``--objective trade`` adds Phase 3
+after each episode.
 
 Usage (from the project root, where ``learning/`` lives)::
 
     python benchmarks/bench_training.py [--data-dir mrta-datasets] [--worlds 12]
         [--rollouts 8] [--repeats 3] [--workers 1,2] [--objective consensus]
+        [--sets paper-training,paper-training-tight]
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training package
 
 from learning.config import load_config
-from learning.data import load_worlds
+from learning.data import load_worlds, sample_mixture
 from learning.policy import Critic
 from learning.ppo import ppo_update
 from learning.rewards import RewardWeights
@@ -38,7 +41,8 @@ from learning.workers import RolloutSpec, RolloutWorkers
 ARCHS = ("nam", "lstm", "set_transformer", "hybrid")
 
 
-def _time(arch: str, n_workers: int, pool: list, args: argparse.Namespace) -> np.ndarray:
+def _time(arch: str, n_workers: int, pool: list, sizes: list[int],
+          args: argparse.Namespace) -> np.ndarray:  # fmt: skip
     """Median (env steps/s, choices/s, rollout s, update s, s/update) over the repeats."""
     cfg = load_config(f"learning/configs/{arch}.toml")
     spec = RolloutSpec(arch=arch, net=cfg.net, objective=args.objective)
@@ -52,7 +56,7 @@ def _time(arch: str, n_workers: int, pool: list, args: argparse.Namespace) -> np
         if workers is not None:  # start the processes (spawn, imports) before timing
             workers.play(actor, [0], seed=0)
         for _ in range(args.repeats):
-            idx = rng.choice(len(pool), args.worlds, replace=False)
+            idx = sample_mixture(sizes, [1.0] * len(sizes), args.worlds, rng)
             index = [int(i) for i in idx for _ in range(args.rollouts)]
             groups = np.repeat(np.arange(args.worlds), args.rollouts)
             t0 = time.perf_counter()
@@ -86,19 +90,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--archs", default=",".join(ARCHS))
     ap.add_argument("--workers", default="1", help="worker counts to time, e.g. 1,2")
     ap.add_argument("--objective", default="consensus", choices=("consensus", "trade"))
+    ap.add_argument("--sets", default="paper-training,paper-training-tight",
+                    help="training sets the worlds are drawn from, in equal shares")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    pool = load_worlds("paper-training", args.data_dir) + load_worlds(
-        "paper-training-tight", args.data_dir
-    )
+    sets = [load_worlds(name, args.data_dir) for name in args.sets.split(",")]
+    pool, sizes = [w for s in sets for w in s], [len(s) for s in sets]
     print("command: python " + " ".join(sys.argv))
     print(f"\n{args.worlds} worlds x {args.rollouts} episodes per update, median of "
-          f"{args.repeats} updates, 1 torch thread per process, objective {args.objective}\n")
+          f"{args.repeats} updates, 1 torch thread per process, objective {args.objective}, "
+          f"sets {args.sets} in equal shares\n")
     print(f"{'arch':<16} {'workers':>7} {'env steps/s':>11} {'choices/s':>10} {'rollout s':>10} "
           f"{'update s':>9} {'s/update':>9}")  # fmt: skip
     for arch in args.archs.split(","):
         for n_workers in (int(w) for w in args.workers.split(",")):
-            m = _time(arch, n_workers, pool, args)
+            m = _time(arch, n_workers, pool, sizes, args)
             print(f"{arch:<16} {n_workers:>7} {m[0]:>11.0f} {m[1]:>10.0f} {m[2]:>10.2f} "
                   f"{m[3]:>9.2f} {m[4]:>9.2f}", flush=True)  # fmt: skip
     return 0
