@@ -24,6 +24,7 @@ threads) and nothing but the CPU.
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -32,6 +33,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from learning.data import TrainingWorld
 from learning.policy import Actor
@@ -40,7 +42,14 @@ from learning.rollout import Episodes, merge_episodes, play
 from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of
 from mrta_opt.consensus import CbbaEngine
 
-__all__ = ["RolloutSpec", "RolloutWorkers", "episode_rngs", "play_share"]
+__all__ = [
+    "RolloutSpec",
+    "RolloutWorkers",
+    "balanced_shares",
+    "episode_rngs",
+    "play_share",
+    "world_cost",
+]
 
 
 @dataclass(frozen=True)
@@ -96,6 +105,34 @@ def play_share(
                 max_rounds=spec.max_rounds, rng=rngs, objective=spec.objective)  # fmt: skip
 
 
+def balanced_shares(costs: Sequence[float], n: int) -> list[NDArray[np.intp]]:
+    """Cut positions ``0 .. len(costs) - 1`` into at most ``n`` contiguous, non-empty shares
+    of about equal total cost.
+
+    Each cut is placed where the running cost is nearest its target
+    (``q / n`` of the total). Equal costs give shares whose sizes differ by
+    at most one; a batch ordered by world size (a mixture drawn set by set) is
+    not split into a share of small worlds and a share of large ones.
+    """
+    m = len(costs)
+    if m == 0:
+        return []
+    n = max(1, min(n, m))
+    running = np.cumsum(np.asarray(costs, dtype=float))
+    cuts = [0]
+    for q in range(1, n):
+        target = running[-1] * q / n
+        cut = int(np.argmin(np.abs(running - target))) + 1
+        cuts.append(min(max(cut, cuts[-1] + 1), m - (n - q)))
+    cuts.append(m)
+    return [np.arange(a, b, dtype=np.intp) for a, b in itertools.pairwise(cuts)]
+
+
+def world_cost(world: TrainingWorld) -> float:
+    """A world's estimated rollout cost: agents x tasks (the bundle-building work of a round)."""
+    return float(world.problem.n_agents * world.problem.n_tasks)
+
+
 # -- inside a worker process ------------------------------------------------------
 _WORLDS: list[TrainingWorld] = []
 _SPEC: RolloutSpec | None = None
@@ -133,6 +170,7 @@ class RolloutWorkers:
             raise ValueError(f"workers must be >= 1, got {n}")
         self.n = n
         self.spec = spec
+        self._costs = np.array([world_cost(w) for w in worlds])
         self._pool = ProcessPoolExecutor(
             n, mp_context=mp.get_context("spawn"), initializer=_start,
             initargs=(list(worlds), spec),
@@ -141,11 +179,12 @@ class RolloutWorkers:
     def play(self, actor: Actor, index: Sequence[int], seed: int) -> Episodes:
         """Play one episode of world ``index[k]`` per position ``k``, with ``actor``'s weights.
 
-        The batch is cut into ``n`` contiguous shares, one per worker; the
-        episodes come back in batch order.
+        The batch is cut into ``n`` contiguous shares of about equal estimated
+        cost (:func:`balanced_shares`), one per worker; the episodes come back
+        in batch order.
         """
         state = {k: v.detach().cpu().clone() for k, v in actor.state_dict().items()}
-        shares = [s for s in np.array_split(np.arange(len(index)), self.n) if s.size]
+        shares = balanced_shares(self._costs[np.asarray(index, dtype=np.intp)], self.n)
         futures = [
             self._pool.submit(_play, state, [int(index[i]) for i in s], seed, int(s[0]))
             for s in shares

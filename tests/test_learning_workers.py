@@ -5,10 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import given
+from hypothesis import strategies as st
 
 from learning.data import TrainingWorld
 from learning.rollout import Episodes, merge_episodes
-from learning.workers import RolloutSpec, RolloutWorkers, play_share
+from learning.workers import (
+    RolloutSpec,
+    RolloutWorkers,
+    balanced_shares,
+    play_share,
+    world_cost,
+)
 from mrta_opt import solve, worlds
 
 FIELDS = ("states", "rewards", "reward_terms", "trade_terms", "truncations", "step_world",
@@ -106,3 +114,24 @@ def test_a_training_run_with_two_workers_writes_its_outputs(tmp_path):
     run = train(cfg, progress=False)
     rows = (run / "log.csv").read_text().splitlines()
     assert len(rows) == 3 and (run / "best.pt").is_file() and (run / "checkpoint.pt").is_file()
+
+
+@given(st.lists(st.floats(0.5, 100.0), min_size=0, max_size=40), st.integers(1, 6))
+def test_balanced_shares_are_contiguous_and_near_equal_in_cost(costs, n):
+    shares = balanced_shares(costs, n)
+    assert len(shares) == min(n, len(costs))
+    assert all(s.size for s in shares)
+    joined = np.concatenate(shares) if shares else np.zeros(0, dtype=np.intp)
+    np.testing.assert_array_equal(joined, np.arange(len(costs)))
+    if costs:
+        total, most = sum(costs), max(costs)
+        for s in shares:
+            assert sum(costs[i] for i in s) <= total / len(shares) + most + 1e-9
+
+
+def test_a_batch_ordered_by_size_is_shared_by_cost_not_by_count():
+    small, large = [world_cost(_world(0))] * 6, [400.0] * 2  # six 3x7 worlds, then two 20x20
+    shares = balanced_shares(small + large, 2)
+    assert [s.tolist() for s in shares] == [[0, 1, 2, 3, 4, 5, 6], [7]]
+    equal = balanced_shares([1.0] * 8, 2)
+    assert [s.tolist() for s in equal] == [[0, 1, 2, 3], [4, 5, 6, 7]]
