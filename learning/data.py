@@ -30,7 +30,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from learning.rewards import optimality
 from mrta_opt import worlds
+from mrta_opt.consensus import CbbaEngine
 from mrta_opt.dataset_builder import build_dataset
 from mrta_opt.datasets import Dataset
 from mrta_opt.io import load
@@ -150,9 +152,6 @@ def _proven(ds: Dataset, name: str) -> list[TrainingWorld]:
 def with_warped_eta(worlds_: Sequence[TrainingWorld]) -> list[TrainingWorld]:
     """``worlds_`` with :attr:`TrainingWorld.warped_eta` set: warped CBBA run on each
     (``solve(p, "cbba", bidder="warped", improve="none")``; deterministic)."""
-    from learning.rewards import optimality
-    from mrta_opt.consensus import CbbaEngine
-
     engine = CbbaEngine("warped", improve="none")
     out = []
     for w in worlds_:
