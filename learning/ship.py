@@ -370,8 +370,17 @@ def main(argv: list[str] | None = None) -> int:
                     help="the solved training sets, to record their hashes (default: the run's)")
     ap.add_argument("--worlds", type=int, default=300, help="worlds per validation set")
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--extra", type=Path, help="JSON of further fields (e.g. other seeds' runs)")
+    ap.add_argument("--extra", type=Path,
+                    help="a JSON file of further fields (e.g. other seeds' runs)")
     args = ap.parse_args(argv)
+    extra = {}
+    if args.extra:  # read before anything is written or evaluated
+        try:
+            extra = json.loads(read_regular_bytes(args.extra, "extra fields"))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{args.extra}: not JSON ({exc.msg}, line {exc.lineno})") from None
+        if not isinstance(extra, dict):
+            raise ValueError(f"{args.extra}: extra fields must be a JSON object")
     src = args.run_dir / "best.pt"
     record = json.loads(read_regular_bytes(args.run_dir / "best.json", "run record"))
     data_dir = args.data_dir or Path(record["training"]["config"].get("data_dir", "."))
@@ -386,8 +395,7 @@ def main(argv: list[str] | None = None) -> int:
     record["check"] = {"worlds": CHECK_WORLDS, "rows": check_rows(str(dst))}
     rows, sets = _evaluation(str(dst), args.datasets, args.worlds, args.workers)
     record["evaluation"] = {"datasets": sets, "worlds_per_set": args.worlds, "rows": rows}
-    if args.extra:
-        record.update(json.loads(read_regular_bytes(args.extra, "extra fields")))
+    record.update(extra)
     atomic_write_text(dst.with_suffix(".json"), json.dumps(record, indent=2, sort_keys=True) + "\n")
     print(f"shipped {dst} and {dst.with_suffix('.json')}")
     for row in record["evaluation"]["rows"]:

@@ -130,3 +130,16 @@ def test_the_models_folder_and_its_aliases_are_read_again_when_they_change(tmp_p
     (folder / "nam-copy.pt").unlink()
     touched(folder)
     assert "nam-copy" not in shipped_module.shipped_models()
+
+
+@pytest.mark.parametrize("content", [None, "{not json", "[1, 2]"], ids=["missing", "bad", "list"])
+def test_ship_refuses_bad_extra_fields_before_writing_anything(tmp_path, content):
+    from learning.ship import MODELS, main
+
+    extra = tmp_path / "extra.json"
+    if content is not None:
+        extra.write_text(content)
+    with pytest.raises((FileNotFoundError, ValueError), match="extra"):
+        main([str(tmp_path / "run"), "never-shipped", "--extra", str(extra)])
+    assert not (MODELS / "never-shipped.pt").exists()
+    assert not (MODELS / "never-shipped.json").exists()
