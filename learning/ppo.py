@@ -61,7 +61,7 @@ def _network_outputs(actor: Actor, d: Decisions, obs_rows: NDArray[np.intp]) -> 
     at a round is the least the network gave up to that round (``cummin``).
     The sequences run in buckets of worlds with the same task count, so a
     mixture of small and large worlds is not padded to the largest (in a
-    5-20 agent mixture that computes about half the rows); columns past a
+    5-20 agent mixture that computes under half the rows); columns past a
     world's tasks are 0.
     """
     world = np.asarray(d.world)[obs_rows]

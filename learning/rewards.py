@@ -37,10 +37,9 @@ is judged on:
   ``tanh((eta_T - eta_warped) / MARGIN_SCALE)``, where ``eta_warped`` is the
   eta warped CBBA reaches on the same world (bids alone, a constant of the
   world). The return saturates a few points either side of warped, so a
-  world counts by whether it beats warped more than by how far: the gradient
-  follows the share of worlds won, which moves the median paired difference
-  against warped, where the linear terms follow the mean, which a few worlds
-  of large gain can carry.
+  world counts by whether it beats warped more than by how far: the share
+  of worlds won, which a median paired difference asks about, rather than
+  the mean gain, which a few worlds of large gain can carry.
 """
 
 from __future__ import annotations
