@@ -16,7 +16,9 @@ config trains on, or solved dataset files), with
 (size, capacity) group the table gives the paired differences
 ``eta_candidate - eta_warped`` in points, bids alone and after Phase-3
 trade: median, mean and the one-sided Wilcoxon p-value for "worse than
-warped" (:func:`learning.evaluation.paired_stats`).
+warped" (:func:`learning.evaluation.paired_stats`), and for bids alone the
+shares of worlds better and worse than warped (the rest are ties, where a
+median often sits).
 
 The rule (:func:`choose`): a candidate is *eligible* when it does no harm in
 every group and on both figures (median >= 0 and p(worse) >= 0.05); among
@@ -50,6 +52,8 @@ from mrta_opt.errors import MrtaError
 
 __all__ = ["Candidate", "choose", "evaluate_candidates", "main"]
 
+#: a paired difference (eta points) within this of 0 is a tie in the better / worse shares
+TIE = 1e-9
 #: p(worse) below this is harm (a one-sided test at 5 %)
 HARM_P = 0.05
 
@@ -116,7 +120,10 @@ def evaluate_candidates(
             per[g] = {}
             for figure, mine, ref in (("bids", bids, ref_bids), ("trade", trade, ref_trade)):
                 stats = paired_stats(mine[mask], ref[mask])
-                stats["mean"] = float((mine[mask] - ref[mask]).mean())
+                delta = mine[mask] - ref[mask]
+                stats["mean"] = float(delta.mean())
+                stats["better"] = float((delta > TIE).mean() * 100)
+                stats["worse"] = float((delta < -TIE).mean() * 100)
                 stats["n"] = float(mask.sum())
                 per[g][figure] = stats
         out.append(Candidate(name, per, float((bids - ref_bids).mean()),
@@ -133,18 +140,19 @@ def choose(candidates: Sequence[Candidate]) -> Candidate | None:
 
 
 def _table(candidates: Sequence[Candidate]) -> str:
-    lines = ["| candidate | group | worlds | bids Δ med | bids Δ mean | bids p(worse) "
-             "| trade Δ med | trade Δ mean | trade p(worse) |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| candidate | group | worlds | bids Δ med | bids Δ mean | bids better / worse (%) "
+             "| bids p(worse) | trade Δ med | trade Δ mean | trade p(worse) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for c in candidates:
         for g, figures in c.groups.items():
             b, t = figures["bids"], figures["trade"]
             lines.append(
                 f"| {c.name} | {g} | {int(b['n'])} | {b['median']:+.2f} | {b['mean']:+.2f} "
+                f"| {b['better']:.0f} / {b['worse']:.0f} "
                 f"| {b['p_worse']:.3f} | {t['median']:+.2f} | {t['mean']:+.2f} "
                 f"| {t['p_worse']:.3f} |"
             )
-        lines.append(f"| {c.name} | all | | | {c.mean_bids:+.2f} | | | {c.mean_trade:+.2f} | |")
+        lines.append(f"| {c.name} | all | | | {c.mean_bids:+.2f} | | | | {c.mean_trade:+.2f} | |")
     return "\n".join(lines)
 
 

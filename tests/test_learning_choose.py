@@ -62,7 +62,8 @@ def test_an_untrained_model_is_warped_on_every_held_out_world(tiny_split, capsys
     assert len(rows) == 2  # 3-loose and 3-tight
     for r in rows:
         cells = [c.strip() for c in r.strip("|").split("|")]
-        assert cells[2] == "3" and cells[3] == "+0.00" and cells[6] == "+0.00"
+        assert cells[2] == "3" and cells[3] == "+0.00" and cells[7] == "+0.00"
+        assert cells[5] == "0 / 0"  # never better nor worse than warped: every world a tie
     assert out.rstrip().endswith(f"chosen: {model}")
     more = str(folder / "more.json")
     assert main(["--config", str(config), "--extra", more, str(model)]) == 0
