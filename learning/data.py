@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from learning.rewards import optimality
-from mrta_opt import worlds
+from mrta_opt import solve, worlds
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.dataset_builder import build_dataset
 from mrta_opt.datasets import Dataset
@@ -43,6 +43,7 @@ __all__ = [
     "SELECTION_SETS",
     "TRAINING_SETS",
     "TrainingWorld",
+    "labelled",
     "load_worlds",
     "mixture_counts",
     "sample_mixture",
@@ -147,6 +148,22 @@ def _proven(ds: Dataset, name: str) -> list[TrainingWorld]:
             continue
         out.append(TrainingWorld(problem, float(cost), _owners(sol.routes, problem.n_tasks), name))
     return out
+
+
+def labelled(problem: Problem, method: str = "milp", source: str = "labelled") -> TrainingWorld:
+    """A :class:`TrainingWorld` of ``problem``, solved to proven optimality by ``method``.
+
+    Raises
+    ------
+    ValueError
+        When ``method`` does not prove the optimum (a time limit, a heuristic).
+    """
+    best = solve(problem, method)
+    if best.status != "optimal":
+        raise ValueError(f"{method} did not prove the optimum (status "
+                         f"{getattr(best.status, 'value', best.status)!r}); "
+                         "a training world needs a proven optimum")  # fmt: skip
+    return TrainingWorld(problem, float(best.cost), _owners(best.routes, problem.n_tasks), source)
 
 
 def with_warped_eta(worlds_: Sequence[TrainingWorld]) -> list[TrainingWorld]:

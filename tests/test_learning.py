@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from learning.config import CONFIG_DIR, ConfigError, TrainConfig, find_config, load_config
-from learning.data import TrainingWorld, load_worlds
+from learning.data import TrainingWorld, labelled, load_worlds
 from learning.env import VecCbbaEnv
 from learning.policy import Actor, Critic, RolloutPolicy
 from learning.ppo import (
@@ -24,18 +24,14 @@ from learning.ppo import (
 )
 from learning.rewards import Measures, RewardWeights, measure, reward
 from learning.train import CheckpointError, train
-from mrta_opt import Problem, solve, worlds
+from mrta_opt import Problem, worlds
 from mrta_opt.bidders.neural import N_FEATURES, NeuralBidder, build_net, load_bidder
 from mrta_opt.consensus import AgentState, CbbaEngine
 from mrta_opt.dataset_builder import build_dataset
 
 
 def _world(problem: Problem) -> TrainingWorld:
-    best = solve(problem, "bruteforce")
-    owner = np.full(problem.n_tasks, -1)
-    for agent, route in enumerate(best.routes):
-        owner[list(route)] = agent
-    return TrainingWorld(problem, best.cost, owner, "test")
+    return labelled(problem, "bruteforce")
 
 
 def _state(problem: Problem, paths: list[list[int]], bids: dict[tuple[int, int], float]):
@@ -450,3 +446,12 @@ def test_parallel_env_spaces_seeding_and_telescoping_reward():
     expected = (weights.distance * change["eta"] + weights.coverage * change["coverage"]
                 + weights.agreement * change["agreement"])  # fmt: skip
     assert total == pytest.approx(expected, abs=1e-12)
+
+
+def test_a_training_world_needs_a_proven_optimum():
+    p = worlds.random_problem(3, 7, seed=1, capacity="tight")
+    exact, milp = labelled(p, "bruteforce"), labelled(p)
+    assert exact.optimum == pytest.approx(milp.optimum, rel=1e-9)
+    assert (milp.owner >= 0).all() and milp.owner.max() < p.n_agents  # every task owned
+    with pytest.raises(ValueError, match="greedy did not prove the optimum"):
+        labelled(p, "greedy")

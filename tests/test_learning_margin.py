@@ -11,29 +11,21 @@ import pytest
 import torch
 
 from learning.config import TrainConfig
-from learning.data import TrainingWorld, load_worlds, with_warped_eta
+from learning.data import TrainingWorld, labelled, load_worlds, with_warped_eta
 from learning.env import VecCbbaEnv
 from learning.policy import Actor
 from learning.rewards import MARGIN_SCALE, RewardWeights, margin_reward, optimality
 from learning.rollout import play
 from learning.train import train
-from mrta_opt import Problem, solve, worlds
+from mrta_opt import solve, worlds
 from mrta_opt.bidders.neural import N_FEATURES, NeuralBidder, build_net, load_bidder
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.dataset_builder import build_dataset
 
 
-def _world(problem: Problem) -> TrainingWorld:
-    best = solve(problem, "milp")
-    owner = np.full(problem.n_tasks, -1)
-    for agent, route in enumerate(best.routes):
-        owner[list(route)] = agent
-    return TrainingWorld(problem, best.cost, owner, "test")
-
-
 @pytest.fixture(scope="module")
 def margin_worlds():
-    ws = [_world(worlds.random_problem(4, 12, seed=k, capacity="tight")) for k in range(6)]
+    ws = [labelled(worlds.random_problem(4, 12, seed=k, capacity="tight")) for k in range(6)]
     return with_warped_eta(ws)
 
 

@@ -11,29 +11,21 @@ import pytest
 import torch
 
 from learning.config import ConfigError, TrainConfig, load_config
-from learning.data import TrainingWorld, mixture_counts, sample_mixture
+from learning.data import labelled, mixture_counts, sample_mixture
 from learning.env import VecCbbaEnv
 from learning.evaluation import paired_deltas, paired_stats, pick_eval_worlds, selection_score
 from learning.rewards import RewardWeights, measure, optimality
 from learning.train import train
-from mrta_opt import Problem, solve, worlds
+from mrta_opt import solve, worlds
 from mrta_opt.bidders.neural import load_bidder
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.dataset_builder import build_dataset
 
 
-def _world(problem: Problem) -> TrainingWorld:
-    best = solve(problem, "milp")
-    owner = np.full(problem.n_tasks, -1)
-    for agent, route in enumerate(best.routes):
-        owner[list(route)] = agent
-    return TrainingWorld(problem, best.cost, owner, "test")
-
-
 @pytest.fixture(scope="module")
 def trade_worlds():
     """Tight 4-agent worlds, on which Phase 3 moves warped CBBA's allocation."""
-    return [_world(worlds.random_problem(4, 12, seed=k, capacity="tight")) for k in range(6)]
+    return [labelled(worlds.random_problem(4, 12, seed=k, capacity="tight")) for k in range(6)]
 
 
 def _run_env(ws, objective):
@@ -142,8 +134,8 @@ def test_paired_deltas_group_medians_and_the_worst_group():
 
 
 def test_eval_worlds_are_shared_equally_among_groups():
-    loose = [_world(worlds.random_problem(3, 6, seed=k)) for k in range(8)]
-    tight = [_world(worlds.random_problem(3, 6, seed=k, capacity="tight")) for k in range(3)]
+    loose = [labelled(worlds.random_problem(3, 6, seed=k)) for k in range(8)]
+    tight = [labelled(worlds.random_problem(3, 6, seed=k, capacity="tight")) for k in range(3)]
     held = loose + tight
     picked = pick_eval_worlds(held, 6)
     assert len(picked) == 6

@@ -7,27 +7,19 @@ import numpy as np
 import pytest
 import torch
 
-from learning.data import TrainingWorld
+from learning.data import labelled
 from learning.policy import Actor, Critic
 from learning.ppo import choice_batch, choice_log_probs, collect
 from learning.rewards import RewardWeights
-from mrta_opt import Problem, solve, worlds
+from mrta_opt import worlds
 from mrta_opt.bidders.neural import N_FEATURES, NeuralBidder, build_net
 from mrta_opt.consensus import CbbaEngine
-
-
-def _world(problem: Problem) -> TrainingWorld:
-    best = solve(problem, "milp")
-    owner = np.full(problem.n_tasks, -1)
-    for agent, route in enumerate(best.routes):
-        owner[list(route)] = agent
-    return TrainingWorld(problem, best.cost, owner, "test")
 
 
 @pytest.fixture(scope="module")
 def mixed_worlds():
     sizes = [(3, 7), (5, 13), (3, 9), (4, 11)]
-    return [_world(worlds.random_problem(a, t, seed=k, capacity="tight"))
+    return [labelled(worlds.random_problem(a, t, seed=k, capacity="tight"))
             for k, (a, t) in enumerate(sizes)]  # fmt: skip
 
 

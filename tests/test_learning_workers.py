@@ -8,7 +8,7 @@ import torch
 from hypothesis import given
 from hypothesis import strategies as st
 
-from learning.data import TrainingWorld
+from learning.data import TrainingWorld, labelled
 from learning.rollout import Episodes, merge_episodes
 from learning.workers import (
     RolloutSpec,
@@ -17,19 +17,14 @@ from learning.workers import (
     play_share,
     world_cost,
 )
-from mrta_opt import solve, worlds
+from mrta_opt import worlds
 
 FIELDS = ("states", "rewards", "reward_terms", "trade_terms", "truncations", "step_world",
           "step_round", "cut_world", "final_eta", "final_eta_trade", "rounds")  # fmt: skip
 
 
 def _world(seed: int) -> TrainingWorld:
-    p = worlds.random_problem(3, 7, seed=seed, capacity="tight")
-    best = solve(p, "milp")
-    owner = np.full(p.n_tasks, -1)
-    for agent, route in enumerate(best.routes):
-        owner[list(route)] = agent
-    return TrainingWorld(p, best.cost, owner, "test")
+    return labelled(worlds.random_problem(3, 7, seed=seed, capacity="tight"))
 
 
 def _same(a: Episodes, b: Episodes) -> None:
