@@ -61,8 +61,9 @@ def _network_outputs(actor: Actor, d: Decisions, obs_rows: NDArray[np.intp]) -> 
     at a round is the least the network gave up to that round (``cummin``).
     The sequences run in buckets of worlds with the same task count, so a
     mixture of small and large worlds is not padded to the largest (in a
-    5-20 agent mixture that computes under half the rows); columns past a
-    world's tasks are 0.
+    5-20 agent mixture that computes under half the rows), and a recurrent
+    network's sequences run longest first, each round on those still
+    running; columns past a world's tasks are 0.
     """
     world = np.asarray(d.world)[obs_rows]
     n_rows = np.array([d.features[r].shape[0] for r in obs_rows], dtype=np.intp)
@@ -88,9 +89,14 @@ def _sequence_outputs(net: Any, d: Decisions, obs_rows: NDArray[np.intp], width:
     world = np.asarray(d.world)[obs_rows]
     agent = np.asarray(d.agent)[obs_rows]
     step = np.asarray(d.seq_step)[obs_rows]
-    keys = sorted(set(zip(world.tolist(), agent.tolist())))
+    # sequences longest first, so each round runs the network on a prefix of them
+    seq_len: dict[tuple[int, int], int] = {}
+    for key, t in zip(zip(world.tolist(), agent.tolist()), step.tolist()):
+        seq_len[key] = max(seq_len.get(key, 0), t + 1)
+    keys = sorted(seq_len, key=lambda key: (-seq_len[key], key))
     key_index = {key: q for q, key in enumerate(keys)}
     length = int(step.max()) + 1
+    running = np.array([seq_len[key] for key in keys], dtype=np.intp)
     x = np.zeros((len(keys), length, width, n_f), dtype=np.float32)
     real = np.zeros((len(keys), length, width), dtype=bool)
     valid = np.zeros((len(keys), length), dtype=bool)
@@ -112,11 +118,12 @@ def _sequence_outputs(net: Any, d: Decisions, obs_rows: NDArray[np.intp], width:
         state = net.initial_state(len(keys), width)
         outs = []
         for t in range(length):
-            g, new = net(xt[:, t], rt[:, t], state)
-            keep = torch.from_numpy(valid[:, t])[:, None, None]
-            state = (torch.where(keep, new[0], state[0]), torch.where(keep, new[1], state[1]))
-            outs.append(g)
-        g_all = torch.stack(outs, dim=1)  # (Q, T, N)
+            # the first n sequences are still running at round t; the others have ended
+            n = int((running > t).sum())
+            g, new = net(xt[:n, t], rt[:n, t], (state[0][:n], state[1][:n]))
+            state = (torch.cat([new[0], state[0][n:]]), torch.cat([new[1], state[1][n:]]))
+            outs.append(torch.nn.functional.pad(g, (0, 0, 0, len(keys) - n)))
+        g_all = torch.stack(outs, dim=1)  # (Q, T, N); 0 past a sequence's end
     else:
         q, t = len(keys), length
         g_all = net(xt.view(q * t, width, n_f), rt.view(q * t, width))[0].view(q, t, width)
