@@ -232,6 +232,11 @@ class Bidder(Protocol):
     ``tie_eps`` times it (see :func:`bid_scale`). Without it the tolerance
     is absolute.
 
+    A bidder may define ``message = "bid_report"`` to have the engine send
+    the bid report with every consensus message, which fills
+    :attr:`LocalView.runner_up` (see :mod:`mrta_opt.consensus.bid_report`);
+    without it messages are standard CBBA's.
+
     A bidder object is shareable across threads and runs. One that keeps
     memory during a run (a recurrent state, a ratchet) defines
     ``for_run(n_agents, n_tasks) -> Bidder``, which returns a light copy

@@ -37,6 +37,7 @@ class AgentArrays(Protocol):
     in_bundle: NDArray[np.bool_]
     delta: NDArray[np.float64]
     route_len: NDArray[np.float64]
+    runner_up: NDArray[np.float64]
 
 
 class LocalView:
@@ -45,8 +46,8 @@ class LocalView:
     Every array has one row per agent in ``agents`` and is computed on first
     access (a bidder pays only for what it reads). Nothing about other agents
     is exposed except what consensus put into the agent's own ``y``, ``z``
-    and timestamps, and (in :attr:`team_dist_to_tasks`) the team's start
-    positions.
+    and timestamps (and, with the bid report, :attr:`runner_up`), and (in
+    :attr:`team_dist_to_tasks`) the team's start positions.
 
     Attributes
     ----------
@@ -157,6 +158,16 @@ class LocalView:
     def timestamps(self) -> NDArray[np.float64]:
         """Each agent's timestamps ``s_i``, ``(m, n_agents)``."""
         return self._row("s")
+
+    @cached_property
+    def runner_up(self) -> NDArray[np.float64]:
+        """The highest bid each agent heard on each task from a neighbour that is
+        neither itself nor the believed winner, ``(m, n_tasks)`` (0: none).
+
+        Filled only when the bidder asks for the bid report (``message =
+        "bid_report"``, :mod:`mrta_opt.consensus.bid_report`); 0 otherwise.
+        """
+        return self._row("runner_up")
 
     @cached_property
     def length(self) -> NDArray[np.intp]:

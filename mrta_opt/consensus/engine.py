@@ -44,6 +44,7 @@ from mrta_opt.bidders import (
     run_bidder,
 )
 from mrta_opt.consensus.allocation import bundle_owners, final_routes
+from mrta_opt.consensus.bid_report import MESSAGES, bid_report, hear_runner_up, message_bytes
 from mrta_opt.consensus.graphs import CommGraph, GraphSpec, communication_graph
 from mrta_opt.consensus.phase1 import bundle_steps, drive
 from mrta_opt.consensus.phase2 import exchange, exchange_complete, release_outbid
@@ -66,7 +67,11 @@ class CbbaEngine:
     ----------
     bidder : str or Bidder
         A name from :func:`mrta_opt.bidders.available_bidders` (default
-        ``"warped"``) or any :class:`~mrta_opt.bidders.Bidder`.
+        ``"warped"``) or any :class:`~mrta_opt.bidders.Bidder`. A bidder
+        whose ``message`` is ``"bid_report"`` makes every consensus message
+        carry the bid report (:mod:`mrta_opt.consensus.bid_report`); the
+        result's ``info`` gives the ``message`` and the bytes sent in
+        consensus (``consensus_message_bytes``).
     graph : str, networkx.Graph, array or None
         Communication graph (see :func:`communication_graph`); default complete.
     drop_prob : float
@@ -146,6 +151,14 @@ class CbbaEngine:
                 "or a dict of the named bidder's constructor options"
             )
         self._bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
+        message = getattr(self._bidder, "message", "standard")
+        if message not in MESSAGES:
+            raise InvalidOptionError(
+                f"cbba: bidder {getattr(self._bidder, 'name', self._bidder)!r} asks for message "
+                f"{message!r}; known: {', '.join(MESSAGES)}"
+            )
+        #: the consensus message: ``"standard"`` or ``"bid_report"`` (the bidder's ``message``)
+        self.message: str = message
         #: the bidder of the current run: after ``reset``, the per-run copy (see run_bidder)
         self.bidder: Bidder = self._bidder
         self.graph_spec = graph
@@ -191,6 +204,7 @@ class CbbaEngine:
         self.eps = self.tie_eps * bid_scale(self.bidder, self.scale)
         self.round = 0
         self.messages = 0
+        self.message_bytes = 0
         self.delivered = 0
         self.quiet_rounds = 0
         self.converged = False
@@ -357,10 +371,13 @@ class CbbaEngine:
             p, s, round_=self.round, scale=self.scale, eps=self.eps, fixed=fixed,
             recompute=fixed is None and bool(self.bidder.recompute),
             who=self.bidder if fixed is None else "bids given to CbbaEngine.step",
+            record_bids=self.message == "bid_report",
         )  # fmt: skip
+        report = bid_report(p, s) if self.message == "bid_report" else None
         sent = self.graph.n_directed_edges
         if self._fast:
             delivered = sent
+            mask = self.graph.adjacency
             exchange_complete(s, float(self.round), self.eps)
         else:
             mask = self.graph.adjacency.copy()
@@ -369,6 +386,9 @@ class CbbaEngine:
             delivered = int(mask.sum())
             exchange(s, self.graph.neighbours, mask, float(self.round), self.eps)
         released = release_outbid(p, s, self.release_reset)
+        if report is not None:
+            hear_runner_up(s, report, mask)
+        self.message_bytes += sent * message_bytes(n_a, n_t, self.message)
         changed = (s.y != y0).any(axis=1) | (s.z != z0).any(axis=1) | (s.bundle != b0).any(axis=1)
         self.messages += sent
         self.delivered += delivered
@@ -437,6 +457,8 @@ class CbbaEngine:
             )
         info.update(
             bidder=self.bidder.name,
+            message=self.message,
+            consensus_message_bytes=self.message_bytes,
             graph=self.graph.name,
             diameter=self.graph.diameter,
             patience=self.patience,

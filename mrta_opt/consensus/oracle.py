@@ -77,4 +77,6 @@ def _single_agent_state(
         blocked=np.where(in_bundle, np.inf, 0.0),
         edges=path_edges(problem, arr, agents),
         route_len=route_lengths(problem, arr[:, : len(path)], agents),
+        last_bids=np.zeros((1, n_t)),
+        runner_up=np.zeros((1, n_t)),
     )

@@ -105,13 +105,16 @@ def bundle_steps(
     fixed: Bids | None = None,
     recompute: bool = True,
     who: object = None,
+    record_bids: bool = False,
 ) -> Generator[LocalView, Bids | ArrayLike, tuple[NDArray[np.intp], NDArray[np.intp]]]:
     """Phase 1 as a coroutine: yields each bid request's LocalView and receives its bids.
 
     The caller answers every request (a bidder's ``bid``, or a policy
     answering many worlds' requests in one batch). Without ``fixed`` the
     first request covers every agent with room; with ``recompute`` the
-    agents that just inserted are asked again after each insertion.
+    agents that just inserted are asked again after each insertion. With
+    ``record_bids`` each agent's bids from its latest request are kept in
+    ``state.last_bids`` (0 for agents not asked this round), for a bid report.
 
     Returns
     -------
@@ -125,6 +128,8 @@ def bundle_steps(
     picks = np.full((n_a, cap), -1, dtype=np.intp)
     limit = problem.route_limits  # each agent's own capacity (per-agent after a mission event)
     rows = np.flatnonzero(state.length < limit)
+    if record_bids:
+        state.last_bids[:] = 0.0
     if rows.size == 0 or n_t == 0:
         return added, picks
     if fixed is not None:
@@ -133,6 +138,8 @@ def bundle_steps(
         recompute = False
     else:
         vals, prio = yield from _ask(problem, state, rows, round_, 0, scale, who)
+    if record_bids:
+        state.last_bids[rows] = vals
     step = 0
     while rows.size:
         # The highest-priority task outbids in most rows: test only that one
@@ -184,4 +191,6 @@ def bundle_steps(
             rows, vals, prio = rows[room], vals[room], prio[room]
         if recompute and rows.size:
             vals, prio = yield from _ask(problem, state, rows, round_, step, scale, who)
+            if record_bids:
+                state.last_bids[rows] = vals
     return added, picks

@@ -70,6 +70,14 @@ class AgentState:
         Length of the leg into each path position (``-inf`` past the end).
     route_len : ndarray, shape (n_agents,)
         Current length of each path.
+    last_bids : ndarray, shape (n_agents, n_tasks)
+        Each agent's bids from its latest bid request of the round (0 where
+        it was not asked); kept only for a bid-report message.
+    runner_up : ndarray, shape (n_agents, n_tasks)
+        The highest bid on each task that the agent heard in the last bid
+        reports from a neighbour that is neither itself nor the winner it
+        believes in (0: none heard, or no bid reports sent); see
+        :func:`~mrta_opt.consensus.phase2.hear_runner_up`.
     """
 
     y: NDArray[np.float64]
@@ -85,6 +93,8 @@ class AgentState:
     blocked: NDArray[np.float64]
     edges: NDArray[np.float64]
     route_len: NDArray[np.float64]
+    last_bids: NDArray[np.float64]
+    runner_up: NDArray[np.float64]
 
     @classmethod
     def empty(cls, problem: Problem) -> AgentState:
@@ -107,6 +117,8 @@ class AgentState:
             blocked=np.zeros((n_a, n_t)),
             edges=np.full((n_a, cap), -np.inf),
             route_len=np.zeros(n_a),
+            last_bids=np.zeros((n_a, n_t)),
+            runner_up=np.zeros((n_a, n_t)),
         )
 
     def copy(self) -> AgentState:
