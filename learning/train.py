@@ -88,32 +88,77 @@ def _save_best(run_dir: Path, net: BidNet, cfg: TrainConfig, record: dict[str, A
 def start_weights(cfg: TrainConfig, net: BidNet) -> dict[str, Any] | None:
     """Load ``cfg.init_from``'s weights into ``net``; what the record says of the start.
 
+    A start whose observation's features are the first columns of the
+    config's (``phi-v4`` to ``phi-v5``) is widened: each input matrix gets
+    zero weights on the new columns, so the run starts from the model's
+    exact bids and learns what the new features add.
+
     Raises
     ------
     ConfigError
         When the model does not fit the config: another architecture,
-        observation version, bid form or network size (a ``load_gate`` may
-        be added or changed: it has no weights).
+        observation version (other than a widening), bid form or network
+        size (a ``load_gate`` may be added or changed: it has no weights).
     """
     if cfg.init_from is None:
         return None
     shipped = shipped_models()
     path = shipped.get(cfg.init_from, cfg.init_from)
     start, doc = load_net(path)
-    sizes = {k: v for k, v in start.config.items() if k != "load_gate"}
-    wanted = {k: v for k, v in net.config.items() if k != "load_gate"}
+    sizes = {k: v for k, v in start.config.items() if k not in ("load_gate", "n_features")}
+    wanted = {k: v for k, v in net.config.items() if k not in ("load_gate", "n_features")}
     mine = {"arch": cfg.arch, "obs_version": cfg.obs_version, "residual": cfg.residual,
             "warp": cfg.warp, "net": wanted}  # fmt: skip
     theirs = {"arch": doc["arch"], "obs_version": doc["obs_version"],
               "residual": doc["residual"], "warp": doc["warp"], "net": sizes}  # fmt: skip
     diff = [k for k in mine if mine[k] != theirs[k]]
-    if diff:
-        raise ConfigError(
+
+    def refuse(keys: list[str], why: str = "") -> ConfigError:
+        return ConfigError(
             f"config: init_from={cfg.init_from!r} does not fit this config: "
-            + "; ".join(f"{k} {theirs[k]!r} (config: {mine[k]!r})" for k in diff)
+            + "; ".join(f"{k} {theirs[k]!r} (config: {mine[k]!r})" for k in keys) + why
         )
-    net.load_state_dict(start.state_dict())
-    return {"model": cfg.init_from, "weights_sha256": doc.get("weights_sha256")}
+
+    old, new = features_of(doc["obs_version"]), features_of(cfg.obs_version)
+    widen = diff == ["obs_version"] and len(new) > len(old) and new[: len(old)] == old
+    if diff and not widen:
+        raise refuse(diff)
+    state = start.state_dict()
+    if widen:
+        try:
+            state = widened_inputs(state, net.state_dict(), len(new) - len(old))
+        except ValueError as exc:
+            raise refuse(diff, f" (its inputs cannot be widened: {exc})") from None
+    net.load_state_dict(state)
+    entry = {"model": cfg.init_from, "weights_sha256": doc.get("weights_sha256")}
+    if widen:
+        entry["widened_from"] = doc["obs_version"]
+    return entry
+
+
+def widened_inputs(
+    start: dict[str, torch.Tensor], target: dict[str, torch.Tensor], added: int
+) -> dict[str, torch.Tensor]:
+    """``start``'s weights for a network that reads ``added`` more features, appended.
+
+    Every tensor whose shape differs from ``target``'s must be a matrix whose
+    last (input) dimension is ``added`` columns short; those columns are 0.
+
+    Raises
+    ------
+    ValueError
+        Naming a tensor that differs in another way.
+    """
+    out = {}
+    for key, value in start.items():
+        want = target[key].shape
+        if value.shape == want:
+            out[key] = value
+            continue
+        if value.dim() != 2 or value.shape[0] != want[0] or want[1] - value.shape[1] != added:
+            raise ValueError(f"{key} has shape {tuple(value.shape)}, the config's {tuple(want)}")
+        out[key] = torch.cat([value, value.new_zeros(want[0], added)], dim=1)
+    return out
 
 
 @dataclass

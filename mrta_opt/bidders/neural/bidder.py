@@ -49,7 +49,13 @@ from numpy.typing import NDArray
 from mrta_opt.bidders.base import BaseBidder, Bids
 from mrta_opt.bidders.marginal import WarpedBidder
 from mrta_opt.bidders.neural.nets import BidNet
-from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of, load_factor, observe
+from mrta_opt.bidders.neural.observation import (
+    OBS_VERSION,
+    features_of,
+    load_factor,
+    message_of,
+    observe,
+)
 from mrta_opt.bidders.view import LocalView
 
 __all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
@@ -157,8 +163,9 @@ class NeuralBidder(BaseBidder):
         The model's JSON record (architecture, training, evaluation).
     obs_version : str
         The observation the network reads (``"phi-v3"``, default, or
-        ``"phi-v4"``, or their unit-dependent predecessors ``"phi-v1"`` and
-        ``"phi-v2"``; see :mod:`mrta_opt.bidders.neural.observation`).
+        ``"phi-v4"``, ``"phi-v5"`` (which has the engine send the bid report),
+        or the unit-dependent predecessors ``"phi-v1"`` and ``"phi-v2"``; see
+        :mod:`mrta_opt.bidders.neural.observation`).
     """
 
     recompute = True
@@ -193,6 +200,8 @@ class NeuralBidder(BaseBidder):
         self._record: dict[str, Any] = dict(metadata or {})
         self._metadata: dict[str, Any] | None = None
         self.obs_version = obs_version
+        #: the consensus message the observation needs (``"bid_report"`` for phi-v5)
+        self.message = message_of(obs_version)
         self._classic = WarpedBidder()
         self._g: NDArray[np.float64] | None = None
         self._state: State = None

@@ -25,6 +25,11 @@ version):
     position (:attr:`LocalView.team_dist_to_tasks`): public team knowledge in
     many deployments, but more than the paper's agents know. Nothing
     about other agents' current bundles or routes is read beyond consensus.
+``phi-v5`` (:data:`MESSAGE_OBS_VERSION`)
+    ``phi-v4`` plus :data:`MESSAGE_FEATURES`, which read the runner-up bid
+    heard through the bid report, an extension of the consensus message
+    (:mod:`mrta_opt.consensus.bid_report`; a bidder reading this version
+    asks the engine for it, see :func:`message_of`).
 ``phi-v1``, ``phi-v2`` (:data:`LEGACY_OBS_VERSIONS`)
     The same columns as ``phi-v3`` and ``phi-v4``, but the bid-valued
     features are the bids divided by ``S``, constant included: ``C / S`` is
@@ -47,6 +52,8 @@ from mrta_opt.bidders.view import LocalView
 __all__ = [
     "FEATURES",
     "LEGACY_OBS_VERSIONS",
+    "MESSAGE_FEATURES",
+    "MESSAGE_OBS_VERSION",
     "N_FEATURES",
     "OBS_VERSION",
     "OBS_VERSIONS",
@@ -55,12 +62,14 @@ __all__ = [
     "Observation",
     "features_of",
     "load_factor",
+    "message_of",
     "observe",
     "observe_many",
 ]
 
 OBS_VERSION = "phi-v3"
 TEAM_OBS_VERSION = "phi-v4"
+MESSAGE_OBS_VERSION = "phi-v5"
 #: the earlier versions of :data:`OBS_VERSION` and :data:`TEAM_OBS_VERSION`, whose
 #: bid-valued features depend on the unit of length (kept so old models load)
 LEGACY_OBS_VERSIONS: dict[str, str] = {"phi-v1": OBS_VERSION, "phi-v2": TEAM_OBS_VERSION}
@@ -98,14 +107,21 @@ TEAM_FEATURES: tuple[str, ...] = (
     "winner_start_gap",  # the believed winner's start-to-task distance minus mine (0: none / me)
 )
 
+#: the columns ``phi-v5`` adds after ``phi-v4``'s: they read the bid report
+MESSAGE_FEATURES: tuple[str, ...] = (
+    "runner_up_bid",  # the best bid heard from neither me nor the winner, less the margin (0: none)
+    "runner_up_lead",  # my claim (a task I hold) or warped bid minus that runner-up (0: none)
+)
+
 #: observation version -> its feature names
 OBS_VERSIONS: dict[str, tuple[str, ...]] = {
     OBS_VERSION: FEATURES,
     TEAM_OBS_VERSION: FEATURES + TEAM_FEATURES,
+    MESSAGE_OBS_VERSION: FEATURES + TEAM_FEATURES + MESSAGE_FEATURES,
     "phi-v1": FEATURES,
     "phi-v2": FEATURES + TEAM_FEATURES,
 }
-_TEAM_VERSIONS = frozenset({TEAM_OBS_VERSION, "phi-v2"})
+_TEAM_VERSIONS = frozenset({TEAM_OBS_VERSION, "phi-v2", MESSAGE_OBS_VERSION})
 
 
 def features_of(version: str) -> tuple[str, ...]:
@@ -122,6 +138,12 @@ def features_of(version: str) -> tuple[str, ...]:
         raise ValueError(
             f"unknown observation version {version!r}; known: {', '.join(OBS_VERSIONS)}"
         ) from None
+
+
+def message_of(version: str) -> str:
+    """The consensus message a bidder reading observation ``version`` needs:
+    ``"bid_report"`` for ``phi-v5``, else ``"standard"``."""
+    return "bid_report" if "runner_up_bid" in features_of(version) else "standard"
 
 
 _NEIGHBOURS = 3
@@ -207,8 +229,9 @@ def observe(
         ``C`` of the classic score; default that of the warped bidder, whose
         own bids (:class:`~mrta_opt.bidders.WarpedBidder`) are the base.
     version : str
-        ``"phi-v3"`` (default) or ``"phi-v4"`` (adds :data:`TEAM_FEATURES`);
-        ``"phi-v1"`` and ``"phi-v2"`` are their unit-dependent predecessors.
+        ``"phi-v3"`` (default), ``"phi-v4"`` (adds :data:`TEAM_FEATURES`) or
+        ``"phi-v5"`` (adds :data:`MESSAGE_FEATURES` too); ``"phi-v1"`` and
+        ``"phi-v2"`` are the unit-dependent predecessors of v3 and v4.
     """
     names = features_of(version)
     m, n = view.n_agents, view.n_tasks
@@ -277,6 +300,13 @@ def observe(
     put("warped_bid", np.where(open_, np.clip((warped - offset) / s, -_CLIP, _CLIP), 0.0))
     if version in _TEAM_VERSIONS:
         _team_features(view, put, z, mine | none, s)
+    if "runner_up_bid" in names:
+        runner_up = view.runner_up
+        heard = runner_up > 0.0
+        put("runner_up_bid", np.where(heard, np.clip((runner_up - offset) / s, -_CLIP, _CLIP), 0.0))
+        own = np.where(mine, view.y, np.where(open_, warped, np.nan))
+        lead = np.where(heard & np.isfinite(own), (own - runner_up) / s, 0.0)
+        put("runner_up_lead", np.clip(lead, -_CLIP, _CLIP))
     return Observation(feats, real, open_, score, last, s)
 
 
