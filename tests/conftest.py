@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import os
 
+import pytest
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 
 from hypothesis import settings
@@ -33,3 +35,21 @@ settings.register_profile(
     database=DirectoryBasedExampleDatabase(".hypothesis/examples"),
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
+
+
+@pytest.fixture(scope="session")
+def solved_set(tmp_path_factory):
+    """Build a dataset file of validation-style worlds solved to proven optimality.
+
+    ``solved_set(name, n_agents, n_worlds, seed, capacity)`` returns its path.
+    """
+    from mrta_opt import worlds
+    from mrta_opt.dataset_builder import build_dataset
+
+    def build(name: str, n_agents: int, n_worlds: int, seed: int, capacity: str) -> str:
+        folder = tmp_path_factory.mktemp("data")
+        problems = worlds.validation_set(n_agents, n_worlds, seed=seed, capacity=capacity)
+        build_dataset(name, problems, cache_dir=folder, workers=1, progress=False)
+        return str(folder / f"{name}.json")
+
+    return build

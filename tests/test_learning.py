@@ -27,7 +27,6 @@ from learning.train import CheckpointError, train
 from mrta_opt import Problem, worlds
 from mrta_opt.bidders.neural import N_FEATURES, NeuralBidder, build_net, load_bidder
 from mrta_opt.consensus import AgentState, CbbaEngine
-from mrta_opt.dataset_builder import build_dataset
 
 
 def _world(problem: Problem) -> TrainingWorld:
@@ -168,12 +167,9 @@ def test_sampled_choices_follow_the_engine():
 
 
 @pytest.fixture(scope="module")
-def tiny_set(tmp_path_factory):
+def tiny_set(solved_set):
     """Sixteen tight 4-agent worlds with proven optima, as a dataset file."""
-    folder = tmp_path_factory.mktemp("data")
-    problems = worlds.validation_set(4, 16, seed=99, capacity="tight")
-    build_dataset("tiny", problems, cache_dir=folder, workers=1, progress=False)
-    return str(folder / "tiny.json")
+    return solved_set("tiny", 4, 16, 99, "tight")
 
 
 @pytest.fixture(scope="module")

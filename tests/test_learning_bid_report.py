@@ -21,7 +21,6 @@ from mrta_opt.bidders.neural import (
 )
 from mrta_opt.bidders.neural.observation import MESSAGE_FEATURES, observe
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.dataset_builder import build_dataset
 
 
 def _saved(tmp_path, arch="lstm", obs_version="phi-v4"):
@@ -73,11 +72,8 @@ def test_a_start_whose_inputs_cannot_be_widened_is_refused(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def tight_set(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("data")
-    problems = worlds.validation_set(3, 8, seed=91, capacity="tight")
-    build_dataset("tight3", problems, cache_dir=folder, workers=1, progress=False)
-    return str(folder / "tight3.json")
+def tight_set(solved_set):
+    return solved_set("tight3", 3, 8, 91, "tight")
 
 
 def test_a_short_phi_v5_run_trains_from_a_widened_start(tight_set, tmp_path):

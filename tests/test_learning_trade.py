@@ -19,7 +19,6 @@ from learning.train import train
 from mrta_opt import solve, worlds
 from mrta_opt.bidders.neural import load_bidder
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.dataset_builder import build_dataset
 
 
 @pytest.fixture(scope="module")
@@ -184,13 +183,9 @@ def test_new_config_keys_load_and_default_to_todays_behaviour(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def two_groups(tmp_path_factory):
+def two_groups(solved_set):
     """A tight and a loose set of small worlds with proven optima, as dataset files."""
-    folder = tmp_path_factory.mktemp("data")
-    for name, cap in (("tight", "tight"), ("loose", "loose")):
-        problems = worlds.validation_set(3, 8, seed=77, capacity=cap)
-        build_dataset(name, problems, cache_dir=folder, workers=1, progress=False)
-    return [str(folder / "tight.json"), str(folder / "loose.json")]
+    return [solved_set(cap, 3, 8, 77, cap) for cap in ("tight", "loose")]
 
 
 def _config(sets, out_dir, **kw):
