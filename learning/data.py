@@ -63,6 +63,7 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "train-15-tight": lambda: worlds.validation_set(15, 150, seed=_SEED + 15, capacity="tight"),
     "train-20": lambda: worlds.validation_set(20, 150, seed=_SEED + 20),
     "train-20-tight": lambda: worlds.validation_set(20, 150, seed=_SEED + 20, capacity="tight"),
+    "select-5-tight": lambda: worlds.validation_set(5, 300, seed=_SEED + 505, capacity="tight"),
     **{name: (lambda n=n: worlds.validation_set(n, 150, seed=_SEED + 500 + n, capacity="tight"))
        for name, n in zip(("select-10-tight", "select-15-tight", "select-20-tight"), (10, 15, 20))},
 }  # fmt: skip

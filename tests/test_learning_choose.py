@@ -94,6 +94,7 @@ def test_a_training_config_may_not_train_on_a_selection_set():
     from learning.config import ConfigError, TrainConfig
     from learning.data import SELECTION_SETS
 
-    assert set(SELECTION_SETS) == {"select-10-tight", "select-15-tight", "select-20-tight"}
+    assert set(SELECTION_SETS) == {"select-5-tight", "select-10-tight", "select-15-tight",
+                                   "select-20-tight"}  # fmt: skip
     with pytest.raises(ConfigError, match="select-15-tight, kept for choosing"):
         TrainConfig(datasets=["paper-training", "select-15-tight"])
