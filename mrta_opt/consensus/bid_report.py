@@ -68,4 +68,4 @@ def hear_runner_up(
     has = winner >= 0
     i_idx, j_idx = np.nonzero(has)
     vals[i_idx, winner[i_idx, j_idx], j_idx] = 0.0
-    state.runner_up = vals.max(axis=1) if n_a else np.zeros_like(report)
+    state.runner_up = vals.max(axis=1)

@@ -204,7 +204,7 @@ class CbbaEngine:
         self.eps = self.tie_eps * bid_scale(self.bidder, self.scale)
         self.round = 0
         self.messages = 0
-        self.message_bytes = 0
+        self.bytes_sent = 0
         self.delivered = 0
         self.quiet_rounds = 0
         self.converged = False
@@ -388,7 +388,7 @@ class CbbaEngine:
         released = release_outbid(p, s, self.release_reset)
         if report is not None:
             hear_runner_up(s, report, mask)
-        self.message_bytes += sent * message_bytes(n_a, n_t, self.message)
+        self.bytes_sent += sent * message_bytes(n_a, n_t, self.message)
         changed = (s.y != y0).any(axis=1) | (s.z != z0).any(axis=1) | (s.bundle != b0).any(axis=1)
         self.messages += sent
         self.delivered += delivered
@@ -458,7 +458,7 @@ class CbbaEngine:
         info.update(
             bidder=self.bidder.name,
             message=self.message,
-            consensus_message_bytes=self.message_bytes,
+            consensus_message_bytes=self.bytes_sent,
             graph=self.graph.name,
             diameter=self.graph.diameter,
             patience=self.patience,
