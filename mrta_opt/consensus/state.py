@@ -77,7 +77,7 @@ class AgentState:
         The highest bid on each task that the agent heard in the last bid
         reports from a neighbour that is neither itself nor the winner it
         believes in (0: none heard, or no bid reports sent); see
-        :func:`~mrta_opt.consensus.phase2.hear_runner_up`.
+        :func:`~mrta_opt.consensus.bid_report.hear_runner_up`.
     """
 
     y: NDArray[np.float64]
