@@ -4,9 +4,10 @@ One update is a rollout of ``--worlds`` training worlds x ``--rollouts`` sampled
 episodes each (all agents of all worlds answered in one forward pass per
 bundle-building step), then the PPO update (``--epochs`` x ``--minibatches``).
 An environment step is one consensus round of one world. The update runs in
-this process with one torch thread; the rollout too with ``--workers 1``, or in
-N worker processes (``TrainConfig.workers``, :mod:`learning.workers`; the
-pool is started before the timing), on the training sets ``--sets`` (by
+this process on ``--update-threads`` torch threads (``TrainConfig.update_threads``;
+each count is timed in turn), the rollout on one thread: in this process
+with ``--workers 1``, or in N worker processes (``TrainConfig.workers``,
+:mod:`learning.workers`; the pool is started before the timing), on the training sets ``--sets`` (by
 default the 5-agent paper sets, loose and tight), each update drawing an
 equal share of its worlds from each set. ``--objective trade`` adds Phase 3
 after each episode.
@@ -15,7 +16,7 @@ Usage (from the project root, where ``learning/`` lives)::
 
     python benchmarks/bench_training.py [--data-dir mrta-datasets] [--worlds 12]
         [--rollouts 8] [--repeats 3] [--workers 1,2] [--objective consensus]
-        [--sets paper-training,paper-training-tight]
+        [--sets paper-training,paper-training-tight] [--update-threads 1,2]
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from learning.workers import RolloutSpec, RolloutWorkers
 ARCHS = ("nam", "lstm", "set_transformer", "hybrid")
 
 
-def _time(arch: str, n_workers: int, pool: list, sizes: list[int],
+def _time(arch: str, n_workers: int, update_threads: int, pool: list, sizes: list[int],
           args: argparse.Namespace) -> np.ndarray:  # fmt: skip
     """Median (env steps/s, choices/s, rollout s, update s, s/update) over the repeats."""
     cfg = load_config(f"learning/configs/{arch}.toml")
@@ -68,10 +69,12 @@ def _time(arch: str, n_workers: int, pool: list, sizes: list[int],
                 ep = workers.play(actor, index, seed=int(rng.integers(2**63)))
                 ro = finish(ep, critic, gamma=1.0, lam=0.95, groups=groups)
             t1 = time.perf_counter()
+            torch.set_num_threads(update_threads)
             ppo_update(actor, critic, ro, opt, epochs=cfg.epochs, minibatches=cfg.minibatches,
                        clip=0.2, clip_value=True, entropy_coef=0.0, value_coef=0.5,
                        max_grad_norm=0.5, target_kl=None, rng=rng)  # fmt: skip
             t2 = time.perf_counter()
+            torch.set_num_threads(1)
             rows.append((len(ro.rewards) / (t1 - t0), len(ro.decisions.choice) / (t1 - t0),
                          t1 - t0, t2 - t1, t2 - t0))  # fmt: skip
     finally:
@@ -89,6 +92,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--archs", default=",".join(ARCHS))
     ap.add_argument("--workers", default="1", help="worker counts to time, e.g. 1,2")
+    ap.add_argument("--update-threads", default="1",
+                    help="torch threads of the PPO update to time, e.g. 1,2")
     ap.add_argument("--objective", default="consensus", choices=("consensus", "trade"))
     ap.add_argument("--sets", default="paper-training,paper-training-tight",
                     help="training sets the worlds are drawn from, in equal shares")
@@ -98,15 +103,16 @@ def main(argv: list[str] | None = None) -> int:
     pool, sizes = [w for s in sets for w in s], [len(s) for s in sets]
     print("command: python " + " ".join(sys.argv))
     print(f"\n{args.worlds} worlds x {args.rollouts} episodes per update, median of "
-          f"{args.repeats} updates, 1 torch thread per process, objective {args.objective}, "
-          f"sets {args.sets} in equal shares\n")
-    print(f"{'arch':<16} {'workers':>7} {'env steps/s':>11} {'choices/s':>10} {'rollout s':>10} "
-          f"{'update s':>9} {'s/update':>9}")  # fmt: skip
+          f"{args.repeats} updates, 1 torch thread per rollout process, "
+          f"objective {args.objective}, sets {args.sets} in equal shares\n")
+    print(f"{'arch':<16} {'workers':>7} {'update threads':>14} {'env steps/s':>11} "
+          f"{'choices/s':>10} {'rollout s':>10} {'update s':>9} {'s/update':>9}")  # fmt: skip
     for arch in args.archs.split(","):
         for n_workers in (int(w) for w in args.workers.split(",")):
-            m = _time(arch, n_workers, pool, sizes, args)
-            print(f"{arch:<16} {n_workers:>7} {m[0]:>11.0f} {m[1]:>10.0f} {m[2]:>10.2f} "
-                  f"{m[3]:>9.2f} {m[4]:>9.2f}", flush=True)  # fmt: skip
+            for threads in (int(t) for t in args.update_threads.split(",")):
+                m = _time(arch, n_workers, threads, pool, sizes, args)
+                print(f"{arch:<16} {n_workers:>7} {threads:>14} {m[0]:>11.0f} {m[1]:>10.0f} "
+                      f"{m[2]:>10.2f} {m[3]:>9.2f} {m[4]:>9.2f}", flush=True)  # fmt: skip
     return 0
 
 

@@ -35,7 +35,7 @@ FIXED_ON_RESUME = (
 
 _POSITIVE_INTS = (
     "updates", "worlds_per_update", "epochs", "minibatches", "max_rounds", "rollouts_per_world",
-    "eval_worlds", "eval_every", "checkpoint_every", "workers",
+    "eval_worlds", "eval_every", "checkpoint_every", "workers", "update_threads",
 )  # fmt: skip
 _BOOLS = ("residual", "warp", "anneal_lr", "clip_value", "learn_tau")
 
@@ -111,7 +111,12 @@ class TrainConfig:
         that play the rollouts: 1 plays them in this process, as always; N
         > 1 ships the actor's weights to N worker processes each update,
         one torch thread each, and gives every episode its own random
-        stream, so a run is the same for a given seed and worker count).
+        stream, so a run is the same for a given seed and worker count),
+        ``update_threads`` (torch intra-op threads of this process during
+        the PPO update, which runs while the rollout workers wait: up to the
+        machine's cores; the rollout in this process keeps one thread.
+        Reductions over more threads can round differently, so a run is
+        the same for a given seed, worker count and thread count).
     """
 
     arch: str = "lstm"
@@ -157,6 +162,7 @@ class TrainConfig:
     time_budget_s: float | None = None
     out_dir: str = "runs"
     workers: int = 1
+    update_threads: int = 1
 
     def __post_init__(self) -> None:
         try:

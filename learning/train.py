@@ -330,12 +330,16 @@ class _Run:
                              groups=groups)  # fmt: skip
         t1 = time.perf_counter()
         self.actor.train()
-        stats = ppo_update(
-            self.actor, self.critic, rollout, self.opt, epochs=cfg.epochs,
-            minibatches=cfg.minibatches, clip=cfg.clip, clip_value=cfg.clip_value,
-            entropy_coef=cfg.entropy_coef, value_coef=cfg.value_coef,
-            max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl, rng=self.rng,
-        )  # fmt: skip
+        torch.set_num_threads(cfg.update_threads)
+        try:
+            stats = ppo_update(
+                self.actor, self.critic, rollout, self.opt, epochs=cfg.epochs,
+                minibatches=cfg.minibatches, clip=cfg.clip, clip_value=cfg.clip_value,
+                entropy_coef=cfg.entropy_coef, value_coef=cfg.value_coef,
+                max_grad_norm=cfg.max_grad_norm, target_kl=cfg.target_kl, rng=self.rng,
+            )  # fmt: skip
+        finally:
+            torch.set_num_threads(1)  # the rollouts and evaluations: one thread
         self.actor.eval()
         t2 = time.perf_counter()
         p.update = update
