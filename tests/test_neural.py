@@ -134,7 +134,7 @@ def test_random_networks_converge_with_warping(arch):
         n_a = (5, 10, 15, 20)[k % 4]
         n_t = 2 * n_a + k % 3
         p = worlds.random_problem(n_a, n_t, seed=k, capacity="tight" if k % 2 else "loose")
-        s = mrta_opt.solve(p, "cbba", bidder=bidder, max_iterations=100)
+        s = mrta_opt.solve(p, "cbba", bidder=bidder, max_iterations=100, improve="none")
         assert s.status == "feasible", (arch, k, s.iterations)
 
 
