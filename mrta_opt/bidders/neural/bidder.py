@@ -286,11 +286,14 @@ class NeuralBidder(BaseBidder):
         assert self._g is not None
         base = self._classic.bid(view)
         assert base.priority is not None
+        g = self._g[view.agents]
+        if self.residual and self.warp and not g.any():
+            return base  # no correction (a closed gate): exactly the warped bid
         values, priority = learned_bids(
             base.priority,
             view.last_bid,
             view.scale,
-            self._g[view.agents],
+            g,
             residual=self.residual,
             warp=self.warp,
         )
