@@ -132,3 +132,19 @@ def test_an_unknown_message_is_refused() -> None:
 
     with pytest.raises(InvalidOptionError, match="gossip"):
         CbbaEngine(Odd())
+
+
+def test_a_message_chosen_per_world_is_checked_on_reset() -> None:
+    class PerWorld(WarpedBidder):
+        name = "per-world"
+
+        def message_for(self, problem):
+            return "bid_report" if problem.n_tasks > 6 else "gossip"
+
+    engine = CbbaEngine(PerWorld())
+    engine.reset(_world(n_agents=3, n_tasks=8, capacity=3))
+    assert engine.message == "bid_report"
+    engine.run(100)
+    assert engine.result().info["message"] == "bid_report"
+    with pytest.raises(InvalidOptionError, match="gossip"):
+        engine.reset(_world(n_agents=3, n_tasks=5, capacity=2))

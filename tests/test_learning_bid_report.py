@@ -95,3 +95,33 @@ def test_a_short_phi_v5_run_trains_from_a_widened_start(tight_set, tmp_path):
     moved = [k for k, v in start.state_dict().items()
              if weights[k].shape == v.shape and not torch.equal(weights[k], v)]  # fmt: skip
     assert moved, "the update changed no weight of the start"
+
+
+def test_where_the_gate_is_closed_the_report_is_not_sent():
+    """A gated phi-v5 bidder reads the report only where capacity binds: on loose worlds
+    its messages are standard CBBA's (bytes and routes of warped CBBA), on tight ones
+    they carry the report."""
+    import mrta_opt
+    from mrta_opt.consensus.bid_report import message_bytes
+
+    net = build_net("lstm", len(features_of("phi-v5")), hidden=8, load_gate=[0.3, 0.5])
+    gen = torch.Generator().manual_seed(5)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.copy_(0.5 * torch.randn(p.shape, generator=gen))
+    bidder = NeuralBidder(net, obs_version="phi-v5")
+    assert bidder.message == "bid_report"
+    for capacity, message in (("loose", "standard"), ("tight", "bid_report")):
+        p = worlds.random_problem(6, 14, seed=11, capacity=capacity)
+        learned = mrta_opt.solve(p, "cbba", bidder=bidder, improve="none")
+        warped = mrta_opt.solve(p, "cbba", bidder="warped", improve="none")
+        assert learned.info["message"] == message
+        per_message = message_bytes(6, 14, message)
+        assert learned.info["consensus_message_bytes"] == learned.messages * per_message
+        if capacity == "loose":
+            assert learned.routes == warped.routes
+            assert learned.info["consensus_message_bytes"] == (
+                warped.info["consensus_message_bytes"]
+            )
+        else:
+            assert learned.routes != warped.routes  # the network (and the report) is read

@@ -235,7 +235,11 @@ class Bidder(Protocol):
     A bidder may define ``message = "bid_report"`` to have the engine send
     the bid report with every consensus message, which fills
     :attr:`LocalView.runner_up` (see :mod:`mrta_opt.consensus.bid_report`);
-    without it messages are standard CBBA's.
+    without it messages are standard CBBA's. A bidder whose need depends on
+    the world defines ``message_for(problem) -> str`` as well, which the
+    engine asks on every ``reset``; it may only use what every agent knows
+    (the world's size and capacity), so that all agents send the same
+    message.
 
     A bidder object is shareable across threads and runs. One that keeps
     memory during a run (a recurrent state, a ratchet) defines

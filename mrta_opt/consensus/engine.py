@@ -69,9 +69,10 @@ class CbbaEngine:
         A name from :func:`mrta_opt.bidders.available_bidders` (default
         ``"warped"``) or any :class:`~mrta_opt.bidders.Bidder`. A bidder
         whose ``message`` is ``"bid_report"`` makes every consensus message
-        carry the bid report (:mod:`mrta_opt.consensus.bid_report`); the
-        result's ``info`` gives the ``message`` and the bytes sent in
-        consensus (``consensus_message_bytes``).
+        carry the bid report (:mod:`mrta_opt.consensus.bid_report`); one
+        that defines ``message_for(problem)`` chooses the message world by
+        world. The result's ``info`` gives the ``message`` and the bytes
+        sent in consensus (``consensus_message_bytes``).
     graph : str, networkx.Graph, array or None
         Communication graph (see :func:`communication_graph`); default complete.
     drop_prob : float
@@ -151,14 +152,10 @@ class CbbaEngine:
                 "or a dict of the named bidder's constructor options"
             )
         self._bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
-        message = getattr(self._bidder, "message", "standard")
-        if message not in MESSAGES:
-            raise InvalidOptionError(
-                f"cbba: bidder {getattr(self._bidder, 'name', self._bidder)!r} asks for message "
-                f"{message!r}; known: {', '.join(MESSAGES)}"
-            )
-        #: the consensus message: ``"standard"`` or ``"bid_report"`` (the bidder's ``message``)
-        self.message: str = message
+        #: the consensus message: ``"standard"`` or ``"bid_report"`` (the bidder's
+        #: ``message``; after ``reset``, its ``message_for`` the world, if it has one)
+        self.message: str = _checked_message(self._bidder, getattr(self._bidder, "message",
+                                                                   "standard"))  # fmt: skip
         #: the bidder of the current run: after ``reset``, the per-run copy (see run_bidder)
         self.bidder: Bidder = self._bidder
         self.graph_spec = graph
@@ -201,6 +198,9 @@ class CbbaEngine:
         self.scale = problem.diagonal
         # a run bids with its own copy of the bidder (its memory), so one bidder serves many runs
         self.bidder = run_bidder(self._bidder, problem.n_agents, problem.n_tasks)
+        message_for = getattr(self._bidder, "message_for", None)
+        if callable(message_for):
+            self.message = _checked_message(self._bidder, message_for(problem))
         self.eps = self.tie_eps * bid_scale(self.bidder, self.scale)
         self.round = 0
         self.messages = 0
@@ -495,3 +495,13 @@ def _warm_state(problem: Problem, warm: AgentState) -> AgentState:
     if (warm.length > problem.route_limits).any():
         raise InvalidOptionError("cbba: warm state holds a bundle above its agent's capacity")
     return warm.copy()
+
+
+def _checked_message(bidder: Bidder, message: Any) -> str:
+    """``message`` if it names a known consensus message, else a clear error."""
+    if message not in MESSAGES:
+        raise InvalidOptionError(
+            f"cbba: bidder {getattr(bidder, 'name', bidder)!r} asks for message "
+            f"{message!r}; known: {', '.join(MESSAGES)}"
+        )
+    return str(message)

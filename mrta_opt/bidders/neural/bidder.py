@@ -57,6 +57,7 @@ from mrta_opt.bidders.neural.observation import (
     observe,
 )
 from mrta_opt.bidders.view import LocalView
+from mrta_opt.problem import Problem
 
 __all__ = ["PAPER_OFFSET", "NeuralBidder", "learned_bids", "run_net"]
 
@@ -243,10 +244,21 @@ class NeuralBidder(BaseBidder):
 
     def _gate_closed(self, view: LocalView) -> bool:
         """Whether the network's load gate makes its output 0 on this world: then the
-        network (and the observation) need not run. The margin keeps this exactly the
-        network's own float32 decision."""
+        network (and the observation) need not run."""
+        return self._gate_closed_at(load_factor(view))
+
+    def _gate_closed_at(self, load: float) -> bool:
+        """The gate's decision at load factor ``load``. The margin keeps this exactly
+        the network's own float32 decision."""
         gate = self.net.load_gate
-        return gate is not None and float(np.float32(load_factor(view))) < gate[0] - 1e-6
+        return gate is not None and float(np.float32(load)) < gate[0] - 1e-6
+
+    def message_for(self, problem: Problem) -> str:
+        """The consensus message on ``problem``: standard where the load gate is closed
+        (nothing reads the bid report there, so it is not sent), else :attr:`message`.
+        The load factor ``N_t / (N_u L_t)`` is public, so every agent agrees."""
+        load = problem.n_tasks / (problem.n_agents * float(problem.max_route_length))
+        return "standard" if self._gate_closed_at(load) else self.message
 
     def _evaluate(self, view: LocalView) -> None:
         """Run the network on the view's agents; store their corrections (and state)."""
