@@ -27,6 +27,14 @@ bids alone, then the highest mean after trade over all held-out worlds,
 then the highest mean on bids alone. With no eligible candidate nothing is
 chosen (exit status 1).
 
+``--record FILE`` writes the choice as a JSON object, ``{"chosen_by": ...}``
+(the command, the rule, the sets it was made on, each candidate's figures
+and the one chosen), for ``python -m learning.ship ... --extra FILE``. A
+candidate whose own record names the sets it was chosen on
+(``chosen_by.sets``) and shares some with this choice gets a note under the
+table: a model chosen on some worlds scores high there by luck as well as
+by merit, so its figures on them flatter it against the others.
+
 The training runs select their checkpoints on a sample of the held-out
 worlds (``eval_worlds``); this compares finished candidates on all of them,
 and on the extra sets, which make the small groups (30 held-out worlds of
@@ -36,6 +44,7 @@ the 150-world 15- and 20-agent sets) less noisy.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -49,8 +58,14 @@ from learning.evaluation import _group_order, paired_stats, world_group
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import make_bidder
 from mrta_opt.errors import MrtaError
+from mrta_opt.files import atomic_write_text, check_output_path
 
-__all__ = ["Candidate", "choose", "evaluate_candidates", "main"]
+__all__ = ["RULE", "Candidate", "choice_sets", "choose", "chosen_on", "evaluate_candidates",
+           "main"]  # fmt: skip
+
+#: the rule of :func:`choose`, as a record states it
+RULE = ("learning.choose: no harm in any group (bids alone and after trade), then the worst "
+        "group's median on bids alone, then the mean after trade")  # fmt: skip
 
 #: a paired difference (eta points) within this of 0 is a tie in the better / worse shares
 TIE = 1e-9
@@ -139,6 +154,34 @@ def choose(candidates: Sequence[Candidate]) -> Candidate | None:
     return max(eligible, key=lambda c: (c.worst_bids, c.mean_trade, c.mean_bids))
 
 
+def choice_sets(datasets: Sequence[str], extras: Sequence[str]) -> list[str]:
+    """The sets a choice is made on: ``"held-out of NAME"`` for each training set of
+    the config (its held-out part), then each extra set whole, by name."""
+    return [*(f"held-out of {name}" for name in datasets), *extras]
+
+
+def chosen_on(name: str) -> list[str]:
+    """The sets a candidate was itself chosen on, from its record's ``chosen_by.sets``
+    (empty for a model without one, or a classic bidder)."""
+    record = getattr(make_bidder(name), "metadata", None)
+    chosen_by = record.get("chosen_by") if isinstance(record, dict) else None
+    sets = chosen_by.get("sets") if isinstance(chosen_by, dict) else None
+    return [str(s) for s in sets] if isinstance(sets, list) else []
+
+
+def _record(candidates: Sequence[Candidate], best: Candidate | None, command: str,
+            sets: Sequence[str]) -> dict[str, Any]:  # fmt: skip
+    """The choice as a record's ``chosen_by``."""
+    return {"chosen_by": {
+        "command": command, "rule": RULE, "sets": list(sets),
+        "eligible": {c.name: c.eligible for c in candidates},
+        "worst_group_bids_median": {c.name: round(c.worst_bids, 4) for c in candidates},
+        "mean_delta_bids": {c.name: round(c.mean_bids, 4) for c in candidates},
+        "mean_delta_trade": {c.name: round(c.mean_trade, 4) for c in candidates},
+        "chosen": None if best is None else best.name,
+    }}  # fmt: skip
+
+
 def _table(candidates: Sequence[Candidate]) -> str:
     lines = ["| candidate | group | worlds | bids Δ med | bids Δ mean | bids better / worse (%) "
              "| bids p(worse) | trade Δ med | trade Δ mean | trade p(worse) |",
@@ -164,6 +207,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--extra", action="append", default=[], metavar="SET",
                     help="a further set to use whole (e.g. select-15-tight), repeatable")
     ap.add_argument("--workers", type=int, default=1, help="process-pool size for the solves")
+    ap.add_argument("--record", metavar="FILE",
+                    help="write the choice as JSON, for learning.ship --extra")
     ap.add_argument("candidates", nargs="+", help="shipped model names or .pt paths")
     args = ap.parse_args(argv)
     if args.workers < 1:
@@ -177,6 +222,11 @@ def main(argv: list[str] | None = None) -> int:
             make_bidder(name)
         except MrtaError as exc:
             ap.error(f"candidate {name}: {exc}")
+    if args.record:
+        try:
+            check_output_path(args.record)
+        except MrtaError as exc:
+            ap.error(f"--record: {exc}")
     data_dir = args.data_dir or cfg.data_dir
     sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
     _, held = split(sets, cfg.held_out)
@@ -189,17 +239,27 @@ def main(argv: list[str] | None = None) -> int:
     except KeyError as exc:
         ap.error(f"--extra: {exc.args[0]}")
     shown = ["learning.choose", *(sys.argv[1:] if argv is None else argv)]
-    print("command: python -m " + " ".join(shown))
+    command = "python -m " + " ".join(shown)
+    print("command: " + command)
     also = f", and all {len(extra)} of {', '.join(args.extra)}" if extra else ""
     print(f"held-out worlds: {len(held)} (the last {cfg.held_out:g} of "
           f"{', '.join(cfg.datasets)}){also}; Δ = eta candidate - eta warped, paired per world\n")
     candidates = evaluate_candidates(args.candidates, [*held, *extra], workers=args.workers)
     print(_table(candidates))
     best = choose(candidates)
+    sets = choice_sets(cfg.datasets, args.extra)
     print()
     for c in candidates:
         print(f"{c.name}: {'eligible' if c.eligible else 'harms'}, worst-group bids median "
               f"{c.worst_bids:+.2f}, mean after trade {c.mean_trade:+.2f}")
+    for c in candidates:
+        shared = [s for s in chosen_on(c.name) if s in sets]
+        if shared:
+            print(f"note: {c.name} was chosen on {', '.join(shared)} (its record's "
+                  "chosen_by.sets): its figures there are flattered by that choice")
+    if args.record:
+        atomic_write_text(args.record,
+                          json.dumps(_record(candidates, best, command, sets), indent=2) + "\n")
     if best is None:
         print("\nchosen: none (every candidate harms in some group)")
         return 1

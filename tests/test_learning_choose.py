@@ -98,3 +98,41 @@ def test_a_training_config_may_not_train_on_a_selection_set():
                                    "select-20-tight"}  # fmt: skip
     with pytest.raises(ConfigError, match="select-15-tight, kept for choosing"):
         TrainConfig(datasets=["paper-training", "select-15-tight"])
+
+
+def test_the_choice_is_recorded_and_a_model_chosen_on_these_worlds_is_flagged(tiny_split, capsys):
+    import json
+
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    folder, config = tiny_split
+    model = folder / "plain.pt"
+    save_model(build_net("nam", N_FEATURES), model)
+    record = folder / "choice.json"
+    more = str(folder / "more.json")
+    assert main(["--config", str(config), "--extra", more, "--record", str(record),
+                 str(model)]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    assert "note:" not in out  # its record names no choice
+    chosen_by = json.loads(record.read_text())["chosen_by"]
+    assert chosen_by["sets"] == [f"held-out of {folder / 'tight.json'}",
+                                 f"held-out of {folder / 'loose.json'}", more]  # fmt: skip
+    assert chosen_by["chosen"] == str(model) and chosen_by["eligible"] == {str(model): True}
+    assert chosen_by["command"].startswith("python -m learning.choose --config")
+    # a model shipped with that record is flagged where it is scored on those worlds again
+    flagged = folder / "flagged.pt"
+    save_model(build_net("nam", N_FEATURES), flagged, record=json.loads(record.read_text()))
+    assert main(["--config", str(config), str(flagged), str(model)]) == 0
+    out = capsys.readouterr().out
+    notes = [line for line in out.splitlines() if line.startswith("note:")]
+    assert notes == [f"note: {flagged} was chosen on held-out of {folder / 'tight.json'}, "
+                     f"held-out of {folder / 'loose.json'} (its record's chosen_by.sets): its "
+                     "figures there are flattered by that choice"]  # fmt: skip
+
+
+def test_a_record_that_cannot_be_written_is_refused_before_anything_runs(tiny_split, capsys):
+    folder, config = tiny_split
+    with pytest.raises(SystemExit):
+        main(["--config", str(config), "--record", str(folder), "lstm"])
+    err = capsys.readouterr().err
+    assert "--record" in err and "is a folder" in err
