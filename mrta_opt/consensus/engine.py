@@ -152,10 +152,10 @@ class CbbaEngine:
                 "or a dict of the named bidder's constructor options"
             )
         self._bidder: Bidder = make_bidder(bidder, **(bidder_options or {}))
+        message = getattr(self._bidder, "message", "standard")
         #: the consensus message: ``"standard"`` or ``"bid_report"`` (the bidder's
         #: ``message``; after ``reset``, its ``message_for`` the world, if it has one)
-        self.message: str = _checked_message(self._bidder, getattr(self._bidder, "message",
-                                                                   "standard"))  # fmt: skip
+        self.message: str = _checked_message(self._bidder, message)
         #: the bidder of the current run: after ``reset``, the per-run copy (see run_bidder)
         self.bidder: Bidder = self._bidder
         self.graph_spec = graph
