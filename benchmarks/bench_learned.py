@@ -201,17 +201,21 @@ def speed_table(args: argparse.Namespace, methods: list) -> None:
             t0 = time.perf_counter()
             mrta_opt.solve(p, method, **opts)
             ms[label].append(1000 * (time.perf_counter() - t0))
-    base = np.median(ms["cbba/warped"])
     tight = np.array([p.capacity_binding for p in problems])
+    warped = np.array(ms["cbba/warped"])
+    base = {half: np.median(warped[mask]) for half, mask in (("loose", ~tight), ("tight", tight))}
     print(f"\n## Speed: 20 x 80, {len(problems)} worlds (half loose, half tight), one thread, "
           "interleaved\n")  # fmt: skip
-    print("| method | ms median | ms p90 | x warped | ms median loose | ms median tight |")
+    # each half on its own: their times differ about 3x, so a median over both lands wherever
+    # the halves meet
+    print("| method | ms median loose | x warped loose | ms median tight | x warped tight "
+          "| ms p90 |")  # fmt: skip
     print("|---|---|---|---|---|---|")
     for label, values in ms.items():
         v = np.array(values)
-        med = np.median(v)
-        print(f"| {label} | {med:.1f} | {np.percentile(v, 90):.1f} | {med / base:.2f} "
-              f"| {np.median(v[~tight]):.1f} | {np.median(v[tight]):.1f} |")
+        loose_ms, tight_ms = np.median(v[~tight]), np.median(v[tight])
+        print(f"| {label} | {loose_ms:.1f} | {loose_ms / base['loose']:.2f} | {tight_ms:.1f} "
+              f"| {tight_ms / base['tight']:.2f} | {np.percentile(v, 90):.1f} |")
 
 
 def main(argv: list[str] | None = None) -> int:
