@@ -55,6 +55,7 @@ from mrta_opt.bidders.neural.observation import (
     load_factor,
     message_of,
     observe,
+    world_load_factor,
 )
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.problem import Problem
@@ -257,7 +258,7 @@ class NeuralBidder(BaseBidder):
         """The consensus message on ``problem``: standard where the load gate is closed
         (nothing reads the bid report there, so it is not sent), else :attr:`message`.
         The load factor ``N_t / (N_u L_t)`` is public, so every agent agrees."""
-        load = problem.n_tasks / (problem.n_agents * float(problem.max_route_length))
+        load = world_load_factor(problem.n_tasks, problem.n_agents, problem.max_route_length)
         return "standard" if self._gate_closed_at(load) else self.message
 
     def _evaluate(self, view: LocalView) -> None:

@@ -210,10 +210,15 @@ def _neighbour_table(task_dist: NDArray[np.float64]) -> NDArray[np.intp]:
     return table
 
 
+def world_load_factor(n_tasks: int, n_agents: int, capacity: int) -> float:
+    """``N_t / (N_u L_t)``: how tight capacity is on a world of this size, which every
+    agent knows."""
+    return n_tasks / (n_agents * float(capacity))
+
+
 def load_factor(view: LocalView) -> float:
-    """``N_t / (N_u L_t)``: how tight capacity is, from what every agent knows (the
-    ``load_factor`` feature)."""
-    return view.n_tasks / (view.timestamps.shape[1] * float(view.capacity))
+    """:func:`world_load_factor` of the view's world (the ``load_factor`` feature)."""
+    return world_load_factor(view.n_tasks, view.timestamps.shape[1], view.capacity)
 
 
 def observe(
