@@ -15,14 +15,21 @@ from mrta_opt.files import read_regular_text
 from mrta_opt.registry import check_bool, check_choice, check_int, check_number
 
 __all__ = [
+    "BASELINES",
     "CONFIG_DIR",
     "FIXED_ON_RESUME",
+    "GROUP_BASELINES",
     "ConfigError",
     "TrainConfig",
     "config_changes",
     "find_config",
     "load_config",
 ]
+
+#: what an advantage is measured against (``baseline``; see :class:`TrainConfig`)
+BASELINES = ("group", "group-scaled", "critic")
+#: the baselines that compare the episodes of one world with each other
+GROUP_BASELINES = ("group", "group-scaled")
 
 #: the shipped configurations (``learning/configs/NAME.toml``)
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
@@ -73,7 +80,10 @@ class TrainConfig:
         temperature, in mission diagonals), ``learn_tau``,
         ``rollouts_per_world`` (sampled episodes of each world per update) and
         ``baseline``: ``"group"`` (advantage = episode return minus the mean of
-        the same world's episodes) or ``"critic"`` (GAE on the critic).
+        the same world's episodes), ``"group-scaled"`` (that, divided by the
+        spread of the world's returns, so every world weighs about the same:
+        :func:`learning.rollout.group_advantages`) or ``"critic"`` (GAE on
+        the critic).
     Reward
         ``w_distance``, ``w_coverage``, ``w_agreement``, and ``objective``,
         the allocation an episode is judged on (:mod:`learning.rewards`):
@@ -178,7 +188,7 @@ class TrainConfig:
         w = "config"
         check_choice(w, "arch", self.arch, tuple(ARCHITECTURES))
         check_choice(w, "obs_version", self.obs_version, tuple(OBS_VERSIONS))
-        check_choice(w, "baseline", self.baseline, ("group", "critic"))
+        check_choice(w, "baseline", self.baseline, BASELINES)
         check_choice(w, "objective", self.objective, OBJECTIVES)
         check_choice(w, "select_on", self.select_on, ("bids", "trade"))
         check_choice(w, "selection", self.selection, ("mean", "worst_group"))
@@ -229,8 +239,8 @@ class TrainConfig:
         }  # fmt: skip
         for name, limits in ranges.items():
             setattr(self, name, check_number(w, name, getattr(self, name), **limits))
-        if self.baseline == "group" and self.rollouts_per_world < 2:
-            raise ConfigError("config: baseline 'group' needs rollouts_per_world >= 2")
+        if self.baseline in GROUP_BASELINES and self.rollouts_per_world < 2:
+            raise ConfigError(f"config: baseline {self.baseline!r} needs rollouts_per_world >= 2")
         weights = (self.w_distance, self.w_coverage, self.w_agreement)
         if abs(sum(weights) - 1.0) > 1e-9:
             raise ConfigError(f"config: reward weights must be >= 0 and sum to 1, got {weights}")

@@ -29,6 +29,7 @@ from learning.rewards import RewardWeights
 from mrta_opt.consensus import CbbaEngine
 
 __all__ = [
+    "GROUP_STD_FLOOR",
     "Episodes",
     "Rollout",
     "collect",
@@ -38,6 +39,10 @@ __all__ = [
     "merge_episodes",
     "play",
 ]
+
+#: added to a world's spread of returns before :func:`group_advantages` divides by it
+#: (a team reward of 0.002 is a quarter point of eta at the default ``w_distance``)
+GROUP_STD_FLOOR = 0.002
 
 Rng = np.random.Generator | Sequence[np.random.Generator]
 
@@ -143,6 +148,7 @@ def group_advantages(
     step_world: NDArray[np.intp],
     rewards: NDArray[np.float64],
     groups: Sequence[int],
+    scaled: bool = False,
 ) -> NDArray[np.float64]:
     """The shared baseline: each step's advantage is its episode's return minus
     the mean return of the episodes of the same world.
@@ -152,6 +158,13 @@ def group_advantages(
     critic. Every step of an episode gets the episode's advantage (the
     undiscounted return: the team reward telescopes to the final measures).
 
+    With ``scaled``, each world's differences are also divided by the spread
+    of its returns, ``std + GROUP_STD_FLOOR`` (as GRPO does, Shao et al.
+    2024), so every world whose episodes differ weighs about the same in the
+    update; without it a world weighs by its spread
+    (``benchmarks/bench_return_spread.py`` measures both). The floor keeps
+    a world whose episodes barely differ from being blown up to full weight.
+
     Parameters
     ----------
     step_world : ndarray of int, shape (steps,)
@@ -160,11 +173,18 @@ def group_advantages(
         The team reward of each step.
     groups : sequence of int, one per episode
         Episodes with the same group are rollouts of the same world.
+    scaled : bool
+        Divide each world's differences by the spread of its returns.
     """
     group = np.asarray(groups)
     episode = np.bincount(step_world, weights=rewards, minlength=len(group))
-    mean = {g: episode[group == g].mean() for g in np.unique(group)}
-    return np.array([episode[k] - mean[group[k]] for k in step_world])
+    adv = np.zeros(len(group))
+    for g in np.unique(group):
+        members = group == g
+        adv[members] = episode[members] - episode[members].mean()
+        if scaled:
+            adv[members] /= episode[members].std() + GROUP_STD_FLOOR
+    return adv[step_world]
 
 
 def play(
@@ -290,6 +310,7 @@ def finish(
     gamma: float,
     lam: float,
     groups: Sequence[int] | None = None,
+    scaled: bool = False,
 ) -> Rollout:
     """The critic's values, GAE and the advantages of played episodes.
 
@@ -303,6 +324,9 @@ def finish(
         Which episodes are rollouts of the same world. Given, the advantages
         are :func:`group_advantages`; the critic is still trained (on the GAE
         returns), as a diagnostic. Without it, GAE on the critic's values.
+    scaled : bool
+        With ``groups``: divide each world's advantages by the spread of its
+        returns (:func:`group_advantages`).
     """
     n_episodes = len(ep.final_eta)
     dtype = next(critic.parameters()).dtype
@@ -322,7 +346,7 @@ def finish(
         a, r = gae(rew[idx], values[idx], gamma, lam, last_value=float(last_values[k]))
         adv[idx], ret[idx] = a, r
     if groups is not None:
-        adv = group_advantages(sw, rew, groups)
+        adv = group_advantages(sw, rew, groups, scaled=scaled)
     return Rollout(
         decisions=ep.decisions, states=ep.states, rewards=rew, reward_terms=ep.reward_terms,
         trade_terms=ep.trade_terms, truncations=ep.truncations, step_world=sw, step_round=sr,
@@ -346,6 +370,7 @@ def collect(
     sample: bool = True,
     groups: Sequence[int] | None = None,
     objective: str = "consensus",
+    scaled: bool = False,
 ) -> Rollout:
     """:func:`play` then :func:`finish`, in this process; returns the rollout.
 
@@ -353,4 +378,4 @@ def collect(
     """
     ep = play(actor, worlds, make_engine, weights, max_rounds=max_rounds, rng=rng,
               sample=sample, objective=objective)  # fmt: skip
-    return finish(ep, critic, gamma=gamma, lam=lam, groups=groups)
+    return finish(ep, critic, gamma=gamma, lam=lam, groups=groups, scaled=scaled)

@@ -35,7 +35,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from learning.config import ConfigError, TrainConfig, config_changes, load_config
+from learning.config import (
+    GROUP_BASELINES,
+    ConfigError,
+    TrainConfig,
+    config_changes,
+    load_config,
+)
 from learning.data import load_worlds, sample_mixture, split, with_warped_eta
 from learning.evaluation import (
     eval_fields,
@@ -316,18 +322,19 @@ class _Run:
         idx = self._draw()
         k = cfg.rollouts_per_world
         index = [i for i in idx for _ in range(k)]
-        groups = np.repeat(np.arange(len(idx)), k) if cfg.baseline == "group" else None
+        groups = np.repeat(np.arange(len(idx)), k) if cfg.baseline in GROUP_BASELINES else None
+        scaled = cfg.baseline == "group-scaled"
         t0 = time.perf_counter()
         self.actor.eval()
         if self.workers is None:
             rollout = collect(self.actor, self.critic, [self.train_worlds[i] for i in index],
                               self.make_engine, self.spec.weights, max_rounds=cfg.max_rounds,
                               gamma=cfg.gamma, lam=cfg.gae_lambda, rng=self.rng, groups=groups,
-                              objective=cfg.objective)  # fmt: skip
+                              objective=cfg.objective, scaled=scaled)  # fmt: skip
         else:
             episodes = self.workers.play(self.actor, index, int(self.rng.integers(2**63)))
             rollout = finish(episodes, self.critic, gamma=cfg.gamma, lam=cfg.gae_lambda,
-                             groups=groups)  # fmt: skip
+                             groups=groups, scaled=scaled)  # fmt: skip
         t1 = time.perf_counter()
         self.actor.train()
         torch.set_num_threads(cfg.update_threads)
