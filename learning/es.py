@@ -1,0 +1,340 @@
+"""Evolution strategies on a linear term over a trained LSTM bidder: ``python -m learning.es``.
+
+::
+
+    python -m learning.es --config learning/configs/lstm-gated-report.toml \\
+        --init lstm-gated-report --out-dir runs/es/s0 [--iterations 120] [--seed 0] \\
+        [--start runs/es/other:120] [--workers 2] [--data-dir mrta-datasets]
+
+The bidder's network ``g(x)`` gets a linear term in its features, ``g(x) + w . x``
+(inside the load gate), and ES fits ``w`` (antithetic Gaussian perturbations,
+Salimans et al. 2017, with an Adam step on the estimated gradient) for
+
+    fitness(w) = mean over a batch of training worlds of tanh((eta_w - eta_warped) / T)
+
+where ``eta_w`` is the eta of the allocation consensus returns with that
+bidder (deterministic, ``improve="none"``), ``eta_warped`` warped CBBA's on
+the same world, both in points, and ``T`` the ``--temperature`` (1 point).
+PPO improves the mean return of the *sampled* policy; the targets ask how
+the *deterministic* bidder's paired difference to warped CBBA is spread over
+worlds, and ES optimises a statistic of exactly those runs. The tanh makes
+it a smooth share of the worlds won: a point gained where the bidder ties
+or loses counts more than a point added to a large gain. Every candidate of
+an iteration runs on the same worlds (``--per-set`` from each training set
+of the config, from its training split, never the held-out share), so the
+comparison between them is paired.
+
+The linear term lives in two extra hidden units of the LSTM head
+(:func:`with_linear_term`), so every result is a plain ``lstm`` model: it
+loads, bids and ships as any other. The run folder holds ``log.csv`` (one
+row per iteration), ``weights.jsonl`` (``w`` after every iteration, which
+``--start RUN:K`` starts from) and, every ``--save-every`` iterations and at
+the end, ``iter-K/best.pt`` with its record ``best.json``, which
+``learning.choose`` compares and ``learning.ship`` ships.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import multiprocessing
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from learning.config import load_config
+from learning.data import TrainingWorld, load_worlds, split, with_warped_eta
+from learning.rewards import optimality
+from learning.run_files import append_csv, git_commit
+from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net, save_model
+from mrta_opt.bidders.neural.nets import LstmNet
+from mrta_opt.bidders.shipped import shipped_models
+from mrta_opt.consensus import CbbaEngine
+from mrta_opt.files import atomic_write_bytes, read_regular_text
+
+__all__ = [
+    "EsSettings",
+    "adam_ascent",
+    "antithetic_gradient",
+    "run_es",
+    "win_rate",
+    "with_linear_term",
+]
+
+#: the hidden units a linear term takes in the head: ``relu(w . x) - relu(-w . x)``
+LINEAR_UNITS = 2
+
+LOG_FIELDS = ("iteration", "fitness", "mean_delta", "median_delta", "w_norm", "wall_s")
+
+
+@dataclasses.dataclass(frozen=True)
+class EsSettings:
+    """The ES run's settings (see the module docstring); checked on construction."""
+
+    iterations: int = 120
+    pairs: int = 8
+    per_set: int = 16
+    sigma: float = 0.01
+    lr: float = 0.005
+    temperature: float = 1.0
+    seed: int = 0
+    workers: int = 2
+    save_every: int = 40
+
+    def __post_init__(self) -> None:
+        for name in ("iterations", "pairs", "per_set", "workers", "save_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        for name in ("sigma", "lr", "temperature"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and value >= 0
+            ):
+                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if self.sigma == 0 or self.temperature == 0:
+            raise ValueError("sigma and temperature must be > 0")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+
+def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> LstmNet:
+    """An ``lstm`` network whose output is exactly ``net``'s plus ``w . x`` (before the gate).
+
+    The new network is ``LINEAR_UNITS`` wider: the extra encoder and cell
+    units have zero weights (their state stays 0), and the head's two extra
+    units compute ``relu(w . x)`` and ``relu(-w . x)``, read with weights +1
+    and -1. Everything else is ``net``'s, so ``w = 0`` bids exactly as ``net``.
+    """
+    if not isinstance(net, LstmNet) or net.arch != "lstm":
+        raise TypeError(f"a linear term needs an lstm network, got {type(net).__name__}")
+    n_features = int(net.config["n_features"])
+    weights = np.asarray(w, dtype=np.float64)
+    if weights.shape != (n_features,) or not np.isfinite(weights).all():
+        raise ValueError(f"w must be {n_features} finite numbers, got shape {weights.shape}")
+    h, wide = net.hidden, net.hidden + LINEAR_UNITS
+    gate = list(net.load_gate) if net.load_gate is not None else None
+    out = build_net("lstm", n_features, hidden=wide, load_gate=gate)
+    old = net.state_dict()
+    new = {k: torch.zeros_like(v) for k, v in out.state_dict().items()}
+    new["encode.0.weight"][:h] = old["encode.0.weight"]
+    new["encode.0.bias"][:h] = old["encode.0.bias"]
+    for gate_k in range(4):  # the cell's gates i, f, g, o, each a block of rows
+        rows, src = slice(gate_k * wide, gate_k * wide + h), slice(gate_k * h, (gate_k + 1) * h)
+        for name in ("weight_ih", "weight_hh"):
+            new[f"cell.{name}"][rows, :h] = old[f"cell.{name}"][src]
+        for name in ("bias_ih", "bias_hh"):
+            new[f"cell.{name}"][rows] = old[f"cell.{name}"][src]
+    head = old["head.0.weight"]  # (h, h + F): the state, then the features
+    new["head.0.weight"][:h, :h] = head[:, :h]
+    new["head.0.weight"][:h, wide:] = head[:, h:]
+    new["head.0.bias"][:h] = old["head.0.bias"]
+    term = torch.as_tensor(weights, dtype=new["head.0.weight"].dtype)
+    new["head.0.weight"][h, wide:] = term
+    new["head.0.weight"][h + 1, wide:] = -term
+    new["head.2.weight"][0, :h] = old["head.2.weight"][0]
+    new["head.2.weight"][0, h], new["head.2.weight"][0, h + 1] = 1.0, -1.0
+    new["head.2.bias"][:] = old["head.2.bias"]
+    out.load_state_dict(new)
+    return out.eval()
+
+
+def win_rate(
+    eta: NDArray[np.float64], warped_eta: NDArray[np.float64], temperature: float
+) -> float:
+    """``mean(tanh((eta - warped_eta) / temperature))``: etas in points."""
+    return float(np.mean(np.tanh((np.asarray(eta) - np.asarray(warped_eta)) / temperature)))
+
+
+def antithetic_gradient(
+    f_plus: NDArray[np.float64], f_minus: NDArray[np.float64], eps: NDArray[np.float64],
+    sigma: float,
+) -> NDArray[np.float64]:  # fmt: skip
+    """The ES estimate of the fitness gradient from pairs ``w +- sigma eps``."""
+    diff = np.asarray(f_plus) - np.asarray(f_minus)
+    return (diff[:, None] * eps).sum(axis=0) / (2 * len(diff) * sigma)
+
+
+def adam_ascent(
+    w: NDArray[np.float64], grad: NDArray[np.float64], m: NDArray[np.float64],
+    v: NDArray[np.float64], step: int, lr: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:  # fmt: skip
+    """One Adam step *up* the gradient (betas 0.9, 0.999); ``step`` counts from 1.
+    Returns the new ``w`` and moments."""
+    m = 0.9 * m + 0.1 * grad
+    v = 0.999 * v + 0.001 * grad**2
+    m_hat, v_hat = m / (1 - 0.9**step), v / (1 - 0.999**step)
+    return w + lr * m_hat / (np.sqrt(v_hat) + 1e-8), m, v
+
+
+# what each evaluating process holds: the base network, its record and the worlds
+_held: dict[str, Any] = {}
+
+
+def _hold(base_path: str, worlds: list[TrainingWorld]) -> None:
+    torch.set_num_threads(1)
+    net, doc = load_net(base_path)
+    _held.update(net=net, doc=doc, worlds=worlds)
+
+
+def _etas(w: NDArray[np.float64], index: Sequence[int]) -> NDArray[np.float64]:
+    """eta (points) of the bidder ``net + w . x`` on the held worlds ``index``."""
+    net, doc, worlds = _held["net"], _held["doc"], _held["worlds"]
+    bidder = NeuralBidder(with_linear_term(net, w), residual=doc["residual"], warp=doc["warp"],
+                          obs_version=doc["obs_version"])  # fmt: skip
+    engine = CbbaEngine(bidder, improve="none")
+    out = []
+    for i in index:
+        world = worlds[i]
+        routes = engine.reset(world.problem).run(100).routes
+        out.append(100.0 * optimality(world.problem.total_cost(routes), world.optimum))
+    return np.array(out)
+
+
+def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float64], Any]:
+    """``w`` from ``RUN:K`` (the K-th row of ``RUN/weights.jsonl``), or zeros."""
+    if start is None:
+        return np.zeros(n_features), None
+    run, _, it = start.rpartition(":")
+    if not run or not it.isdigit() or int(it) < 1:
+        raise ValueError(f"start must be RUN_DIR:ITERATION, got {start!r}")
+    rows = [json.loads(line) for line in read_regular_text(Path(run) / "weights.jsonl",
+                                                           "ES weights").splitlines()]  # fmt: skip
+    match = [r for r in rows if r["iteration"] == int(it)]
+    if not match:
+        raise ValueError(f"{run}/weights.jsonl has no iteration {it}")
+    w = np.asarray(match[0]["w"], dtype=np.float64)
+    if w.shape != (n_features,):
+        raise ValueError(f"{run}: w has {w.size} weights, the network reads {n_features}")
+    return w, {"run": Path(run).name, "iteration": int(it)}
+
+
+def run_es(
+    config: str | Path, init: str, out_dir: str | Path, settings: EsSettings,
+    *, data_dir: str | Path | None = None, start: str | None = None,
+) -> Path:  # fmt: skip
+    """Fit a linear term over model ``init`` by ES on ``config``'s training split.
+
+    Returns the run folder (see the module docstring). ``out_dir`` must not
+    hold files yet: a run never writes over another's.
+    """
+    cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"{out}: exists and is not an empty folder; give a new run folder")
+    base_path = str(shipped_models().get(init, init))
+    base, doc = load_net(base_path)
+    if doc["arch"] != "lstm":
+        raise ValueError(f"{init}: a linear term needs an lstm model, got {doc['arch']!r}")
+    n_features = int(base.config["n_features"])
+    w, started = _start_weights(start, n_features)
+    sets, worlds, data = [], [], {}
+    for name in cfg.datasets:
+        loaded = load_worlds(name, cfg.data_dir)
+        data[name] = len(loaded)
+        train, _ = split({name: loaded}, cfg.held_out)
+        sets.append(np.arange(len(worlds), len(worlds) + len(train)))
+        worlds += train
+    worlds = with_warped_eta(worlds)
+    warped = np.array([100.0 * world.warped_eta for world in worlds])
+    out.mkdir(parents=True, exist_ok=True)
+    s = settings
+    rng = np.random.default_rng(s.seed)
+    m, v = np.zeros(n_features), np.zeros(n_features)
+    t0 = time.perf_counter()
+    record = {"training": {
+        "method": "es", "config": cfg.to_dict(), "es": dataclasses.asdict(s),
+        "init_from": {"model": init, "weights_sha256": doc.get("weights_sha256")},
+        "start": started, "seed": s.seed, "commit": git_commit(), "data": data,
+    }}  # fmt: skip
+    pool = None
+    if s.workers > 1:
+        pool = ProcessPoolExecutor(s.workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_hold, initargs=(base_path, worlds))  # fmt: skip
+    else:
+        _hold(base_path, worlds)
+    try:
+        for it in range(1, s.iterations + 1):
+            index = np.concatenate([rng.choice(ix, size=min(s.per_set, len(ix)), replace=False)
+                                    for ix in sets])  # fmt: skip
+            eps = rng.standard_normal((s.pairs, n_features))
+            candidates = [w, *(w + s.sigma * e for e in eps), *(w - s.sigma * e for e in eps)]
+            etas = _evaluate(pool, candidates, index, s.workers)
+            fit = np.array([win_rate(e, warped[index], s.temperature) for e in etas])
+            grad = antithetic_gradient(fit[1 : 1 + s.pairs], fit[1 + s.pairs :], eps, s.sigma)
+            w, m, v = adam_ascent(w, grad, m, v, it, s.lr)
+            delta = etas[0] - warped[index]
+            append_csv(out / "log.csv", LOG_FIELDS, {
+                "iteration": it, "fitness": fit[0], "mean_delta": float(delta.mean()),
+                "median_delta": float(np.median(delta)), "w_norm": float(np.linalg.norm(w)),
+                "wall_s": time.perf_counter() - t0,
+            })  # fmt: skip
+            with open(out / "weights.jsonl", "a", encoding="utf-8") as fh:
+                fh.write(json.dumps({"iteration": it, "w": w.tolist()}) + "\n")
+            if it % s.save_every == 0 or it == s.iterations:
+                _save(out / f"iter-{it}", with_linear_term(base, w), doc, record, it, w,
+                      time.perf_counter() - t0)  # fmt: skip
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return out
+
+
+def _evaluate(
+    pool: ProcessPoolExecutor | None, candidates: list[NDArray[np.float64]],
+    index: NDArray[np.intp], workers: int,
+) -> list[NDArray[np.float64]]:  # fmt: skip
+    """Each candidate's etas on the worlds ``index``, the worlds shared out among the workers."""
+    if pool is None:
+        return [_etas(c, index.tolist()) for c in candidates]
+    chunks = [c.tolist() for c in np.array_split(index, workers) if len(c)]
+    futures = [[pool.submit(_etas, c, chunk) for chunk in chunks] for c in candidates]
+    return [np.concatenate([f.result() for f in parts]) for parts in futures]
+
+
+def _save(folder: Path, net: LstmNet, doc: dict[str, Any], record: dict[str, Any], it: int,
+          w: NDArray[np.float64], wall_s: float) -> None:  # fmt: skip
+    """``folder/best.pt`` and ``best.json``: the model after iteration ``it``."""
+    folder.mkdir()
+    rec = json.loads(json.dumps(record))
+    rec["training"].update(iteration=it, wall_s=wall_s, linear_term=w.tolist())
+    tmp = folder / ".model.pt"
+    pt, js = save_model(net, tmp, residual=doc["residual"], warp=doc["warp"],
+                        obs_version=doc["obs_version"], record=rec)  # fmt: skip
+    atomic_write_bytes(folder / "best.pt", pt.read_bytes())
+    atomic_write_bytes(folder / "best.json", js.read_bytes())
+    pt.unlink()
+    js.unlink()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learning.es", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--config", required=True, help="a training config: its sets and split")
+    ap.add_argument("--init", required=True, help="an lstm model: a shipped name or a .pt path")
+    ap.add_argument("--out-dir", required=True, help="a new run folder")
+    ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
+    ap.add_argument("--start", help="start w from RUN_DIR:ITERATION of an earlier ES run")
+    defaults = EsSettings()
+    for field in dataclasses.fields(EsSettings):
+        ap.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
+                        default=getattr(defaults, field.name))  # fmt: skip
+    args = ap.parse_args(argv)
+    settings = EsSettings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(EsSettings)})
+    run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
+                 start=args.start)  # fmt: skip
+    print(f"ES run written to {run}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
