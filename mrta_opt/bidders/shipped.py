@@ -113,6 +113,6 @@ def shipped_models() -> dict[str, Path]:
 
 def shipped_names() -> list[str]:
     """The shipped names as listed to users: an alias says what it names
-    (``"learned (= lstm-gated-es)"``)."""
+    (``"learned (= lstm-gated-report)"``)."""
     aliases = model_aliases()
     return [f"{n} (= {aliases[n]['model']})" if n in aliases else n for n in shipped_models()]
