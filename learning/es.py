@@ -38,7 +38,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import multiprocessing
 import sys
 import time
@@ -59,7 +58,9 @@ from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net, save_mode
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
+from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_bytes, read_regular_text
+from mrta_opt.registry import check_int, check_number
 
 __all__ = [
     "EsSettings",
@@ -92,19 +93,11 @@ class EsSettings:
 
     def __post_init__(self) -> None:
         for name in ("iterations", "pairs", "per_set", "workers", "save_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        for name in ("sigma", "lr", "temperature"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                math.isfinite(value) and value >= 0
-            ):
-                raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        if self.sigma == 0 or self.temperature == 0:
-            raise ValueError("sigma and temperature must be > 0")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+            check_int("learning.es", name, getattr(self, name), minimum=1)
+        check_int("learning.es", "seed", self.seed, minimum=0)
+        for name in ("sigma", "temperature"):
+            check_number("learning.es", name, getattr(self, name), low=0.0, low_open=True)
+        check_number("learning.es", "lr", self.lr, low=0.0)
 
 
 def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> LstmNet:
@@ -329,9 +322,15 @@ def main(argv: list[str] | None = None) -> int:
         ap.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
                         default=getattr(defaults, field.name))  # fmt: skip
     args = ap.parse_args(argv)
-    settings = EsSettings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(EsSettings)})
-    run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
-                 start=args.start)  # fmt: skip
+    try:
+        settings = EsSettings(**{f.name: getattr(args, f.name)
+                                 for f in dataclasses.fields(EsSettings)})  # fmt: skip
+        run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
+                     start=args.start)  # fmt: skip
+    except (MrtaError, ValueError, KeyError, FileNotFoundError) as exc:
+        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"python -m learning.es: error: {message}", file=sys.stderr)
+        return 2
     print(f"ES run written to {run}")
     return 0
 

@@ -19,6 +19,7 @@ from learning.es import (
 )
 from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of, load_net
 from mrta_opt.bidders.neural.nets import LOAD_FACTOR_COLUMN
+from mrta_opt.errors import InvalidOptionError
 
 N_F = len(features_of("phi-v4"))
 
@@ -119,7 +120,7 @@ def test_adam_steps_climb_a_concave_fitness():
      ("seed", -1), ("workers", True)],
 )  # fmt: skip
 def test_bad_settings_are_refused_naming_them(key, value):
-    with pytest.raises(ValueError, match=key):
+    with pytest.raises(InvalidOptionError, match=key):
         EsSettings(**{key: value})
 
 
@@ -162,3 +163,16 @@ def test_an_es_run_writes_shippable_models_and_starts_where_another_stopped(es_i
         run_es(config, str(model), run, settings)
     with pytest.raises(ValueError, match="no iteration 9"):
         run_es(config, str(model), root / "c", settings, start=f"{run}:9")
+
+
+def test_the_command_reports_bad_input_in_one_line(es_inputs, capsys):
+    from learning.es import main
+
+    config, model, root = es_inputs
+    args = ["--config", str(config), "--init", str(model), "--out-dir", str(root / "cli")]
+    assert main([*args, "--iterations", "0"]) == 2
+    assert "error: learning.es: option iterations=0" in capsys.readouterr().err
+    assert main([*args, "--start", "nowhere:3"]) == 2
+    assert "weights.jsonl" in capsys.readouterr().err
+    assert main([*args[:3], "nam", *args[4:]]) == 2  # a shipped model of another architecture
+    assert "needs an lstm model" in capsys.readouterr().err
