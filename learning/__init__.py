@@ -19,5 +19,7 @@ The runtime (:mod:`mrta_opt`) never imports this package. It drives the same
 - :mod:`learning.config`: the run's hyper-parameters, checked, from a TOML file;
 - :mod:`learning.train`: ``mrta-opt train --config lstm`` (the ``train`` command is
   registered by :mod:`learning.cli` through the ``mrta_opt.commands`` entry points),
-  or ``python -m learning.train --config learning/configs/lstm.toml``.
+  or ``python -m learning.train --config learning/configs/lstm.toml``;
+- :mod:`learning.es`: evolution strategies on a linear term over a trained LSTM
+  bidder, for the share of worlds it wins against warped CBBA.
 """
