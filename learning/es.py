@@ -217,8 +217,25 @@ def run_es(
 ) -> Path:  # fmt: skip
     """Fit a linear term over model ``init`` by ES on ``config``'s training split.
 
-    Returns the run folder (see the module docstring). ``out_dir`` must not
-    hold files yet: a run never writes over another's.
+    Parameters
+    ----------
+    config : str or path
+        A training config: its ``datasets``, ``held_out`` share and ``data_dir``.
+    init : str
+        An ``lstm`` model: a shipped model's name or a ``.pt`` path.
+    out_dir : str or path
+        The run folder; it must not hold files yet (a run never writes over
+        another's).
+    settings : EsSettings
+    data_dir : str or path, optional
+        The solved training sets, instead of the config's.
+    start : str, optional
+        ``RUN_DIR:K``: start from ``w`` after iteration ``K`` of an earlier run.
+
+    Returns
+    -------
+    Path
+        The run folder (see the module docstring).
     """
     cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
     out = Path(out_dir)
