@@ -53,12 +53,11 @@ from numpy.typing import NDArray
 from learning.config import load_config
 from learning.data import TrainingWorld, load_worlds, split, with_warped_eta
 from learning.rewards import optimality
-from learning.run_files import append_csv, git_commit
+from learning.run_files import COMMAND_ERRORS, append_csv, git_commit, report_command_error
 from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net, save_model
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_bytes, read_regular_text
 from mrta_opt.registry import check_int, check_number
 
@@ -344,10 +343,8 @@ def main(argv: list[str] | None = None) -> int:
                                  for f in dataclasses.fields(EsSettings)})  # fmt: skip
         run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
                      start=args.start)  # fmt: skip
-    except (MrtaError, ValueError, KeyError, FileNotFoundError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"python -m learning.es: error: {message}", file=sys.stderr)
-        return 2
+    except COMMAND_ERRORS as exc:
+        return report_command_error("python -m learning.es", exc)
     print(f"ES run written to {run}")
     return 0
 

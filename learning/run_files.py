@@ -18,7 +18,7 @@ from typing import Any
 
 import torch
 
-from mrta_opt.errors import DataFormatError
+from mrta_opt.errors import DataFormatError, MrtaError
 from mrta_opt.files import atomic_write, atomic_write_text, read_regular_bytes, read_regular_text
 
 __all__ = [
@@ -44,6 +44,18 @@ CHECKPOINT_KEYS = ("actor", "critic", "opt", "rng", "torch_rng", "update", "env_
 class CheckpointError(DataFormatError):
     """A ``checkpoint.pt`` that cannot be resumed from (truncated or damaged)."""
 
+
+
+#: what a command reports in one line with exit status 2 (bad input), not as a traceback
+COMMAND_ERRORS = (MrtaError, ValueError, KeyError, FileNotFoundError)
+
+
+def report_command_error(prog: str, exc: BaseException) -> int:
+    """Print ``prog: error: MESSAGE`` to stderr for one of :data:`COMMAND_ERRORS`;
+    returns the exit status, 2."""
+    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    return 2
 
 
 def git_commit() -> str | None:

@@ -57,6 +57,7 @@ from learning.ppo import ppo_update
 from learning.rewards import RewardWeights
 from learning.rollout import collect, finish
 from learning.run_files import (
+    COMMAND_ERRORS,
     CheckpointError,
     append_csv,
     git_commit,
@@ -64,6 +65,7 @@ from learning.run_files import (
     plot_run,
     record_resume,
     recorded_config,
+    report_command_error,
     tensorboard_writer,
     trim_csv,
 )
@@ -464,18 +466,14 @@ def _loop(run: _Run, saved: dict[str, Any] | None, changes: dict[str, tuple[Any,
 
 def run_command(args: argparse.Namespace, prog: str = "mrta-opt train") -> int:
     """Run the parsed command line; a bad config or checkpoint is one line and status 2."""
-    from mrta_opt.errors import MrtaError
-
     try:
         cfg = load_config(
             args.config, seed=args.seed, updates=args.updates, out_dir=args.out_dir,
             data_dir=args.data_dir, time_budget_s=args.time_budget_s,
         )  # fmt: skip
         run_dir = train(cfg, resume=not args.fresh, progress=False if args.quiet else None)
-    except (MrtaError, ValueError, KeyError, FileNotFoundError) as exc:
-        message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        print(f"{prog}: error: {message}", file=sys.stderr)
-        return 2
+    except COMMAND_ERRORS as exc:
+        return report_command_error(prog, exc)
     print(f"run folder: {run_dir}; best model: {run_dir / 'best.pt'}")
     return 0
 
