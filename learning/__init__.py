@@ -21,5 +21,7 @@ The runtime (:mod:`mrta_opt`) never imports this package. It drives the same
   registered by :mod:`learning.cli` through the ``mrta_opt.commands`` entry points),
   or ``python -m learning.train --config learning/configs/lstm.toml``;
 - :mod:`learning.es`: evolution strategies on a linear term over a trained LSTM
-  bidder, for the share of worlds it wins against warped CBBA.
+  bidder, for the share of worlds it wins against warped CBBA;
+- :mod:`learning.distill`: a trained bidder's outputs, recorded in the engine,
+  fitted by another network (a smaller LSTM, a Set Transformer, a hybrid).
 """

@@ -1,0 +1,326 @@
+"""Policy distillation, ``python -m learning.distill``: a student learns a bidder's outputs.
+
+::
+
+    python -m learning.distill --config learning/configs/set_transformer-gated-distilled.toml \\
+        --teacher lstm-gated-report --out-dir runs/distill/st [--epochs 20] [--lr 1e-3] \\
+        [--batch-worlds 16] [--seed 1] [--threads 1] [--data-dir mrta-datasets]
+
+The teacher, a trained bidder, runs in the CBBA engine (bids alone,
+``improve="none"``) on every world of the config's training sets; each call
+of its network is recorded: which agents were asked, their observations and
+the network's output ``g``, round after round. The student (the config's
+``arch`` and ``[net]`` sizes, reading the same observation) is fitted to
+those outputs by least squares over the real tasks, replaying each world's
+calls in order so that a recurrent student carries its state as it would in
+the engine (Rusu et al. 2016, "Policy distillation"; the imitation is of the
+teacher's correction, not of its allocation).
+
+The training split of the config's sets is fitted and the held-out split
+decides which epoch is kept (the smallest held-out squared error); the
+validation sets are never used. Where the teacher's load gate is closed its
+network does not run and nothing is recorded, so the student takes the
+teacher's gate and bids warped CBBA's bids there exactly, as the teacher does.
+
+The run folder holds ``log.csv`` (one row per epoch: the mean squared error
+on both splits and the held-out share of the teacher's variance explained)
+and ``best.pt`` with its record ``best.json``, which ``learning.choose``
+compares, ``learning.ship`` ships and a training config's ``init_from``
+starts from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from learning.config import TrainConfig, load_config
+from learning.data import TrainingWorld, load_worlds, split
+from learning.run_files import COMMAND_ERRORS, append_csv, git_commit, report_command_error
+from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, load_net, save_model
+from mrta_opt.bidders.shipped import model_aliases, shipped_models
+from mrta_opt.bidders.view import LocalView
+from mrta_opt.consensus import CbbaEngine
+from mrta_opt.files import atomic_write_bytes
+from mrta_opt.registry import check_int, check_number
+
+__all__ = [
+    "Call",
+    "DistillSettings",
+    "record_calls",
+    "replay_error",
+    "run_distill",
+]
+
+LOG_FIELDS = ("epoch", "train_mse", "held_out_mse", "held_out_r2", "wall_s")
+
+
+class Call(NamedTuple):
+    """One call of the teacher's network inside the engine."""
+
+    #: the agents asked (rows of the world's agent axis), shape ``(B,)``
+    agents: NDArray[np.intp]
+    #: their observations, shape ``(B, N, F)``
+    features: NDArray[np.float32]
+    #: which tasks are real, shape ``(B, N)``
+    real: NDArray[np.bool_]
+    #: the network's output ``g``, shape ``(B, N)``
+    output: NDArray[np.float32]
+
+
+@dataclasses.dataclass(frozen=True)
+class DistillSettings:
+    """The distillation's settings (see the module docstring); checked on construction."""
+
+    epochs: int = 25
+    lr: float = 1e-3
+    batch_worlds: int = 16
+    seed: int = 1
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_worlds", "threads"):
+            check_int("learning.distill", name, getattr(self, name), minimum=1)
+        check_int("learning.distill", "seed", self.seed, minimum=0)
+        check_number("learning.distill", "lr", self.lr, low=0.0, low_open=True)
+
+
+class _RecordingBidder(NeuralBidder):
+    """A :class:`NeuralBidder` that notes which agents each network call is for."""
+
+    def __init__(self, *args: Any, asked: list[NDArray[np.intp]], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._asked = asked  # shared with the run copies the engine makes
+
+    def _evaluate(self, view: LocalView) -> None:
+        self._asked.append(view.agents.copy())
+        super()._evaluate(view)
+
+
+def record_calls(
+    net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld], *, max_rounds: int = 100
+) -> list[list[Call]]:
+    """Every network call of the bidder ``net`` (record ``doc``) in the engine, world by world.
+
+    A call that the load gate skips (its output would be 0) is not recorded.
+    """
+    asked: list[NDArray[np.intp]] = []
+    calls: list[Call] = []
+
+    def hook(_module: Any, args: tuple[Any, ...], output: tuple[Any, ...]) -> None:
+        calls.append(Call(asked[-1], args[0].numpy().copy(), args[1].numpy().copy(),
+                          output[0].detach().numpy().copy()))  # fmt: skip
+
+    bidder = _RecordingBidder(net, residual=doc["residual"], warp=doc["warp"],
+                              obs_version=doc["obs_version"], asked=asked)  # fmt: skip
+    engine = CbbaEngine(bidder, improve="none")
+    out = []
+    handle = net.register_forward_hook(hook)
+    try:
+        for world in worlds:
+            asked.clear()
+            calls.clear()
+            engine.reset(world.problem).run(max_rounds)
+            out.append(list(calls))
+    finally:
+        handle.remove()
+    return out
+
+
+def replay_error(net: BidNet, calls: Sequence[Call]) -> tuple[torch.Tensor, int]:
+    """The summed squared difference between ``net``'s outputs and the recorded ones on
+    one world's calls, replayed in order (a recurrent state per agent and task, advanced
+    only for the agents asked), and the number of real (agent, task) rows it sums over."""
+    if not calls:
+        return torch.zeros(()), 0
+    n_agents = max(int(c.agents.max()) for c in calls) + 1
+    state = net.initial_state(n_agents, calls[0].features.shape[1]) if net.recurrent else None
+    total: torch.Tensor = torch.zeros(())
+    rows = 0
+    for call in calls:
+        index = torch.from_numpy(call.agents)
+        mine = None if state is None else (state[0][index], state[1][index])
+        real = torch.from_numpy(call.real)
+        g, new = net(torch.from_numpy(call.features), real, mine)
+        total = total + ((g - torch.from_numpy(call.output))[real] ** 2).sum()
+        rows += int(real.sum())
+        if state is not None and new is not None:
+            state = (state[0].index_put((index,), new[0]), state[1].index_put((index,), new[1]))
+    return total, rows
+
+
+def _mean_error(net: BidNet, episodes: Sequence[list[Call]]) -> float:
+    with torch.no_grad():
+        parts = [replay_error(net, calls) for calls in episodes]
+    rows = sum(n for _, n in parts)
+    return float(sum(float(e) for e, _ in parts) / max(rows, 1))
+
+
+def _variance(episodes: Sequence[list[Call]]) -> float:
+    values = [c.output[c.real] for calls in episodes for c in calls]
+    return float(np.concatenate(values).var()) if values else 0.0
+
+
+def _teacher(teacher: str, cfg: TrainConfig) -> tuple[BidNet, dict[str, Any], str]:
+    path = str(shipped_models().get(teacher, teacher))
+    net, doc = load_net(path)
+    for key in ("obs_version", "residual", "warp"):
+        if doc[key] != getattr(cfg, key):
+            raise ValueError(
+                f"teacher {teacher!r} has {key}={doc[key]!r}, the config {getattr(cfg, key)!r}: "
+                "the student must read and bid as its teacher does"
+            )
+    return net.eval(), doc, path
+
+
+def run_distill(
+    config: str | Path, teacher: str, out_dir: str | Path, settings: DistillSettings,
+    *, data_dir: str | Path | None = None,
+) -> Path:  # fmt: skip
+    """Fit the config's network to the bidder ``teacher``'s outputs.
+
+    Parameters
+    ----------
+    config : str or path
+        A training config: the student's ``arch``, ``[net]`` sizes,
+        ``obs_version``, bid form, ``datasets``, ``held_out`` share and ``data_dir``.
+        The student takes the teacher's load gate unless ``[net]`` names one.
+    teacher : str
+        A trained bidder: a shipped model's name (or alias) or a ``.pt`` path.
+    out_dir : str or path
+        The run folder; it must not hold files yet.
+    settings : DistillSettings
+    data_dir : str or path, optional
+        The solved training sets, instead of the config's.
+
+    Returns
+    -------
+    Path
+        The run folder (see the module docstring).
+    """
+    cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
+    out = Path(out_dir)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"{out}: exists and is not an empty folder; give a new run folder")
+    teacher_net, doc, _ = _teacher(teacher, cfg)
+    sizes = dict(cfg.net)
+    if "load_gate" not in sizes and teacher_net.load_gate is not None:
+        sizes["load_gate"] = list(teacher_net.load_gate)
+    n_features = int(teacher_net.config["n_features"])
+    torch.manual_seed(settings.seed)
+    student = build_net(cfg.arch, n_features, **sizes)
+    train, held, data = [], [], {}
+    for name in cfg.datasets:
+        loaded = load_worlds(name, cfg.data_dir)
+        data[name] = len(loaded)
+        fit, keep = split({name: loaded}, cfg.held_out)
+        train += fit
+        held += keep
+    threads = torch.get_num_threads()
+    torch.set_num_threads(settings.threads)
+    try:
+        t0 = time.perf_counter()
+        train_calls = [c for c in record_calls(teacher_net, doc, train) if c]
+        held_calls = [c for c in record_calls(teacher_net, doc, held) if c]
+        if not train_calls or not held_calls:
+            raise ValueError(
+                "the teacher's network never ran on the config's training or held-out worlds "
+                "(its load gate is closed on all of them): there is nothing to distil"
+            )
+        record = {"training": {
+            "method": "distill", "config": cfg.to_dict(), "distill": dataclasses.asdict(settings),
+            "teacher": {"model": model_aliases().get(teacher, {}).get("model", teacher),
+                        "weights_sha256": doc.get("weights_sha256")},
+            "seed": settings.seed, "commit": git_commit(), "data": data,
+            "worlds": {"train": len(train_calls), "held_out": len(held_calls)},
+        }}  # fmt: skip
+        out.mkdir(parents=True, exist_ok=True)
+        _fit(student, train_calls, held_calls, settings, out, record, doc, t0)
+    finally:
+        torch.set_num_threads(threads)
+    return out
+
+
+def _fit(student: BidNet, train: list[list[Call]], held: list[list[Call]],
+         settings: DistillSettings, out: Path, record: dict[str, Any], doc: dict[str, Any],
+         t0: float) -> None:  # fmt: skip
+    """Adam with a cosine-annealed rate; keep the epoch with the least held-out error."""
+    rng = np.random.default_rng(settings.seed)
+    optimiser = torch.optim.Adam(student.parameters(), lr=settings.lr)
+    schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, settings.epochs)
+    variance = _variance(held)
+    best = float("inf")
+    for epoch in range(1, settings.epochs + 1):
+        student.train()
+        sq, n_rows = 0.0, 0
+        order = rng.permutation(len(train))
+        for start in range(0, len(order), settings.batch_worlds):
+            batch = order[start : start + settings.batch_worlds]
+            parts = [replay_error(student, train[i]) for i in batch]
+            total = sum((e for e, _ in parts), torch.zeros(()))
+            rows = sum(n for _, n in parts)
+            optimiser.zero_grad()
+            (total / max(rows, 1)).backward()
+            torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
+            optimiser.step()
+            sq, n_rows = sq + float(total.detach()), n_rows + rows
+        schedule.step()
+        student.eval()
+        held_mse = _mean_error(student, held)
+        r2 = 1.0 - held_mse / variance if variance > 0 else float("nan")
+        append_csv(out / "log.csv", LOG_FIELDS, {
+            "epoch": epoch, "train_mse": sq / max(n_rows, 1), "held_out_mse": held_mse,
+            "held_out_r2": r2, "wall_s": time.perf_counter() - t0,
+        })  # fmt: skip
+        if held_mse < best:
+            best = held_mse
+            rec = {"training": {**record["training"], "epoch": epoch, "held_out_mse": held_mse,
+                                "held_out_r2": r2, "wall_s": time.perf_counter() - t0}}  # fmt: skip
+            _save(out, student, doc, rec)
+
+
+def _save(out: Path, net: BidNet, doc: dict[str, Any], record: dict[str, Any]) -> None:
+    """``out/best.pt`` and ``best.json``, replaced together."""
+    tmp = out / ".model.pt"
+    pt, js = save_model(net, tmp, residual=doc["residual"], warp=doc["warp"],
+                        obs_version=doc["obs_version"], record=record)  # fmt: skip
+    atomic_write_bytes(out / "best.pt", pt.read_bytes())
+    atomic_write_bytes(out / "best.json", js.read_bytes())
+    pt.unlink()
+    js.unlink()
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m learning.distill", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--config", required=True, help="the student's training config")
+    ap.add_argument("--teacher", required=True, help="a trained bidder: a shipped name or a .pt")
+    ap.add_argument("--out-dir", required=True, help="a new run folder")
+    ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
+    defaults = DistillSettings()
+    for field in dataclasses.fields(DistillSettings):
+        ap.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
+                        default=getattr(defaults, field.name))  # fmt: skip
+    args = ap.parse_args(argv)
+    try:
+        settings = DistillSettings(**{f.name: getattr(args, f.name)
+                                      for f in dataclasses.fields(DistillSettings)})  # fmt: skip
+        run = run_distill(args.config, args.teacher, args.out_dir, settings,
+                          data_dir=args.data_dir)  # fmt: skip
+    except COMMAND_ERRORS as exc:
+        return report_command_error("python -m learning.distill", exc)
+    print(f"distilled model written to {run}/best.pt")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,140 @@
+"""``learning.distill``: a student network fitted to a trained bidder's recorded outputs."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+import torch
+
+import mrta_opt
+from learning.data import TrainingWorld
+from learning.distill import DistillSettings, record_calls, replay_error, run_distill
+from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of, load_net, save_model
+from mrta_opt.errors import InvalidOptionError
+
+N_F = len(features_of("phi-v4"))
+DOC = {"residual": True, "warp": True, "obs_version": "phi-v4"}
+
+
+def _teacher(seed=0, hidden=8):
+    """An LSTM with non-zero weights everywhere, so its outputs and its state matter."""
+    torch.manual_seed(seed)
+    net = build_net("lstm", N_F, hidden=hidden, load_gate=[0.3, 0.5])
+    with torch.no_grad():
+        for p in net.parameters():
+            p.normal_(0.0, 0.3)
+    return net.eval()
+
+
+def _world(seed, capacity="tight", n_agents=6, n_tasks=16):
+    p = mrta_opt.worlds.random_problem(n_agents, n_tasks, seed=seed, capacity=capacity)
+    return TrainingWorld(p, float("nan"), None, "test")  # the optimum is not needed here
+
+
+def test_replaying_the_teachers_own_calls_reproduces_its_outputs():
+    teacher = _teacher()
+    (calls,) = record_calls(teacher, DOC, [_world(3)])
+    assert len(calls) >= 2  # several rounds: the recurrent state is carried
+    with torch.no_grad():
+        error, rows = replay_error(teacher, calls)
+    assert rows == sum(int(c.real.sum()) for c in calls) > 0
+    assert float(error) <= 1e-10 * sum(float((c.output**2).sum()) for c in calls)
+    # a network that outputs 0 everywhere misses by exactly the outputs themselves
+    zero = build_net("lstm", N_F, hidden=8, load_gate=[0.3, 0.5])
+    with torch.no_grad():
+        error0, _ = replay_error(zero, calls)
+        other, _ = replay_error(_teacher(seed=5), calls)
+    expected = sum(float((c.output[c.real].astype("float64") ** 2).sum()) for c in calls)
+    assert float(error0) == pytest.approx(expected, rel=1e-5)
+    # another network of the same shape is off, so the check can fail
+    assert float(other) > 0.01 * expected
+
+
+def test_the_recorded_calls_are_the_bidders_own():
+    teacher = _teacher()
+    world = _world(3)
+    (calls,) = record_calls(teacher, DOC, [world])
+    for call in calls:
+        assert call.features.shape[:2] == call.real.shape == call.output.shape
+        assert call.features.shape[0] == len(call.agents) <= world.problem.n_agents
+    # the teacher's network changes the allocation here, so its calls carry information
+    plain = mrta_opt.solve(world.problem, "cbba", improve="none",
+                           bidder=NeuralBidder(teacher, obs_version="phi-v4"))  # fmt: skip
+    warped = mrta_opt.solve(world.problem, "cbba", improve="none", bidder="warped")
+    assert plain.routes != warped.routes
+    again = record_calls(teacher, DOC, [world])[0]
+    assert [c.agents.tolist() for c in again] == [c.agents.tolist() for c in calls]
+
+
+def test_a_closed_load_gate_records_nothing():
+    loose = _world(5, capacity="loose")
+    assert record_calls(_teacher(), DOC, [loose]) == [[]]
+
+
+@pytest.mark.parametrize(
+    ("key", "value"),
+    [("epochs", 0), ("lr", 0.0), ("lr", float("nan")), ("batch_worlds", 0), ("seed", -1),
+     ("threads", 0), ("epochs", 2.5)],
+)  # fmt: skip
+def test_bad_settings_are_refused_naming_them(key, value):
+    with pytest.raises(InvalidOptionError, match=key):
+        DistillSettings(**{key: value})
+
+
+@pytest.fixture(scope="module")
+def distill_inputs(tmp_path_factory, solved_set):
+    """A student config over a small solved tight set, and a teacher model that reads it."""
+    root = tmp_path_factory.mktemp("distill")
+    data = solved_set("distill-mini", 4, 8, seed=11, capacity="tight")
+    config = root / "student.toml"
+    config.write_text(f'arch = "lstm"\nobs_version = "phi-v4"\ndatasets = ["{data}"]\n'
+                      'data_dir = "."\nheld_out = 0.25\n[net]\nhidden = 8\n')  # fmt: skip
+    teacher, _ = save_model(_teacher(hidden=12), root / "teacher.pt", obs_version="phi-v4")
+    return config, teacher, root
+
+
+def test_a_distillation_run_writes_a_student_that_learned_the_teacher(distill_inputs):
+    config, teacher, root = distill_inputs
+    settings = DistillSettings(epochs=6, lr=1e-2, batch_worlds=2)
+    run = run_distill(config, str(teacher), root / "a", settings)
+    with open(run / "log.csv", newline="") as fh:
+        log = list(csv.DictReader(fh))
+    assert [int(r["epoch"]) for r in log] == [1, 2, 3, 4, 5, 6]
+    student, doc = load_net(run / "best.pt")
+    assert student.arch == "lstm" and student.hidden == 8
+    assert student.load_gate == (0.3, 0.5)  # the teacher's gate
+    assert doc["obs_version"] == "phi-v4" and doc["training"]["method"] == "distill"
+    kept = min(log, key=lambda r: float(r["held_out_mse"]))
+    assert doc["training"]["epoch"] == int(kept["epoch"])
+    assert doc["training"]["teacher"]["weights_sha256"] == json.loads(
+        (root / "teacher.json").read_text())["weights_sha256"]  # fmt: skip
+    # better than the untrained student, which outputs 0: on the held-out worlds it misses
+    # by the outputs themselves, so its share of the variance explained is below 0
+    assert float(kept["held_out_r2"]) > 0.3
+    p = mrta_opt.worlds.random_problem(4, 10, seed=2, capacity="tight")
+    solution = mrta_opt.solve(p, "cbba", bidder=str(run / "best.pt"), improve="none")
+    assert sorted(t for route in solution.routes for t in route) == list(range(p.n_tasks))
+    with pytest.raises(ValueError, match="not an empty folder"):
+        run_distill(config, str(teacher), run, settings)
+
+
+def test_a_student_must_read_its_teachers_observation(distill_inputs, tmp_path):
+    config = distill_inputs[0]
+    other, _ = save_model(build_net("lstm", len(features_of("phi-v5")), hidden=4),
+                          tmp_path / "v5.pt", obs_version="phi-v5")  # fmt: skip
+    with pytest.raises(ValueError, match="obs_version='phi-v5'"):
+        run_distill(config, str(other), tmp_path / "run", DistillSettings(epochs=1))
+
+
+def test_the_command_reports_bad_input_in_one_line(distill_inputs, capsys):
+    from learning.distill import main
+
+    config, teacher, root = distill_inputs
+    args = ["--config", str(config), "--teacher", str(teacher), "--out-dir", str(root / "cli")]
+    assert main([*args, "--epochs", "0"]) == 2
+    assert "error: learning.distill: option epochs=0" in capsys.readouterr().err
+    assert main([*args[:3], "no-such-model", *args[4:]]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no-such-model" in err
