@@ -360,7 +360,8 @@ def test_config_files_load_and_bad_keys_are_named(tmp_path):
     assert find_config("lstm-team").name == "lstm-team.toml"
     for path in CONFIG_DIR.glob("*.toml"):  # every shipped config is valid
         assert load_config(path.stem) == load_config(path)
-    with pytest.raises(FileNotFoundError, match="shipped configs: hybrid, hybrid-gated, hybrid-gated-distilled, lstm"):
+    known = "shipped configs: hybrid, hybrid-gated, hybrid-gated-distilled, lstm"
+    with pytest.raises(FileNotFoundError, match=known):
         find_config("gru")
     bad = tmp_path / "bad.toml"
     bad.write_text('arch = "lstm"\nlearning_rate = 1\n')
