@@ -45,12 +45,19 @@ from numpy.typing import NDArray
 
 from learning.config import TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
-from learning.run_files import COMMAND_ERRORS, append_csv, git_commit, report_command_error
-from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, load_net, save_model
+from learning.run_files import (
+    COMMAND_ERRORS,
+    add_settings_options,
+    append_csv,
+    git_commit,
+    report_command_error,
+    save_best,
+    settings_from_options,
+)
+from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, load_net
 from mrta_opt.bidders.shipped import model_aliases, shipped_models
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.files import atomic_write_bytes
 from mrta_opt.registry import check_int, check_number
 
 __all__ = [
@@ -285,18 +292,8 @@ def _fit(student: BidNet, train: list[list[Call]], held: list[list[Call]],
             best = held_mse
             rec = {"training": {**record["training"], "epoch": epoch, "held_out_mse": held_mse,
                                 "held_out_r2": r2, "wall_s": time.perf_counter() - t0}}  # fmt: skip
-            _save(out, student, doc, rec)
-
-
-def _save(out: Path, net: BidNet, doc: dict[str, Any], record: dict[str, Any]) -> None:
-    """``out/best.pt`` and ``best.json``, replaced together."""
-    tmp = out / ".model.pt"
-    pt, js = save_model(net, tmp, residual=doc["residual"], warp=doc["warp"],
-                        obs_version=doc["obs_version"], record=record)  # fmt: skip
-    atomic_write_bytes(out / "best.pt", pt.read_bytes())
-    atomic_write_bytes(out / "best.json", js.read_bytes())
-    pt.unlink()
-    js.unlink()
+            save_best(out, student, residual=doc["residual"], warp=doc["warp"],
+                      obs_version=doc["obs_version"], record=rec)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -306,14 +303,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--teacher", required=True, help="a trained bidder: a shipped name or a .pt")
     ap.add_argument("--out-dir", required=True, help="a new run folder")
     ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
-    defaults = DistillSettings()
-    for field in dataclasses.fields(DistillSettings):
-        ap.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
-                        default=getattr(defaults, field.name))  # fmt: skip
+    add_settings_options(ap, DistillSettings)
     args = ap.parse_args(argv)
     try:
-        settings = DistillSettings(**{f.name: getattr(args, f.name)
-                                      for f in dataclasses.fields(DistillSettings)})  # fmt: skip
+        settings = settings_from_options(args, DistillSettings)
         run = run_distill(args.config, args.teacher, args.out_dir, settings,
                           data_dir=args.data_dir)  # fmt: skip
     except COMMAND_ERRORS as exc:

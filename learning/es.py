@@ -53,12 +53,20 @@ from numpy.typing import NDArray
 from learning.config import load_config
 from learning.data import TrainingWorld, load_worlds, split, with_warped_eta
 from learning.rewards import optimality
-from learning.run_files import COMMAND_ERRORS, append_csv, git_commit, report_command_error
-from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net, save_model
+from learning.run_files import (
+    COMMAND_ERRORS,
+    add_settings_options,
+    append_csv,
+    git_commit,
+    report_command_error,
+    save_best,
+    settings_from_options,
+)
+from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.files import atomic_write_bytes, read_regular_text
+from mrta_opt.files import read_regular_text
 from mrta_opt.registry import check_int, check_number
 
 __all__ = [
@@ -316,13 +324,8 @@ def _save(folder: Path, net: LstmNet, doc: dict[str, Any], record: dict[str, Any
     folder.mkdir()
     rec = json.loads(json.dumps(record))
     rec["training"].update(iteration=it, wall_s=wall_s, linear_term=w.tolist())
-    tmp = folder / ".model.pt"
-    pt, js = save_model(net, tmp, residual=doc["residual"], warp=doc["warp"],
-                        obs_version=doc["obs_version"], record=rec)  # fmt: skip
-    atomic_write_bytes(folder / "best.pt", pt.read_bytes())
-    atomic_write_bytes(folder / "best.json", js.read_bytes())
-    pt.unlink()
-    js.unlink()
+    save_best(folder, net, residual=doc["residual"], warp=doc["warp"],
+              obs_version=doc["obs_version"], record=rec)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -333,14 +336,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", required=True, help="a new run folder")
     ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
     ap.add_argument("--start", help="start w from RUN_DIR:ITERATION of an earlier ES run")
-    defaults = EsSettings()
-    for field in dataclasses.fields(EsSettings):
-        ap.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
-                        default=getattr(defaults, field.name))  # fmt: skip
+    add_settings_options(ap, EsSettings)
     args = ap.parse_args(argv)
     try:
-        settings = EsSettings(**{f.name: getattr(args, f.name)
-                                 for f in dataclasses.fields(EsSettings)})  # fmt: skip
+        settings = settings_from_options(args, EsSettings)
         run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
                      start=args.start)  # fmt: skip
     except COMMAND_ERRORS as exc:

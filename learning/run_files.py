@@ -6,24 +6,35 @@ decides what goes in them.
 
 from __future__ import annotations
 
+import argparse
 import csv
+import dataclasses
 import io
 import json
 import pickle
 import subprocess
 import sys
+import tempfile
 import zipfile
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 
+from mrta_opt.bidders.neural import BidNet, save_model
 from mrta_opt.errors import DataFormatError, MrtaError
-from mrta_opt.files import atomic_write, atomic_write_text, read_regular_bytes, read_regular_text
+from mrta_opt.files import (
+    atomic_write,
+    atomic_write_bytes,
+    atomic_write_text,
+    read_regular_bytes,
+    read_regular_text,
+)
 
 __all__ = [
     "CHECKPOINT_KEYS",
     "CheckpointError",
+    "add_settings_options",
     "append_csv",
     "csv_text",
     "git_commit",
@@ -32,6 +43,8 @@ __all__ = [
     "read_csv",
     "record_resume",
     "recorded_config",
+    "save_best",
+    "settings_from_options",
     "tensorboard_writer",
     "trim_csv",
 ]
@@ -56,6 +69,32 @@ def report_command_error(prog: str, exc: BaseException) -> int:
     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
     print(f"{prog}: error: {message}", file=sys.stderr)
     return 2
+
+
+def save_best(run_dir: Path, net: BidNet, *, residual: bool, warp: bool, obs_version: str,
+              record: dict[str, Any]) -> None:  # fmt: skip
+    """``run_dir/best.pt`` and ``best.json``: the model format, each file replaced atomically."""
+    with tempfile.TemporaryDirectory(dir=run_dir, prefix=".best-") as tmp:
+        pt, js = save_model(net, Path(tmp) / "best.pt", residual=residual, warp=warp,
+                            obs_version=obs_version, record=record)  # fmt: skip
+        atomic_write_bytes(run_dir / "best.pt", pt.read_bytes())
+        atomic_write_bytes(run_dir / "best.json", js.read_bytes())
+
+
+Settings = TypeVar("Settings")
+
+
+def add_settings_options(parser: argparse.ArgumentParser, settings: type[Any]) -> None:
+    """A ``--name`` option for every field of the dataclass ``settings``, with its default."""
+    defaults = settings()
+    for field in dataclasses.fields(settings):
+        parser.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
+                            default=getattr(defaults, field.name))  # fmt: skip
+
+
+def settings_from_options(args: argparse.Namespace, settings: type[Settings]) -> Settings:
+    """The dataclass ``settings`` built from the options of :func:`add_settings_options`."""
+    return settings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(settings)})  # type: ignore[call-arg]
 
 
 def git_commit() -> str | None:

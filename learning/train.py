@@ -26,7 +26,6 @@ import argparse
 import json
 import math
 import sys
-import tempfile
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -66,13 +65,14 @@ from learning.run_files import (
     record_resume,
     recorded_config,
     report_command_error,
+    save_best,
     tensorboard_writer,
     trim_csv,
 )
 from learning.workers import RolloutSpec, RolloutWorkers
-from mrta_opt.bidders.neural import BidNet, build_net, features_of, save_model, shipped_models
+from mrta_opt.bidders.neural import BidNet, build_net, features_of, shipped_models
 from mrta_opt.bidders.neural.store import load_net
-from mrta_opt.files import atomic_write, atomic_write_bytes, atomic_write_text
+from mrta_opt.files import atomic_write, atomic_write_text
 
 __all__ = ["CheckpointError", "evaluate", "main", "run_command", "train"]
 
@@ -82,15 +82,6 @@ LOG_FIELDS = (
     "truncated", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
     "explained_variance", "tau", "lr", "epochs_run",
 )  # fmt: skip
-
-
-def _save_best(run_dir: Path, net: BidNet, cfg: TrainConfig, record: dict[str, Any]) -> None:
-    """``best.pt`` and ``best.json``: the model format, each file replaced atomically."""
-    with tempfile.TemporaryDirectory(dir=run_dir, prefix=".best-") as tmp:
-        pt, js = save_model(net, Path(tmp) / "best.pt", residual=cfg.residual, warp=cfg.warp,
-                            obs_version=cfg.obs_version, record=record)  # fmt: skip
-        atomic_write_bytes(run_dir / "best.pt", pt.read_bytes())
-        atomic_write_bytes(run_dir / "best.json", js.read_bytes())
 
 
 def start_weights(cfg: TrainConfig, net: BidNet) -> dict[str, Any] | None:
@@ -301,7 +292,8 @@ class _Run:
                 },
                 "held_out_eval": row,
             }  # fmt: skip
-            _save_best(self.run_dir, self.net, cfg, record)
+            save_best(self.run_dir, self.net, residual=cfg.residual, warp=cfg.warp,
+                      obs_version=cfg.obs_version, record=record)  # fmt: skip
         return row
 
     def _draw(self) -> list[int]:
