@@ -50,6 +50,7 @@ from learning.run_files import (
     add_settings_options,
     append_csv,
     git_commit,
+    new_run_folder,
     report_command_error,
     save_best,
     settings_from_options,
@@ -215,9 +216,7 @@ def run_distill(
         The run folder (see the module docstring).
     """
     cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ValueError(f"{out}: exists and is not an empty folder; give a new run folder")
+    out = new_run_folder(out_dir)
     teacher_net, doc, _ = _teacher(teacher, cfg)
     sizes = dict(cfg.net)
     if "load_gate" not in sizes and teacher_net.load_gate is not None:

@@ -58,6 +58,7 @@ from learning.run_files import (
     add_settings_options,
     append_csv,
     git_commit,
+    new_run_folder,
     report_command_error,
     save_best,
     settings_from_options,
@@ -245,9 +246,7 @@ def run_es(
         The run folder (see the module docstring).
     """
     cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
-    out = Path(out_dir)
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ValueError(f"{out}: exists and is not an empty folder; give a new run folder")
+    out = new_run_folder(out_dir)
     base_path = str(shipped_models().get(init, init))
     base, doc = load_net(base_path)
     if doc["arch"] != "lstm":

@@ -39,6 +39,7 @@ __all__ = [
     "csv_text",
     "git_commit",
     "load_checkpoint",
+    "new_run_folder",
     "plot_run",
     "read_csv",
     "record_resume",
@@ -69,6 +70,20 @@ def report_command_error(prog: str, exc: BaseException) -> int:
     message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
     print(f"{prog}: error: {message}", file=sys.stderr)
     return 2
+
+
+def new_run_folder(path: str | Path) -> Path:
+    """``path`` as a run folder that holds nothing yet (a run never writes over another's).
+
+    Raises
+    ------
+    ValueError
+        If ``path`` exists and is not an empty folder.
+    """
+    out = Path(path)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ValueError(f"{out}: exists and is not an empty folder; give a new run folder")
+    return out
 
 
 def save_best(run_dir: Path, net: BidNet, *, residual: bool, warp: bool, obs_version: str,
