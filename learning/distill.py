@@ -178,16 +178,16 @@ def _variance(episodes: Sequence[list[Call]]) -> float:
     return float(np.concatenate(values).var()) if values else 0.0
 
 
-def _teacher(teacher: str, cfg: TrainConfig) -> tuple[BidNet, dict[str, Any], str]:
-    path = str(shipped_models().get(teacher, teacher))
-    net, doc = load_net(path)
+def _teacher(teacher: str, cfg: TrainConfig) -> tuple[BidNet, dict[str, Any]]:
+    """The teacher's network and record, refused unless it reads and bids as the config says."""
+    net, doc = load_net(str(shipped_models().get(teacher, teacher)))
     for key in ("obs_version", "residual", "warp"):
         if doc[key] != getattr(cfg, key):
             raise ValueError(
                 f"teacher {teacher!r} has {key}={doc[key]!r}, the config {getattr(cfg, key)!r}: "
                 "the student must read and bid as its teacher does"
             )
-    return net.eval(), doc, path
+    return net.eval(), doc
 
 
 def run_distill(
@@ -217,7 +217,7 @@ def run_distill(
     """
     cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
     out = new_run_folder(out_dir)
-    teacher_net, doc, _ = _teacher(teacher, cfg)
+    teacher_net, doc = _teacher(teacher, cfg)
     sizes = dict(cfg.net)
     if "load_gate" not in sizes and teacher_net.load_gate is not None:
         sizes["load_gate"] = list(teacher_net.load_gate)
