@@ -10,8 +10,8 @@ Every candidate (a shipped model's name or a ``.pt`` path) and warped CBBA
 solve every held-out world of the config's training sets (the last
 ``held_out`` share of each, as :mod:`learning.train` splits them; never the
 validation sets), and every world of each ``--extra`` set (the
-``select-<n>-tight`` sets of :data:`learning.data.SELECTION_SETS`, which no
-config trains on, or solved dataset files), with
+``select-*`` sets of :data:`learning.data.SELECTION_SETS`, which no config
+trains on, or solved dataset files), with
 ``solve(p, "cbba", bidder=..., improve="trade")``. Per
 (size, capacity) group the table gives the paired differences
 ``eta_candidate - eta_warped`` in points, bids alone and after Phase-3
@@ -21,11 +21,17 @@ shares of worlds better and worse than warped (the rest are ties, where a
 median often sits).
 
 The rule (:func:`choose`): a candidate is *eligible* when it does no harm in
-every group and on both figures (median >= 0 and p(worse) >= 0.05); among
-the eligible, the best is the one with the highest worst-group median on
-bids alone, then the highest mean after trade over all held-out worlds,
-then the highest mean on bids alone. With no eligible candidate nothing is
-chosen (exit status 1).
+every group of the paper's uniform layout and on both figures (median >= 0
+and p(worse) >= 0.05), and, in every group of another layout family (the
+``select-clustered-*`` and ``select-rectangular-*`` sets, which no config
+trains on), has a median no more than :data:`FAMILY_TOLERANCE` points below
+warped on both figures. Among the eligible, the best is the one with the
+highest worst-group median on bids alone over the uniform groups, then the
+highest mean after trade over all worlds, then the highest mean on bids
+alone. With no eligible candidate nothing is chosen (exit status 1). The
+family groups guard against a model that has learned the training layout
+rather than the problem; they do not rank, so a choice is not steered
+towards them.
 
 ``--record FILE`` writes the choice as a JSON object, ``{"chosen_by": ...}``
 (the command, the rule, the sets it was made on, each candidate's figures
@@ -54,23 +60,27 @@ import numpy as np
 
 from learning.config import ConfigError, load_config
 from learning.data import TrainingWorld, load_worlds, split
-from learning.evaluation import _group_order, paired_stats, world_group
+from learning.evaluation import _group_order, is_family_group, paired_stats, world_group
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import make_bidder
 from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_text, check_output_path
 
-__all__ = ["RULE", "Candidate", "choice_sets", "choose", "chosen_on", "evaluate_candidates",
-           "main"]  # fmt: skip
+__all__ = ["FAMILY_TOLERANCE", "RULE", "Candidate", "choice_sets", "choose", "chosen_on",
+           "evaluate_candidates", "main"]  # fmt: skip
 
 #: the rule of :func:`choose`, as a record states it
-RULE = ("learning.choose: no harm in any group (bids alone and after trade), then the worst "
-        "group's median on bids alone, then the mean after trade")  # fmt: skip
+RULE = ("learning.choose: no harm in any uniform-layout group (bids alone and after trade) and "
+        "no median more than 0.5 below warped in any other layout family's group, then the worst "
+        "uniform group's median on bids alone, then the mean after trade")  # fmt: skip
 
 #: a paired difference (eta points) within this of 0 is a tie in the better / worse shares
 TIE = 1e-9
 #: p(worse) below this is harm (a one-sided test at 5 %)
 HARM_P = 0.05
+#: how far (eta points) below warped CBBA a median may be in a group of a layout family
+#: no config trains on
+FAMILY_TOLERANCE = 0.5
 
 
 @dataclass(frozen=True)
@@ -95,14 +105,21 @@ class Candidate:
 
     @property
     def eligible(self) -> bool:
-        """No harm in any group, bids alone or after trade."""
-        return all(s["median"] >= 0 and s["p_worse"] >= HARM_P
-                   for g in self.groups.values() for s in g.values())  # fmt: skip
+        """No harm in any uniform-layout group, and no median more than
+        :data:`FAMILY_TOLERANCE` below warped in another family's, bids alone or
+        after trade."""
+        return all(
+            s["median"] >= -FAMILY_TOLERANCE if is_family_group(label)
+            else s["median"] >= 0 and s["p_worse"] >= HARM_P
+            for label, g in self.groups.items() for s in g.values()
+        )  # fmt: skip
 
     @property
     def worst_bids(self) -> float:
-        """The worst group's median difference, bids alone."""
-        return min(g["bids"]["median"] for g in self.groups.values())
+        """The worst uniform-layout group's median difference, bids alone (the
+        worst group's, where every group is of another family)."""
+        ranked = [g for label, g in self.groups.items() if not is_family_group(label)]
+        return min(g["bids"]["median"] for g in ranked or self.groups.values())
 
 
 def _etas(worlds: Sequence[TrainingWorld], bidder: str, workers: int) -> tuple[Any, Any]:

@@ -5,8 +5,12 @@ validation sets' and solved once by :func:`mrta_opt.dataset_builder.build_datase
 (``milp``, cached on disk, resumable). Only worlds whose optimum is proven are
 used. The last ``held_out`` share of every set is kept apart for model
 selection; the paper's validation sets are never used in training. The
-``select-<n>-tight`` sets are for choosing among finished models
-(:mod:`learning.choose`), so no configuration trains on them.
+``select-*`` sets are for choosing among finished models
+(:mod:`learning.choose`), so no configuration trains on them; besides the
+paper's uniform layout at 5-20 agents they hold the clustered and
+rectangular families of :func:`mrta_opt.worlds.family_set` at 10 and 20
+agents (:data:`SET_FAMILIES`), with seeds of their own, so that a choice
+can see a layout no configuration trains on.
 
 Labelling: every set is solved by ``milp`` unless :data:`LABELLING` names
 another method and options for it (e.g. a faster formulation for the tight
@@ -41,6 +45,7 @@ from mrta_opt.problem import Problem
 __all__ = [
     "LABELLING",
     "SELECTION_SETS",
+    "SET_FAMILIES",
     "TRAINING_SETS",
     "TrainingWorld",
     "labelled",
@@ -66,6 +71,18 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "select-5-tight": lambda: worlds.validation_set(5, 300, seed=_SEED + 505, capacity="tight"),
     **{name: (lambda n=n: worlds.validation_set(n, 150, seed=_SEED + 500 + n, capacity="tight"))
        for name, n in zip(("select-10-tight", "select-15-tight", "select-20-tight"), (10, 15, 20))},
+    **{f"select-{family}-{n}-tight": (
+        lambda family=family, n=n: worlds.family_set(
+            family, n, 100, seed=_SEED + 600 + 50 * worlds.WORLD_FAMILIES.index(family) + n,
+            capacity="tight"))
+       for family in ("clustered", "rectangular") for n in (10, 20)},
+}  # fmt: skip
+
+#: the layout family of each named set that is not the paper's uniform square
+#: (:data:`mrta_opt.worlds.WORLD_FAMILIES`); every other set is ``"uniform"``
+SET_FAMILIES: dict[str, str] = {
+    f"select-{family}-{n}-tight": family for family in ("clustered", "rectangular")
+    for n in (10, 20)
 }  # fmt: skip
 
 #: the sets of :data:`TRAINING_SETS` kept for choosing among finished models
@@ -94,6 +111,9 @@ class TrainingWorld:
         ``D* / D`` of warped CBBA's allocation on this world, bids alone (the
         ``"margin"`` objective's reference, :func:`with_warped_eta`); NaN
         where it has not been computed.
+    family : str
+        The layout family of its set, by the set's name (or a dataset file's
+        stem) in :data:`SET_FAMILIES`; ``"uniform"`` for every other set.
     """
 
     problem: Problem
@@ -101,6 +121,7 @@ class TrainingWorld:
     owner: NDArray[np.intp]
     source: str
     warped_eta: float = math.nan
+    family: str = "uniform"
 
 
 def _owners(routes: tuple[tuple[int, ...], ...], n_tasks: int) -> NDArray[np.intp]:
@@ -147,7 +168,8 @@ def _proven(ds: Dataset, name: str) -> list[TrainingWorld]:
     for problem, cost, sol in zip(ds.problems, ds.optimal_costs, sols):
         if cost is None or sol is None or cost <= 0 or sol.status != "optimal":
             continue
-        out.append(TrainingWorld(problem, float(cost), _owners(sol.routes, problem.n_tasks), name))
+        out.append(TrainingWorld(problem, float(cost), _owners(sol.routes, problem.n_tasks), name,
+                                 family=SET_FAMILIES.get(name, "uniform")))  # fmt: skip
     return out
 
 

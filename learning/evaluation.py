@@ -34,6 +34,7 @@ __all__ = [
     "WorldRuns",
     "eval_fields",
     "evaluate",
+    "is_family_group",
     "paired_deltas",
     "paired_stats",
     "pick_eval_worlds",
@@ -51,9 +52,17 @@ EVAL_FIELDS = (
 
 
 def world_group(world: TrainingWorld) -> str:
-    """``"<n_agents>-tight"`` (a binding capacity) or ``"<n_agents>-loose"``."""
+    """``"<n_agents>-tight"`` (a binding capacity) or ``"<n_agents>-loose"``, followed by
+    ``"-<family>"`` for a layout other than the paper's uniform square
+    (``"20-tight-clustered"``)."""
     p = world.problem
-    return f"{p.n_agents}-{'tight' if p.capacity_binding else 'loose'}"
+    label = f"{p.n_agents}-{'tight' if p.capacity_binding else 'loose'}"
+    return label if world.family == "uniform" else f"{label}-{world.family}"
+
+
+def is_family_group(label: str) -> bool:
+    """Whether a :func:`world_group` label is of a layout other than the uniform square."""
+    return label.count("-") >= 2
 
 
 def _group_order(label: str) -> tuple[int, str]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 
-from learning.choose import Candidate, choose, main
+from learning.choose import FAMILY_TOLERANCE, Candidate, choose, main
 from mrta_opt import worlds
 from mrta_opt.dataset_builder import build_dataset
 
@@ -32,6 +32,41 @@ def test_the_rule_wants_no_harm_then_the_worst_size_on_bids_then_the_gain_after_
     assert choose([harmful, significant, small, steady, better]) is better
     assert choose([harmful, significant, small, steady]) is small  # equal worst size: trade
     assert choose([harmful, significant]) is None
+
+
+def test_a_layout_family_guards_the_choice_within_its_tolerance_and_does_not_rank():
+    def with_family(name, family_bids, family_trade=None, worst=0.5):
+        family_trade = family_trade or _stats(0.0)
+        c = _candidate(name, [_stats(worst), _stats(worst + 1.0)], [_stats(0.0), _stats(0.0)])
+        groups = {**c.groups, "10-tight-clustered": {"bids": family_bids, "trade": family_trade}}
+        return Candidate(name, groups, c.mean_bids, c.mean_trade)
+
+    # within the tolerance, even with a significant loss: eligible, and the family does not rank
+    slight = with_family("slight", _stats(-FAMILY_TOLERANCE, p_worse=0.001), worst=0.6)
+    assert slight.eligible and slight.worst_bids == 0.6
+    assert not with_family("far", _stats(-FAMILY_TOLERANCE - 0.01)).eligible
+    assert not with_family("far-after-trade", _stats(0.0), _stats(-0.6)).eligible
+    ahead = with_family("ahead", _stats(3.0), worst=0.5)
+    assert choose([slight, ahead]) is slight  # the uniform groups' worst median decides
+    # a uniform group still needs no harm at all
+    assert not _candidate("uniform", [_stats(-0.1), _stats(1.0)], [_stats(0.0)] * 2).eligible
+
+
+def test_the_family_selection_sets_are_their_layouts_on_seeds_of_their_own():
+    from learning.data import SET_FAMILIES, TRAINING_SETS, TrainingWorld
+    from learning.evaluation import is_family_group, world_group
+
+    assert set(SET_FAMILIES.values()) == {"clustered", "rectangular"}
+    for name, family in SET_FAMILIES.items():
+        n_agents = int(name.split("-")[2])
+        first = TRAINING_SETS[name]()[0]
+        reference = worlds.family_set(family, n_agents, 1, capacity="tight")[0]  # benchmarks'
+        assert first.n_agents == n_agents and first.capacity_binding
+        assert first.tasks.shape != reference.tasks.shape or (first.tasks != reference.tasks).any()
+        labelled = TrainingWorld(first, 1.0, None, name, family=family)
+        assert world_group(labelled) == f"{n_agents}-tight-{family}"
+        assert is_family_group(world_group(labelled))
+    assert not is_family_group(world_group(TrainingWorld(first, 1.0, None, "x")))
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +107,18 @@ def test_an_untrained_model_is_warped_on_every_held_out_world(tiny_split, capsys
     assert f"and all 6 of {more}" in out
     tight = [r for r in out.splitlines() if r.startswith(f"| {model} | 3-tight")]
     assert [c.strip() for c in tight[0].strip("|").split("|")][2] == "9"  # 3 held out + 6
+    # a named family set, solved into the data folder, is grouped by its layout
+    build_dataset("select-clustered-10-tight",
+                  worlds.family_set("clustered", 3, 4, seed=43, capacity="tight"),
+                  cache_dir=folder, workers=1, progress=False)  # fmt: skip
+    assert main(["--config", str(config), "--extra", "select-clustered-10-tight",
+                 str(model)]) == 0  # fmt: skip
+    out = capsys.readouterr().out
+    rows = {[c.strip() for c in r.strip("|").split("|")][1]: r for r in out.splitlines()
+            if r.startswith(f"| {model} | 3-")}  # fmt: skip
+    assert set(rows) == {"3-loose", "3-tight", "3-tight-clustered"}
+    assert [c.strip() for c in rows["3-tight"].strip("|").split("|")][2] == "3"
+    assert [c.strip() for c in rows["3-tight-clustered"].strip("|").split("|")][2] == "4"
 
 
 def test_bad_arguments_are_named(tiny_split, capsys):
@@ -94,8 +141,11 @@ def test_a_training_config_may_not_train_on_a_selection_set():
     from learning.config import ConfigError, TrainConfig
     from learning.data import SELECTION_SETS
 
-    assert set(SELECTION_SETS) == {"select-5-tight", "select-10-tight", "select-15-tight",
-                                   "select-20-tight"}  # fmt: skip
+    assert set(SELECTION_SETS) == {
+        "select-5-tight", "select-10-tight", "select-15-tight", "select-20-tight",
+        "select-clustered-10-tight", "select-clustered-20-tight",
+        "select-rectangular-10-tight", "select-rectangular-20-tight",
+    }  # fmt: skip
     with pytest.raises(ConfigError, match="select-15-tight, kept for choosing"):
         TrainConfig(datasets=["paper-training", "select-15-tight"])
 
