@@ -360,9 +360,11 @@ def test_config_files_load_and_bad_keys_are_named(tmp_path):
     assert find_config("lstm-team").name == "lstm-team.toml"
     for path in CONFIG_DIR.glob("*.toml"):  # every shipped config is valid
         assert load_config(path.stem) == load_config(path)
-    known = "shipped configs: hybrid, hybrid-gated, hybrid-gated-distilled, lstm"
-    with pytest.raises(FileNotFoundError, match=known):
+    names = sorted(path.stem for path in CONFIG_DIR.glob("*.toml"))
+    with pytest.raises(FileNotFoundError, match="shipped configs: hybrid, hybrid-gated") as err:
         find_config("gru")
+    assert str(err.value).count(", ") >= len(names) - 1
+    assert all(name in str(err.value) for name in names)
     bad = tmp_path / "bad.toml"
     bad.write_text('arch = "lstm"\nlearning_rate = 1\n')
     with pytest.raises(ConfigError, match="learning_rate"):
