@@ -90,8 +90,13 @@ SET_FAMILIES: dict[str, str] = {
 SELECTION_SETS: tuple[str, ...] = tuple(n for n in TRAINING_SETS if n.startswith("select-"))
 
 
-#: how a named set is labelled, where not by ``milp`` with its defaults: name -> (method, options)
-LABELLING: dict[str, tuple[str, dict[str, Any]]] = {}
+#: how a named set is labelled, where not by ``milp`` with its defaults: name -> (method, options).
+#: Clustered and rectangular 20-agent worlds can take minutes to prove; a time limit keeps the
+#: build bounded, and the worlds it does not prove are left out (the set records how many).
+LABELLING: dict[str, tuple[str, dict[str, Any]]] = {
+    f"select-{family}-20-tight": ("milp", {"time_limit": 30.0})
+    for family in ("clustered", "rectangular")
+}  # fmt: skip
 
 
 @dataclass(frozen=True)
