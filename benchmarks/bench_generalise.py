@@ -37,7 +37,10 @@ Usage (from the project root)::
     python benchmarks/bench_generalise.py --model learned --validation mrta-datasets
         [--worlds 1000] [--tight-worlds 300] [--sizes 5,10,15,20]
 
-``--model`` is a shipped model's name or a ``.pt`` path.
+``--model`` is a shipped model's name or a ``.pt`` path, or several of them,
+comma-separated: each is then compared with the same warped CBBA solves on
+the same worlds and references, one row per model (the first column names
+it), so that models are compared side by side in one run.
 """
 
 from __future__ import annotations
@@ -112,25 +115,30 @@ def _eta(ref: float, cost: float) -> float:
     return 100.0 if cost <= 0 else 100.0 * ref / cost
 
 
-def row(problems: list, model: str, refs: list[tuple[float, str]], workers: int
-        ) -> dict[str, Any]:  # fmt: skip
-    """The paired statistics of one (family, size, capacity) cell."""
+def rows(problems: list, models: list[str], refs: list[tuple[float, str]], workers: int
+         ) -> dict[str, dict[str, Any]]:  # fmt: skip
+    """The paired statistics of one (family, size, capacity) cell, per model: every model
+    against the same warped CBBA solves and references."""
     opts = {"max_iterations": 100, "improve": "trade"}
-    jobs = [Job(p, "cbba", dict(opts, bidder=b)) for b in ("warped", model) for p in problems]
+    bidders = ["warped", *models]
+    jobs = [Job(p, "cbba", dict(opts, bidder=b)) for b in bidders for p in problems]
     sols: list[Any] = [None] * len(jobs)
     for res in run_jobs(jobs, workers=workers):
         sols[res.index] = res.solution
     n = len(problems)
-    etas: dict[str, dict[str, list[float]]] = {"bids": {}, "trade": {}}
-    for name, part in (("warped", sols[:n]), ("learned", sols[n:])):
-        ref = [r for r, _ in refs]
-        etas["bids"][name] = [_eta(r, s.info["cost_before_improve"]) for r, s in zip(ref, part)]
-        etas["trade"][name] = [_eta(r, s.cost) for r, s in zip(ref, part)]
-    out: dict[str, Any] = {"worlds": n, "ref": _ref_label([kind for _, kind in refs])}
-    for figure, e in etas.items():
-        out[figure] = paired_stats(e["learned"], e["warped"])
-        out[figure]["warped"] = float(np.median(e["warped"]))
-    out["warped_at_ref"] = float(np.mean([eta >= AT_REF for eta in etas["trade"]["warped"]]))
+    ref = [r for r, _ in refs]
+    part = {b: sols[k * n:(k + 1) * n] for k, b in enumerate(bidders)}
+    bids = {b: [_eta(r, s.info["cost_before_improve"]) for r, s in zip(ref, part[b])]
+            for b in bidders}  # fmt: skip
+    trade = {b: [_eta(r, s.cost) for r, s in zip(ref, part[b])] for b in bidders}
+    out: dict[str, dict[str, Any]] = {}
+    for model in models:
+        cell: dict[str, Any] = {"worlds": n, "ref": _ref_label([kind for _, kind in refs])}
+        for figure, e in (("bids", bids), ("trade", trade)):
+            cell[figure] = paired_stats(e[model], e["warped"])
+            cell[figure]["warped"] = float(np.median(e["warped"]))
+        cell["warped_at_ref"] = float(np.mean([eta >= AT_REF for eta in trade["warped"]]))
+        out[model] = cell
     return out
 
 
@@ -139,17 +147,22 @@ def _cells(stats: dict[str, float]) -> list[str]:
             f"{100 * stats['within_1pct']:.0f}", f"{stats['p_worse']:.3f}"]  # fmt: skip
 
 
-def _print_row(family: str, n_agents: int, capacity: str, r: dict[str, Any]) -> None:
-    at_ref = f"{100 * r['warped_at_ref']:.0f}"
-    cells = [family, str(n_agents), capacity, str(r["worlds"]), r["ref"],
-             *_cells(r["bids"]), *_cells(r["trade"]), at_ref]  # fmt: skip
-    print("| " + " | ".join(cells) + " |", flush=True)
+def _print_rows(family: str, n_agents: int, capacity: str, cell: dict[str, dict[str, Any]],
+                named: bool) -> None:  # fmt: skip
+    """One table row per model (led by the model's name where several are compared)."""
+    for model, r in cell.items():
+        at_ref = f"{100 * r['warped_at_ref']:.0f}"
+        cells = [*([model] if named else []), family, str(n_agents), capacity, str(r["worlds"]),
+                 r["ref"], *_cells(r["bids"]), *_cells(r["trade"]), at_ref]  # fmt: skip
+        print("| " + " | ".join(cells) + " |", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    ap.add_argument("--model", required=True, help="a shipped learned model's name or a .pt path")
+    ap.add_argument("--model", required=True,
+                    help="a shipped learned model's name or a .pt path; several, comma-separated, "
+                         "are compared side by side on the same worlds")  # fmt: skip
     ap.add_argument("--worlds", type=int, default=30, help="worlds per cell")
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
     ap.add_argument("--families", default=",".join(FAMILIES))
@@ -162,13 +175,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tight-worlds", type=int, default=300,
                     help="tight worlds per size with --validation")  # fmt: skip
     args = ap.parse_args(argv)
+    models = [m for m in args.model.split(",") if m]
+    if not models or len(set(models)) != len(models):
+        ap.error(f"--model must name one or more distinct models, got {args.model!r}")
+    named = len(models) > 1
     shown = sys.argv if argv is None else ["benchmarks/bench_generalise.py", *argv]
     print("command: python " + " ".join(shown))
     per_row = (f"the first {args.worlds} loose and {args.tight_worlds} tight worlds of each "
                "validation set" if args.validation is not None else f"{args.worlds} worlds per row")
     print(f"model: {args.model}; {per_row}; Δ = eta learned - eta warped "
           "(points), paired per world; p(worse): one-sided Wilcoxon\n")  # fmt: skip
-    header = ["family", "agents", "capacity", "worlds", "ref"]
+    header = [*(["model"] if named else []), "family", "agents", "capacity", "worlds", "ref"]
     for figure in ("bids", "bids+trade"):
         header += [f"{figure} warped med", "Δ med", "Δ p10", "≤1% (%)", "p(worse)"]
     header.append("warped+trade at ref (%)")
@@ -182,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
             args.validation, sizes, args.worlds, args.tight_worlds
         ):
             unproven += missing
-            _print_row("paper", n_agents, capacity, row(problems, args.model, refs, args.workers))
+            _print_rows("paper", n_agents, capacity, rows(problems, models, refs, args.workers),
+                        named)  # fmt: skip
         print(f"\nworlds without a proven optimum (left out): {unproven}")
     else:
         for family in args.families.split(","):
@@ -190,8 +208,8 @@ def main(argv: list[str] | None = None) -> int:
                 for capacity in args.capacities.split(","):
                     problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
                     refs = references(problems, args.milp_limit, args.workers)
-                    r = row(problems, args.model, refs, args.workers)
-                    _print_row(family, n_agents, capacity, r)
+                    cell = rows(problems, models, refs, args.workers)
+                    _print_rows(family, n_agents, capacity, cell, named)
     print(f"\n{time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -78,3 +78,29 @@ def test_a_bound_that_runs_out_of_time_falls_back_to_the_assignment_bound(monkey
     assert [kind for _, kind in refs] == ["asg"] * 3
     assert all(ref == real(p, "assignment") for (ref, _), p in zip(refs, problems))
     assert bench._ref_label([kind for _, kind in refs]) == "lb, asg 3"
+
+
+def test_several_models_share_the_worlds_and_each_row_equals_its_own_run(tmp_path, capsys):
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    model = tmp_path / "untrained.pt"
+    save_model(build_net("nam", N_FEATURES), model)
+    base = ["--worlds", "3", "--sizes", "4", "--families", "uniform", "--capacities", "tight",
+            "--milp-limit", "5", "--workers", "1"]  # fmt: skip
+    bench = _bench()
+
+    def table_rows(argv):
+        assert bench.main(argv) == 0
+        lines = capsys.readouterr().out.splitlines()
+        return [[c.strip() for c in r.strip("|").split("|")] for r in lines if r.startswith("| ")]
+
+    both = table_rows(["--model", f"{model},lstm-team", *base])
+    assert both[0][:2] == ["model", "family"]
+    assert [r[0] for r in both[1:]] == [str(model), "lstm-team"]
+    for row in both[1:]:
+        alone = table_rows(["--model", row[0], *base])
+        assert alone[1] == row[1:]  # the same figures as the model's own run
+    assert both[1][7:9] == ["+0.00", "+0.00"]
+    with pytest.raises(SystemExit):
+        bench.main(["--model", "lstm-team,lstm-team", *base])
+    assert "distinct models" in capsys.readouterr().err
