@@ -83,6 +83,13 @@ HARM_P = 0.05
 FAMILY_TOLERANCE = 0.5
 
 
+def _passes(label: str, stats: dict[str, float]) -> bool:
+    """Whether one group's figure keeps a candidate eligible (the module's rule)."""
+    if is_family_group(label):
+        return stats["median"] >= -FAMILY_TOLERANCE
+    return stats["median"] >= 0 and stats["p_worse"] >= HARM_P
+
+
 @dataclass(frozen=True)
 class Candidate:
     """A candidate's paired statistics against warped CBBA on the held-out worlds.
@@ -104,15 +111,17 @@ class Candidate:
     mean_trade: float
 
     @property
+    def failing(self) -> list[str]:
+        """The groups that make the candidate ineligible, as ``"group (figure)"``."""
+        return [f"{label} ({figure})" for label, g in self.groups.items()
+                for figure, s in g.items() if not _passes(label, s)]  # fmt: skip
+
+    @property
     def eligible(self) -> bool:
         """No harm in any uniform-layout group, and no median more than
         :data:`FAMILY_TOLERANCE` below warped in another family's, bids alone or
         after trade."""
-        return all(
-            s["median"] >= -FAMILY_TOLERANCE if is_family_group(label)
-            else s["median"] >= 0 and s["p_worse"] >= HARM_P
-            for label, g in self.groups.items() for s in g.values()
-        )  # fmt: skip
+        return not self.failing
 
     @property
     def worst_bids(self) -> float:
@@ -267,7 +276,8 @@ def main(argv: list[str] | None = None) -> int:
     sets = choice_sets(cfg.datasets, args.extra)
     print()
     for c in candidates:
-        print(f"{c.name}: {'eligible' if c.eligible else 'harms'}, worst-group bids median "
+        verdict = "eligible" if c.eligible else f"harms in {', '.join(c.failing)}"
+        print(f"{c.name}: {verdict}, worst-group bids median "
               f"{c.worst_bids:+.2f}, mean after trade {c.mean_trade:+.2f}")
     for c in candidates:
         shared = [s for s in chosen_on(c.name) if s in sets]

@@ -28,6 +28,7 @@ def test_the_rule_wants_no_harm_then_the_worst_size_on_bids_then_the_gain_after_
     steady = _candidate("steady", [_stats(0.6), _stats(0.4)], [_stats(0.0), _stats(0.0)], 0.1)
     better = _candidate("better", [_stats(0.5), _stats(0.5)], [_stats(0.0), _stats(0.0)], 0.3)
     assert not harmful.eligible and not significant.eligible
+    assert harmful.failing == ["10-tight (trade)"] and significant.failing == ["10-tight (bids)"]
     assert small.eligible and small.worst_bids == 0.4
     assert choose([harmful, significant, small, steady, better]) is better
     assert choose([harmful, significant, small, steady]) is small  # equal worst size: trade
@@ -44,8 +45,10 @@ def test_a_layout_family_guards_the_choice_within_its_tolerance_and_does_not_ran
     # within the tolerance, even with a significant loss: eligible, and the family does not rank
     slight = with_family("slight", _stats(-FAMILY_TOLERANCE, p_worse=0.001), worst=0.6)
     assert slight.eligible and slight.worst_bids == 0.6
-    assert not with_family("far", _stats(-FAMILY_TOLERANCE - 0.01)).eligible
-    assert not with_family("far-after-trade", _stats(0.0), _stats(-0.6)).eligible
+    far = with_family("far", _stats(-FAMILY_TOLERANCE - 0.01))
+    assert not far.eligible and far.failing == ["10-tight-clustered (bids)"]
+    after_trade = with_family("far-after-trade", _stats(0.0), _stats(-0.6))
+    assert after_trade.failing == ["10-tight-clustered (trade)"]
     ahead = with_family("ahead", _stats(3.0), worst=0.5)
     assert choose([slight, ahead]) is slight  # the uniform groups' worst median decides
     # a uniform group still needs no harm at all
