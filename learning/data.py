@@ -58,6 +58,11 @@ __all__ = [
 
 _SEED = worlds.TRAINING_SEED * 1000  # + n_agents: disjoint from the validation seeds
 
+#: (family, agents) of the selection sets of layouts no configuration trains on
+_FAMILY_SELECTION: tuple[tuple[str, int], ...] = tuple(
+    (family, n) for family in ("clustered", "rectangular") for n in (10, 20)
+)
+
 #: named training sets: name -> generator of its worlds
 TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "paper-training": lambda: worlds.training_set(1000),
@@ -75,14 +80,13 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
         lambda family=family, n=n: worlds.family_set(
             family, n, 100, seed=_SEED + 600 + 50 * worlds.WORLD_FAMILIES.index(family) + n,
             capacity="tight"))
-       for family in ("clustered", "rectangular") for n in (10, 20)},
+       for family, n in _FAMILY_SELECTION},
 }  # fmt: skip
 
 #: the layout family of each named set that is not the paper's uniform square
 #: (:data:`mrta_opt.worlds.WORLD_FAMILIES`); every other set is ``"uniform"``
 SET_FAMILIES: dict[str, str] = {
-    f"select-{family}-{n}-tight": family for family in ("clustered", "rectangular")
-    for n in (10, 20)
+    f"select-{family}-{n}-tight": family for family, n in _FAMILY_SELECTION
 }  # fmt: skip
 
 #: the sets of :data:`TRAINING_SETS` kept for choosing among finished models
@@ -91,11 +95,12 @@ SELECTION_SETS: tuple[str, ...] = tuple(n for n in TRAINING_SETS if n.startswith
 
 
 #: how a named set is labelled, where not by ``milp`` with its defaults: name -> (method, options).
-#: Clustered and rectangular 20-agent worlds can take minutes to prove; a time limit keeps the
-#: build bounded, and the worlds it does not prove are left out (the set records how many).
+#: Clustered 20-agent worlds can take minutes to prove; a time limit on the 20-agent layout
+#: sets keeps the build bounded, and the worlds it does not prove are left out (the set
+#: records how many).
 LABELLING: dict[str, tuple[str, dict[str, Any]]] = {
-    f"select-{family}-20-tight": ("milp", {"time_limit": 30.0})
-    for family in ("clustered", "rectangular")
+    f"select-{family}-{n}-tight": ("milp", {"time_limit": 30.0})
+    for family, n in _FAMILY_SELECTION if n == 20
 }  # fmt: skip
 
 
