@@ -1,7 +1,7 @@
-"""Does a learned bidder do no harm? Warped CBBA against one learned model, size x family.
+"""Does a learned bidder do no harm? Warped CBBA against learned models, size x family.
 
 For each world family (``mrta_opt.worlds.family_set``: ``uniform``,
-``clustered``, ``rectangular``), swarm size and capacity, both bidders solve
+``clustered``, ``rectangular``, ``depot``), swarm size and capacity, both bidders solve
 the same worlds with ``solve(p, "cbba", improve="trade")``: the allocation
 before Phase 3 is *bids alone*, after it *bids + trade*. The columns are the
 paired per-world differences ``eta_learned - eta_warped`` in eta points: the
@@ -31,7 +31,7 @@ left out and counted.
 Usage (from the project root)::
 
     python benchmarks/bench_generalise.py --model lstm-team [--worlds 30]
-        [--sizes 5,10,15,20,30,50] [--families uniform,clustered,rectangular]
+        [--sizes 5,10,15,20,30,50] [--families uniform,clustered,rectangular,depot]
         [--capacities loose,tight] [--milp-limit 20] [--workers 2]
 
     python benchmarks/bench_generalise.py --model learned --validation mrta-datasets
@@ -60,7 +60,6 @@ from learning.evaluation import paired_stats
 from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 
-FAMILIES = ("uniform", "clustered", "rectangular")
 SIZES = (5, 10, 15, 20, 30, 50)
 
 
@@ -165,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
                          "are compared side by side on the same worlds")  # fmt: skip
     ap.add_argument("--worlds", type=int, default=30, help="worlds per cell")
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
-    ap.add_argument("--families", default=",".join(FAMILIES))
+    ap.add_argument("--families", default=",".join(worlds.WORLD_FAMILIES))
     ap.add_argument("--capacities", default="loose,tight")
     ap.add_argument("--milp-limit", type=float, default=20.0,
                     help="seconds for the MILP reference (0: lp+cuts only)")  # fmt: skip

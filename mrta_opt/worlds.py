@@ -41,10 +41,12 @@ VALIDATION_SEED = 20261
 FAMILY_SEED = 20262
 
 #: named world families beside the paper's uniform square (:func:`family_set`)
-WORLD_FAMILIES: tuple[str, ...] = ("uniform", "clustered", "rectangular")
+WORLD_FAMILIES: tuple[str, ...] = ("uniform", "clustered", "rectangular", "depot")
 _CLUSTERS = (2, 5)  # clustered: this many task clusters (inclusive)
 _CLUSTER_STD = 0.06  # clustered: each cluster's standard deviation, as a share of the side
 _ASPECT = 4.0  # rectangular: width / height, at the paper square's area
+_DEPOTS = (1, 3)  # depot: this many bases the agents start from (inclusive)
+_DEPOT_STD = 0.03  # depot: the spread of the starts around their base, as a share of the side
 
 
 def resolve_capacity(policy: CapacityPolicy, n_agents: int, n_tasks: int) -> int | None:
@@ -192,6 +194,12 @@ def family_world(
     ``rectangular``
         Agents and tasks uniform in a 4:1 rectangle of the same area
         (``2 side x side / 2``).
+    ``depot``
+        Tasks uniform in the square; the agents start from 1-3 equally
+        likely bases (depots), each uniform in the square, with standard
+        deviation ``0.03 * side`` around their base, clipped to the square.
+        Agents that start close together are the case where knowing one's
+        own start says little about who should take a task.
     """
     family = _check_family(family)
     if family == "uniform":
@@ -203,10 +211,17 @@ def family_world(
         which = rng.integers(0, k, size=n_tasks)
         tasks = centres[which] + rng.normal(0.0, _CLUSTER_STD * side, size=(n_tasks, 2))
         tasks = np.clip(tasks, 0.0, side)
-    else:
+    elif family == "rectangular":
         box = np.array([side * math.sqrt(_ASPECT), side / math.sqrt(_ASPECT)])
         agents = rng.uniform(0.0, 1.0, size=(n_agents, 2)) * box
         tasks = rng.uniform(0.0, 1.0, size=(n_tasks, 2)) * box
+    else:
+        k = int(rng.integers(_DEPOTS[0], _DEPOTS[1] + 1))
+        bases = rng.uniform(0.0, side, size=(k, 2))
+        which = rng.integers(0, k, size=n_agents)
+        agents = bases[which] + rng.normal(0.0, _DEPOT_STD * side, size=(n_agents, 2))
+        agents = np.clip(agents, 0.0, side)
+        tasks = rng.uniform(0.0, side, size=(n_tasks, 2))
     return Problem(agents, tasks, resolve_capacity(capacity, n_agents, n_tasks))
 
 
@@ -228,7 +243,7 @@ def family_set(
 
     Parameters
     ----------
-    family : {'uniform', 'clustered', 'rectangular'}
+    family : {'uniform', 'clustered', 'rectangular', 'depot'}
         The layout (:data:`WORLD_FAMILIES`).
     n_agents : int
         Swarm size (at least 1).

@@ -89,6 +89,18 @@ def test_families_differ_in_layout():
         return np.mean(out)
 
     assert nearest(clu) < 0.6 * nearest(uni)  # clustered tasks sit closer together
+    depot = worlds.family_set("depot", 10, 20)
+
+    def start_spread(ps):  # mean distance of a start to its nearest other start, over the side
+        out = []
+        for p in ps:
+            d = np.linalg.norm(p.agents[:, None] - p.agents[None], axis=-1)
+            out.append((d + np.diag(np.full(p.n_agents, np.inf))).min(axis=1).mean()
+                       / np.ptp(p.tasks, axis=0).max())  # fmt: skip
+        return np.mean(out)
+
+    assert start_spread(depot) < 0.3 * start_spread(uni)  # the starts crowd around bases
+    assert 0.6 * nearest(uni) < nearest(depot) < 1.5 * nearest(uni)  # the tasks are uniform
     assert not np.array_equal(uni[0].tasks, worlds.validation_set(10, 1)[0].tasks)
 
 
