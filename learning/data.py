@@ -10,7 +10,9 @@ selection; the paper's validation sets are never used in training. The
 paper's uniform layout at 5-20 agents they hold the clustered and
 rectangular families of :func:`mrta_opt.worlds.family_set` at 10 and 20
 agents (:data:`SET_FAMILIES`), with seeds of their own, so that a choice
-can see a layout no configuration trains on.
+sees other layouts. The ``train-clustered-*`` sets, on seeds of their own
+too, are clustered worlds to train on; no set trains on the rectangular
+layout, so a choice still sees one layout that no configuration trains on.
 
 Labelling: every set is solved by ``milp`` unless :data:`LABELLING` names
 another method and options for it (e.g. a faster formulation for the tight
@@ -58,10 +60,12 @@ __all__ = [
 
 _SEED = worlds.TRAINING_SEED * 1000  # + n_agents: disjoint from the validation seeds
 
-#: (family, agents) of the selection sets of layouts no configuration trains on
+#: (family, agents) of the selection sets of layouts besides the paper's square
 _FAMILY_SELECTION: tuple[tuple[str, int], ...] = tuple(
     (family, n) for family in ("clustered", "rectangular") for n in (10, 20)
 )
+#: (family, agents) of the training sets of layouts besides the paper's square
+_FAMILY_TRAINING: tuple[tuple[str, int], ...] = (("clustered", 10), ("clustered", 20))
 
 #: named training sets: name -> generator of its worlds
 TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
@@ -81,12 +85,18 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
             family, n, 100, seed=_SEED + 600 + 50 * worlds.WORLD_FAMILIES.index(family) + n,
             capacity="tight"))
        for family, n in _FAMILY_SELECTION},
+    **{f"train-{family}-{n}-tight": (
+        lambda family=family, n=n: worlds.family_set(
+            family, n, 150, seed=_SEED + 800 + 50 * worlds.WORLD_FAMILIES.index(family) + n,
+            capacity="tight"))
+       for family, n in _FAMILY_TRAINING},
 }  # fmt: skip
 
 #: the layout family of each named set that is not the paper's uniform square
 #: (:data:`mrta_opt.worlds.WORLD_FAMILIES`); every other set is ``"uniform"``
 SET_FAMILIES: dict[str, str] = {
-    f"select-{family}-{n}-tight": family for family, n in _FAMILY_SELECTION
+    **{f"select-{family}-{n}-tight": family for family, n in _FAMILY_SELECTION},
+    **{f"train-{family}-{n}-tight": family for family, n in _FAMILY_TRAINING},
 }  # fmt: skip
 
 #: the sets of :data:`TRAINING_SETS` kept for choosing among finished models
@@ -95,12 +105,14 @@ SELECTION_SETS: tuple[str, ...] = tuple(n for n in TRAINING_SETS if n.startswith
 
 
 #: how a named set is labelled, where not by ``milp`` with its defaults: name -> (method, options).
-#: Clustered 20-agent worlds can take minutes to prove; a time limit on the 20-agent layout
-#: sets keeps the build bounded, and the worlds it does not prove are left out (the set
-#: records how many).
+#: Clustered 20-agent worlds can take minutes to prove; a time limit on the layout sets
+#: keeps the build bounded, and the worlds it does not prove are left out (the set records
+#: how many). The training sets hold more worlds, so their limit is shorter.
 LABELLING: dict[str, tuple[str, dict[str, Any]]] = {
-    f"select-{family}-{n}-tight": ("milp", {"time_limit": 30.0})
-    for family, n in _FAMILY_SELECTION if n == 20
+    **{f"select-{family}-{n}-tight": ("milp", {"time_limit": 30.0})
+       for family, n in _FAMILY_SELECTION if n == 20},
+    **{f"train-{family}-{n}-tight": ("milp", {"time_limit": 20.0})
+       for family, n in _FAMILY_TRAINING},
 }  # fmt: skip
 
 

@@ -55,17 +55,23 @@ def test_a_layout_family_guards_the_choice_within_its_tolerance_and_does_not_ran
     assert not _candidate("uniform", [_stats(-0.1), _stats(1.0)], [_stats(0.0)] * 2).eligible
 
 
-def test_the_family_selection_sets_are_their_layouts_on_seeds_of_their_own():
-    from learning.data import SET_FAMILIES, TRAINING_SETS, TrainingWorld
+def test_the_layout_sets_are_their_layouts_on_seeds_of_their_own():
+    from learning.data import SELECTION_SETS, SET_FAMILIES, TRAINING_SETS, TrainingWorld
     from learning.evaluation import is_family_group, world_group
 
     assert set(SET_FAMILIES.values()) == {"clustered", "rectangular"}
+    assert {n for n in SET_FAMILIES if n not in SELECTION_SETS} == {
+        "train-clustered-10-tight", "train-clustered-20-tight"}  # fmt: skip
+    firsts = []
     for name, family in SET_FAMILIES.items():
         n_agents = int(name.split("-")[2])
         first = TRAINING_SETS[name]()[0]
         reference = worlds.family_set(family, n_agents, 1, capacity="tight")[0]  # benchmarks'
         assert first.n_agents == n_agents and first.capacity_binding
         assert first.tasks.shape != reference.tasks.shape or (first.tasks != reference.tasks).any()
+        assert all(first.tasks.shape != f.tasks.shape or (first.tasks != f.tasks).any()
+                   for f in firsts)  # training and selection worlds differ  # fmt: skip
+        firsts.append(first)
         labelled = TrainingWorld(first, 1.0, None, name, family=family)
         assert world_group(labelled) == f"{n_agents}-tight-{family}"
         assert is_family_group(world_group(labelled))
