@@ -4,7 +4,8 @@
 
     python -m learning.distill --config learning/configs/set_transformer-gated-distilled.toml \\
         --teacher lstm-gated-report --out-dir runs/distill/st [--epochs 20] [--lr 1e-3] \\
-        [--batch-worlds 16] [--seed 1] [--threads 1] [--data-dir mrta-datasets]
+        [--batch-worlds 16] [--seed 1] [--threads 1] [--data-dir mrta-datasets] \\
+        [--scales 1] [--temperature 1]
 
 The teacher, a trained bidder, runs in the CBBA engine (bids alone,
 ``improve="none"``) on every world of the config's training sets; each call
@@ -15,6 +16,19 @@ those outputs by least squares over the real tasks, replaying each world's
 calls in order so that a recurrent student carries its state as it would in
 the engine (Rusu et al. 2016, "Policy distillation"; the imitation is of the
 teacher's correction, not of its allocation).
+
+Improvement (``--scales 0,0.5,1,1.5,2``): the teacher's correction is run at
+each scale ``s`` on every world (its network's output times ``s``, so the
+bids are ``C - delta + s S g``), and each scale's calls, with ``s g`` as the
+label, are kept with the weight ``softmax(eta_s / temperature)`` over that
+world's scales (``eta_s``: the optimality of the allocation, bids alone, in
+percent). The student learns, from what it observes, how far to trust the
+teacher's correction on each kind of world: a step of policy improvement by
+reward-weighted imitation (Peters & Schaal 2007, "Reinforcement learning by
+reward-weighted regression"), on the states each scaled policy visits. With
+the config's ``init_from`` the student starts from that model (typically
+the teacher); else from its own initialisation. ``--scales 1`` (the default)
+is plain distillation.
 
 The training split of the config's sets is fitted and the held-out split
 decides which epoch is kept (the smallest held-out squared error); the
@@ -55,10 +69,12 @@ from learning.run_files import (
     save_best,
     settings_from_options,
 )
+from learning.train import start_weights
 from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, load_net
 from mrta_opt.bidders.shipped import model_aliases, shipped_models
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine
+from mrta_opt.errors import InvalidOptionError
 from mrta_opt.registry import check_int, check_number
 
 __all__ = [
@@ -70,6 +86,9 @@ __all__ = [
 ]
 
 LOG_FIELDS = ("epoch", "train_mse", "held_out_mse", "held_out_r2", "wall_s")
+
+#: episodes whose improvement weight is below this share of their world's best are dropped
+MIN_WEIGHT = 1e-3
 
 
 class Call(NamedTuple):
@@ -94,12 +113,27 @@ class DistillSettings:
     batch_worlds: int = 16
     seed: int = 1
     threads: int = 1
+    #: the scales of the teacher's correction tried on every world; ``(1.0,)``: plain distillation
+    scales: tuple[float, ...] = (1.0,)
+    #: eta points: how sharply the better scales of a world outweigh the others
+    temperature: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_worlds", "threads"):
             check_int("learning.distill", name, getattr(self, name), minimum=1)
         check_int("learning.distill", "seed", self.seed, minimum=0)
         check_number("learning.distill", "lr", self.lr, low=0.0, low_open=True)
+        check_number("learning.distill", "temperature", self.temperature, low=0.0,
+                     low_open=True)  # fmt: skip
+        if not isinstance(self.scales, tuple) or not self.scales:
+            raise InvalidOptionError(
+                f"learning.distill: scales must be a non-empty tuple of numbers, got "
+                f"{self.scales!r}"
+            )
+        for value in self.scales:
+            check_number("learning.distill", "scales", value, low=0.0)
+        if len(set(self.scales)) != len(self.scales):
+            raise InvalidOptionError(f"learning.distill: scales repeat a value: {self.scales!r}")
 
 
 class _RecordingBidder(NeuralBidder):
@@ -115,18 +149,25 @@ class _RecordingBidder(NeuralBidder):
 
 
 def record_calls(
-    net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld], *, max_rounds: int = 100
-) -> list[list[Call]]:
+    net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld], *, max_rounds: int = 100,
+    scale: float = 1.0, etas: list[float] | None = None,
+) -> list[list[Call]]:  # fmt: skip
     """Every network call of the bidder ``net`` (record ``doc``) in the engine, world by world.
 
-    A call that the load gate skips (its output would be 0) is not recorded.
+    With ``scale`` the network's output is multiplied by it before the bidder
+    uses it, and the recorded output is the scaled one. ``etas``, when
+    given, receives each world's optimality in percent (its optimum over the
+    cost of the allocation, bids alone). A call that the load gate skips
+    (its output would be 0) is not recorded.
     """
     asked: list[NDArray[np.intp]] = []
     calls: list[Call] = []
 
-    def hook(_module: Any, args: tuple[Any, ...], output: tuple[Any, ...]) -> None:
+    def hook(_module: Any, args: tuple[Any, ...], output: tuple[Any, ...]) -> tuple[Any, ...]:
+        g = output[0] * scale if scale != 1.0 else output[0]
         calls.append(Call(asked[-1], args[0].numpy().copy(), args[1].numpy().copy(),
-                          output[0].detach().numpy().copy()))  # fmt: skip
+                          g.detach().numpy().copy()))  # fmt: skip
+        return (g, *output[1:])
 
     bidder = _RecordingBidder(net, residual=doc["residual"], warp=doc["warp"],
                               obs_version=doc["obs_version"], asked=asked)  # fmt: skip
@@ -137,11 +178,48 @@ def record_calls(
         for world in worlds:
             asked.clear()
             calls.clear()
-            engine.reset(world.problem).run(max_rounds)
+            result = engine.reset(world.problem).run(max_rounds)
             out.append(list(calls))
+            if etas is not None:
+                etas.append(100.0 * world.optimum / world.problem.total_cost(result.routes))
     finally:
         handle.remove()
     return out
+
+
+def improved_episodes(
+    net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld],
+    scales: Sequence[float], temperature: float, *, max_rounds: int = 100,
+) -> tuple[list[list[Call]], list[float], dict[str, Any]]:  # fmt: skip
+    """The teacher's calls at every scale on every world, with their improvement weights.
+
+    Returns the episodes (world by world, scale by scale; those with no call
+    or a weight below :data:`MIN_WEIGHT` of their world's largest are left
+    out), their weights (``softmax(eta_s / temperature)`` over the world's
+    scales, summing to 1 per world) and a summary: the mean eta per scale,
+    and how often each scale was a world's best.
+    """
+    etas = np.zeros((len(worlds), len(scales)))
+    by_scale = []
+    for j, s in enumerate(scales):
+        got: list[float] = []
+        by_scale.append(record_calls(net, doc, worlds, max_rounds=max_rounds, scale=s, etas=got))
+        etas[:, j] = got
+    logits = (etas - etas.max(axis=1, keepdims=True)) / temperature
+    weights = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+    episodes, kept = [], []
+    for i in range(len(worlds)):
+        for j in range(len(scales)):
+            if by_scale[j][i] and weights[i, j] >= MIN_WEIGHT * weights[i].max():
+                episodes.append(by_scale[j][i])
+                kept.append(float(weights[i, j]))
+    best = np.bincount(etas.argmax(axis=1), minlength=len(scales)) if len(worlds) else etas[0]
+    summary = {
+        "scales": list(scales),
+        "mean_eta": [round(float(v), 4) for v in etas.mean(axis=0)] if len(worlds) else [],
+        "best_share": [round(float(v) / len(worlds), 4) for v in best] if len(worlds) else [],
+    }
+    return episodes, kept, summary
 
 
 def replay_error(net: BidNet, calls: Sequence[Call]) -> tuple[torch.Tensor, int]:
@@ -166,16 +244,22 @@ def replay_error(net: BidNet, calls: Sequence[Call]) -> tuple[torch.Tensor, int]
     return total, rows
 
 
-def _mean_error(net: BidNet, episodes: Sequence[list[Call]]) -> float:
+def _mean_error(net: BidNet, episodes: Sequence[list[Call]], weights: Sequence[float]) -> float:
     with torch.no_grad():
         parts = [replay_error(net, calls) for calls in episodes]
-    rows = sum(n for _, n in parts)
-    return float(sum(float(e) for e, _ in parts) / max(rows, 1))
+    rows = sum(w * n for w, (_, n) in zip(weights, parts))
+    return float(sum(w * float(e) for w, (e, _) in zip(weights, parts)) / max(rows, 1e-12))
 
 
-def _variance(episodes: Sequence[list[Call]]) -> float:
+def _variance(episodes: Sequence[list[Call]], weights: Sequence[float]) -> float:
     values = [c.output[c.real] for calls in episodes for c in calls]
-    return float(np.concatenate(values).var()) if values else 0.0
+    if not values:
+        return 0.0
+    w = np.concatenate([np.full(int(c.real.sum()), wt) for calls, wt in zip(episodes, weights)
+                        for c in calls])  # fmt: skip
+    x = np.concatenate(values).astype(np.float64)
+    mean = float((w * x).sum() / w.sum())
+    return float((w * (x - mean) ** 2).sum() / w.sum())
 
 
 def _teacher(teacher: str, cfg: TrainConfig) -> tuple[BidNet, dict[str, Any]]:
@@ -224,6 +308,7 @@ def run_distill(
     n_features = int(teacher_net.config["n_features"])
     torch.manual_seed(settings.seed)
     student = build_net(cfg.arch, n_features, **sizes)
+    start = start_weights(cfg, student)
     train, held, data = [], [], {}
     for name in cfg.datasets:
         loaded = load_worlds(name, cfg.data_dir)
@@ -235,8 +320,10 @@ def run_distill(
     torch.set_num_threads(settings.threads)
     try:
         t0 = time.perf_counter()
-        train_calls = [c for c in record_calls(teacher_net, doc, train) if c]
-        held_calls = [c for c in record_calls(teacher_net, doc, held) if c]
+        train_calls, train_w, improved = improved_episodes(
+            teacher_net, doc, train, settings.scales, settings.temperature)
+        held_calls, held_w, _ = improved_episodes(
+            teacher_net, doc, held, settings.scales, settings.temperature)  # fmt: skip
         if not train_calls or not held_calls:
             raise ValueError(
                 "the teacher's network never ran on the config's training or held-out worlds "
@@ -246,24 +333,32 @@ def run_distill(
             "method": "distill", "config": cfg.to_dict(), "distill": dataclasses.asdict(settings),
             "teacher": {"model": model_aliases().get(teacher, {}).get("model", teacher),
                         "weights_sha256": doc.get("weights_sha256")},
-            "seed": settings.seed, "commit": git_commit(), "data": data,
-            "worlds": {"train": len(train_calls), "held_out": len(held_calls)},
+            "seed": settings.seed, "commit": git_commit(), "data": data, "init_from": start,
+            "worlds": {"train": len(train), "held_out": len(held),
+                       "train_episodes": len(train_calls), "held_out_episodes": len(held_calls)},
+            **({"improvement": improved} if settings.scales != (1.0,) else {}),
         }}  # fmt: skip
         out.mkdir(parents=True, exist_ok=True)
-        _fit(student, train_calls, held_calls, settings, out, record, doc, t0)
+        _fit(student, (train_calls, train_w), (held_calls, held_w), settings, out, record, doc,
+             t0)  # fmt: skip
     finally:
         torch.set_num_threads(threads)
     return out
 
 
-def _fit(student: BidNet, train: list[list[Call]], held: list[list[Call]],
+Weighted = tuple[list[list[Call]], list[float]]
+
+
+def _fit(student: BidNet, train_set: Weighted, held_set: Weighted,
          settings: DistillSettings, out: Path, record: dict[str, Any], doc: dict[str, Any],
          t0: float) -> None:  # fmt: skip
-    """Adam with a cosine-annealed rate; keep the epoch with the least held-out error."""
+    """Adam with a cosine-annealed rate on the weighted squared error; keep the epoch with
+    the least held-out error."""
+    (train, train_w), (held, held_w) = train_set, held_set
     rng = np.random.default_rng(settings.seed)
     optimiser = torch.optim.Adam(student.parameters(), lr=settings.lr)
     schedule = torch.optim.lr_scheduler.CosineAnnealingLR(optimiser, settings.epochs)
-    variance = _variance(held)
+    variance = _variance(held, held_w)
     best = float("inf")
     for epoch in range(1, settings.epochs + 1):
         student.train()
@@ -271,20 +366,20 @@ def _fit(student: BidNet, train: list[list[Call]], held: list[list[Call]],
         order = rng.permutation(len(train))
         for start in range(0, len(order), settings.batch_worlds):
             batch = order[start : start + settings.batch_worlds]
-            parts = [replay_error(student, train[i]) for i in batch]
-            total = sum((e for e, _ in parts), torch.zeros(()))
-            rows = sum(n for _, n in parts)
+            parts = [(train_w[i], replay_error(student, train[i])) for i in batch]
+            total = sum((w * e for w, (e, _) in parts), torch.zeros(()))
+            rows = sum(w * n for w, (_, n) in parts)
             optimiser.zero_grad()
-            (total / max(rows, 1)).backward()
+            (total / max(rows, 1e-12)).backward()
             torch.nn.utils.clip_grad_norm_(student.parameters(), 1.0)
             optimiser.step()
             sq, n_rows = sq + float(total.detach()), n_rows + rows
         schedule.step()
         student.eval()
-        held_mse = _mean_error(student, held)
+        held_mse = _mean_error(student, held, held_w)
         r2 = 1.0 - held_mse / variance if variance > 0 else float("nan")
         append_csv(out / "log.csv", LOG_FIELDS, {
-            "epoch": epoch, "train_mse": sq / max(n_rows, 1), "held_out_mse": held_mse,
+            "epoch": epoch, "train_mse": sq / max(n_rows, 1e-12), "held_out_mse": held_mse,
             "held_out_r2": r2, "wall_s": time.perf_counter() - t0,
         })  # fmt: skip
         if held_mse < best:

@@ -99,12 +99,24 @@ def save_best(run_dir: Path, net: BidNet, *, residual: bool, warp: bool, obs_ver
 Settings = TypeVar("Settings")
 
 
+def _numbers(text: str) -> tuple[float, ...]:
+    """A comma-separated list of numbers, for an option whose default is a tuple."""
+    try:
+        return tuple(float(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}") from None  # fmt: skip
+
+
 def add_settings_options(parser: argparse.ArgumentParser, settings: type[Any]) -> None:
-    """A ``--name`` option for every field of the dataclass ``settings``, with its default."""
+    """A ``--name`` option for every field of the dataclass ``settings``, with its default
+    (a tuple field reads comma-separated numbers)."""
     defaults = settings()
     for field in dataclasses.fields(settings):
-        parser.add_argument(f"--{field.name.replace('_', '-')}", type=type(field.default),
-                            default=getattr(defaults, field.name))  # fmt: skip
+        default = getattr(defaults, field.name)
+        kind = _numbers if isinstance(default, tuple) else type(default)
+        parser.add_argument(f"--{field.name.replace('_', '-')}", type=kind,
+                            default=default)  # fmt: skip
 
 
 def settings_from_options(args: argparse.Namespace, settings: type[Settings]) -> Settings:

@@ -10,7 +10,13 @@ import torch
 
 import mrta_opt
 from learning.data import TrainingWorld
-from learning.distill import DistillSettings, record_calls, replay_error, run_distill
+from learning.distill import (
+    DistillSettings,
+    improved_episodes,
+    record_calls,
+    replay_error,
+    run_distill,
+)
 from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of, load_net, save_model
 from mrta_opt.errors import InvalidOptionError
 
@@ -76,11 +82,50 @@ def test_a_closed_load_gate_records_nothing():
 @pytest.mark.parametrize(
     ("key", "value"),
     [("epochs", 0), ("lr", 0.0), ("lr", float("nan")), ("batch_worlds", 0), ("seed", -1),
-     ("threads", 0), ("epochs", 2.5)],
+     ("threads", 0), ("epochs", 2.5), ("scales", ()), ("scales", (1.0, -0.5)),
+     ("scales", (1.0, 1.0)), ("scales", [1.0]), ("scales", (float("nan"),)),
+     ("temperature", 0.0)],
 )  # fmt: skip
 def test_bad_settings_are_refused_naming_them(key, value):
     with pytest.raises(InvalidOptionError, match=key):
         DistillSettings(**{key: value})
+
+
+def _solved(seed):
+    p = mrta_opt.worlds.random_problem(5, 12, seed=seed, capacity="tight")
+    best = mrta_opt.solve(p, "milp")
+    return TrainingWorld(p, float(best.cost), None, "test")
+
+
+def test_a_scaled_correction_bids_as_the_scaled_bidder_and_scale_0_is_warped():
+    teacher = _teacher()
+    worlds = [_solved(seed) for seed in (3, 4, 7)]
+    scales = (0.0, 1.0, 2.0)
+    episodes, weights, summary = improved_episodes(teacher, DOC, worlds, scales, 1.0)
+    # the recorded etas are the engine's own: scale 0 is warped CBBA, scale 1 the teacher
+    for s, eta in zip(scales, summary["mean_eta"]):
+        if s == 0.0:
+            bidder = "warped"
+        else:
+            scaled = _teacher()  # the teacher with its last layer times s: exactly s g (s = 2)
+            with torch.no_grad():
+                scaled.head[-1].weight.mul_(s)
+                scaled.head[-1].bias.mul_(s)
+            bidder = NeuralBidder(scaled, obs_version="phi-v4")
+        costs = [mrta_opt.solve(w.problem, "cbba", improve="none", bidder=bidder).cost
+                 for w in worlds]  # fmt: skip
+        assert eta == pytest.approx(
+            sum(100 * w.optimum / c for w, c in zip(worlds, costs)) / len(worlds), abs=1e-3)
+    assert len(set(summary["mean_eta"])) == 3  # the scale changes the allocations
+    assert sum(summary["best_share"]) == pytest.approx(1.0)
+    # every world's weights sum to 1 (an episode left out weighs almost nothing)
+    assert len(episodes) == len(weights) and sum(weights) == pytest.approx(len(worlds), abs=1e-2)
+    # the labels are the scaled outputs: scale 0's calls all ask for no correction
+    zero_calls = record_calls(teacher, DOC, worlds[:1], scale=0.0)[0]
+    assert zero_calls and all(not c.output.any() for c in zero_calls)
+    one = record_calls(teacher, DOC, worlds[:1])[0]
+    two = record_calls(teacher, DOC, worlds[:1], scale=2.0)[0]
+    assert two[0].output == pytest.approx(2 * one[0].output, rel=1e-5)  # the same first call
 
 
 @pytest.fixture(scope="module")
@@ -120,6 +165,27 @@ def test_a_distillation_run_writes_a_student_that_learned_the_teacher(distill_in
         run_distill(config, str(teacher), run, settings)
 
 
+def test_an_improvement_run_starts_from_init_from_and_records_its_scales(distill_inputs):
+    config, teacher, root = distill_inputs
+    own = root / "improve.toml"
+    own.write_text(config.read_text().replace(
+        "[net]\nhidden = 8", f'init_from = "{teacher}"\n[net]\nhidden = 12'))  # fmt: skip
+    settings = DistillSettings(epochs=1, lr=1e-9, batch_worlds=2, scales=(0.0, 1.0))
+    run = run_distill(own, str(teacher), root / "improved", settings)
+    doc = json.loads((run / "best.json").read_text())
+    record = doc["training"]
+    assert record["init_from"]["weights_sha256"] == json.loads(
+        (root / "teacher.json").read_text())["weights_sha256"]  # fmt: skip
+    assert record["improvement"]["scales"] == [0.0, 1.0]
+    assert sum(record["improvement"]["best_share"]) == pytest.approx(1.0)
+    assert record["worlds"]["train_episodes"] >= record["worlds"]["train"] - 1
+    # it started at the teacher's weights (at a vanishing rate it has not moved from them)
+    student, _ = load_net(run / "best.pt")
+    start, _ = load_net(teacher)
+    for mine, theirs in zip(student.state_dict().values(), start.state_dict().values()):
+        assert torch.allclose(mine, theirs, atol=1e-6)
+
+
 def test_a_student_must_read_its_teachers_observation(distill_inputs, tmp_path):
     config = distill_inputs[0]
     other, _ = save_model(build_net("lstm", len(features_of("phi-v5")), hidden=4),
@@ -135,6 +201,11 @@ def test_the_command_reports_bad_input_in_one_line(distill_inputs, capsys):
     args = ["--config", str(config), "--teacher", str(teacher), "--out-dir", str(root / "cli")]
     assert main([*args, "--epochs", "0"]) == 2
     assert "error: learning.distill: option epochs=0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*args, "--scales", "0,one"])
+    assert "comma-separated numbers" in capsys.readouterr().err
+    assert main([*args, "--scales", "1,1"]) == 2
+    assert "scales repeat" in capsys.readouterr().err
     assert main([*args[:3], "no-such-model", *args[4:]]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no-such-model" in err
