@@ -5,7 +5,7 @@
     python -m learning.distill --config learning/configs/set_transformer-gated-distilled.toml \\
         --teacher lstm-gated-report --out-dir runs/distill/st [--epochs 20] [--lr 1e-3] \\
         [--batch-worlds 16] [--seed 1] [--threads 1] [--data-dir mrta-datasets] \\
-        [--scales 1] [--temperature 1]
+        [--scales 1] [--temperature 1] [--choose-scale world]
 
 The teacher, a trained bidder, runs in the CBBA engine (bids alone,
 ``improve="none"``) on every world of the config's training sets; each call
@@ -25,7 +25,12 @@ world's scales (``eta_s``: the optimality of the allocation, bids alone, in
 percent). The student learns, from what it observes, how far to trust the
 teacher's correction on each kind of world: a step of policy improvement by
 reward-weighted imitation (Peters & Schaal 2007, "Reinforcement learning by
-reward-weighted regression"), on the states each scaled policy visits. With
+reward-weighted regression"), on the states each scaled policy visits.
+With ``--choose-scale set`` each training set takes its one best scale
+instead (the highest mean eta on its training worlds, or with
+``--choose-scale set-median`` the highest median paired difference against
+warped CBBA, scale 0; its held-out worlds take the same), which labels
+every state of a kind of world alike. With
 the config's ``init_from`` the student starts from that model (typically
 the teacher); else from its own initialisation. ``--scales 1`` (the default)
 is plain distillation.
@@ -117,6 +122,10 @@ class DistillSettings:
     scales: tuple[float, ...] = (1.0,)
     #: eta points: how sharply the better scales of a world outweigh the others
     temperature: float = 1.0
+    #: ``"world"``: each world weighs its scales by its own etas; ``"set"``: each training
+    #: set takes its one best scale by mean eta on its training worlds; ``"set-median"``:
+    #: by the median paired difference against warped CBBA (scale 0, which must be tried)
+    choose_scale: str = "world"
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_worlds", "threads"):
@@ -132,6 +141,16 @@ class DistillSettings:
             )
         for value in self.scales:
             check_number("learning.distill", "scales", value, low=0.0)
+        if self.choose_scale not in ("world", "set", "set-median"):
+            raise InvalidOptionError(
+                f"learning.distill: option choose_scale={self.choose_scale!r} is invalid; "
+                "known: world, set, set-median"
+            )
+        if self.choose_scale == "set-median" and 0.0 not in self.scales:
+            raise InvalidOptionError(
+                "learning.distill: choose_scale='set-median' compares with warped CBBA, "
+                f"scale 0, so scales must hold 0; got {self.scales!r}"
+            )
         if len(set(self.scales)) != len(self.scales):
             raise InvalidOptionError(f"learning.distill: scales repeat a value: {self.scales!r}")
 
@@ -189,15 +208,23 @@ def record_calls(
 
 def improved_episodes(
     net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld],
-    scales: Sequence[float], temperature: float, *, max_rounds: int = 100,
+    scales: Sequence[float], temperature: float, *, per_set: bool = False,
+    by_median: bool = False, chosen: dict[str, float] | None = None, max_rounds: int = 100,
 ) -> tuple[list[list[Call]], list[float], dict[str, Any]]:  # fmt: skip
     """The teacher's calls at every scale on every world, with their improvement weights.
 
+    Per world (default), the weights are ``softmax(eta_s / temperature)`` over
+    the world's scales. With ``per_set`` every world of a set (its
+    ``source``) takes the one scale with the highest mean eta on that set's
+    worlds here (``by_median``: the highest median paired difference against
+    scale 0, warped CBBA, which must be among ``scales``; ties go to the
+    scale nearest 1), or the scale ``chosen`` names for the set (a choice
+    made on another split), with weight 1.
+
     Returns the episodes (world by world, scale by scale; those with no call
     or a weight below :data:`MIN_WEIGHT` of their world's largest are left
-    out), their weights (``softmax(eta_s / temperature)`` over the world's
-    scales, summing to 1 per world) and a summary: the mean eta per scale,
-    and how often each scale was a world's best.
+    out), their weights (summing to 1 per world) and a summary: per set, its
+    worlds, the mean eta per scale and, with ``per_set``, the scale chosen.
     """
     etas = np.zeros((len(worlds), len(scales)))
     by_scale = []
@@ -205,21 +232,35 @@ def improved_episodes(
         got: list[float] = []
         by_scale.append(record_calls(net, doc, worlds, max_rounds=max_rounds, scale=s, etas=got))
         etas[:, j] = got
-    logits = (etas - etas.max(axis=1, keepdims=True)) / temperature
-    weights = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
+    sources = sorted({w.source for w in worlds})
+    rows = {name: np.array([w.source == name for w in worlds]) for name in sources}
+    sets: dict[str, Any] = {
+        name: {"worlds": int(m.sum()), "mean_eta": [round(float(v), 4) for v in etas[m].mean(0)]}
+        for name, m in rows.items()
+    }
+    if per_set:
+        picks = dict(chosen or {})
+        for name, m in rows.items():
+            if by_median:  # the choice rule's statistic: the median paired Δ against warped
+                warped = etas[m][:, list(scales).index(0.0)]
+                merit = np.median(etas[m] - warped[:, None], axis=0)
+                sets[name]["median_delta"] = [round(float(v), 4) for v in merit]
+            else:
+                merit = etas[m].mean(0)
+            best = max(range(len(scales)), key=lambda j: (merit[j], -abs(scales[j] - 1.0)))
+            picks.setdefault(name, float(scales[best]))
+            sets[name]["scale"] = picks[name]
+        weights = np.array([[float(s == picks[w.source]) for s in scales] for w in worlds])
+    else:
+        logits = (etas - etas.max(axis=1, keepdims=True)) / temperature
+        weights = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)
     episodes, kept = [], []
     for i in range(len(worlds)):
         for j in range(len(scales)):
             if by_scale[j][i] and weights[i, j] >= MIN_WEIGHT * weights[i].max():
                 episodes.append(by_scale[j][i])
                 kept.append(float(weights[i, j]))
-    best = np.bincount(etas.argmax(axis=1), minlength=len(scales)) if len(worlds) else etas[0]
-    summary = {
-        "scales": list(scales),
-        "mean_eta": [round(float(v), 4) for v in etas.mean(axis=0)] if len(worlds) else [],
-        "best_share": [round(float(v) / len(worlds), 4) for v in best] if len(worlds) else [],
-    }
-    return episodes, kept, summary
+    return episodes, kept, {"scales": list(scales), "sets": sets}
 
 
 def replay_error(net: BidNet, calls: Sequence[Call]) -> tuple[torch.Tensor, int]:
@@ -320,10 +361,14 @@ def run_distill(
     torch.set_num_threads(settings.threads)
     try:
         t0 = time.perf_counter()
+        choice = {"per_set": settings.choose_scale != "world",
+                  "by_median": settings.choose_scale == "set-median"}  # fmt: skip
         train_calls, train_w, improved = improved_episodes(
-            teacher_net, doc, train, settings.scales, settings.temperature)
+            teacher_net, doc, train, settings.scales, settings.temperature, **choice)
+        picks = {k: v["scale"] for k, v in improved["sets"].items() if "scale" in v}
         held_calls, held_w, _ = improved_episodes(
-            teacher_net, doc, held, settings.scales, settings.temperature)  # fmt: skip
+            teacher_net, doc, held, settings.scales, settings.temperature, **choice,
+            chosen=picks)  # fmt: skip
         if not train_calls or not held_calls:
             raise ValueError(
                 "the teacher's network never ran on the config's training or held-out worlds "

@@ -84,7 +84,7 @@ def test_a_closed_load_gate_records_nothing():
     [("epochs", 0), ("lr", 0.0), ("lr", float("nan")), ("batch_worlds", 0), ("seed", -1),
      ("threads", 0), ("epochs", 2.5), ("scales", ()), ("scales", (1.0, -0.5)),
      ("scales", (1.0, 1.0)), ("scales", [1.0]), ("scales", (float("nan"),)),
-     ("temperature", 0.0)],
+     ("temperature", 0.0), ("choose_scale", "task"), ("choose_scale", "set-median")],
 )  # fmt: skip
 def test_bad_settings_are_refused_naming_them(key, value):
     with pytest.raises(InvalidOptionError, match=key):
@@ -103,7 +103,7 @@ def test_a_scaled_correction_bids_as_the_scaled_bidder_and_scale_0_is_warped():
     scales = (0.0, 1.0, 2.0)
     episodes, weights, summary = improved_episodes(teacher, DOC, worlds, scales, 1.0)
     # the recorded etas are the engine's own: scale 0 is warped CBBA, scale 1 the teacher
-    for s, eta in zip(scales, summary["mean_eta"]):
+    for s, eta in zip(scales, summary["sets"]["test"]["mean_eta"]):
         if s == 0.0:
             bidder = "warped"
         else:
@@ -116,10 +116,25 @@ def test_a_scaled_correction_bids_as_the_scaled_bidder_and_scale_0_is_warped():
                  for w in worlds]  # fmt: skip
         assert eta == pytest.approx(
             sum(100 * w.optimum / c for w, c in zip(worlds, costs)) / len(worlds), abs=1e-3)
-    assert len(set(summary["mean_eta"])) == 3  # the scale changes the allocations
-    assert sum(summary["best_share"]) == pytest.approx(1.0)
+    assert len(set(summary["sets"]["test"]["mean_eta"])) == 3  # the scale changes allocations
     # every world's weights sum to 1 (an episode left out weighs almost nothing)
     assert len(episodes) == len(weights) and sum(weights) == pytest.approx(len(worlds), abs=1e-2)
+    # per set: the set's best mean scale for every world, weight 1; or the scale given
+    means = summary["sets"]["test"]["mean_eta"]
+    eps, w_set, by_set = improved_episodes(teacher, DOC, worlds, scales, 1.0, per_set=True)
+    assert by_set["sets"]["test"]["scale"] == scales[means.index(max(means))]
+    assert w_set == [1.0] * len(worlds) == [1.0] * len(eps)
+    eps, _, forced = improved_episodes(teacher, DOC, worlds, scales, 1.0, per_set=True,
+                                       chosen={"test": 0.0})  # fmt: skip
+    assert forced["sets"]["test"]["scale"] == 0.0
+    # by the median paired difference against scale 0 (warped), ties to the scale nearest 1
+    _, _, med = improved_episodes(teacher, DOC, worlds, scales, 1.0, per_set=True, by_median=True)
+    deltas = med["sets"]["test"]["median_delta"]
+    assert deltas[0] == 0.0
+    best = max(deltas)
+    assert med["sets"]["test"]["scale"] == min(
+        (s for s, d in zip(scales, deltas) if d == best), key=lambda s: abs(s - 1.0))
+    assert all(not c.output.any() for calls in eps for c in calls)
     # the labels are the scaled outputs: scale 0's calls all ask for no correction
     zero_calls = record_calls(teacher, DOC, worlds[:1], scale=0.0)[0]
     assert zero_calls and all(not c.output.any() for c in zero_calls)
@@ -177,7 +192,8 @@ def test_an_improvement_run_starts_from_init_from_and_records_its_scales(distill
     assert record["init_from"]["weights_sha256"] == json.loads(
         (root / "teacher.json").read_text())["weights_sha256"]  # fmt: skip
     assert record["improvement"]["scales"] == [0.0, 1.0]
-    assert sum(record["improvement"]["best_share"]) == pytest.approx(1.0)
+    (name,) = record["improvement"]["sets"]
+    assert record["improvement"]["sets"][name]["worlds"] == record["worlds"]["train"]
     assert record["worlds"]["train_episodes"] >= record["worlds"]["train"] - 1
     # it started at the teacher's weights (at a vanishing rate it has not moved from them)
     student, _ = load_net(run / "best.pt")
