@@ -251,6 +251,8 @@ def improved_episodes(
             picks.setdefault(name, float(scales[best]))
             sets[name]["scale"] = picks[name]
         weights = np.array([[float(s == picks[w.source]) for s in scales] for w in worlds])
+    elif len(scales) == 1:  # plain distillation: nothing to weigh (nor an optimum needed)
+        weights = np.ones_like(etas)
     else:
         logits = (etas - etas.max(axis=1, keepdims=True)) / temperature
         weights = np.exp(logits) / np.exp(logits).sum(axis=1, keepdims=True)

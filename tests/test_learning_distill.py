@@ -74,6 +74,13 @@ def test_the_recorded_calls_are_the_bidders_own():
     assert [c.agents.tolist() for c in again] == [c.agents.tolist() for c in calls]
 
 
+def test_one_scale_keeps_every_call_at_weight_one_without_an_optimum():
+    worlds = [_world(3), _world(4)]  # no optimum known
+    episodes, weights, _ = improved_episodes(_teacher(), DOC, worlds, (1.0,), 1.0)
+    assert weights == [1.0, 1.0]
+    assert [len(e) for e in episodes] == [len(e) for e in record_calls(_teacher(), DOC, worlds)]
+
+
 def test_a_closed_load_gate_records_nothing():
     loose = _world(5, capacity="loose")
     assert record_calls(_teacher(), DOC, [loose]) == [[]]
