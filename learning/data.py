@@ -67,6 +67,16 @@ _FAMILY_SELECTION: tuple[tuple[str, int], ...] = tuple(
 #: (family, agents) of the training sets of layouts besides the paper's square
 _FAMILY_TRAINING: tuple[tuple[str, int], ...] = (("clustered", 10), ("clustered", 20))
 
+
+
+def _layout_set(family: str, n_agents: int, n_worlds: int, offset: int
+                ) -> Callable[[], list[Problem]]:  # fmt: skip
+    """The generator of a tight set of ``family`` worlds, on a seed of its own per
+    ``offset``, family and size."""
+    seed = _SEED + offset + 50 * worlds.WORLD_FAMILIES.index(family) + n_agents
+    return lambda: worlds.family_set(family, n_agents, n_worlds, seed=seed, capacity="tight")
+
+
 #: named training sets: name -> generator of its worlds
 TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "paper-training": lambda: worlds.training_set(1000),
@@ -80,15 +90,9 @@ TRAINING_SETS: dict[str, Callable[[], list[Problem]]] = {
     "select-5-tight": lambda: worlds.validation_set(5, 300, seed=_SEED + 505, capacity="tight"),
     **{name: (lambda n=n: worlds.validation_set(n, 150, seed=_SEED + 500 + n, capacity="tight"))
        for name, n in zip(("select-10-tight", "select-15-tight", "select-20-tight"), (10, 15, 20))},
-    **{f"select-{family}-{n}-tight": (
-        lambda family=family, n=n: worlds.family_set(
-            family, n, 100, seed=_SEED + 600 + 50 * worlds.WORLD_FAMILIES.index(family) + n,
-            capacity="tight"))
+    **{f"select-{family}-{n}-tight": _layout_set(family, n, 100, 600)
        for family, n in _FAMILY_SELECTION},
-    **{f"train-{family}-{n}-tight": (
-        lambda family=family, n=n: worlds.family_set(
-            family, n, 150, seed=_SEED + 800 + 50 * worlds.WORLD_FAMILIES.index(family) + n,
-            capacity="tight"))
+    **{f"train-{family}-{n}-tight": _layout_set(family, n, 150, 800)
        for family, n in _FAMILY_TRAINING},
 }  # fmt: skip
 
