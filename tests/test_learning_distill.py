@@ -134,6 +134,7 @@ def test_a_scaled_correction_bids_as_the_scaled_bidder_and_scale_0_is_warped():
     eps, _, forced = improved_episodes(teacher, DOC, worlds, scales, 1.0, per_set=True,
                                        chosen={"test": 0.0})  # fmt: skip
     assert forced["sets"]["test"]["scale"] == 0.0
+    assert all(not c.output.any() for calls in eps for c in calls)
     # by the median paired difference against scale 0 (warped), ties to the scale nearest 1
     _, _, med = improved_episodes(teacher, DOC, worlds, scales, 1.0, per_set=True, by_median=True)
     deltas = med["sets"]["test"]["median_delta"]
@@ -141,7 +142,6 @@ def test_a_scaled_correction_bids_as_the_scaled_bidder_and_scale_0_is_warped():
     best = max(deltas)
     assert med["sets"]["test"]["scale"] == min(
         (s for s, d in zip(scales, deltas) if d == best), key=lambda s: abs(s - 1.0))
-    assert all(not c.output.any() for calls in eps for c in calls)
     # the labels are the scaled outputs: scale 0's calls all ask for no correction
     zero_calls = record_calls(teacher, DOC, worlds[:1], scale=0.0)[0]
     assert zero_calls and all(not c.output.any() for c in zero_calls)
