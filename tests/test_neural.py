@@ -27,6 +27,7 @@ from mrta_opt.bidders.neural import (
 )
 from mrta_opt.consensus import CbbaEngine, step_many
 from mrta_opt.errors import ModelFormatError
+from mrta_opt.problem import Problem
 
 ARCHS = sorted(ARCHITECTURES)
 
@@ -56,6 +57,23 @@ def test_observation_shape_and_names():
     assert np.isfinite(obs.features).all()
     # tasks in the bundle are closed: no bid
     assert (obs.open == ~engine.state.in_bundle).all()
+
+
+def test_neighbour_features_break_distance_ties_by_index():
+    # a 3 x 3 grid: the centre task (4) has four neighbours at distance 1; the nearest three,
+    # ties to the lower index, are 1, 3 and 5; agent 0 believes it holds 1 and 5 and that
+    # agent 1 holds 7, which tells that set from every other three of the four
+    grid = [[float(x), float(y)] for y in range(3) for x in range(3)]
+    p = Problem(agents=[[10, 10], [20, 20]], tasks=grid, capacity=5)
+    engine = CbbaEngine("warped").reset(p)
+    engine.state.z[0, [1, 5]] = 0
+    engine.state.z[0, 7] = 1
+    obs = observe(engine.observe([0]))
+    col = FEATURES.index
+    assert obs.features[0, 4, col("neighbours_mine")] == pytest.approx(2 / 3)
+    assert obs.features[0, 4, col("neighbours_free")] == pytest.approx(1 / 3)
+    np.testing.assert_allclose(obs.features[0, :, col("nearest_task")], 1.0 / obs.scale,
+                               rtol=1e-6)  # fmt: skip
 
 
 @pytest.mark.parametrize("seed", range(5))

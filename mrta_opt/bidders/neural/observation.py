@@ -193,7 +193,7 @@ _neighbour_cache: list[tuple[object, NDArray[np.intp]]] = []
 
 
 def _neighbour_table(task_dist: NDArray[np.float64]) -> NDArray[np.intp]:
-    """Indices of each task's nearest other tasks, ``(n_tasks, k)`` (k may be 0).
+    """Indices of each task's nearest other tasks, nearest first, ``(n_tasks, k)`` (k may be 0).
 
     The last world's table is kept, compared by the identity of its
     (read-only, cached) distance matrix."""
@@ -205,7 +205,9 @@ def _neighbour_table(task_dist: NDArray[np.float64]) -> NDArray[np.intp]:
     if k <= 0:
         return np.zeros((n, 0), dtype=np.intp)
     d = task_dist + np.diag(np.full(n, np.inf))
-    table = np.argpartition(d, k - 1, axis=1)[:, :k]
+    # a stable sort: the nearest k, ties to the lower index, the same on every CPU (numpy
+    # leaves the order within argpartition's first k undefined, and its paths differ by CPU)
+    table = np.argsort(d, axis=1, kind="stable")[:, :k]
     _neighbour_cache[:] = [(task_dist, table)]
     return table
 
