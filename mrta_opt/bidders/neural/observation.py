@@ -30,6 +30,12 @@ version):
     heard through the bid report, an extension of the consensus message
     (:mod:`mrta_opt.consensus.bid_report`; a bidder reading this version
     asks the engine for it, see :func:`message_of`).
+``phi-v6`` (:data:`LAYOUT_OBS_VERSION`)
+    ``phi-v5`` plus :data:`LAYOUT_FEATURES`, which say how the tasks lie: how
+    clumped they are, how crowded each task's neighbourhood is and how far
+    the agent's own start is from its nearest task, each against the spacing
+    of uniformly scattered tasks. They read only the public task positions and
+    the agent's own start.
 ``phi-v1``, ``phi-v2`` (:data:`LEGACY_OBS_VERSIONS`)
     The same columns as ``phi-v3`` and ``phi-v4``, but the bid-valued
     features are the bids divided by ``S``, constant included: ``C / S`` is
@@ -51,6 +57,8 @@ from mrta_opt.bidders.view import LocalView
 
 __all__ = [
     "FEATURES",
+    "LAYOUT_FEATURES",
+    "LAYOUT_OBS_VERSION",
     "LEGACY_OBS_VERSIONS",
     "MESSAGE_FEATURES",
     "MESSAGE_OBS_VERSION",
@@ -65,11 +73,13 @@ __all__ = [
     "message_of",
     "observe",
     "observe_many",
+    "uniform_spacing",
 ]
 
 OBS_VERSION = "phi-v3"
 TEAM_OBS_VERSION = "phi-v4"
 MESSAGE_OBS_VERSION = "phi-v5"
+LAYOUT_OBS_VERSION = "phi-v6"
 #: the earlier versions of :data:`OBS_VERSION` and :data:`TEAM_OBS_VERSION`, whose
 #: bid-valued features depend on the unit of length (kept so old models load)
 LEGACY_OBS_VERSIONS: dict[str, str] = {"phi-v1": OBS_VERSION, "phi-v2": TEAM_OBS_VERSION}
@@ -113,15 +123,25 @@ MESSAGE_FEATURES: tuple[str, ...] = (
     "runner_up_lead",  # my claim (a task I hold) or warped bid minus that runner-up (0: none)
 )
 
+#: the columns ``phi-v6`` adds after ``phi-v5``'s; each length is divided by the spacing
+#: ``0.5 sqrt(A / N_t)`` that uniformly scattered tasks would have (``A``: the area of the
+#: tasks' bounding box), so 1 reads "as if uniform" on any workspace and size
+LAYOUT_FEATURES: tuple[str, ...] = (
+    "task_clumping",  # mean nearest-task distance over the uniform spacing (Clark-Evans ratio)
+    "task_isolation",  # the task's nearest-task distance over the uniform spacing
+    "start_remoteness",  # my start's distance to its nearest task over the uniform spacing
+)  # each clipped at 10
+
 #: observation version -> its feature names
 OBS_VERSIONS: dict[str, tuple[str, ...]] = {
     OBS_VERSION: FEATURES,
     TEAM_OBS_VERSION: FEATURES + TEAM_FEATURES,
     MESSAGE_OBS_VERSION: FEATURES + TEAM_FEATURES + MESSAGE_FEATURES,
+    LAYOUT_OBS_VERSION: FEATURES + TEAM_FEATURES + MESSAGE_FEATURES + LAYOUT_FEATURES,
     "phi-v1": FEATURES,
     "phi-v2": FEATURES + TEAM_FEATURES,
 }
-_TEAM_VERSIONS = frozenset({TEAM_OBS_VERSION, "phi-v2", MESSAGE_OBS_VERSION})
+_TEAM_VERSIONS = frozenset({TEAM_OBS_VERSION, "phi-v2", MESSAGE_OBS_VERSION, LAYOUT_OBS_VERSION})
 
 
 def features_of(version: str) -> tuple[str, ...]:
@@ -142,12 +162,13 @@ def features_of(version: str) -> tuple[str, ...]:
 
 def message_of(version: str) -> str:
     """The consensus message a bidder reading observation ``version`` needs:
-    ``"bid_report"`` for ``phi-v5``, else ``"standard"``."""
+    ``"bid_report"`` for ``phi-v5`` and ``phi-v6``, else ``"standard"``."""
     return "bid_report" if "runner_up_bid" in features_of(version) else "standard"
 
 
 _NEIGHBOURS = 3
 _CLIP = 4.0  # lengths beyond 4 diagonals (the inf of tasks on the path) are clipped
+_SPACINGS_CLIP = 10.0  # the layout features' ratios to the uniform spacing are clipped here
 
 
 class Observation:
@@ -237,7 +258,8 @@ def observe(
         own bids (:class:`~mrta_opt.bidders.WarpedBidder`) are the base.
     version : str
         ``"phi-v3"`` (default), ``"phi-v4"`` (adds :data:`TEAM_FEATURES`) or
-        ``"phi-v5"`` (adds :data:`MESSAGE_FEATURES` too); ``"phi-v1"`` and
+        ``"phi-v5"`` (adds :data:`MESSAGE_FEATURES` too), ``"phi-v6"`` (adds
+        :data:`LAYOUT_FEATURES` too); ``"phi-v1"`` and
         ``"phi-v2"`` are the unit-dependent predecessors of v3 and v4.
     """
     names = features_of(version)
@@ -314,7 +336,32 @@ def observe(
         own = np.where(mine, view.y, np.where(open_, warped, np.nan))
         lead = np.where(heard & np.isfinite(own), (own - runner_up) / s, 0.0)
         put("runner_up_lead", np.clip(lead, -_CLIP, _CLIP))
+    if "task_clumping" in names:
+        _layout_features(view, put)
     return Observation(feats, real, open_, score, last, s)
+
+
+def uniform_spacing(tasks: NDArray[np.float64]) -> float:
+    """``0.5 sqrt(A / N_t)``: the mean nearest-neighbour distance of ``N_t`` points
+    scattered uniformly over the tasks' bounding box, of area ``A`` (Clark and Evans
+    1954). Tasks on one line or one point get a floor of a millionth of their extent."""
+    extent = tasks.max(axis=0) - tasks.min(axis=0)
+    floor = 1e-6 * float(np.hypot(*extent)) if tasks.shape[0] > 1 else 0.0
+    area = max(float(extent[0] * extent[1]), floor * floor)
+    return 0.5 * np.sqrt(area / tasks.shape[0]) if area > 0 else 0.0
+
+
+def _layout_features(view: LocalView, put: Callable[[str, NDArray[Any] | float], None]) -> None:
+    """:data:`LAYOUT_FEATURES` (all 0 where the tasks are one point or only one)."""
+    n = view.n_tasks
+    spacing = uniform_spacing(view.tasks)
+    if n < 2 or spacing <= 0:
+        return
+    nearest = (view.task_dist + np.diag(np.full(n, np.inf))).min(axis=1)
+    put("task_clumping", min(float(nearest.mean()) / spacing, _SPACINGS_CLIP))
+    put("task_isolation", np.minimum(nearest / spacing, _SPACINGS_CLIP)[None, :])
+    remote = view.dist_to_tasks.min(axis=1) / spacing
+    put("start_remoteness", np.minimum(remote, _SPACINGS_CLIP)[:, None])
 
 
 def _team_features(
