@@ -11,11 +11,15 @@ The teacher, a trained bidder, runs in the CBBA engine (bids alone,
 ``improve="none"``) on every world of the config's training sets; each call
 of its network is recorded: which agents were asked, their observations and
 the network's output ``g``, round after round. The student (the config's
-``arch`` and ``[net]`` sizes, reading the same observation) is fitted to
+``arch`` and ``[net]`` sizes, reading the config's observation) is fitted to
 those outputs by least squares over the real tasks, replaying each world's
 calls in order so that a recurrent student carries its state as it would in
 the engine (Rusu et al. 2016, "Policy distillation"; the imitation is of the
-teacher's correction, not of its allocation).
+teacher's correction, not of its allocation). The student may read a wider
+observation than its teacher, one whose first columns are the teacher's
+(``phi-v5`` to ``phi-v6``): the teacher bids on its own columns and the
+student's features are recorded, so it can learn where the teacher's
+correction should change with what only it sees.
 
 Improvement (``--scales 0,0.5,1,1.5,2``): the teacher's correction is run at
 each scale ``s`` on every world (its network's output times ``s``, so the
@@ -30,7 +34,11 @@ With ``--choose-scale set`` each training set takes its one best scale
 instead (the highest mean eta on its training worlds, or with
 ``--choose-scale set-median`` the highest median paired difference against
 warped CBBA, scale 0; its held-out worlds take the same), which labels
-every state of a kind of world alike. With
+every state of a kind of world alike. ``--choose-scale set-tested`` keeps
+the teacher's own scale 1 for a set unless another scale allocates its
+training worlds better by a paired one-sided Wilcoxon test at 5 %: medians
+over a hundred worlds move by tenths between neighbouring scales, and the
+test moves a set only where the evidence says so. With
 the config's ``init_from`` the student starts from that model (typically
 the teacher); else from its own initialisation. ``--scales 1`` (the default)
 is plain distillation.
@@ -64,6 +72,7 @@ from numpy.typing import NDArray
 
 from learning.config import TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
+from learning.evaluation import paired_stats
 from learning.run_files import (
     COMMAND_ERRORS,
     add_settings_options,
@@ -75,7 +84,7 @@ from learning.run_files import (
     settings_from_options,
 )
 from learning.train import start_weights
-from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, load_net
+from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, features_of, load_net
 from mrta_opt.bidders.shipped import model_aliases, shipped_models
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine
@@ -85,6 +94,7 @@ from mrta_opt.registry import check_int, check_number
 __all__ = [
     "Call",
     "DistillSettings",
+    "PrefixNet",
     "record_calls",
     "replay_error",
     "run_distill",
@@ -124,7 +134,9 @@ class DistillSettings:
     temperature: float = 1.0
     #: ``"world"``: each world weighs its scales by its own etas; ``"set"``: each training
     #: set takes its one best scale by mean eta on its training worlds; ``"set-median"``:
-    #: by the median paired difference against warped CBBA (scale 0, which must be tried)
+    #: by the median paired difference against warped CBBA (scale 0, which must be tried);
+    #: ``"set-tested"``: scale 1 (which must be tried) unless another is better by a paired
+    #: one-sided Wilcoxon test at 5 % on the set's training worlds
     choose_scale: str = "world"
 
     def __post_init__(self) -> None:
@@ -141,10 +153,15 @@ class DistillSettings:
             )
         for value in self.scales:
             check_number("learning.distill", "scales", value, low=0.0)
-        if self.choose_scale not in ("world", "set", "set-median"):
+        if self.choose_scale not in ("world", "set", "set-median", "set-tested"):
             raise InvalidOptionError(
                 f"learning.distill: option choose_scale={self.choose_scale!r} is invalid; "
-                "known: world, set, set-median"
+                "known: world, set, set-median, set-tested"
+            )
+        if self.choose_scale == "set-tested" and 1.0 not in self.scales:
+            raise InvalidOptionError(
+                "learning.distill: choose_scale='set-tested' keeps the teacher's own scale 1 "
+                f"unless another is better, so scales must hold 1; got {self.scales!r}"
             )
         if self.choose_scale == "set-median" and 0.0 not in self.scales:
             raise InvalidOptionError(
@@ -153,6 +170,27 @@ class DistillSettings:
             )
         if len(set(self.scales)) != len(self.scales):
             raise InvalidOptionError(f"learning.distill: scales repeat a value: {self.scales!r}")
+
+
+class PrefixNet(BidNet):
+    """A network that reads the first columns of a wider observation: ``inner``,
+    run on the features of its own version, which the wider version's first
+    columns are. Its outputs are exactly ``inner``'s; a student reading the wider
+    version records its own features while the teacher bids."""
+
+    def __init__(self, inner: BidNet, n_features: int) -> None:
+        sizes = {k: v for k, v in inner.config.items() if k != "load_gate"}
+        super().__init__(inner.load_gate, **{**sizes, "n_features": n_features})
+        self.inner = inner
+        self.arch = inner.arch
+        self.recurrent = inner.recurrent
+        self._columns = int(inner.config["n_features"])
+
+    def initial_state(self, batch: int, n_tasks: int) -> Any:
+        return self.inner.initial_state(batch, n_tasks)
+
+    def correction(self, x: torch.Tensor, real: torch.Tensor, state: Any) -> tuple[Any, Any]:
+        return self.inner.correction(x[..., : self._columns].contiguous(), real, state)
 
 
 class _RecordingBidder(NeuralBidder):
@@ -169,7 +207,7 @@ class _RecordingBidder(NeuralBidder):
 
 def record_calls(
     net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld], *, max_rounds: int = 100,
-    scale: float = 1.0, etas: list[float] | None = None,
+    scale: float = 1.0, etas: list[float] | None = None, obs_version: str | None = None,
 ) -> list[list[Call]]:  # fmt: skip
     """Every network call of the bidder ``net`` (record ``doc``) in the engine, world by world.
 
@@ -177,8 +215,13 @@ def record_calls(
     uses it, and the recorded output is the scaled one. ``etas``, when
     given, receives each world's optimality in percent (its optimum over the
     cost of the allocation, bids alone). A call that the load gate skips
-    (its output would be 0) is not recorded.
+    (its output would be 0) is not recorded. With ``obs_version``, a version
+    whose first columns are the bidder's own, the recorded features are that
+    version's (the bids are the bidder's own all the same).
     """
+    version = doc["obs_version"] if obs_version is None else obs_version
+    if version != doc["obs_version"]:
+        net = PrefixNet(net, len(_widening(doc["obs_version"], version)))
     asked: list[NDArray[np.intp]] = []
     calls: list[Call] = []
 
@@ -189,7 +232,7 @@ def record_calls(
         return (g, *output[1:])
 
     bidder = _RecordingBidder(net, residual=doc["residual"], warp=doc["warp"],
-                              obs_version=doc["obs_version"], asked=asked)  # fmt: skip
+                              obs_version=version, asked=asked)  # fmt: skip
     engine = CbbaEngine(bidder, improve="none")
     out = []
     handle = net.register_forward_hook(hook)
@@ -206,10 +249,43 @@ def record_calls(
     return out
 
 
+def _widening(teacher_version: str, version: str) -> tuple[str, ...]:
+    """The features of ``version``, refused unless its first columns are ``teacher_version``'s."""
+    theirs, mine = features_of(teacher_version), features_of(version)
+    if mine[: len(theirs)] != theirs:
+        raise ValueError(
+            f"observation {version!r} does not begin with the teacher's {teacher_version!r} "
+            "features: the student must read what its teacher reads (and may read more)"
+        )
+    return mine
+
+
+#: the one-sided p-value below which ``set-tested`` moves a set off the teacher's own scale
+SCALE_TEST_LEVEL = 0.05
+
+
+def _tested_scale(etas: NDArray[np.float64], scales: Sequence[float]) -> tuple[int, list[float]]:
+    """The index of the scale a set keeps under ``set-tested``, and each scale's p-value.
+
+    Scale 1 (the teacher as it is) stays unless another scale allocates the
+    set's worlds better by a one-sided Wilcoxon signed-rank test, paired world
+    by world, at :data:`SCALE_TEST_LEVEL`; of the scales that pass, the one
+    with the highest median paired difference against scale 1.
+    """
+    own = list(scales).index(1.0)
+    p_better = [paired_stats(etas[:, own], etas[:, j])["p_worse"] for j in range(len(scales))]
+    passed = [j for j in range(len(scales)) if j != own and p_better[j] < SCALE_TEST_LEVEL]
+    if not passed:
+        return own, [round(p, 6) for p in p_better]
+    gain = np.median(etas - etas[:, [own]], axis=0)
+    return max(passed, key=lambda j: gain[j]), [round(p, 6) for p in p_better]
+
+
 def improved_episodes(
     net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld],
     scales: Sequence[float], temperature: float, *, per_set: bool = False,
-    by_median: bool = False, chosen: dict[str, float] | None = None, max_rounds: int = 100,
+    by_median: bool = False, tested: bool = False, chosen: dict[str, float] | None = None,
+    max_rounds: int = 100, obs_version: str | None = None,
 ) -> tuple[list[list[Call]], list[float], dict[str, Any]]:  # fmt: skip
     """The teacher's calls at every scale on every world, with their improvement weights.
 
@@ -218,8 +294,11 @@ def improved_episodes(
     ``source``) takes the one scale with the highest mean eta on that set's
     worlds here (``by_median``: the highest median paired difference against
     scale 0, warped CBBA, which must be among ``scales``; ties go to the
-    scale nearest 1), or the scale ``chosen`` names for the set (a choice
-    made on another split), with weight 1.
+    scale nearest 1; ``tested``: scale 1, the teacher as it is, unless
+    another scale is better by a paired test, see :func:`_tested_scale`), or
+    the scale ``chosen`` names for the set (a choice made on another split),
+    with weight 1. ``obs_version``: the features recorded, as in
+    :func:`record_calls`.
 
     Returns the episodes (world by world, scale by scale; those with no call
     or a weight below :data:`MIN_WEIGHT` of their world's largest are left
@@ -230,7 +309,8 @@ def improved_episodes(
     by_scale = []
     for j, s in enumerate(scales):
         got: list[float] = []
-        by_scale.append(record_calls(net, doc, worlds, max_rounds=max_rounds, scale=s, etas=got))
+        by_scale.append(record_calls(net, doc, worlds, max_rounds=max_rounds, scale=s, etas=got,
+                                     obs_version=obs_version))  # fmt: skip
         etas[:, j] = got
     sources = sorted({w.source for w in worlds})
     rows = {name: np.array([w.source == name for w in worlds]) for name in sources}
@@ -241,13 +321,16 @@ def improved_episodes(
     if per_set:
         picks = dict(chosen or {})
         for name, m in rows.items():
-            if by_median:  # the choice rule's statistic: the median paired Δ against warped
-                warped = etas[m][:, list(scales).index(0.0)]
-                merit = np.median(etas[m] - warped[:, None], axis=0)
-                sets[name]["median_delta"] = [round(float(v), 4) for v in merit]
+            if tested:
+                best, sets[name]["p_better"] = _tested_scale(etas[m], scales)
             else:
-                merit = etas[m].mean(0)
-            best = max(range(len(scales)), key=lambda j: (merit[j], -abs(scales[j] - 1.0)))
+                if by_median:  # the choice rule's statistic: the median paired Δ against warped
+                    warped = etas[m][:, list(scales).index(0.0)]
+                    merit = np.median(etas[m] - warped[:, None], axis=0)
+                    sets[name]["median_delta"] = [round(float(v), 4) for v in merit]
+                else:
+                    merit = etas[m].mean(0)
+                best = max(range(len(scales)), key=lambda j: (merit[j], -abs(scales[j] - 1.0)))
             picks.setdefault(name, float(scales[best]))
             sets[name]["scale"] = picks[name]
         weights = np.array([[float(s == picks[w.source]) for s in scales] for w in worlds])
@@ -306,13 +389,15 @@ def _variance(episodes: Sequence[list[Call]], weights: Sequence[float]) -> float
 
 
 def _teacher(teacher: str, cfg: TrainConfig) -> tuple[BidNet, dict[str, Any]]:
-    """The teacher's network and record, refused unless it reads and bids as the config says."""
+    """The teacher's network and record, refused unless it bids as the config says and
+    reads the config's observation or its first columns."""
     net, doc = load_net(str(shipped_models().get(teacher, teacher)))
-    for key in ("obs_version", "residual", "warp"):
+    _widening(doc["obs_version"], cfg.obs_version)
+    for key in ("residual", "warp"):
         if doc[key] != getattr(cfg, key):
             raise ValueError(
                 f"teacher {teacher!r} has {key}={doc[key]!r}, the config {getattr(cfg, key)!r}: "
-                "the student must read and bid as its teacher does"
+                "the student must bid as its teacher does"
             )
     return net.eval(), doc
 
@@ -348,7 +433,7 @@ def run_distill(
     sizes = dict(cfg.net)
     if "load_gate" not in sizes and teacher_net.load_gate is not None:
         sizes["load_gate"] = list(teacher_net.load_gate)
-    n_features = int(teacher_net.config["n_features"])
+    n_features = len(features_of(cfg.obs_version))
     torch.manual_seed(settings.seed)
     student = build_net(cfg.arch, n_features, **sizes)
     start = start_weights(cfg, student)
@@ -364,7 +449,9 @@ def run_distill(
     try:
         t0 = time.perf_counter()
         choice = {"per_set": settings.choose_scale != "world",
-                  "by_median": settings.choose_scale == "set-median"}  # fmt: skip
+                  "by_median": settings.choose_scale == "set-median",
+                  "tested": settings.choose_scale == "set-tested",
+                  "obs_version": cfg.obs_version}  # fmt: skip
         train_calls, train_w, improved = improved_episodes(
             teacher_net, doc, train, settings.scales, settings.temperature, **choice)
         picks = {k: v["scale"] for k, v in improved["sets"].items() if "scale" in v}
@@ -386,8 +473,9 @@ def run_distill(
             **({"improvement": improved} if settings.scales != (1.0,) else {}),
         }}  # fmt: skip
         out.mkdir(parents=True, exist_ok=True)
-        _fit(student, (train_calls, train_w), (held_calls, held_w), settings, out, record, doc,
-             t0)  # fmt: skip
+        bids_as = {**doc, "obs_version": cfg.obs_version}  # the student's bid form and reading
+        _fit(student, (train_calls, train_w), (held_calls, held_w), settings, out, record,
+             bids_as, t0)  # fmt: skip
     finally:
         torch.set_num_threads(threads)
     return out

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -209,12 +210,42 @@ def test_an_improvement_run_starts_from_init_from_and_records_its_scales(distill
         assert torch.allclose(mine, theirs, atol=1e-6)
 
 
-def test_a_student_must_read_its_teachers_observation(distill_inputs, tmp_path):
+def test_a_student_must_read_what_its_teacher_reads(distill_inputs, tmp_path):
     config = distill_inputs[0]
     other, _ = save_model(build_net("lstm", len(features_of("phi-v5")), hidden=4),
                           tmp_path / "v5.pt", obs_version="phi-v5")  # fmt: skip
-    with pytest.raises(ValueError, match="obs_version='phi-v5'"):
+    with pytest.raises(ValueError, match="'phi-v4' does not begin with the teacher's 'phi-v5'"):
         run_distill(config, str(other), tmp_path / "run", DistillSettings(epochs=1))
+
+
+def test_a_wider_student_records_its_own_features_while_the_teacher_bids():
+    teacher = _teacher()
+    world = _world(3)
+    (narrow,) = record_calls(teacher, DOC, [world])
+    (wide,) = record_calls(teacher, DOC, [world], obs_version="phi-v6")
+    assert [c.agents.tolist() for c in wide] == [c.agents.tolist() for c in narrow]
+    for a, b in zip(narrow, wide):
+        assert b.features.shape[-1] == len(features_of("phi-v6")) > a.features.shape[-1]
+        assert (b.features[..., :N_F] == a.features).all()
+        assert (b.output == a.output).all()
+    with pytest.raises(ValueError, match="does not begin with"):
+        record_calls(teacher, DOC, [world], obs_version="phi-v3")
+
+
+def test_a_wider_student_starts_from_its_teachers_bids(distill_inputs):
+    config, teacher, root = distill_inputs
+    own = root / "wider.toml"
+    own.write_text(config.read_text().replace('"phi-v4"', '"phi-v6"').replace(
+        "[net]\nhidden = 8", f'init_from = "{teacher}"\n[net]\nhidden = 12'))  # fmt: skip
+    settings = DistillSettings(epochs=1, lr=1e-9, batch_worlds=2)
+    run = run_distill(own, str(teacher), root / "wider", settings)
+    student, doc = load_net(run / "best.pt")
+    assert doc["obs_version"] == "phi-v6"
+    assert student.config["n_features"] == len(features_of("phi-v6"))
+    p = mrta_opt.worlds.random_problem(6, 16, seed=3, capacity="tight")
+    mine = mrta_opt.solve(p, "cbba", improve="none", bidder=str(run / "best.pt"))
+    theirs = mrta_opt.solve(p, "cbba", improve="none", bidder=str(teacher))
+    assert mine.routes == theirs.routes and mine.iterations == theirs.iterations
 
 
 def test_the_command_reports_bad_input_in_one_line(distill_inputs, capsys):
@@ -232,3 +263,25 @@ def test_the_command_reports_bad_input_in_one_line(distill_inputs, capsys):
     assert main([*args[:3], "no-such-model", *args[4:]]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "no-such-model" in err
+
+
+def test_a_tested_choice_leaves_the_teachers_scale_only_on_evidence():
+    from learning.distill import _tested_scale
+
+    scales = (0.0, 1.0, 2.0)
+    rng = np.random.default_rng(0)
+    base = rng.uniform(80, 95, size=40)
+    # scale 2 better on every world, scale 0 worse: 2 is taken
+    etas = np.stack([base - 1.0, base, base + 0.5], axis=1)
+    best, p = _tested_scale(etas, scales)
+    assert scales[best] == 2.0 and p[2] < 0.05 < p[0]
+    # as often better as worse, by as much, whatever the median: 1 stays
+    swing = np.tile([1.5, -1.0, -1.5, 1.0], 10)
+    noisy = np.stack([base + swing, base, base - swing[::-1]], axis=1)
+    best, p = _tested_scale(noisy, scales)
+    assert scales[best] == 1.0 and min(p[0], p[2]) >= 0.05
+    # of two that pass, the larger median gain
+    etas = np.stack([base + 2.0, base, base + 0.5], axis=1)
+    assert scales[_tested_scale(etas, scales)[0]] == 0.0
+    with pytest.raises(InvalidOptionError, match="scales must hold 1"):
+        DistillSettings(scales=(0.0, 2.0), choose_scale="set-tested")
