@@ -276,6 +276,11 @@ def _check_net(arch: str, net: Any) -> dict[str, Any]:
             raise ConfigError(
                 f"config: [net] {key!r} is not a size of {arch!r}; known: {', '.join(known)}"
             )
+        if key == "layout_gate":
+            raise ConfigError(
+                "config: [net] layout_gate is fitted to a trained model "
+                "(python -m learning.layout_gate), not trained"
+            )
         if isinstance(value, str) or key == "load_gate":
             continue
         check_int("config", f"net.{key}", value, minimum=0)

@@ -179,8 +179,9 @@ class PrefixNet(BidNet):
     version records its own features while the teacher bids."""
 
     def __init__(self, inner: BidNet, n_features: int) -> None:
-        sizes = {k: v for k, v in inner.config.items() if k != "load_gate"}
+        sizes = {k: v for k, v in inner.config.items() if k not in ("load_gate", "layout_gate")}
         super().__init__(inner.load_gate, **{**sizes, "n_features": n_features})
+        self.layout_gate = inner.layout_gate  # its column is among the shared first ones
         self.inner = inner
         self.arch = inner.arch
         self.recurrent = inner.recurrent

@@ -104,8 +104,9 @@ def start_weights(cfg: TrainConfig, net: BidNet) -> dict[str, Any] | None:
     shipped = shipped_models()
     path = shipped.get(cfg.init_from, cfg.init_from)
     start, doc = load_net(path)
-    sizes = {k: v for k, v in start.config.items() if k not in ("load_gate", "n_features")}
-    wanted = {k: v for k, v in net.config.items() if k not in ("load_gate", "n_features")}
+    gates = ("load_gate", "layout_gate", "n_features")
+    sizes = {k: v for k, v in start.config.items() if k not in gates}
+    wanted = {k: v for k, v in net.config.items() if k not in gates}
     mine = {"arch": cfg.arch, "obs_version": cfg.obs_version, "residual": cfg.residual,
             "warp": cfg.warp, "net": wanted}  # fmt: skip
     theirs = {"arch": doc["arch"], "obs_version": doc["obs_version"],

@@ -16,6 +16,13 @@ bind (``lf <= lo``) the correction is exactly 0, so a residual bidder bids
 exactly the classic warped bid there, whatever the weights; above ``hi`` the
 network's correction is used in full. The gate has no weights: it is part of
 the architecture, stored in the model's ``net_config``.
+
+Layout gate (optional, networks reading ``phi-v6``): with
+``layout_gate=(threshold, factor)`` the output is multiplied by ``factor`` on
+a world whose tasks are clumped, ``task_clumping`` (their Clark-Evans ratio,
+the same for every agent) below ``threshold``, and used in full elsewhere.
+Every agent reads the same ratio, so the team agrees on the factor. Like the
+load gate it has no weights and is stored in ``net_config``.
 """
 
 from __future__ import annotations
@@ -30,6 +37,7 @@ __all__ = [
     "ARCHITECTURES",
     "LOAD_FACTOR_COLUMN",
     "SIZE_LIMITS",
+    "TASK_CLUMPING_COLUMN",
     "BidNet",
     "HybridNet",
     "LstmNet",
@@ -43,6 +51,8 @@ __all__ = [
 #: the column of ``load_factor`` in every observation version (the first columns
 #: of every version are ``FEATURES``, in order)
 LOAD_FACTOR_COLUMN = 6
+#: the column of ``task_clumping`` in ``phi-v6``, which the layout gate reads
+TASK_CLUMPING_COLUMN = 26
 
 State = tuple[Tensor, Tensor] | None
 
@@ -63,14 +73,20 @@ class BidNet(nn.Module):
     recurrent = False
     arch = "base"
 
-    def __init__(self, load_gate: Sequence[float] | None = None, **config: Any) -> None:
+    def __init__(self, load_gate: Sequence[float] | None = None,
+                 layout_gate: Sequence[float] | None = None, **config: Any) -> None:  # fmt: skip
         super().__init__()
         self.config = dict(config)
         self.load_gate: tuple[float, float] | None = None
+        self.layout_gate: tuple[float, float] | None = None
         if load_gate is not None:
             lo, hi = (float(v) for v in load_gate)
             self.load_gate = (lo, hi)
             self.config["load_gate"] = [lo, hi]
+        if layout_gate is not None:
+            threshold, factor = (float(v) for v in layout_gate)
+            self.layout_gate = (threshold, factor)
+            self.config["layout_gate"] = [threshold, factor]
 
     def initial_state(self, batch: int, n_tasks: int) -> State:
         """The state before the first call (``None`` for feed-forward nets)."""
@@ -81,10 +97,14 @@ class BidNet(nn.Module):
         raise NotImplementedError
 
     def forward(self, x: Tensor, real: Tensor, state: State = None) -> tuple[Tensor, State]:
-        """``(B, N, F) -> (B, N)`` and the new state: the correction, times the load gate."""
+        """``(B, N, F) -> (B, N)`` and the new state: the correction, times the gates."""
         g, new = self.correction(x, real, state)
         if self.load_gate is not None:
             g = g * load_gate_factor(x[..., LOAD_FACTOR_COLUMN], self.load_gate)
+        if self.layout_gate is not None:
+            threshold, factor = self.layout_gate
+            clumped = x[..., TASK_CLUMPING_COLUMN] < threshold
+            g = torch.where(clumped, g * factor, g)
         return g, new
 
 
@@ -130,8 +150,9 @@ class NamNet(BidNet):
     arch = "nam"
 
     def __init__(self, n_features: int, hidden: int = 16, unit: str = "relu",
-                 load_gate: Sequence[float] | None = None) -> None:  # fmt: skip
-        super().__init__(load_gate, n_features=n_features, hidden=hidden, unit=unit)
+                 load_gate: Sequence[float] | None = None,
+                 layout_gate: Sequence[float] | None = None) -> None:  # fmt: skip
+        super().__init__(load_gate, layout_gate, n_features=n_features, hidden=hidden, unit=unit)
         if unit not in ("relu", "exu"):
             raise ValueError(f"unit must be 'relu' or 'exu', got {unit!r}")
         self.unit = unit
@@ -182,8 +203,9 @@ class LstmNet(BidNet):
     arch = "lstm"
 
     def __init__(self, n_features: int, hidden: int = 64,
-                 load_gate: Sequence[float] | None = None) -> None:  # fmt: skip
-        super().__init__(load_gate, n_features=n_features, hidden=hidden)
+                 load_gate: Sequence[float] | None = None,
+                 layout_gate: Sequence[float] | None = None) -> None:  # fmt: skip
+        super().__init__(load_gate, layout_gate, n_features=n_features, hidden=hidden)
         self.hidden = hidden
         self.encode = nn.Sequential(nn.Linear(n_features, hidden), nn.ReLU())
         self.cell = nn.LSTMCell(hidden, hidden)
@@ -266,10 +288,11 @@ class SetTransformerNet(BidNet):
     def __init__(
         self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2,
         inducing: int = 0, load_gate: Sequence[float] | None = None,
+        layout_gate: Sequence[float] | None = None,
     ) -> None:  # fmt: skip
         super().__init__(
-            load_gate, n_features=n_features, hidden=hidden, heads=heads, blocks=blocks,
-            inducing=inducing,
+            load_gate, layout_gate, n_features=n_features, hidden=hidden, heads=heads,
+            blocks=blocks, inducing=inducing,
         )  # fmt: skip
         self.embed = nn.Linear(n_features, hidden)
         self.blocks = nn.ModuleList(
@@ -304,10 +327,11 @@ class HybridNet(BidNet):
     def __init__(
         self, n_features: int, hidden: int = 64, heads: int = 4, blocks: int = 2,
         inducing: int = 0, load_gate: Sequence[float] | None = None,
+        layout_gate: Sequence[float] | None = None,
     ) -> None:  # fmt: skip
         super().__init__(
-            load_gate, n_features=n_features, hidden=hidden, heads=heads, blocks=blocks,
-            inducing=inducing,
+            load_gate, layout_gate, n_features=n_features, hidden=hidden, heads=heads,
+            blocks=blocks, inducing=inducing,
         )  # fmt: skip
         self.encoder = SetTransformerNet(n_features, hidden, heads, blocks, inducing)
         self.lstm = LstmNet(n_features, hidden)
@@ -374,12 +398,14 @@ def check_net_config(arch: str, n_features: int, sizes: dict[str, Any]) -> dict[
     ValueError
         Naming the field: an unknown architecture or size, a size that is not
         an integer or lies outside its limits, ``heads`` not dividing
-        ``hidden``, an unknown ``unit``, or a ``load_gate`` that is not two
-        load factors ``0 <= lo < hi <= 1``.
+        ``hidden``, an unknown ``unit``, a ``load_gate`` that is not two
+        load factors ``0 <= lo < hi <= 1``, or a ``layout_gate`` that is not a
+        positive threshold and a factor in ``[0, 1]`` on a network reading at
+        least ``phi-v6``'s columns.
     """
     if not isinstance(arch, str) or arch not in ARCHITECTURES:
         raise ValueError(f"unknown architecture {arch!r}; known: {', '.join(ARCHITECTURES)}")
-    allowed = _SIZES[arch] + (("unit",) if arch == "nam" else ()) + ("load_gate",)
+    allowed = _SIZES[arch] + (("unit",) if arch == "nam" else ()) + ("load_gate", "layout_gate")
     unknown = sorted(set(sizes) - set(allowed))
     if unknown:
         raise ValueError(
@@ -396,6 +422,8 @@ def check_net_config(arch: str, n_features: int, sizes: dict[str, Any]) -> dict[
             raise ValueError(f"{key} must be between {lo} and {hi}, got {value}")
     if sizes.get("load_gate") is not None:
         _check_load_gate(sizes["load_gate"])
+    if sizes.get("layout_gate") is not None:
+        _check_layout_gate(sizes["layout_gate"], n_features)
     if "unit" in sizes and sizes["unit"] not in _UNITS:
         raise ValueError(f"unit must be 'relu' or 'exu', got {sizes['unit']!r}")
     if arch in ("set_transformer", "hybrid"):
@@ -415,6 +443,26 @@ def _check_load_gate(gate: Any) -> None:
     if not ok or not 0.0 <= gate[0] < gate[1] <= 1.0:
         raise ValueError(
             f"load_gate must be two load factors [lo, hi] with 0 <= lo < hi <= 1, got {gate!r}"
+        )
+
+
+def _check_layout_gate(gate: Any, n_features: int) -> None:
+    """``gate`` is a threshold ``> 0`` and a factor in ``[0, 1]``, on a network wide
+    enough to read ``task_clumping``."""
+    ok = (
+        isinstance(gate, (list, tuple))
+        and len(gate) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in gate)
+    )
+    if not ok or not (0.0 < gate[0] < float("inf") and 0.0 <= gate[1] <= 1.0):
+        raise ValueError(
+            "layout_gate must be [threshold, factor], a task_clumping threshold > 0 and a "
+            f"factor in [0, 1], got {gate!r}"
+        )
+    if n_features <= TASK_CLUMPING_COLUMN:
+        raise ValueError(
+            f"layout_gate reads task_clumping, column {TASK_CLUMPING_COLUMN} of phi-v6; this "
+            f"network reads {n_features} features"
         )
 
 
