@@ -64,7 +64,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 import torch
@@ -73,6 +73,7 @@ from numpy.typing import NDArray
 from learning.config import TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
 from learning.evaluation import paired_stats
+from learning.recording import Call, record_calls, widening
 from learning.run_files import (
     COMMAND_ERRORS,
     add_settings_options,
@@ -84,18 +85,14 @@ from learning.run_files import (
     settings_from_options,
 )
 from learning.train import start_weights
-from mrta_opt.bidders.neural import BidNet, NeuralBidder, build_net, features_of, load_net
+from mrta_opt.bidders.neural import BidNet, build_net, features_of, load_net
 from mrta_opt.bidders.shipped import model_aliases, shipped_models
-from mrta_opt.bidders.view import LocalView
-from mrta_opt.consensus import CbbaEngine
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.registry import check_int, check_number
 
 __all__ = [
-    "Call",
     "DistillSettings",
-    "PrefixNet",
-    "record_calls",
+    "improved_episodes",
     "replay_error",
     "run_distill",
 ]
@@ -104,19 +101,6 @@ LOG_FIELDS = ("epoch", "train_mse", "held_out_mse", "held_out_r2", "wall_s")
 
 #: episodes whose improvement weight is below this share of their world's best are dropped
 MIN_WEIGHT = 1e-3
-
-
-class Call(NamedTuple):
-    """One call of the teacher's network inside the engine."""
-
-    #: the agents asked (rows of the world's agent axis), shape ``(B,)``
-    agents: NDArray[np.intp]
-    #: their observations, shape ``(B, N, F)``
-    features: NDArray[np.float32]
-    #: which tasks are real, shape ``(B, N)``
-    real: NDArray[np.bool_]
-    #: the network's output ``g``, shape ``(B, N)``
-    output: NDArray[np.float32]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -170,95 +154,6 @@ class DistillSettings:
             )
         if len(set(self.scales)) != len(self.scales):
             raise InvalidOptionError(f"learning.distill: scales repeat a value: {self.scales!r}")
-
-
-class PrefixNet(BidNet):
-    """A network that reads the first columns of a wider observation: ``inner``,
-    run on the features of its own version, which the wider version's first
-    columns are. Its outputs are exactly ``inner``'s; a student reading the wider
-    version records its own features while the teacher bids."""
-
-    def __init__(self, inner: BidNet, n_features: int) -> None:
-        sizes = {k: v for k, v in inner.config.items() if k not in ("load_gate", "layout_gate")}
-        super().__init__(inner.load_gate, **{**sizes, "n_features": n_features})
-        self.layout_gate = inner.layout_gate  # its column is among the shared first ones
-        self.inner = inner
-        self.arch = inner.arch
-        self.recurrent = inner.recurrent
-        self._columns = int(inner.config["n_features"])
-
-    def initial_state(self, batch: int, n_tasks: int) -> Any:
-        return self.inner.initial_state(batch, n_tasks)
-
-    def correction(self, x: torch.Tensor, real: torch.Tensor, state: Any) -> tuple[Any, Any]:
-        return self.inner.correction(x[..., : self._columns].contiguous(), real, state)
-
-
-class _RecordingBidder(NeuralBidder):
-    """A :class:`NeuralBidder` that notes which agents each network call is for."""
-
-    def __init__(self, *args: Any, asked: list[NDArray[np.intp]], **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._asked = asked  # shared with the run copies the engine makes
-
-    def _evaluate(self, view: LocalView) -> None:
-        self._asked.append(view.agents.copy())
-        super()._evaluate(view)
-
-
-def record_calls(
-    net: BidNet, doc: dict[str, Any], worlds: Sequence[TrainingWorld], *, max_rounds: int = 100,
-    scale: float = 1.0, etas: list[float] | None = None, obs_version: str | None = None,
-) -> list[list[Call]]:  # fmt: skip
-    """Every network call of the bidder ``net`` (record ``doc``) in the engine, world by world.
-
-    With ``scale`` the network's output is multiplied by it before the bidder
-    uses it, and the recorded output is the scaled one. ``etas``, when
-    given, receives each world's optimality in percent (its optimum over the
-    cost of the allocation, bids alone). A call that the load gate skips
-    (its output would be 0) is not recorded. With ``obs_version``, a version
-    whose first columns are the bidder's own, the recorded features are that
-    version's (the bids are the bidder's own all the same).
-    """
-    version = doc["obs_version"] if obs_version is None else obs_version
-    if version != doc["obs_version"]:
-        net = PrefixNet(net, len(_widening(doc["obs_version"], version)))
-    asked: list[NDArray[np.intp]] = []
-    calls: list[Call] = []
-
-    def hook(_module: Any, args: tuple[Any, ...], output: tuple[Any, ...]) -> tuple[Any, ...]:
-        g = output[0] * scale if scale != 1.0 else output[0]
-        calls.append(Call(asked[-1], args[0].numpy().copy(), args[1].numpy().copy(),
-                          g.detach().numpy().copy()))  # fmt: skip
-        return (g, *output[1:])
-
-    bidder = _RecordingBidder(net, residual=doc["residual"], warp=doc["warp"],
-                              obs_version=version, asked=asked)  # fmt: skip
-    engine = CbbaEngine(bidder, improve="none")
-    out = []
-    handle = net.register_forward_hook(hook)
-    try:
-        for world in worlds:
-            asked.clear()
-            calls.clear()
-            result = engine.reset(world.problem).run(max_rounds)
-            out.append(list(calls))
-            if etas is not None:
-                etas.append(100.0 * world.optimum / world.problem.total_cost(result.routes))
-    finally:
-        handle.remove()
-    return out
-
-
-def _widening(teacher_version: str, version: str) -> tuple[str, ...]:
-    """The features of ``version``, refused unless its first columns are ``teacher_version``'s."""
-    theirs, mine = features_of(teacher_version), features_of(version)
-    if mine[: len(theirs)] != theirs:
-        raise ValueError(
-            f"observation {version!r} does not begin with the teacher's {teacher_version!r} "
-            "features: the student must read what its teacher reads (and may read more)"
-        )
-    return mine
 
 
 #: the one-sided p-value below which ``set-tested`` moves a set off the teacher's own scale
@@ -393,7 +288,7 @@ def _teacher(teacher: str, cfg: TrainConfig) -> tuple[BidNet, dict[str, Any]]:
     """The teacher's network and record, refused unless it bids as the config says and
     reads the config's observation or its first columns."""
     net, doc = load_net(str(shipped_models().get(teacher, teacher)))
-    _widening(doc["obs_version"], cfg.obs_version)
+    widening(doc["obs_version"], cfg.obs_version)
     for key in ("residual", "warp"):
         if doc[key] != getattr(cfg, key):
             raise ValueError(

@@ -45,7 +45,7 @@ import numpy as np
 
 from learning.config import TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
-from learning.distill import record_calls
+from learning.recording import record_calls
 from learning.run_files import (
     COMMAND_ERRORS,
     add_settings_options,

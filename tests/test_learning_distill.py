@@ -11,13 +11,8 @@ import torch
 
 import mrta_opt
 from learning.data import TrainingWorld
-from learning.distill import (
-    DistillSettings,
-    improved_episodes,
-    record_calls,
-    replay_error,
-    run_distill,
-)
+from learning.distill import DistillSettings, improved_episodes, replay_error, run_distill
+from learning.recording import record_calls
 from mrta_opt.bidders.neural import NeuralBidder, build_net, features_of, load_net, save_model
 from mrta_opt.errors import InvalidOptionError
 
