@@ -58,7 +58,6 @@ starts from.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 import time
@@ -75,14 +74,11 @@ from learning.data import TrainingWorld, load_worlds, split
 from learning.evaluation import paired_stats
 from learning.recording import Call, record_calls, widening
 from learning.run_files import (
-    COMMAND_ERRORS,
-    add_settings_options,
     append_csv,
     git_commit,
     new_run_folder,
-    report_command_error,
+    run_model_command,
     save_best,
-    settings_from_options,
 )
 from learning.train import start_weights
 from mrta_opt.bidders.neural import BidNet, build_net, features_of, load_net
@@ -422,22 +418,14 @@ def _fit(student: BidNet, train_set: Weighted, held_set: Weighted,
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m learning.distill", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    ap.add_argument("--config", required=True, help="the student's training config")
-    ap.add_argument("--teacher", required=True, help="a trained bidder: a shipped name or a .pt")
-    ap.add_argument("--out-dir", required=True, help="a new run folder")
-    ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
-    add_settings_options(ap, DistillSettings)
-    args = ap.parse_args(argv)
-    try:
-        settings = settings_from_options(args, DistillSettings)
-        run = run_distill(args.config, args.teacher, args.out_dir, settings,
-                          data_dir=args.data_dir)  # fmt: skip
-    except COMMAND_ERRORS as exc:
-        return report_command_error("python -m learning.distill", exc)
-    print(f"distilled model written to {run}/best.pt")
-    return 0
+    return run_model_command(
+        argv, prog="python -m learning.distill", description=__doc__ or "",
+        model=("--teacher", "a trained bidder: a shipped name or a .pt"),
+        config_help="the student's training config", settings=DistillSettings,
+        run=lambda config, teacher, out, settings, data: run_distill(
+            config, teacher, out, settings, data_dir=data),
+        done=lambda run: f"distilled model written to {run}/best.pt",
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

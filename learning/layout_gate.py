@@ -34,7 +34,6 @@ median per set).
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import sys
 from collections.abc import Sequence
@@ -47,14 +46,11 @@ from learning.config import TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
 from learning.recording import record_calls
 from learning.run_files import (
-    COMMAND_ERRORS,
-    add_settings_options,
     csv_text,
     git_commit,
     new_run_folder,
-    report_command_error,
+    run_model_command,
     save_best,
-    settings_from_options,
 )
 from learning.train import widened_inputs
 from mrta_opt.bidders.neural import BidNet, build_net, features_of, load_net, observe
@@ -222,24 +218,20 @@ def _widened(net: BidNet, doc: dict[str, Any], cfg: TrainConfig,
     return wide
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m learning.layout_gate", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    ap.add_argument("--config", required=True, help="the training sets and the observation")
-    ap.add_argument("--model", required=True, help="a trained bidder: a shipped name or a .pt")
-    ap.add_argument("--out-dir", required=True, help="a new run folder")
-    ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
-    add_settings_options(ap, GateSettings)
-    args = ap.parse_args(argv)
-    try:
-        settings = settings_from_options(args, GateSettings)
-        run = run_layout_gate(args.config, args.model, args.out_dir, settings,
-                              data_dir=args.data_dir)  # fmt: skip
-    except COMMAND_ERRORS as exc:
-        return report_command_error("python -m learning.layout_gate", exc)
+def _written(run: Path) -> str:
     gate = load_net(run / "best.pt")[0].layout_gate
-    print(f"layout gate {gate if gate is not None else 'none'}: model written to {run}/best.pt")
-    return 0
+    return f"layout gate {gate if gate is not None else 'none'}: model written to {run}/best.pt"
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_model_command(
+        argv, prog="python -m learning.layout_gate", description=__doc__ or "",
+        model=("--model", "a trained bidder: a shipped name or a .pt"),
+        config_help="the training sets and the observation", settings=GateSettings,
+        run=lambda config, model, out, settings, data: run_layout_gate(
+            config, model, out, settings, data_dir=data),
+        done=_written,
+    )  # fmt: skip
 
 
 if __name__ == "__main__":

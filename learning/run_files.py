@@ -16,6 +16,7 @@ import subprocess
 import sys
 import tempfile
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -44,6 +45,7 @@ __all__ = [
     "read_csv",
     "record_resume",
     "recorded_config",
+    "run_model_command",
     "save_best",
     "settings_from_options",
     "tensorboard_writer",
@@ -122,6 +124,35 @@ def add_settings_options(parser: argparse.ArgumentParser, settings: type[Any]) -
 def settings_from_options(args: argparse.Namespace, settings: type[Settings]) -> Settings:
     """The dataclass ``settings`` built from the options of :func:`add_settings_options`."""
     return settings(**{f.name: getattr(args, f.name) for f in dataclasses.fields(settings)})  # type: ignore[call-arg]
+
+
+def run_model_command(
+    argv: list[str] | None, *, prog: str, description: str, model: tuple[str, str],
+    config_help: str, settings: type[Settings],
+    run: Callable[[str, str, str, Settings, str | None], Path], done: Callable[[Path], str],
+) -> int:  # fmt: skip
+    """The command line of a run that takes a config, a trained model and a new run folder.
+
+    ``model`` is the option's name and help (``("--teacher", ...)``); every
+    field of ``settings`` gets its own option. ``run(config, model, out_dir,
+    settings, data_dir)`` makes the run folder and ``done`` says what was
+    written; bad input is reported in one line with exit status 2.
+    """
+    ap = argparse.ArgumentParser(prog=prog, description=description,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--config", required=True, help=config_help)
+    ap.add_argument(model[0], required=True, dest="model", help=model[1])
+    ap.add_argument("--out-dir", required=True, help="a new run folder")
+    ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
+    add_settings_options(ap, settings)
+    args = ap.parse_args(argv)
+    try:
+        chosen = settings_from_options(args, settings)
+        folder = run(args.config, args.model, args.out_dir, chosen, args.data_dir)
+    except COMMAND_ERRORS as exc:
+        return report_command_error(prog, exc)
+    print(done(folder))
+    return 0
 
 
 def git_commit() -> str | None:
