@@ -44,7 +44,7 @@ import numpy as np
 
 from learning.config import TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
-from learning.recording import record_calls
+from learning.recording import record_calls, widening
 from learning.run_files import (
     csv_text,
     git_commit,
@@ -205,12 +205,7 @@ def _widened(net: BidNet, doc: dict[str, Any], cfg: TrainConfig,
              layout_gate: tuple[float, float] | None) -> BidNet:  # fmt: skip
     """``net`` reading the config's observation (zero weights on the added columns), with
     ``layout_gate``."""
-    old, new = features_of(doc["obs_version"]), features_of(cfg.obs_version)
-    if new[: len(old)] != old:
-        raise ValueError(
-            f"observation {cfg.obs_version!r} does not begin with the model's "
-            f"{doc['obs_version']!r} features"
-        )
+    old, new = features_of(doc["obs_version"]), widening(doc["obs_version"], cfg.obs_version)
     sizes = {k: v for k, v in net.config.items() if k not in ("n_features", "layout_gate")}
     wide = build_net(net.arch, len(new), **sizes,
                      **({"layout_gate": list(layout_gate)} if layout_gate else {}))  # fmt: skip

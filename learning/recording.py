@@ -114,12 +114,13 @@ def record_calls(
     return out
 
 
-def widening(teacher_version: str, version: str) -> tuple[str, ...]:
-    """The features of ``version``, refused unless its first columns are ``teacher_version``'s."""
-    theirs, mine = features_of(teacher_version), features_of(version)
+def widening(model_version: str, version: str) -> tuple[str, ...]:
+    """The features of ``version``, refused unless its first columns are ``model_version``'s
+    (the observation of the model whose network reads them)."""
+    theirs, mine = features_of(model_version), features_of(version)
     if mine[: len(theirs)] != theirs:
         raise ValueError(
-            f"observation {version!r} does not begin with the teacher's {teacher_version!r} "
-            "features: the student must read what its teacher reads (and may read more)"
+            f"observation {version!r} does not begin with the model's {model_version!r} "
+            "features: a wider reader must read what the model reads first"
         )
     return mine

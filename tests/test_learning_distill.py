@@ -209,7 +209,7 @@ def test_a_student_must_read_what_its_teacher_reads(distill_inputs, tmp_path):
     config = distill_inputs[0]
     other, _ = save_model(build_net("lstm", len(features_of("phi-v5")), hidden=4),
                           tmp_path / "v5.pt", obs_version="phi-v5")  # fmt: skip
-    with pytest.raises(ValueError, match="'phi-v4' does not begin with the teacher's 'phi-v5'"):
+    with pytest.raises(ValueError, match="'phi-v4' does not begin with the model's 'phi-v5'"):
         run_distill(config, str(other), tmp_path / "run", DistillSettings(epochs=1))
 
 
