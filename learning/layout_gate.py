@@ -174,7 +174,7 @@ def run_layout_gate(
         )
     out = new_run_folder(out_dir)
     net, doc = load_net(str(shipped_models().get(model, model)))
-    _widened(net, doc, cfg, None)  # refuse a model the observation does not extend, early
+    widening(doc["obs_version"], cfg.obs_version)  # refuse it before the long runs
     train: list[TrainingWorld] = []
     for name in cfg.datasets:
         train += split({name: load_worlds(name, cfg.data_dir)}, cfg.held_out)[0]

@@ -351,18 +351,14 @@ def uniform_spacing(tasks: NDArray[np.float64]) -> float:
     return 0.5 * np.sqrt(area / tasks.shape[0]) if area > 0 else 0.0
 
 
-def _nearest_other(task_dist: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Each task's distance to its nearest other task."""
-    return (task_dist + np.diag(np.full(task_dist.shape[0], np.inf))).min(axis=1)
-
-
 def _layout_features(view: LocalView, put: Callable[[str, NDArray[Any] | float], None]) -> None:
     """:data:`LAYOUT_FEATURES` (all 0 where the tasks are one point or only one)."""
     n = view.n_tasks
     spacing = uniform_spacing(view.tasks)
     if n < 2 or spacing <= 0:
         return
-    nearest = _nearest_other(view.task_dist)
+    tdist = view.task_dist
+    nearest = tdist[np.arange(n), _neighbour_table(tdist)[:, 0]]  # the cached table's first
     put("task_clumping", min(float(nearest.mean()) / spacing, _SPACINGS_CLIP))
     put("task_isolation", np.minimum(nearest / spacing, _SPACINGS_CLIP)[None, :])
     remote = view.dist_to_tasks.min(axis=1) / spacing
