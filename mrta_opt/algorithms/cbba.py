@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 from mrta_opt.bidders import DEFAULT_BIDDER, Bidder
 from mrta_opt.consensus.engine import CbbaEngine
 from mrta_opt.consensus.graphs import GraphSpec
+from mrta_opt.consensus.portfolio import run_portfolio
 from mrta_opt.consensus.table import DEFAULT_EPS
+from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 
@@ -34,6 +37,7 @@ def solve_cbba(
     improve_rounds: int = 100,
     improve_messages: int | None = None,
     improve_options: dict[str, Any] | None = None,
+    portfolio: str | Bidder | Sequence[str | Bidder] | None = None,
 ) -> MethodResult:
     """Decentralised CBBA auction-consensus (bid-warped marginal distance by default).
 
@@ -93,26 +97,48 @@ def solve_cbba(
         Routes, status ``feasible`` (converged) or ``not_converged``,
         ``iterations`` (rounds run) and ``messages`` (messages sent).
     """
-    engine = CbbaEngine(
-        bidder,
-        graph,
+    shared: dict[str, Any] = dict(
         drop_prob=drop_prob,
         seed=seed,
         tie_eps=tie_eps,
         patience=patience,
         comm_range=comm_range,
         release_reset=release_reset,
-        bidder_options=bidder_options,
         improve=improve,
         improve_rounds=improve_rounds,
         improve_messages=improve_messages,
         improve_options=improve_options,
     )
-    result = engine.reset(problem).run(max_iterations)
+    engine = CbbaEngine(bidder, graph, bidder_options=bidder_options, **shared)
+    others = _portfolio_bidders(portfolio)
+    if others:
+        engines = [engine, *(CbbaEngine(b, graph, **shared) for b in others)]
+        result = run_portfolio(engines, problem, max_iterations)
+    else:
+        result = engine.reset(problem).run(max_iterations)
     return MethodResult(
         routes=result.routes,
         status=result.status,
         iterations=result.iterations,
         messages=result.messages,
         info=result.info,
+    )
+
+
+def _portfolio_bidders(portfolio: Any) -> list[str | Bidder]:
+    """The further bidders of ``portfolio``: a name, a Bidder, or a list or tuple of them."""
+    if portfolio is None:
+        return []
+    if isinstance(portfolio, (str, Bidder)):
+        return [portfolio]
+    if isinstance(portfolio, (list, tuple)) and all(
+        isinstance(b, (str, Bidder)) for b in portfolio
+    ):
+        return list(portfolio)
+    shown = repr(portfolio)
+    if len(shown) > 60:
+        shown = shown[:45] + "..." + shown[-12:]
+    raise InvalidOptionError(
+        f"cbba: option portfolio={shown} is invalid; accepted: None, a bidder name, a "
+        "Bidder, or a list or tuple of them"
     )
