@@ -37,6 +37,10 @@ Usage (from the project root)::
     python benchmarks/bench_generalise.py --model learned --validation mrta-datasets
         [--worlds 1000] [--tight-worlds 300] [--sizes 5,10,15,20]
 
+``--portfolio B1+B2`` runs every model with those bidders beside it
+(``solve(p, "cbba", bidder=model, portfolio=[B1, B2])``, bids alone and
+with trade solved separately); warped CBBA stays alone.
+
 ``--model`` is a shipped model's name or a ``.pt`` path, or several of them,
 comma-separated: each is then compared with the same warped CBBA solves on
 the same worlds and references, one row per model (the first column names
@@ -114,22 +118,33 @@ def _eta(ref: float, cost: float) -> float:
     return 100.0 if cost <= 0 else 100.0 * ref / cost
 
 
-def rows(problems: list, models: list[str], refs: list[tuple[float, str]], workers: int
-         ) -> dict[str, dict[str, Any]]:  # fmt: skip
+def rows(problems: list, models: list[str], refs: list[tuple[float, str]], workers: int,
+         portfolio: list[str] | None = None) -> dict[str, dict[str, Any]]:  # fmt: skip
     """The paired statistics of one (family, size, capacity) cell, per model: every model
-    against the same warped CBBA solves and references."""
+    against the same warped CBBA solves and references. With ``portfolio``, each model
+    runs with those bidders beside it (``solve(..., portfolio=...)``), solved once with
+    bids alone and once with trade, since the run a portfolio keeps after trade need
+    not be the one it would keep before."""
     opts = {"max_iterations": 100, "improve": "trade"}
-    bidders = ["warped", *models]
-    jobs = [Job(p, "cbba", dict(opts, bidder=b)) for b in bidders for p in problems]
+    runs = [("warped", "trade", {"bidder": "warped"})]
+    for m in models:
+        if portfolio:
+            runs += [(m, imp, {"bidder": m, "portfolio": portfolio}) for imp in ("none", "trade")]
+        else:
+            runs.append((m, "trade", {"bidder": m}))
+    jobs = [Job(p, "cbba", dict(opts, improve=imp, **o)) for _, imp, o in runs for p in problems]
     sols: list[Any] = [None] * len(jobs)
     for res in run_jobs(jobs, workers=workers):
         sols[res.index] = res.solution
     n = len(problems)
     ref = [r for r, _ in refs]
-    part = {b: sols[k * n:(k + 1) * n] for k, b in enumerate(bidders)}
-    bids = {b: [_eta(r, s.info["cost_before_improve"]) for r, s in zip(ref, part[b])]
-            for b in bidders}  # fmt: skip
-    trade = {b: [_eta(r, s.cost) for r, s in zip(ref, part[b])] for b in bidders}
+    part = {(b, imp): sols[k * n:(k + 1) * n] for k, (b, imp, _) in enumerate(runs)}
+    bids, trade = {}, {}
+    for b in ["warped", *models]:
+        before = part.get((b, "none"), part[(b, "trade")])
+        key = "cost" if (b, "none") in part else "cost_before_improve"
+        bids[b] = [_eta(r, s.cost if key == "cost" else s.info[key]) for r, s in zip(ref, before)]
+        trade[b] = [_eta(r, s.cost) for r, s in zip(ref, part[(b, "trade")])]
     out: dict[str, dict[str, Any]] = {}
     for model in models:
         cell: dict[str, Any] = {"worlds": n, "ref": _ref_label([kind for _, kind in refs])}
@@ -162,6 +177,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--model", required=True,
                     help="a shipped learned model's name or a .pt path; several, comma-separated, "
                          "are compared side by side on the same worlds")  # fmt: skip
+    ap.add_argument("--portfolio",
+                    help="bidders each model runs beside it (solve's portfolio=), '+'-separated, "
+                         "e.g. time_discounted or warped+time_discounted")  # fmt: skip
     ap.add_argument("--worlds", type=int, default=30, help="worlds per cell")
     ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
     ap.add_argument("--families", default=",".join(worlds.WORLD_FAMILIES))
@@ -178,11 +196,13 @@ def main(argv: list[str] | None = None) -> int:
     if not models or len(set(models)) != len(models):
         ap.error(f"--model must name one or more distinct models, got {args.model!r}")
     named = len(models) > 1
+    portfolio = [b for b in (args.portfolio or "").split("+") if b] or None
     shown = sys.argv if argv is None else ["benchmarks/bench_generalise.py", *argv]
     print("command: python " + " ".join(shown))
     per_row = (f"the first {args.worlds} loose and {args.tight_worlds} tight worlds of each "
                "validation set" if args.validation is not None else f"{args.worlds} worlds per row")
-    print(f"model: {args.model}; {per_row}; Δ = eta learned - eta warped "
+    beside = f" with portfolio={portfolio}" if portfolio else ""
+    print(f"model: {args.model}{beside}; {per_row}; Δ = eta learned - eta warped "
           "(points), paired per world; p(worse): one-sided Wilcoxon\n")  # fmt: skip
     header = [*(["model"] if named else []), "family", "agents", "capacity", "worlds", "ref"]
     for figure in ("bids", "bids+trade"):
@@ -198,8 +218,8 @@ def main(argv: list[str] | None = None) -> int:
             args.validation, sizes, args.worlds, args.tight_worlds
         ):
             unproven += missing
-            _print_rows("paper", n_agents, capacity, rows(problems, models, refs, args.workers),
-                        named)  # fmt: skip
+            cell = rows(problems, models, refs, args.workers, portfolio)
+            _print_rows("paper", n_agents, capacity, cell, named)
         print(f"\nworlds without a proven optimum (left out): {unproven}")
     else:
         for family in args.families.split(","):
@@ -207,7 +227,7 @@ def main(argv: list[str] | None = None) -> int:
                 for capacity in args.capacities.split(","):
                     problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
                     refs = references(problems, args.milp_limit, args.workers)
-                    cell = rows(problems, models, refs, args.workers)
+                    cell = rows(problems, models, refs, args.workers, portfolio)
                     _print_rows(family, n_agents, capacity, cell, named)
     print(f"\n{time.perf_counter() - t0:.0f} s")
     return 0

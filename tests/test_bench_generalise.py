@@ -104,3 +104,21 @@ def test_several_models_share_the_worlds_and_each_row_equals_its_own_run(tmp_pat
     with pytest.raises(SystemExit):
         bench.main(["--model", "lstm-team,lstm-team", *base])
     assert "distinct models" in capsys.readouterr().err
+
+
+def test_a_portfolio_around_a_warped_model_is_never_below_warped(tmp_path, capsys):
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    model = tmp_path / "untrained.pt"
+    save_model(build_net("nam", N_FEATURES), model)  # bids exactly as warped
+    argv = ["--model", str(model), "--portfolio", "time_discounted", "--worlds", "4",
+            "--sizes", "4", "--families", "uniform", "--capacities", "tight",
+            "--milp-limit", "5", "--workers", "1"]  # fmt: skip
+    assert _bench().main(argv) == 0
+    out = capsys.readouterr().out
+    assert "portfolio=['time_discounted']" in out
+    rows = [line for line in out.splitlines() if line.startswith("| unif")]
+    cells = [c.strip() for c in rows[0].strip("|").split("|")]
+    # the first run is warped's own allocation, so no world can be worse, before or after trade
+    assert float(cells[7]) >= 0 and float(cells[12]) >= 0
+    assert cells[9] == cells[14] == "1.000"

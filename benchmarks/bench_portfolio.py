@@ -1,0 +1,143 @@
+"""Portfolios of CBBA runs against single bidders, on the paper's validation worlds.
+
+A portfolio (``solve(p, "cbba", bidder=A, portfolio=B)``) runs consensus and
+Phase 3 once per bidder on the same graph and keeps the allocation of lower
+team cost, which the agents agree on by flooding their route costs
+(:mod:`mrta_opt.consensus.portfolio`). It is never costlier than ``A`` alone.
+Whether the learned bidder earns its place in it is measured against a
+portfolio of two classic bidders, ``warped + time_discounted``: the gain any
+second start gives, learned or not.
+
+Rows, each with ``improve="none"`` (bids alone) and ``"trade"`` (the
+default): ``warped``, ``learned`` (the default learned bidder), ``warped +
+time_discounted``, ``learned + warped``, ``learned + time_discounted`` and
+all three. Columns: median eta, its 10th
+percentile, the share of worlds within 1 % of the optimum; the paired
+per-world difference against warped CBBA with the same Phase 3 (median,
+mean and the one-sided Wilcoxon p-value for "worse than warped"); p95
+rounds, the median ratio of messages to warped's on the same world, the
+share of worlds where the first bidder's allocation was kept, and median ms
+per solve (solves run in a process pool, one thread each).
+
+eta is ``100 D*/D`` against each world's stored proven optimum
+(``paper-validation-<n>[-tight].json`` from ``mrta-opt dataset build`` in
+``--datasets``); worlds without one are left out and counted.
+
+Usage (from the project root)::
+
+    python benchmarks/bench_portfolio.py --datasets mrta-datasets
+        [--tight-worlds 300] [--loose-worlds 300] [--sizes 5,10,15,20] [--workers 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training package
+
+import mrta_opt
+from learning.evaluation import paired_stats
+from mrta_opt.batch import Job, run_jobs
+
+ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
+    ("warped", {"bidder": "warped"}),
+    ("learned", {"bidder": "learned"}),
+    ("warped + time_discounted", {"bidder": "warped", "portfolio": "time_discounted"}),
+    ("learned + warped", {"bidder": "learned", "portfolio": "warped"}),
+    ("learned + time_discounted", {"bidder": "learned", "portfolio": "time_discounted"}),
+    ("learned + warped + time_discounted",
+     {"bidder": "learned", "portfolio": ["warped", "time_discounted"]}),
+)  # fmt: skip
+IMPROVE = ("none", "trade")
+
+
+def solve_all(problems: list, workers: int) -> dict[tuple[str, str], list]:
+    """Every row's solutions, keyed by (row, improve)."""
+    keys = [(label, imp) for label, _ in ROWS for imp in IMPROVE]
+    opts = {(label, imp): dict(o, improve=imp, max_iterations=100) for label, o in ROWS
+            for imp in IMPROVE}  # fmt: skip
+    jobs = [Job(p, "cbba", opts[key]) for key in keys for p in problems]
+    out: dict[tuple[str, str], list] = {key: [None] * len(problems) for key in keys}
+    for res in run_jobs(jobs, workers=workers):
+        key, k = keys[res.index // len(problems)], res.index % len(problems)
+        out[key][k] = res.solution
+    return out
+
+
+def table(sols: dict[tuple[str, str], list], ref: list[float]) -> list[list[str]]:
+    rows = []
+    for imp in IMPROVE:
+        warped = sols[("warped", imp)]
+        eta_w = np.array([s.percent_optimality(r) for s, r in zip(warped, ref)])
+        msgs_w = np.array([s.messages for s in warped], dtype=float)
+        for label, _ in ROWS:
+            run = sols[(label, imp)]
+            eta = np.array([s.percent_optimality(r) for s, r in zip(run, ref)])
+            d = eta - eta_w
+            paired = paired_stats(eta, eta_w) if label != "warped" else None
+            kept = [s.info.get("portfolio_choice") for s in run]
+            first = f"{np.mean([k == 0 for k in kept]) * 100:.0f}" if kept[0] is not None else "-"
+            rows.append([
+                label, imp,
+                f"{np.median(eta):.2f}", f"{np.percentile(eta, 10):.2f}",
+                f"{np.mean(eta >= 99.0) * 100:.0f}",
+                "-" if paired is None else f"{paired['median']:+.2f}",
+                "-" if paired is None else f"{np.mean(d):+.2f}",
+                "-" if paired is None else f"{paired['p_worse']:.3f}",
+                f"{np.percentile([s.iterations for s in run], 95):.0f}",
+                f"{np.median(np.array([s.messages for s in run]) / msgs_w):.2f}",
+                first,
+                f"{np.median([1000 * s.runtime_s for s in run]):.1f}",
+            ])  # fmt: skip
+    return rows
+
+
+HEADER = ["method", "improve", "eta med", "eta p10", "≤1 % of opt (%)", "Δ med", "Δ mean",
+          "p(worse)", "rounds p95", "msgs / warped", "first kept (%)", "ms med"]  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    ap.add_argument("--datasets", default="mrta-datasets", help="solved validation datasets")
+    ap.add_argument("--tight-worlds", type=int, default=300, help="tight worlds per size")
+    ap.add_argument("--loose-worlds", type=int, default=300, help="loose worlds per size")
+    ap.add_argument("--sizes", default="5,10,15,20", help="swarm sizes")
+    ap.add_argument("--workers", type=int, default=2, help="process-pool size")
+    args = ap.parse_args(argv)
+    given = sys.argv[1:] if argv is None else argv
+    print("python benchmarks/bench_portfolio.py " + " ".join(given))
+    for capacity, n_worlds in (("tight", args.tight_worlds), ("loose", args.loose_worlds)):
+        if n_worlds <= 0:
+            continue
+        for n_a in (int(s) for s in args.sizes.split(",")):
+            suffix = "-tight" if capacity == "tight" else ""
+            path = Path(args.datasets) / f"paper-validation-{n_a}{suffix}.json"
+            if not path.exists():
+                print(f"\n(skipped: {path} missing; build it with `mrta-opt dataset build`)")
+                continue
+            ds = mrta_opt.load(path)
+            pairs = [(p, r) for p, r in zip(ds.problems[:n_worlds], ds.optimal_costs[:n_worlds])
+                     if r is not None]  # fmt: skip
+            unproven = min(n_worlds, len(ds)) - len(pairs)
+            t0 = time.perf_counter()
+            sols = solve_all([p for p, _ in pairs], args.workers)
+            rows = table(sols, [r for _, r in pairs])
+            print(f"\n## {n_a} agents, {capacity}: {len(pairs)} worlds of {path.name} "
+                  f"({unproven} without a proven optimum left out), "
+                  f"{time.perf_counter() - t0:.0f} s\n")  # fmt: skip
+            print("| " + " | ".join(HEADER) + " |")
+            print("|" + "---|" * len(HEADER))
+            for row in rows:
+                print("| " + " | ".join(row) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
