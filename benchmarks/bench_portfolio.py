@@ -5,12 +5,12 @@ Phase 3 once per bidder on the same graph and keeps the allocation of lower
 team cost, which the agents agree on by flooding their route costs
 (:mod:`mrta_opt.consensus.portfolio`). It is never costlier than ``A`` alone.
 Whether the learned bidder earns its place in it is measured against a
-portfolio of two classic bidders, ``warped + time_discounted``: the gain any
+portfolio of two classic bidders, ``warped + path_time``: the gain any
 second start gives, learned or not.
 
 Rows, each with ``improve="none"`` (bids alone) and ``"trade"`` (the
 default): ``warped``, ``learned`` (the default learned bidder), ``warped +
-time_discounted``, ``learned + warped``, ``learned + time_discounted`` and
+path_time``, ``learned + warped``, ``learned + path_time`` and
 all three. Columns: median eta, its 10th
 percentile, the share of worlds within 1 % of the optimum; the paired
 per-world difference against warped CBBA with the same Phase 3 (median,
@@ -48,11 +48,11 @@ from mrta_opt.batch import Job, run_jobs
 ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
     ("warped", {"bidder": "warped"}),
     ("learned", {"bidder": "learned"}),
-    ("warped + time_discounted", {"bidder": "warped", "portfolio": "time_discounted"}),
+    ("warped + path_time", {"bidder": "warped", "portfolio": "path_time"}),
     ("learned + warped", {"bidder": "learned", "portfolio": "warped"}),
-    ("learned + time_discounted", {"bidder": "learned", "portfolio": "time_discounted"}),
-    ("learned + warped + time_discounted",
-     {"bidder": "learned", "portfolio": ["warped", "time_discounted"]}),
+    ("learned + path_time", {"bidder": "learned", "portfolio": "path_time"}),
+    ("learned + warped + path_time",
+     {"bidder": "learned", "portfolio": ["warped", "path_time"]}),
 )  # fmt: skip
 IMPROVE = ("none", "trade")
 

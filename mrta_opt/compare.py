@@ -31,11 +31,11 @@ __all__ = [
 
 DEFAULT_COMPARE_METHODS = ("greedy", "bruteforce", "milp", "cbba[improve=none]", "cbba")
 #: the rows added to the default set when the default learned bidder can run (torch installed):
-#: bids alone, with trade, and with trade in a portfolio beside ``time_discounted``
+#: bids alone, with trade, and with trade in a portfolio beside ``path_time``
 LEARNED_COMPARE_METHODS = (
     "cbba[bidder=learned,improve=none]",
     "cbba[bidder=learned]",
-    "cbba[bidder=learned,portfolio=time_discounted]",
+    "cbba[bidder=learned,portfolio=path_time]",
 )
 
 
