@@ -73,6 +73,8 @@ def test_the_flood_refuses_mismatched_costs_and_loss_without_an_rng():
     g = _graph("complete", 3)
     with pytest.raises(ValueError, match="3 agents"):
         agree_on_cheapest(g, np.ones((4, 2)))
+    with pytest.raises(ValueError, match="n_agents, n_runs"):
+        agree_on_cheapest(g, np.ones(3))
     with pytest.raises(ValueError, match="rng"):
         agree_on_cheapest(g, np.ones((3, 2)), drop_prob=0.2)
 

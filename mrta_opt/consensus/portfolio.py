@@ -100,6 +100,8 @@ def agree_on_cheapest(
         and the flood's accounting.
     """
     costs = np.asarray(route_costs, dtype=np.float64)
+    if costs.ndim != 2 or costs.shape[1] < 1:
+        raise ValueError(f"route_costs must be (n_agents, n_runs), got shape {costs.shape}")
     n_agents, n_runs = costs.shape
     if n_agents != graph.n_agents:
         raise ValueError(f"route_costs has {n_agents} rows for a graph of {graph.n_agents} agents")
@@ -159,8 +161,8 @@ def run_portfolio(
         with ``portfolio`` (the bidders), ``portfolio_costs`` (team cost of
         each run), ``portfolio_choice`` (index of the run kept),
         ``portfolio_runs`` (each run's rounds, messages and status) and the
-        flood's ``agreement_rounds``, ``agreement_messages`` and
-        ``agreement_message_bytes``.
+        flood's ``agreement_rounds``, ``agreement_messages``,
+        ``agreement_message_bytes`` and ``agreement_complete``.
     """
     if not engines:
         raise ValueError("run_portfolio needs at least one engine")
