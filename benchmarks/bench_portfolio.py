@@ -21,12 +21,15 @@ per solve (solves run in a process pool, one thread each).
 
 eta is ``100 D*/D`` against each world's stored proven optimum
 (``paper-validation-<n>[-tight].json`` from ``mrta-opt dataset build`` in
-``--datasets``); worlds without one are left out and counted.
+``--datasets``); worlds without one are left out and counted. ``--graph``
+and ``--drop-prob`` set the communication graph and message loss of every
+run (the cost flood of a portfolio runs on the same graph and loss).
 
 Usage (from the project root)::
 
     python benchmarks/bench_portfolio.py --datasets mrta-datasets
         [--tight-worlds 300] [--loose-worlds 300] [--sizes 5,10,15,20] [--workers 2]
+        [--graph ring] [--drop-prob 0.2]
 """
 
 from __future__ import annotations
@@ -57,11 +60,12 @@ ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
 IMPROVE = ("none", "trade")
 
 
-def solve_all(problems: list, workers: int) -> dict[tuple[str, str], list]:
-    """Every row's solutions, keyed by (row, improve)."""
+def solve_all(problems: list, workers: int, network: dict[str, Any] | None = None
+              ) -> dict[tuple[str, str], list]:  # fmt: skip
+    """Every row's solutions, keyed by (row, improve); ``network``: graph and loss options."""
     keys = [(label, imp) for label, _ in ROWS for imp in IMPROVE]
-    opts = {(label, imp): dict(o, improve=imp, max_iterations=100) for label, o in ROWS
-            for imp in IMPROVE}  # fmt: skip
+    opts = {(label, imp): dict(o, improve=imp, max_iterations=100, **(network or {}))
+            for label, o in ROWS for imp in IMPROVE}  # fmt: skip
     jobs = [Job(p, "cbba", opts[key]) for key in keys for p in problems]
     out: dict[tuple[str, str], list] = {key: [None] * len(problems) for key in keys}
     for res in run_jobs(jobs, workers=workers):
@@ -110,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loose-worlds", type=int, default=300, help="loose worlds per size")
     ap.add_argument("--sizes", default="5,10,15,20", help="swarm sizes")
     ap.add_argument("--workers", type=int, default=2, help="process-pool size")
+    ap.add_argument("--graph", default="complete", help="communication graph of every run")
+    ap.add_argument("--drop-prob", type=float, default=0.0,
+                    help="message loss of every run (loss seed 0)")  # fmt: skip
     args = ap.parse_args(argv)
     given = sys.argv[1:] if argv is None else argv
     print("python benchmarks/bench_portfolio.py " + " ".join(given))
@@ -127,7 +134,10 @@ def main(argv: list[str] | None = None) -> int:
                      if r is not None]  # fmt: skip
             unproven = min(n_worlds, len(ds)) - len(pairs)
             t0 = time.perf_counter()
-            sols = solve_all([p for p, _ in pairs], args.workers)
+            network: dict[str, Any] = {"graph": args.graph}
+            if args.drop_prob > 0:
+                network.update(drop_prob=args.drop_prob, seed=0)
+            sols = solve_all([p for p, _ in pairs], args.workers, network)
             rows = table(sols, [r for _, r in pairs])
             print(f"\n## {n_a} agents, {capacity}: {len(pairs)} worlds of {path.name} "
                   f"({unproven} without a proven optimum left out), "
