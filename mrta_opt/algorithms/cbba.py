@@ -90,6 +90,16 @@ def solve_cbba(
         ``chains`` (trade cycles and chains among three agents; default
         True), ``attempts`` and ``patience`` (the neighbourhood search of
         ``improve="search"``).
+    portfolio : str, Bidder, or list or tuple of them, optional
+        Further bidders the team also runs (:mod:`mrta_opt.consensus.portfolio`):
+        each runs the same consensus and Phase 3 on the same graph, the
+        agents flood their route costs to agree on the cheapest of the
+        allocations, and ``bidder``'s wins ties, so the result is never
+        costlier than ``bidder`` alone. ``bidder_options`` apply to
+        ``bidder`` only; the other options, ``improve_messages`` included,
+        apply to each run. Rounds count the longest run plus the agreement,
+        messages every run plus the agreement; ``info["portfolio_costs"]``
+        and ``info["portfolio_choice"]`` say which run was kept.
 
     Returns
     -------
