@@ -95,6 +95,11 @@ def test_the_portfolio_keeps_the_cheapest_of_its_bidders_runs(seed, improve):
     assert both.info["portfolio_costs"] == pytest.approx([s.cost for s in alone])
     assert both.iterations == max(s.iterations for s in alone) + both.info["agreement_rounds"]
     assert both.messages == sum(s.messages for s in alone) + both.info["agreement_messages"]
+    runs = both.info["portfolio_runs"]
+    assert [r["messages"] for r in runs] == [s.messages for s in alone]
+    assert [r["consensus_message_bytes"] for r in runs] == [
+        s.info["consensus_message_bytes"] for s in alone
+    ]
     assert both.status == Status.FEASIBLE
 
 

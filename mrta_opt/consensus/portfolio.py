@@ -160,7 +160,8 @@ def run_portfolio(
         every run is and the flood completed. ``info`` is the chosen run's,
         with ``portfolio`` (the bidders), ``portfolio_costs`` (team cost of
         each run), ``portfolio_choice`` (index of the run kept),
-        ``portfolio_runs`` (each run's rounds, messages and status) and the
+        ``portfolio_runs`` (each run's rounds, messages, consensus bytes and
+        status) and the
         flood's ``agreement_rounds``, ``agreement_messages``,
         ``agreement_message_bytes`` and ``agreement_complete``.
     """
@@ -191,6 +192,7 @@ def run_portfolio(
                 "bidder": e.bidder.name,
                 "iterations": r.iterations,
                 "messages": r.messages,
+                "consensus_message_bytes": r.info.get("consensus_message_bytes"),
                 "status": str(r.status),
             }
             for e, r in zip(engines, results)
