@@ -3,31 +3,20 @@ its reference column and the paired statistics of a model that bids exactly as w
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _bench():
-    path = ROOT / "benchmarks" / "bench_generalise.py"
-    spec = importlib.util.spec_from_file_location("bench_generalise", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.mark.parametrize(("limit", "ref"), [("5", "opt"), ("0", "lb")])
-def test_bench_generalise_pairs_an_untrained_model_with_warped(tmp_path, capsys, limit, ref):
+def test_bench_generalise_pairs_an_untrained_model_with_warped(
+    benchmark_script, tmp_path, capsys, limit, ref
+):
     from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
 
     model = tmp_path / "untrained.pt"
     save_model(build_net("nam", N_FEATURES), model)  # bids exactly as warped
     argv = ["--model", str(model), "--worlds", "3", "--sizes", "3", "--families", "clustered",
             "--capacities", "tight", "--milp-limit", limit, "--workers", "1"]  # fmt: skip
-    assert _bench().main(argv) == 0
+    assert benchmark_script("bench_generalise").main(argv) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| clus")]
     assert len(rows) == 1
     cells = [c.strip() for c in rows[0].strip("|").split("|")]
@@ -38,7 +27,9 @@ def test_bench_generalise_pairs_an_untrained_model_with_warped(tmp_path, capsys,
     assert 0 <= int(cells[15]) <= 100 and len(cells) == 16
 
 
-def test_bench_generalise_on_solved_validation_sets_uses_their_optima(tmp_path, capsys):
+def test_bench_generalise_on_solved_validation_sets_uses_their_optima(
+    benchmark_script, tmp_path, capsys
+):
     from mrta_opt import worlds
     from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
     from mrta_opt.dataset_builder import build_dataset
@@ -50,7 +41,7 @@ def test_bench_generalise_on_solved_validation_sets_uses_their_optima(tmp_path, 
     save_model(build_net("nam", N_FEATURES), model)
     argv = ["--model", str(model), "--validation", str(tmp_path), "--sizes", "3",
             "--worlds", "4", "--tight-worlds", "2", "--workers", "1"]  # fmt: skip
-    assert _bench().main(argv) == 0
+    assert benchmark_script("bench_generalise").main(argv) == 0
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith("| paper")]
     cells = [[c.strip() for c in r.strip("|").split("|")] for r in rows]
@@ -60,11 +51,13 @@ def test_bench_generalise_on_solved_validation_sets_uses_their_optima(tmp_path, 
     assert "without a proven optimum (left out): 0" in out
 
 
-def test_a_bound_that_runs_out_of_time_falls_back_to_the_assignment_bound(monkeypatch):
+def test_a_bound_that_runs_out_of_time_falls_back_to_the_assignment_bound(
+    benchmark_script, monkeypatch
+):
     import mrta_opt
     from mrta_opt import worlds
 
-    bench = _bench()
+    bench = benchmark_script("bench_generalise")
     real = mrta_opt.lower_bound
 
     def no_lp(problem, relaxation="lp+cuts", **kw):
@@ -80,14 +73,16 @@ def test_a_bound_that_runs_out_of_time_falls_back_to_the_assignment_bound(monkey
     assert bench._ref_label([kind for _, kind in refs]) == "lb, asg 3"
 
 
-def test_several_models_share_the_worlds_and_each_row_equals_its_own_run(tmp_path, capsys):
+def test_several_models_share_the_worlds_and_each_row_equals_its_own_run(
+    benchmark_script, tmp_path, capsys
+):
     from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
 
     model = tmp_path / "untrained.pt"
     save_model(build_net("nam", N_FEATURES), model)
     base = ["--worlds", "3", "--sizes", "4", "--families", "uniform", "--capacities", "tight",
             "--milp-limit", "5", "--workers", "1"]  # fmt: skip
-    bench = _bench()
+    bench = benchmark_script("bench_generalise")
 
     def table_rows(argv):
         assert bench.main(argv) == 0
@@ -106,7 +101,9 @@ def test_several_models_share_the_worlds_and_each_row_equals_its_own_run(tmp_pat
     assert "distinct models" in capsys.readouterr().err
 
 
-def test_a_portfolio_around_a_warped_model_is_never_below_warped(tmp_path, capsys):
+def test_a_portfolio_around_a_warped_model_is_never_below_warped(
+    benchmark_script, tmp_path, capsys
+):
     from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
 
     model = tmp_path / "untrained.pt"
@@ -114,7 +111,7 @@ def test_a_portfolio_around_a_warped_model_is_never_below_warped(tmp_path, capsy
     argv = ["--model", str(model), "--portfolio", "time_discounted", "--worlds", "4",
             "--sizes", "4", "--families", "uniform", "--capacities", "tight",
             "--milp-limit", "5", "--workers", "1"]  # fmt: skip
-    assert _bench().main(argv) == 0
+    assert benchmark_script("bench_generalise").main(argv) == 0
     out = capsys.readouterr().out
     assert "portfolio=['time_discounted']" in out
     rows = [line for line in out.splitlines() if line.startswith("| unif")]

@@ -3,27 +3,14 @@ portfolio that holds warped CBBA must show against warped alone."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _bench():
-    path = ROOT / "benchmarks" / "bench_portfolio.py"
-    spec = importlib.util.spec_from_file_location("bench_portfolio", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_bench_portfolio_rows_on_a_solved_tight_set(tmp_path, capsys):
+def test_bench_portfolio_rows_on_a_solved_tight_set(benchmark_script, tmp_path, capsys):
     from mrta_opt import worlds
     from mrta_opt.dataset_builder import build_dataset
 
     build_dataset("paper-validation-3-tight", worlds.validation_set(3, 4, seed=5, capacity="tight"),
                   cache_dir=tmp_path, workers=1, progress=False)  # fmt: skip
-    bench = _bench()
+    bench = benchmark_script("bench_portfolio")
     argv = ["--datasets", str(tmp_path), "--sizes", "3", "--tight-worlds", "4",
             "--loose-worlds", "0", "--workers", "1", "--graph", "ring"]  # fmt: skip
     assert bench.main(argv) == 0
