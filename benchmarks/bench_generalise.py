@@ -141,9 +141,11 @@ def rows(problems: list, models: list[str], refs: list[tuple[float, str]], worke
     part = {(b, imp): sols[k * n:(k + 1) * n] for k, (b, imp, _) in enumerate(runs)}
     bids, trade = {}, {}
     for b in ["warped", *models]:
-        before = part.get((b, "none"), part[(b, "trade")])
-        key = "cost" if (b, "none") in part else "cost_before_improve"
-        bids[b] = [_eta(r, s.cost if key == "cost" else s.info[key]) for r, s in zip(ref, before)]
+        if (b, "none") in part:  # a portfolio, solved with bids alone
+            costs = [s.cost for s in part[(b, "none")]]
+        else:  # one run: its allocation before Phase 3
+            costs = [s.info["cost_before_improve"] for s in part[(b, "trade")]]
+        bids[b] = [_eta(r, c) for r, c in zip(ref, costs)]
         trade[b] = [_eta(r, s.cost) for r, s in zip(ref, part[(b, "trade")])]
     out: dict[str, dict[str, Any]] = {}
     for model in models:
