@@ -4,7 +4,8 @@
 
     python -m learning.es --config learning/configs/lstm-gated-report.toml \\
         --init lstm-gated-report --out-dir runs/es/s0 [--iterations 120] [--seed 0] \\
-        [--start runs/es/other:120] [--workers 2] [--data-dir mrta-datasets]
+        [--start runs/es/other:120] [--workers 2] [--data-dir mrta-datasets] \\
+        [--partner learned]
 
 The bidder's network ``g(x)`` gets a linear term in its features, ``g(x) + w . x``
 (inside the load gate), and ES fits ``w`` (antithetic Gaussian perturbations,
@@ -24,6 +25,13 @@ an iteration runs on the same worlds (``--per-set`` from each training set
 of the config, from its training split, never the held-out share), so the
 comparison between them is paired.
 
+With ``--partner B`` the fitted bidder is trained as the second start of a
+portfolio with ``B`` (``solve(p, "cbba", bidder=B, portfolio=fitted)``),
+which keeps the cheaper of the two allocations: ``eta_w`` above becomes
+``max(eta_w, eta_B)``, ``B``'s etas computed once per world. A candidate
+then gains only where it beats ``B``, so ES looks for a bidder that
+differs from ``B`` where differing pays, not one that is good alone.
+
 The linear term lives in two extra hidden units of the LSTM head
 (:func:`with_linear_term`), so every result is a plain ``lstm`` model: it
 loads, bids and ships as any other. The run folder holds ``log.csv`` (one
@@ -41,7 +49,7 @@ import json
 import multiprocessing
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -63,6 +71,7 @@ from learning.run_files import (
     save_best,
     settings_from_options,
 )
+from mrta_opt.bidders import make_bidder
 from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
@@ -82,7 +91,10 @@ __all__ = [
 #: the hidden units a linear term takes in the head: ``relu(w . x) - relu(-w . x)``
 LINEAR_UNITS = 2
 
-LOG_FIELDS = ("iteration", "fitness", "mean_delta", "median_delta", "w_norm", "wall_s")
+#: ``mean_delta`` / ``median_delta``: the current ``w`` against warped CBBA; ``pair_*``: the
+#: portfolio of the partner and ``w`` (equal to the former without a partner)
+LOG_FIELDS = ("iteration", "fitness", "mean_delta", "median_delta", "pair_mean_delta",
+              "pair_median_delta", "w_norm", "wall_s")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -201,6 +213,17 @@ def _etas(w: NDArray[np.float64], index: Sequence[int]) -> NDArray[np.float64]:
     return np.array(out)
 
 
+def _named_etas(bidder: str, index: Sequence[int]) -> NDArray[np.float64]:
+    """eta (points) of the bidder named ``bidder`` (bids alone) on the held worlds ``index``."""
+    engine = CbbaEngine(make_bidder(bidder), improve="none")
+    out = []
+    for i in index:
+        world = _held["worlds"][i]
+        routes = engine.reset(world.problem).run(100).routes
+        out.append(100.0 * optimality(world.problem.total_cost(routes), world.optimum))
+    return np.array(out)
+
+
 def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float64], Any]:
     """``w`` from ``RUN:K`` (the K-th row of ``RUN/weights.jsonl``), or zeros."""
     if start is None:
@@ -222,6 +245,7 @@ def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float
 def run_es(
     config: str | Path, init: str, out_dir: str | Path, settings: EsSettings,
     *, data_dir: str | Path | None = None, start: str | None = None,
+    partner: str | None = None,
 ) -> Path:  # fmt: skip
     """Fit a linear term over model ``init`` by ES on ``config``'s training split.
 
@@ -239,6 +263,9 @@ def run_es(
         The solved training sets, instead of the config's.
     start : str, optional
         ``RUN_DIR:K``: start from ``w`` after iteration ``K`` of an earlier run.
+    partner : str, optional
+        A bidder name or ``.pt`` path: fit the second start of a portfolio
+        with it (the module docstring), instead of a bidder on its own.
 
     Returns
     -------
@@ -253,6 +280,8 @@ def run_es(
         raise ValueError(f"{init}: a linear term needs an lstm model, got {doc['arch']!r}")
     n_features = int(base.config["n_features"])
     w, started = _start_weights(start, n_features)
+    if partner is not None:
+        make_bidder(partner)  # an unknown name fails here, before any world is solved
     sets, worlds, data = [], [], {}
     for name in cfg.datasets:
         loaded = load_worlds(name, cfg.data_dir)
@@ -271,6 +300,7 @@ def run_es(
         "method": "es", "config": cfg.to_dict(), "es": dataclasses.asdict(s),
         "init_from": {"model": init, "weights_sha256": doc.get("weights_sha256")},
         "start": started, "seed": s.seed, "commit": git_commit(), "data": data,
+        "partner": None if partner is None else _partner_record(partner),
     }}  # fmt: skip
     pool = None
     if s.workers > 1:
@@ -279,19 +309,25 @@ def run_es(
     else:
         _hold(base_path, worlds)
     try:
+        floor = np.full(len(worlds), -np.inf)  # a portfolio keeps at least the partner's eta
+        if partner is not None:
+            floor = _evaluate(pool, [partner], np.arange(len(worlds)), s.workers, _named_etas)[0]
         for it in range(1, s.iterations + 1):
             index = np.concatenate([rng.choice(ix, size=min(s.per_set, len(ix)), replace=False)
                                     for ix in sets])  # fmt: skip
             eps = rng.standard_normal((s.pairs, n_features))
             candidates = [w, *(w + s.sigma * e for e in eps), *(w - s.sigma * e for e in eps)]
             etas = _evaluate(pool, candidates, index, s.workers)
-            fit = np.array([win_rate(e, warped[index], s.temperature) for e in etas])
+            fit = np.array([win_rate(np.maximum(e, floor[index]), warped[index], s.temperature)
+                            for e in etas])  # fmt: skip
             grad = antithetic_gradient(fit[1 : 1 + s.pairs], fit[1 + s.pairs :], eps, s.sigma)
             w, m, v = adam_ascent(w, grad, m, v, it, s.lr)
             delta = etas[0] - warped[index]
+            pair = np.maximum(etas[0], floor[index]) - warped[index]
             append_csv(out / "log.csv", LOG_FIELDS, {
                 "iteration": it, "fitness": fit[0], "mean_delta": float(delta.mean()),
-                "median_delta": float(np.median(delta)), "w_norm": float(np.linalg.norm(w)),
+                "median_delta": float(np.median(delta)), "pair_mean_delta": float(pair.mean()),
+                "pair_median_delta": float(np.median(pair)), "w_norm": float(np.linalg.norm(w)),
                 "wall_s": time.perf_counter() - t0,
             })  # fmt: skip
             with open(out / "weights.jsonl", "a", encoding="utf-8") as fh:
@@ -306,15 +342,25 @@ def run_es(
 
 
 def _evaluate(
-    pool: ProcessPoolExecutor | None, candidates: list[NDArray[np.float64]],
-    index: NDArray[np.intp], workers: int,
+    pool: ProcessPoolExecutor | None, candidates: Sequence[Any], index: NDArray[np.intp],
+    workers: int, etas_of: Callable[[Any, Sequence[int]], NDArray[np.float64]] = _etas,
 ) -> list[NDArray[np.float64]]:  # fmt: skip
-    """Each candidate's etas on the worlds ``index``, the worlds shared out among the workers."""
+    """Each candidate's etas (``etas_of(candidate, worlds)``) on the worlds ``index``,
+    the worlds shared out among the workers."""
     if pool is None:
-        return [_etas(c, index.tolist()) for c in candidates]
+        return [etas_of(c, index.tolist()) for c in candidates]
     chunks = [c.tolist() for c in np.array_split(index, workers) if len(c)]
-    futures = [[pool.submit(_etas, c, chunk) for chunk in chunks] for c in candidates]
+    futures = [[pool.submit(etas_of, c, chunk) for chunk in chunks] for c in candidates]
     return [np.concatenate([f.result() for f in parts]) for parts in futures]
+
+
+def _partner_record(partner: str) -> dict[str, Any]:
+    """The partner's name, and its weights' checksum where it is a trained model."""
+    path = shipped_models().get(partner, partner if partner.endswith(".pt") else None)
+    if path is None:
+        return {"bidder": partner}
+    _, doc = load_net(str(path))
+    return {"bidder": partner, "weights_sha256": doc.get("weights_sha256")}
 
 
 def _save(folder: Path, net: LstmNet, doc: dict[str, Any], record: dict[str, Any], it: int,
@@ -335,12 +381,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", required=True, help="a new run folder")
     ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
     ap.add_argument("--start", help="start w from RUN_DIR:ITERATION of an earlier ES run")
+    ap.add_argument("--partner", help="fit the second start of a portfolio with this bidder")
     add_settings_options(ap, EsSettings)
     args = ap.parse_args(argv)
     try:
         settings = settings_from_options(args, EsSettings)
         run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
-                     start=args.start)  # fmt: skip
+                     start=args.start, partner=args.partner)  # fmt: skip
     except COMMAND_ERRORS as exc:
         return report_command_error("python -m learning.es", exc)
     print(f"ES run written to {run}")

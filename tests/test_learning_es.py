@@ -176,3 +176,29 @@ def test_the_command_reports_bad_input_in_one_line(es_inputs, capsys):
     assert "weights.jsonl" in capsys.readouterr().err
     assert main([*args[:3], "nam", *args[4:]]) == 2  # a shipped model of another architecture
     assert "needs an lstm model" in capsys.readouterr().err
+
+
+def test_a_partner_makes_the_fitness_the_portfolio_s(es_inputs):
+    """With warped CBBA as the partner, each world's pair delta is ``max(delta, 0)``."""
+    import csv
+
+    config, model, root = es_inputs
+    settings = EsSettings(iterations=2, pairs=2, per_set=3, sigma=0.05, lr=0.05, workers=1)
+    run = run_es(config, str(model), root / "pair", settings, partner="warped")
+    with open(run / "log.csv", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2
+    for row in rows:
+        median, pair_median = float(row["median_delta"]), float(row["pair_median_delta"])
+        assert pair_median == pytest.approx(max(median, 0.0), abs=1e-9)
+        assert float(row["pair_mean_delta"]) >= max(float(row["mean_delta"]), 0.0) - 1e-9
+    # the candidate loses some world to warped CBBA, which the partner then keeps
+    assert any(float(r["pair_mean_delta"]) > float(r["mean_delta"]) for r in rows)
+    _, doc = load_net(run / "iter-2" / "best.pt")
+    assert doc["training"]["partner"] == {"bidder": "warped"}
+    alone = run_es(config, str(model), root / "alone", settings)
+    with open(alone / "log.csv", encoding="utf-8") as fh:
+        for row in csv.DictReader(fh):
+            assert row["pair_median_delta"] == row["median_delta"]
+    with pytest.raises(InvalidOptionError, match="unknown bidder 'nobody'"):
+        run_es(config, str(model), root / "nobody", settings, partner="nobody")
