@@ -9,9 +9,11 @@ portfolio of two classic bidders, ``warped + path_time``: the gain any
 second start gives, learned or not.
 
 Rows, each with ``improve="none"`` (bids alone) and ``"trade"`` (the
-default): ``warped``, ``learned`` (the default learned bidder), ``warped +
-path_time``, ``learned + warped``, ``learned + path_time`` and
-all three. Columns: median eta, its 10th
+default): by default ``warped``, ``learned`` (the default learned bidder),
+``warped + path_time``, ``learned + warped``, ``learned + path_time`` and
+all three; ``--rows`` names others, each a bidder or bidders joined by
+``+`` (the first is ``bidder``, the rest its ``portfolio``), warped CBBA
+always among them as the reference. Columns: median eta, its 10th
 percentile, the share of worlds within 1 % of the optimum; the paired
 per-world difference against warped CBBA with the same Phase 3 (median,
 mean and the one-sided Wilcoxon p-value for "worse than warped"); p95
@@ -29,7 +31,7 @@ Usage (from the project root)::
 
     python benchmarks/bench_portfolio.py --datasets mrta-datasets
         [--tight-worlds 300] [--loose-worlds 300] [--sizes 5,10,15,20] [--workers 2]
-        [--graph ring] [--drop-prob 0.2]
+        [--graph ring] [--drop-prob 0.2] [--rows warped,learned+path_time,learned+lstm]
 """
 
 from __future__ import annotations
@@ -48,24 +50,39 @@ import mrta_opt
 from learning.evaluation import paired_stats
 from mrta_opt.batch import Job, run_jobs
 
-ROWS: tuple[tuple[str, dict[str, Any]], ...] = (
-    ("warped", {"bidder": "warped"}),
-    ("learned", {"bidder": "learned"}),
-    ("warped + path_time", {"bidder": "warped", "portfolio": "path_time"}),
-    ("learned + warped", {"bidder": "learned", "portfolio": "warped"}),
-    ("learned + path_time", {"bidder": "learned", "portfolio": "path_time"}),
-    ("learned + warped + path_time",
-     {"bidder": "learned", "portfolio": ["warped", "path_time"]}),
-)  # fmt: skip
+DEFAULT_ROWS = ("warped", "learned", "warped+path_time", "learned+warped", "learned+path_time",
+                "learned+warped+path_time")  # fmt: skip
 IMPROVE = ("none", "trade")
 
+Rows = tuple[tuple[str, dict[str, Any]], ...]
 
-def solve_all(problems: list, workers: int, network: dict[str, Any] | None = None
-              ) -> dict[tuple[str, str], list]:  # fmt: skip
+
+def parse_rows(specs: str | tuple[str, ...]) -> Rows:
+    """``(label, solve options)`` per row from ``"a,b+c"`` specs, warped CBBA's row first."""
+    names = specs.split(",") if isinstance(specs, str) else list(specs)
+    rows: list[tuple[str, dict[str, Any]]] = [("warped", {"bidder": "warped"})]
+    for spec in names:
+        parts = [part.strip() for part in spec.split("+")]
+        if not all(parts):
+            raise SystemExit(f"bench_portfolio: --rows: {spec!r} has an empty bidder name")
+        label = " + ".join(parts)
+        if label != "warped" and label not in dict(rows):
+            opts: dict[str, Any] = {"bidder": parts[0]}
+            if len(parts) > 1:
+                opts["portfolio"] = parts[1:]
+            rows.append((label, opts))
+    return tuple(rows)
+
+
+ROWS = parse_rows(DEFAULT_ROWS)
+
+
+def solve_all(problems: list, workers: int, network: dict[str, Any] | None = None,
+              rows: Rows = ROWS) -> dict[tuple[str, str], list]:  # fmt: skip
     """Every row's solutions, keyed by (row, improve); ``network``: graph and loss options."""
-    keys = [(label, imp) for label, _ in ROWS for imp in IMPROVE]
+    keys = [(label, imp) for label, _ in rows for imp in IMPROVE]
     opts = {(label, imp): dict(o, improve=imp, max_iterations=100, **(network or {}))
-            for label, o in ROWS for imp in IMPROVE}  # fmt: skip
+            for label, o in rows for imp in IMPROVE}  # fmt: skip
     jobs = [Job(p, "cbba", opts[key]) for key in keys for p in problems]
     out: dict[tuple[str, str], list] = {key: [None] * len(problems) for key in keys}
     for res in run_jobs(jobs, workers=workers):
@@ -74,13 +91,14 @@ def solve_all(problems: list, workers: int, network: dict[str, Any] | None = Non
     return out
 
 
-def table(sols: dict[tuple[str, str], list], ref: list[float]) -> list[list[str]]:
+def table(sols: dict[tuple[str, str], list], ref: list[float], rows_run: Rows = ROWS
+          ) -> list[list[str]]:  # fmt: skip
     rows = []
     for imp in IMPROVE:
         warped = sols[("warped", imp)]
         eta_w = np.array([s.percent_optimality(r) for s, r in zip(warped, ref)])
         msgs_w = np.array([s.messages for s in warped], dtype=float)
-        for label, _ in ROWS:
+        for label, _ in rows_run:
             run = sols[(label, imp)]
             eta = np.array([s.percent_optimality(r) for s, r in zip(run, ref)])
             d = eta - eta_w
@@ -117,7 +135,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--graph", default="complete", help="communication graph of every run")
     ap.add_argument("--drop-prob", type=float, default=0.0,
                     help="message loss of every run (loss seed 0)")  # fmt: skip
+    ap.add_argument("--rows", default=",".join(DEFAULT_ROWS),
+                    help="comma-separated rows, each a bidder or bidders joined by +")  # fmt: skip
     args = ap.parse_args(argv)
+    rows_run = parse_rows(args.rows)
+    try:
+        for _, opts in rows_run:
+            for name in [opts["bidder"], *opts.get("portfolio", [])]:
+                mrta_opt.bidders.make_bidder(name)
+    except mrta_opt.MrtaError as exc:
+        print(f"bench_portfolio: --rows: {exc}", file=sys.stderr)
+        return 2
     given = sys.argv[1:] if argv is None else argv
     print("python benchmarks/bench_portfolio.py " + " ".join(given))
     for capacity, n_worlds in (("tight", args.tight_worlds), ("loose", args.loose_worlds)):
@@ -137,8 +165,8 @@ def main(argv: list[str] | None = None) -> int:
             network: dict[str, Any] = {"graph": args.graph}
             if args.drop_prob > 0:
                 network.update(drop_prob=args.drop_prob, seed=0)
-            sols = solve_all([p for p, _ in pairs], args.workers, network)
-            rows = table(sols, [r for _, r in pairs])
+            sols = solve_all([p for p, _ in pairs], args.workers, network, rows_run)
+            rows = table(sols, [r for _, r in pairs], rows_run)
             print(f"\n## {n_a} agents, {capacity}: {len(pairs)} worlds of {path.name} "
                   f"({unproven} without a proven optimum left out), "
                   f"{time.perf_counter() - t0:.0f} s\n")  # fmt: skip
