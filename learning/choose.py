@@ -33,6 +33,14 @@ family groups guard against a model that has learned the training layout
 rather than the problem; they do not rank, so a choice is not steered
 towards them.
 
+``--portfolio-with B`` scores each candidate as the second bidder of a
+portfolio with ``B`` (``solve(p, "cbba", bidder=B, portfolio=candidate)``),
+which keeps the cheaper of the two runs' allocations: each world's eta, bids
+alone and after trade, is the better of ``B``'s and the candidate's, from
+``B``'s solves made once and the candidate's own (a portfolio's runs are
+those same solves; ``tests/test_portfolio.py`` checks it). The rule is the
+same; the portfolio is what it judges.
+
 ``--record FILE`` writes the choice as a JSON object, ``{"chosen_by": ...}``
 (the command, the rule, the sets it was made on, each candidate's figures
 and the one chosen), for ``python -m learning.ship ... --extra FILE``. A
@@ -146,15 +154,21 @@ def _etas(worlds: Sequence[TrainingWorld], bidder: str, workers: int) -> tuple[A
 
 
 def evaluate_candidates(
-    names: Sequence[str], worlds: Sequence[TrainingWorld], *, workers: int = 1
-) -> list[Candidate]:
-    """Each candidate's :class:`Candidate` against warped CBBA on ``worlds``."""
+    names: Sequence[str], worlds: Sequence[TrainingWorld], *, workers: int = 1,
+    portfolio_with: str | None = None,
+) -> list[Candidate]:  # fmt: skip
+    """Each candidate's :class:`Candidate` against warped CBBA on ``worlds``; with
+    ``portfolio_with``, the portfolio's of that bidder and the candidate."""
     groups = [world_group(w) for w in worlds]
     order = sorted(set(groups), key=_group_order)
     ref_bids, ref_trade = _etas(worlds, "warped", workers)
+    floor_bids = floor_trade = np.full(len(worlds), -np.inf)
+    if portfolio_with is not None:
+        floor_bids, floor_trade = _etas(worlds, portfolio_with, workers)
     out = []
     for name in names:
         bids, trade = _etas(worlds, name, workers)
+        bids, trade = np.maximum(bids, floor_bids), np.maximum(trade, floor_trade)
         per: dict[str, dict[str, dict[str, float]]] = {}
         for g in order:
             mask = np.array([x == g for x in groups])
@@ -196,10 +210,13 @@ def chosen_on(name: str) -> list[str]:
 
 
 def _record(candidates: Sequence[Candidate], best: Candidate | None, command: str,
-            sets: Sequence[str]) -> dict[str, Any]:  # fmt: skip
+            sets: Sequence[str], portfolio_with: str | None = None) -> dict[str, Any]:  # fmt: skip
     """The choice as a record's ``chosen_by``."""
+    rule = RULE if portfolio_with is None else (
+        f"{RULE}; each candidate judged as the second bidder of a portfolio with "
+        f"{portfolio_with} (each world's eta the better of the two runs')")  # fmt: skip
     return {"chosen_by": {
-        "command": command, "rule": RULE, "sets": list(sets),
+        "command": command, "rule": rule, "sets": list(sets), "portfolio_with": portfolio_with,
         "eligible": {c.name: c.eligible for c in candidates},
         "worst_group_bids_median": {c.name: round(c.worst_bids, 4) for c in candidates},
         "mean_delta_bids": {c.name: round(c.mean_bids, 4) for c in candidates},
@@ -235,7 +252,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="process-pool size for the solves")
     ap.add_argument("--record", metavar="FILE",
                     help="write the choice as JSON, for learning.ship --extra")
-    ap.add_argument("candidates", nargs="+", help="shipped model names or .pt paths")
+    ap.add_argument("--portfolio-with", metavar="BIDDER",
+                    help="judge each candidate as the second bidder of a portfolio with BIDDER")
+    ap.add_argument("candidates", nargs="+", help="bidder names or .pt paths")
     args = ap.parse_args(argv)
     if args.workers < 1:
         ap.error(f"--workers must be at least 1, got {args.workers}")
@@ -243,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = load_config(args.config)
     except (ConfigError, OSError) as exc:
         ap.error(str(exc))
-    for name in args.candidates:
+    for name in [*args.candidates, *([args.portfolio_with] if args.portfolio_with else [])]:
         try:
             make_bidder(name)
         except MrtaError as exc:
@@ -269,8 +288,13 @@ def main(argv: list[str] | None = None) -> int:
     print("command: " + command)
     also = f", and all {len(extra)} of {', '.join(args.extra)}" if extra else ""
     print(f"held-out worlds: {len(held)} (the last {cfg.held_out:g} of "
-          f"{', '.join(cfg.datasets)}){also}; Δ = eta candidate - eta warped, paired per world\n")
-    candidates = evaluate_candidates(args.candidates, [*held, *extra], workers=args.workers)
+          f"{', '.join(cfg.datasets)}){also}; Δ = eta candidate - eta warped, paired per world")
+    if args.portfolio_with:
+        print(f"each candidate's eta is the portfolio's: the better of {args.portfolio_with}'s and "
+              "the candidate's on each world")
+    print()
+    candidates = evaluate_candidates(args.candidates, [*held, *extra], workers=args.workers,
+                                     portfolio_with=args.portfolio_with)  # fmt: skip
     print(_table(candidates))
     best = choose(candidates)
     sets = choice_sets(cfg.datasets, args.extra)
@@ -286,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
                   "chosen_by.sets): its figures there are flattered by that choice")
     if args.record:
         atomic_write_text(args.record,
-                          json.dumps(_record(candidates, best, command, sets), indent=2) + "\n")
+                          json.dumps(_record(candidates, best, command, sets,
+                                             args.portfolio_with), indent=2) + "\n")  # fmt: skip
     if best is None:
         print("\nchosen: none (every candidate harms in some group)")
         return 1

@@ -195,3 +195,42 @@ def test_a_record_that_cannot_be_written_is_refused_before_anything_runs(tiny_sp
         main(["--config", str(config), "--record", str(folder), "lstm"])
     err = capsys.readouterr().err
     assert "--record" in err and "is a folder" in err
+
+
+def test_a_portfolio_is_judged_by_the_better_run_on_each_world(tiny_split, capsys):
+    """With ``warped`` as the first bidder, a candidate's portfolio never loses to warped, and
+    its figures are those of ``solve(..., bidder="warped", portfolio=candidate)``."""
+    import json
+
+    import numpy as np
+
+    import mrta_opt
+    from learning.choose import evaluate_candidates
+    from learning.config import load_config
+    from learning.data import load_worlds, split
+
+    folder, config = tiny_split
+    cfg = load_config(config)
+    _, held = split({n: load_worlds(n, cfg.data_dir) for n in cfg.datasets}, cfg.held_out)
+    alone, paired = (evaluate_candidates(["path_time"], held, portfolio_with=partner)[0]
+                     for partner in (None, "warped"))  # fmt: skip
+    etas = []
+    for w in held:
+        s = mrta_opt.solve(w.problem, "cbba", bidder="warped", portfolio="path_time",
+                           max_iterations=100)  # fmt: skip
+        plain = mrta_opt.solve(w.problem, "cbba", max_iterations=100)
+        etas.append(100 * w.optimum / s.cost - 100 * w.optimum / plain.cost)
+    assert paired.mean_trade == pytest.approx(float(np.mean(etas)), abs=1e-9)
+    assert paired.mean_trade >= max(alone.mean_trade, 0.0) - 1e-12
+    assert paired.mean_bids >= max(alone.mean_bids, 0.0) - 1e-12
+    for figures in paired.groups.values():
+        assert figures["bids"]["worse"] == 0 and figures["trade"]["worse"] == 0
+    record = folder / "portfolio-choice.json"
+    assert main(["--config", str(config), "--portfolio-with", "warped", "--record", str(record),
+                 "path_time"]) == 0  # fmt: skip
+    assert "the better of warped's and the candidate's" in capsys.readouterr().out
+    chosen_by = json.loads(record.read_text())["chosen_by"]
+    assert chosen_by["portfolio_with"] == "warped" and "portfolio with warped" in chosen_by["rule"]
+    with pytest.raises(SystemExit):
+        main(["--config", str(config), "--portfolio-with", "nobody", "path_time"])
+    assert "nobody" in capsys.readouterr().err
