@@ -34,7 +34,7 @@ so the ms column is per solve on one thread, with the pool's neighbour busy.
 Usage::
 
     python benchmarks/bench_learned.py --datasets mrta-datasets [--worlds 1000]
-        [--tight-worlds 300] [--bidders lstm,nam] [--workers 2]
+        [--tight-worlds 300] [--bidders lstm,nam,learned+path_time] [--workers 2]
 """
 
 from __future__ import annotations
@@ -62,8 +62,10 @@ SWARMS = (5, 10, 15, 20)
 def _methods(bidders: list[str]) -> list[tuple[str, str, dict[str, Any]]]:
     out: list[tuple[str, str, dict[str, Any]]] = []
     for b in bidders:
-        out.append((f"cbba/{b}", "cbba", {"bidder": b}))
-        out.append((f"cbba/{b} nowarp", "cbba", {"bidder": b, "bidder_options": {"warp": False}}))
+        first, *others = (part.strip() for part in b.split("+"))  # "A+B": a portfolio
+        opts: dict[str, Any] = {"bidder": first, **({"portfolio": others} if others else {})}
+        out.append((f"cbba/{b}", "cbba", opts))
+        out.append((f"cbba/{b} nowarp", "cbba", dict(opts, bidder_options={"warp": False})))
     out += [
         ("cbba/warped", "cbba", {"bidder": "warped"}),
         ("cbba/time_discounted", "cbba", {"bidder": "time_discounted"}),
@@ -225,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worlds", type=int, default=1000, help="loose worlds per swarm size")
     ap.add_argument("--tight-worlds", type=int, default=300, help="tight worlds per size")
     ap.add_argument("--sizes", default="5,10,15,20", help="swarm sizes")
-    ap.add_argument("--bidders", help="learned bidders (default: every shipped model)")
+    ap.add_argument("--bidders", help="learned bidders (default: every shipped model); "
+                    "A+B is a portfolio of A and B (solve(..., bidder=A, portfolio=[B]))")
     ap.add_argument("--large", type=int, default=5, help="50 x 200 worlds (0: skip)")
     ap.add_argument("--loss-worlds", type=int, default=300, help="worlds of the message-loss row")
     ap.add_argument("--workers", type=int, default=2, help="process-pool size")
