@@ -83,8 +83,8 @@ def int_items(flag: str, text: str, what: str, minimum: int = 1) -> list[int]:
 
 def default_compare_methods() -> list[str]:
     """The default ``compare`` rows: the compare set, with the default learned bidder's
-    rows beside warped CBBA's (bids alone, then with trade, then with trade in a
-    portfolio) when it can run."""
+    rows beside warped CBBA's (bids alone after ``cbba[improve=none]``, with trade
+    after ``cbba``; each alone and in a portfolio) when it can run."""
     from importlib.util import find_spec
 
     from mrta_opt.bidders.shipped import LEARNED, shipped_models
@@ -92,9 +92,10 @@ def default_compare_methods() -> list[str]:
     available = set(methods())
     rows = [m for m in DEFAULT_COMPARE_METHODS if method_of(m) in available]
     if "cbba" in available and LEARNED in shipped_models() and find_spec("torch") is not None:
-        alone, *traded = LEARNED_COMPARE_METHODS
-        rows.insert(rows.index("cbba[improve=none]") + 1, alone)
-        rows.extend(traded)
+        alone = [m for m in LEARNED_COMPARE_METHODS if "improve=none" in m]
+        at = rows.index("cbba[improve=none]") + 1
+        rows[at:at] = alone
+        rows.extend(m for m in LEARNED_COMPARE_METHODS if m not in alone)
     return rows
 
 

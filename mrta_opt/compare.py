@@ -31,11 +31,12 @@ __all__ = [
 
 DEFAULT_COMPARE_METHODS = ("greedy", "bruteforce", "milp", "cbba[improve=none]", "cbba")
 #: the rows added to the default set when the default learned bidder can run (torch installed):
-#: bids alone, with trade, and with trade in a portfolio beside ``path_time``
+#: bids alone, then with trade, each alone and in a portfolio beside ``lstm-partner``
 LEARNED_COMPARE_METHODS = (
     "cbba[bidder=learned,improve=none]",
+    "cbba[bidder=learned,portfolio=lstm-partner,improve=none]",
     "cbba[bidder=learned]",
-    "cbba[bidder=learned,portfolio=path_time]",
+    "cbba[bidder=learned,portfolio=lstm-partner]",
 )
 
 

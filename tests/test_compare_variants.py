@@ -86,9 +86,10 @@ def test_compare_runs_each_variant_with_its_options(tmp_path, capsys):
 def test_the_default_rows_put_the_learned_bidder_beside_warped_cbba():
     rows = default_compare_methods()
     learned_alone, learned_traded = "cbba[bidder=learned,improve=none]", "cbba[bidder=learned]"
-    portfolio = "cbba[bidder=learned,portfolio=path_time]"
-    assert rows == ["greedy", "bruteforce", "milp", "cbba[improve=none]", learned_alone, "cbba",
-                    learned_traded, portfolio]  # fmt: skip
+    pair_alone = "cbba[bidder=learned,portfolio=lstm-partner,improve=none]"
+    pair_traded = "cbba[bidder=learned,portfolio=lstm-partner]"
+    assert rows == ["greedy", "bruteforce", "milp", "cbba[improve=none]", learned_alone,
+                    pair_alone, "cbba", learned_traded, pair_traded]  # fmt: skip
 
 
 def _models_copy(tmp_path, monkeypatch, alias):
