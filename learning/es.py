@@ -71,7 +71,7 @@ from learning.run_files import (
     save_best,
     settings_from_options,
 )
-from mrta_opt.bidders import make_bidder
+from mrta_opt.bidders import Bidder, make_bidder
 from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
@@ -199,29 +199,28 @@ def _hold(base_path: str, worlds: list[TrainingWorld]) -> None:
     _held.update(net=net, doc=doc, worlds=worlds)
 
 
-def _etas(w: NDArray[np.float64], index: Sequence[int]) -> NDArray[np.float64]:
-    """eta (points) of the bidder ``net + w . x`` on the held worlds ``index``."""
-    net, doc, worlds = _held["net"], _held["doc"], _held["worlds"]
-    bidder = NeuralBidder(with_linear_term(net, w), residual=doc["residual"], warp=doc["warp"],
-                          obs_version=doc["obs_version"])  # fmt: skip
+def _bids_alone_etas(bidder: Bidder, index: Sequence[int]) -> NDArray[np.float64]:
+    """eta (points) of consensus with ``bidder`` (bids alone) on the held worlds ``index``."""
     engine = CbbaEngine(bidder, improve="none")
-    out = []
-    for i in index:
-        world = worlds[i]
-        routes = engine.reset(world.problem).run(100).routes
-        out.append(100.0 * optimality(world.problem.total_cost(routes), world.optimum))
-    return np.array(out)
-
-
-def _named_etas(bidder: str, index: Sequence[int]) -> NDArray[np.float64]:
-    """eta (points) of the bidder named ``bidder`` (bids alone) on the held worlds ``index``."""
-    engine = CbbaEngine(make_bidder(bidder), improve="none")
     out = []
     for i in index:
         world = _held["worlds"][i]
         routes = engine.reset(world.problem).run(100).routes
         out.append(100.0 * optimality(world.problem.total_cost(routes), world.optimum))
     return np.array(out)
+
+
+def _etas(w: NDArray[np.float64], index: Sequence[int]) -> NDArray[np.float64]:
+    """eta (points) of the bidder ``net + w . x`` on the held worlds ``index``."""
+    net, doc = _held["net"], _held["doc"]
+    bidder = NeuralBidder(with_linear_term(net, w), residual=doc["residual"], warp=doc["warp"],
+                          obs_version=doc["obs_version"])  # fmt: skip
+    return _bids_alone_etas(bidder, index)
+
+
+def _named_etas(bidder: str, index: Sequence[int]) -> NDArray[np.float64]:
+    """eta (points) of the bidder named ``bidder`` (bids alone) on the held worlds ``index``."""
+    return _bids_alone_etas(make_bidder(bidder), index)
 
 
 def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float64], Any]:
