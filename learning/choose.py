@@ -62,11 +62,12 @@ import json
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from learning.config import ConfigError, load_config
+from learning.config import ConfigError, TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
 from learning.evaluation import _group_order, is_family_group, paired_stats, world_group
 from mrta_opt.batch import Job, run_jobs
@@ -242,8 +243,19 @@ def _table(candidates: Sequence[Candidate]) -> str:
     return "\n".join(lines)
 
 
+def _inputs(args: argparse.Namespace, cfg: TrainConfig, data_dir: str | Path) -> list[Path]:
+    """Every file the choice reads: the config, candidate weights and records, the sets."""
+    files = [Path(args.config)]
+    for name in [*args.candidates, *([args.portfolio_with] if args.portfolio_with else [])]:
+        if name.endswith(".pt"):
+            files += [Path(name), Path(name).with_suffix(".json")]
+    for name in [*cfg.datasets, *args.extra]:
+        files.append(Path(name) if name.endswith(".json") else Path(data_dir) / f"{name}.json")
+    return files
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__,
+    ap = argparse.ArgumentParser(prog="python -m learning.choose", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--config", required=True, help="the training config whose split to use")
     ap.add_argument("--data-dir", help="where the solved training sets are (default: config's)")
@@ -267,22 +279,25 @@ def main(argv: list[str] | None = None) -> int:
             make_bidder(name)
         except MrtaError as exc:
             ap.error(f"candidate {name}: {exc}")
+    data_dir = args.data_dir or cfg.data_dir
     if args.record:
         try:
-            check_output_path(args.record)
+            check_output_path(args.record, sources=_inputs(args, cfg, data_dir))
         except MrtaError as exc:
             ap.error(f"--record: {exc}")
-    data_dir = args.data_dir or cfg.data_dir
-    sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
-    _, held = split(sets, cfg.held_out)
     trained = [name for name in args.extra if name in cfg.datasets]
     if trained:
         ap.error(f"--extra {', '.join(trained)}: a training set of the config (its held-out "
                  "part is already used)")
     try:
+        sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
+        _, held = split(sets, cfg.held_out)
+    except (KeyError, MrtaError, OSError) as exc:
+        ap.error(f"--config {args.config}: {exc.args[0] if isinstance(exc, KeyError) else exc}")
+    try:
         extra = [w for name in args.extra for w in load_worlds(name, data_dir)]
-    except KeyError as exc:
-        ap.error(f"--extra: {exc.args[0]}")
+    except (KeyError, MrtaError, OSError) as exc:
+        ap.error(f"--extra: {exc.args[0] if isinstance(exc, KeyError) else exc}")
     shown = ["learning.choose", *(sys.argv[1:] if argv is None else argv)]
     command = "python -m " + " ".join(shown)
     print("command: " + command)

@@ -28,6 +28,7 @@ in every update.
 from __future__ import annotations
 
 import math
+import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -41,6 +42,7 @@ from mrta_opt import solve, worlds
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.dataset_builder import build_dataset
 from mrta_opt.datasets import Dataset
+from mrta_opt.errors import DataFormatError, PathError
 from mrta_opt.io import load
 from mrta_opt.problem import Problem
 
@@ -163,10 +165,17 @@ def load_worlds(name: str, data_dir: str | Path, *, workers: int = 1) -> list[Tr
     ``name`` is a key of :data:`TRAINING_SETS` or the path of a solved dataset
     file (``.json``, e.g. from ``mrta-opt dataset build``).
 
+    A set missing from ``data_dir`` is solved there first (resumable), with a
+    notice on standard error, since that takes minutes to hours.
+
     Raises
     ------
     KeyError
         For an unknown set, naming the known ones.
+    PathError
+        When ``data_dir`` exists and is not a folder.
+    DataFormatError
+        For a file that is not a solved dataset, or a set without a proven world.
     """
     if name.endswith(".json"):
         ds = load(name)
@@ -178,17 +187,23 @@ def load_worlds(name: str, data_dir: str | Path, *, workers: int = 1) -> list[Tr
             f"unknown training set {name!r}; known: {', '.join(TRAINING_SETS)}, "
             "or a path to a solved dataset (.json)"
         )
-    path = Path(data_dir) / f"{name}.json"
-    ds = load(path) if path.is_file() else None
+    folder = Path(data_dir)
+    if folder.exists() and not folder.is_dir():
+        raise PathError(f"data folder {folder}: is not a folder")
+    path = folder / f"{name}.json"
+    ds = load(path) if path.exists() else None
     if not isinstance(ds, Dataset):
         method, options = LABELLING.get(name, ("milp", {}))
-        ds = build_dataset(name, TRAINING_SETS[name](), cache_dir=data_dir, method=method,
+        problems = TRAINING_SETS[name]()
+        print(f"training set {name}: not in {folder}; solving its {len(problems)} worlds with "
+              f"{method} there (resumable)", file=sys.stderr)  # fmt: skip
+        ds = build_dataset(name, problems, cache_dir=data_dir, method=method,
                            options=options or None, workers=workers, progress=False)  # fmt: skip
     return _proven(ds, name)
 
 
 def _proven(ds: Dataset, name: str) -> list[TrainingWorld]:
-    """The worlds of ``ds`` with a proven optimum and the optimal routes stored."""
+    """The worlds of ``ds`` with a proven optimum and the optimal routes stored (at least one)."""
     sols = next(iter(ds.solutions.values()), [None] * len(ds))
     out = []
     for problem, cost, sol in zip(ds.problems, ds.optimal_costs, sols):
@@ -196,6 +211,9 @@ def _proven(ds: Dataset, name: str) -> list[TrainingWorld]:
             continue
         out.append(TrainingWorld(problem, float(cost), _owners(sol.routes, problem.n_tasks), name,
                                  family=SET_FAMILIES.get(name, "uniform")))  # fmt: skip
+    if not out:
+        raise DataFormatError(f"training set {name}: none of its {len(ds)} worlds has a proven "
+                              "optimum with its routes stored")  # fmt: skip
     return out
 
 
@@ -229,10 +247,20 @@ def with_warped_eta(worlds_: Sequence[TrainingWorld]) -> list[TrainingWorld]:
 def split(
     sets: dict[str, list[TrainingWorld]], held_out: float
 ) -> tuple[list[TrainingWorld], list[TrainingWorld]]:
-    """Train and held-out worlds: the last ``held_out`` share of each set is held out."""
+    """Train and held-out worlds: the last ``held_out`` share of each set is held out.
+
+    Raises
+    ------
+    DataFormatError
+        When a set is too small to leave a world on both sides.
+    """
     train, hold = [], []
-    for worlds_ in sets.values():
+    for name, worlds_ in sets.items():
         k = math.ceil(held_out * len(worlds_))
+        if not 0 < k < len(worlds_):
+            raise DataFormatError(f"training set {name}: {len(worlds_)} proven worlds, and "
+                                  f"held_out={held_out:g} leaves none to "
+                                  f"{'hold out' if k == 0 else 'train on'}")  # fmt: skip
         train += worlds_[: len(worlds_) - k]
         hold += worlds_[len(worlds_) - k :]
     return train, hold

@@ -230,14 +230,22 @@ def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float
     run, _, it = start.rpartition(":")
     if not run or not it.isdigit() or int(it) < 1:
         raise ValueError(f"start must be RUN_DIR:ITERATION, got {start!r}")
-    rows = [json.loads(line) for line in read_regular_text(Path(run) / "weights.jsonl",
-                                                           "ES weights").splitlines()]  # fmt: skip
-    match = [r for r in rows if r["iteration"] == int(it)]
-    if not match:
-        raise ValueError(f"{run}/weights.jsonl has no iteration {it}")
-    w = np.asarray(match[0]["w"], dtype=np.float64)
-    if w.shape != (n_features,):
-        raise ValueError(f"{run}: w has {w.size} weights, the network reads {n_features}")
+    path = Path(run) / "weights.jsonl"
+    w = None
+    for line_no, line in enumerate(read_regular_text(path, "ES weights").splitlines(), start=1):
+        try:
+            row = json.loads(line)
+            if row["iteration"] == int(it):
+                w = np.asarray(row["w"], dtype=np.float64)
+                break
+        except (ValueError, TypeError, KeyError) as exc:
+            raise ValueError(f"{path}, line {line_no}: not a row {{\"iteration\": K, \"w\": "
+                             f"[...]}} of an ES run ({exc})") from None  # fmt: skip
+    if w is None:
+        raise ValueError(f"{path} has no iteration {it}")
+    if w.shape != (n_features,) or not np.isfinite(w).all():
+        raise ValueError(f"{path}, iteration {it}: w must be {n_features} finite numbers, the "
+                         f"weights the network reads")  # fmt: skip
     return w, {"run": Path(run).name, "iteration": int(it)}
 
 

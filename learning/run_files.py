@@ -63,7 +63,7 @@ class CheckpointError(DataFormatError):
 
 
 #: what a command reports in one line with exit status 2 (bad input), not as a traceback
-COMMAND_ERRORS = (MrtaError, ValueError, KeyError, FileNotFoundError)
+COMMAND_ERRORS = (MrtaError, ValueError, KeyError, OSError)
 
 
 def report_command_error(prog: str, exc: BaseException) -> int:
@@ -80,11 +80,16 @@ def new_run_folder(path: str | Path) -> Path:
     Raises
     ------
     ValueError
-        If ``path`` exists and is not an empty folder.
+        If ``path`` exists and is not an empty folder, or a parent of it is a file.
     """
     out = Path(path)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ValueError(f"{out}: exists and is not an empty folder; give a new run folder")
+    for up in out.parents:
+        if up.exists():
+            if not up.is_dir():
+                raise ValueError(f"{out}: {up} is not a folder, so no run folder can be made in it")
+            break
     return out
 
 
@@ -213,7 +218,15 @@ def append_csv(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None
 def trim_csv(path: Path, fields: tuple[str, ...], last_update: int) -> None:
     """Drop the rows of ``path`` after update ``last_update`` (written after a checkpoint)."""
     rows = read_csv(path)
-    keep = [r for r in rows if int(r["update"]) <= last_update]
+    keep = []
+    for line, row in enumerate(rows, start=2):
+        try:
+            update = int(row["update"])
+        except (KeyError, TypeError, ValueError):
+            raise DataFormatError(f"{path}, line {line}: the update {row.get('update')!r} "
+                                  "is not a whole number; mend the row or use --fresh") from None
+        if update <= last_update:
+            keep.append(row)
     if len(keep) < len(rows):
         atomic_write_text(path, csv_text(fields, keep))
 

@@ -52,6 +52,7 @@ from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders.neural import LEGACY_OBS_VERSIONS, features_of, load_net
 from mrta_opt.dataset_builder import build_dataset
+from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_bytes, atomic_write_text, read_regular_bytes
 
 __all__ = [
@@ -111,7 +112,12 @@ def _training_datasets(record: dict[str, Any], data_dir: Path | None) -> dict[st
     out = {}
     for name in training["config"]["datasets"]:
         n_used = training.get("data", {}).get(name)
-        if data_dir is not None and (data_dir / f"{name}.json").is_file():
+        if name.endswith(".json"):  # a set labelled elsewhere, named by its file
+            if not Path(name).is_file():
+                raise ValueError(f"training set {name}: no such solved dataset file")
+            problems = [w.problem for w in load_worlds(name, data_dir or ".")]
+            name = Path(name).stem  # a record names data sets, not paths of this machine
+        elif data_dir is not None and (data_dir / f"{name}.json").is_file():
             problems = [w.problem for w in load_worlds(name, data_dir)]
         elif name in TRAINING_SETS and n_used == len(generated := TRAINING_SETS[name]()):
             problems = generated  # every world of the set was proven: the set is its generator's
@@ -351,10 +357,62 @@ def _reship_main(argv: list[str]) -> int:
                     help="mean-eta points the held-out evaluation may lose")
     ap.add_argument("--workers", type=int, default=1)  # fmt: skip
     args = ap.parse_args(argv)
+    if not math.isfinite(args.tolerance) or args.tolerance < 0:
+        ap.error(f"--tolerance must be a finite number of points, at least 0, got {args.tolerance}")
+    if args.workers < 1:
+        ap.error(f"--workers must be at least 1, got {args.workers}")
     for name in args.names:
-        print(json.dumps(reship(name, args.data_dir, tolerance=args.tolerance,
-                                workers=args.workers)), flush=True)  # fmt: skip
+        if not (MODELS / f"{_model_name(ap, name)}.pt").is_file():
+            ap.error(f"{name}: no shipped model of that name in {MODELS}")
+    try:
+        for name in args.names:
+            print(json.dumps(reship(name, args.data_dir, tolerance=args.tolerance,
+                                    workers=args.workers)), flush=True)  # fmt: skip
+    except _SHIP_ERRORS as exc:
+        ap.exit(2, f"{ap.prog}: error: {_message(exc)}\n")
     return 0
+
+
+#: what the ship commands report in one line with exit status 2 (bad input)
+_SHIP_ERRORS = (MrtaError, ValueError, KeyError, TypeError, OSError)
+
+
+def _message(exc: BaseException) -> str:
+    if isinstance(exc, (KeyError, TypeError)):  # a record without a field, or of another shape
+        return f"the run record lacks or mistypes a field ({exc})"
+    return str(exc)
+
+
+def _model_name(ap: argparse.ArgumentParser, name: str) -> str:
+    """``name`` if it can name a model file in the package's models folder."""
+    if not name or name != Path(name).name or name.startswith(".") or name.endswith(".pt"):
+        ap.error(f"model name {name!r}: give a plain name such as lstm-mine (no folder, no "
+                 "suffix, not hidden)")  # fmt: skip
+    return name
+
+
+def _read_extra(path: Path) -> dict[str, Any]:
+    try:
+        extra = json.loads(read_regular_bytes(path, "extra fields"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    if not isinstance(extra, dict):
+        raise ValueError(f"{path}: extra fields must be a JSON object")
+    return extra
+
+
+def _read_run(run_dir: Path) -> tuple[bytes, dict[str, Any]]:
+    """The weights and the record of a run folder."""
+    if not run_dir.is_dir():
+        raise ValueError(f"{run_dir}: not a run folder (it should hold best.pt and best.json)")
+    try:
+        record = json.loads(read_regular_bytes(run_dir / "best.json", "run record"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{run_dir / 'best.json'}: not JSON ({exc.msg})") from None
+    if not isinstance(record, dict) or not isinstance(record.get("training"), dict):
+        raise ValueError(f'{run_dir / "best.json"}: not a run record (no "training" object)')
+    load_net(run_dir / "best.pt")  # a readable model of a known architecture, or ModelFormatError
+    return read_regular_bytes(run_dir / "best.pt", "weights"), record
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -373,29 +431,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--extra", type=Path,
                     help="a JSON file of further fields (e.g. other seeds' runs)")
     args = ap.parse_args(argv)
-    extra = {}
-    if args.extra:  # read before anything is written or evaluated
-        try:
-            extra = json.loads(read_regular_bytes(args.extra, "extra fields"))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{args.extra}: not JSON ({exc.msg}, line {exc.lineno})") from None
-        if not isinstance(extra, dict):
-            raise ValueError(f"{args.extra}: extra fields must be a JSON object")
-    src = args.run_dir / "best.pt"
-    record = json.loads(read_regular_bytes(args.run_dir / "best.json", "run record"))
-    data_dir = args.data_dir or Path(record["training"]["config"].get("data_dir", "."))
-    dst = MODELS / f"{args.name}.pt"
-    data = read_regular_bytes(src, "weights")
-    record["weights_sha256"] = hashlib.sha256(data).hexdigest()
-    record["training"]["datasets"] = _training_datasets(record, data_dir)
-    record["training"]["config"] = _without_paths(record["training"]["config"])
-    atomic_write_bytes(dst, data)
-    text = json.dumps(record, indent=2, sort_keys=True) + "\n"
-    atomic_write_text(dst.with_suffix(".json"), text)  # loadable meanwhile
-    record["check"] = {"worlds": CHECK_WORLDS, "rows": check_rows(str(dst))}
-    rows, sets = _evaluation(str(dst), args.datasets, args.worlds, args.workers)
+    name = _model_name(ap, args.name)
+    for option in ("worlds", "workers"):
+        if getattr(args, option) < 1:
+            ap.error(f"--{option} must be at least 1, got {getattr(args, option)}")
+    dst = MODELS / f"{name}.pt"
+    try:  # everything is read and measured before anything is written
+        extra = _read_extra(args.extra) if args.extra else {}
+        data, record = _read_run(args.run_dir)
+        if not _validation_sets(args.datasets, 1):
+            raise ValueError(f"--datasets {args.datasets}: holds no solved validation set "
+                             "(paper-validation-N[-tight].json)")  # fmt: skip
+        src = args.run_dir / "best.pt"
+        data_dir = args.data_dir or Path(record["training"]["config"].get("data_dir", "."))
+        record["weights_sha256"] = hashlib.sha256(data).hexdigest()
+        record["training"]["datasets"] = _training_datasets(record, data_dir)
+        record["training"]["config"] = _without_paths(record["training"]["config"])
+        record["check"] = {"worlds": CHECK_WORLDS, "rows": check_rows(str(src))}
+        rows, sets = _evaluation(str(src), args.datasets, args.worlds, args.workers)
+    except _SHIP_ERRORS as exc:
+        ap.exit(2, f"{ap.prog}: error: {_message(exc)}\n")
     record["evaluation"] = {"datasets": sets, "worlds_per_set": args.worlds, "rows": rows}
     record.update(extra)
+    atomic_write_bytes(dst, data)
     atomic_write_text(dst.with_suffix(".json"), json.dumps(record, indent=2, sort_keys=True) + "\n")
     print(f"shipped {dst} and {dst.with_suffix('.json')}")
     for row in record["evaluation"]["rows"]:

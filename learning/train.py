@@ -402,7 +402,13 @@ def train(
     run_dir = Path(cfg.out_dir) / f"{cfg.arch}-s{cfg.seed}"
     ckpt = run_dir / "checkpoint.pt"
     saved = load_checkpoint(ckpt) if resume and ckpt.exists() else None
-    changes = config_changes(recorded_config(saved, run_dir), cfg) if saved else {}
+    try:
+        changes = config_changes(recorded_config(saved, run_dir), cfg) if saved else {}
+    except (TypeError, ValueError, KeyError) as exc:
+        if isinstance(exc, ConfigError):
+            raise
+        raise CheckpointError(f"{ckpt}: cannot resume, its config is damaged ({exc}); "
+                              "use --fresh to start over") from None  # fmt: skip
     run_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
     if saved is None:
@@ -427,7 +433,11 @@ def _loop(run: _Run, saved: dict[str, Any] | None, changes: dict[str, tuple[Any,
 
     cfg, run_dir = run.cfg, run.run_dir
     if saved is not None:
-        run.restore(saved)
+        try:
+            run.restore(saved)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{run_dir / 'checkpoint.pt'}: cannot resume, it is damaged "
+                                  f"({exc}); use --fresh to start over") from None  # fmt: skip
         trim_csv(run_dir / "log.csv", LOG_FIELDS, run.progress.update)
         trim_csv(run_dir / "eval.csv", run.eval_fields, run.progress.update)
         record_resume(run_dir, run.progress.update, changes)

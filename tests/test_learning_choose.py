@@ -197,6 +197,26 @@ def test_a_record_that_cannot_be_written_is_refused_before_anything_runs(tiny_sp
     assert "--record" in err and "is a folder" in err
 
 
+@pytest.mark.parametrize("target", ["config", "training set", "extra set", "candidate"])
+def test_a_record_over_an_input_of_the_choice_is_refused_and_the_input_kept(
+    tiny_split, capsys, target
+):
+    from mrta_opt.bidders.neural import N_FEATURES, build_net, save_model
+
+    folder, config = tiny_split
+    model = folder / "candidate.pt"
+    save_model(build_net("nam", N_FEATURES), model)
+    inputs = {"config": config, "training set": folder / "tight.json",
+              "extra set": folder / "more.json", "candidate": model.with_suffix(".json")}  # fmt: skip
+    before = inputs[target].read_bytes()
+    with pytest.raises(SystemExit):
+        main(["--config", str(config), "--extra", str(folder / "more.json"),
+              "--record", str(inputs[target]), str(model)])  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--record" in err and "is the input file" in err
+    assert inputs[target].read_bytes() == before
+
+
 def test_a_portfolio_is_judged_by_the_better_run_on_each_world(tiny_split, capsys):
     """With ``warped`` as the first bidder, a candidate's portfolio never loses to warped, and
     its figures are those of ``solve(..., bidder="warped", portfolio=candidate)``."""

@@ -133,13 +133,15 @@ def test_the_models_folder_and_its_aliases_are_read_again_when_they_change(tmp_p
 
 
 @pytest.mark.parametrize("content", [None, "{not json", "[1, 2]"], ids=["missing", "bad", "list"])
-def test_ship_refuses_bad_extra_fields_before_writing_anything(tmp_path, content):
+def test_ship_refuses_bad_extra_fields_before_writing_anything(tmp_path, capsys, content):
     from learning.ship import MODELS, main
 
     extra = tmp_path / "extra.json"
     if content is not None:
         extra.write_text(content)
-    with pytest.raises((FileNotFoundError, ValueError), match="extra"):
+    with pytest.raises(SystemExit) as exc:
         main([str(tmp_path / "run"), "never-shipped", "--extra", str(extra)])
+    assert exc.value.code == 2
+    assert "extra" in capsys.readouterr().err
     assert not (MODELS / "never-shipped.pt").exists()
     assert not (MODELS / "never-shipped.json").exists()
