@@ -17,7 +17,7 @@ from typing import Any
 
 from mrta_opt.algorithms import methods
 from mrta_opt.compare import DEFAULT_COMPARE_METHODS, LEARNED_COMPARE_METHODS, method_of
-from mrta_opt.errors import InvalidOptionError, MrtaError
+from mrta_opt.errors import InvalidOptionError, MrtaError, SolverUnavailableError
 from mrta_opt.files import check_output_path
 from mrta_opt.studies.config import capacity_policy, check_method_options
 
@@ -55,9 +55,20 @@ def parse_option(text: str) -> tuple[str, Any]:
         raise argparse.ArgumentTypeError(f"options are KEY=VALUE, got {text!r}")
     try:
         value = json.loads(raw)
-    except json.JSONDecodeError:
+    except ValueError:  # not JSON (or an integer beyond Python's digit limit): the text itself
         value = raw
     return key, value
+
+
+def unique_options(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
+    """``-O KEY=VALUE`` pairs as a dict; a key given twice is refused, not overwritten."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise InvalidOptionError(f"-O {key} is given twice ({out[key]!r} and {value!r}); "
+                                     "give it once")  # fmt: skip
+        out[key] = value
+    return out
 
 
 def csv_items(flag: str, text: str, what: str) -> list[str]:
@@ -193,6 +204,20 @@ def output_file(args: argparse.Namespace, sources: Sequence[str] = ()) -> Path |
         return None
     check_output_path(args.output, sources=sources)
     return Path(args.output)
+
+
+def dask_client(address: str) -> Any:
+    """A Dask ``distributed`` client of the scheduler at ``address``, or one line naming why not."""
+    try:
+        from distributed import Client
+    except ModuleNotFoundError:
+        raise SolverUnavailableError(
+            "--scheduler needs dask.distributed: pip install 'mrta-opt[dask]'"
+        ) from None
+    try:
+        return Client(address)
+    except (OSError, ValueError, TypeError) as exc:
+        raise MrtaError(f"--scheduler {address}: cannot reach the Dask scheduler: {exc}") from None
 
 
 def command_line(args: argparse.Namespace) -> str:

@@ -26,11 +26,13 @@ from mrta_opt._cli_args import capacity as _capacity
 from mrta_opt._cli_args import chosen_methods as _chosen_methods
 from mrta_opt._cli_args import command_line as _command_line
 from mrta_opt._cli_args import csv_items as _csv_items
+from mrta_opt._cli_args import dask_client
 from mrta_opt._cli_args import int_items as _int_items
 from mrta_opt._cli_args import method_options as _method_options
 from mrta_opt._cli_args import output_file as _output_file
 from mrta_opt._cli_args import parse_capacity as _parse_capacity
 from mrta_opt._cli_args import parse_option as _parse_option
+from mrta_opt._cli_args import unique_options as _unique_options
 from mrta_opt._cli_plugins import add_plugin_commands
 from mrta_opt.algorithms import method_specs
 from mrta_opt.compare import (
@@ -46,7 +48,6 @@ from mrta_opt.errors import (
     InvalidOptionError,
     MrtaError,
     PathError,
-    SolverUnavailableError,
 )
 from mrta_opt.files import atomic_write, check_output_path
 from mrta_opt.io import SolvedInstance, load, save
@@ -83,7 +84,7 @@ def _percent_header(kinds: Sequence[str]) -> str:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from tabulate import tabulate
 
-    output = _output_file(args)
+    output = _output_file(args, sources=args.files)
     dataset = read_world_files(args.files) if args.files else default_worlds()
     chosen = _chosen_methods(args.methods)
     opts = _method_options(args.option or [], chosen)
@@ -143,11 +144,15 @@ def config_from_flags(args: Any) -> StudyConfig:
     A ``-O METHOD.KEY=[...]`` JSON list sweeps the option.
     """
     chosen = _chosen_methods(args.methods)
-    entries = {m: MethodEntry(method_of(m), label=m) for m in chosen}
-    for label, opts in _method_options(args.option or [], chosen).items():
-        for name, value in opts.items():
-            table = entries[label].sweep if isinstance(value, list) else entries[label].options
-            table[name] = value
+    given = _method_options(args.option or [], chosen)
+    entries = {}
+    for m in chosen:  # built whole, so that MethodEntry checks every option and sweep
+        opts = given.get(m, {})
+        entries[m] = MethodEntry(
+            method_of(m), label=m,
+            options={k: v for k, v in opts.items() if not isinstance(v, list)},
+            sweep={k: v for k, v in opts.items() if isinstance(v, list)},
+        )  # fmt: skip
     ws = WorldSet(
         source=args.paper,
         agents=_int_items("--agents", args.agents, "swarm size"),
@@ -157,19 +162,6 @@ def config_from_flags(args: Any) -> StudyConfig:
     )
     out = "study-out" if args.output is None else args.output
     return StudyConfig(name="cli", worlds=[ws], methods=list(entries.values()), out_dir=out)
-
-
-def _dask_client(address: str) -> Any:
-    try:
-        from distributed import Client
-    except ModuleNotFoundError:
-        raise SolverUnavailableError(
-            "--scheduler needs dask.distributed: pip install 'mrta-opt[dask]'"
-        ) from None
-    try:
-        return Client(address)
-    except (OSError, ValueError) as exc:
-        raise MrtaError(f"--scheduler {address}: cannot reach the Dask scheduler: {exc}") from None
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
@@ -186,7 +178,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
         cfg.workers = args.jobs
     if args.no_figures:
         cfg.figures = False
-    client = _dask_client(args.scheduler) if args.scheduler else None
+    client = dask_client(args.scheduler) if args.scheduler else None
     try:
         table = run_study(
             cfg,
@@ -246,9 +238,9 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    output = _output_file(args)
+    output = _output_file(args, sources=[args.file])
     obj = load(args.file)
-    opts = dict(args.option or [])
+    opts = _unique_options(args.option or [])
     if isinstance(obj, SolvedInstance):  # a solved file: solve its problem again
         print(f"{args.file}: holds a {obj.solution.method or 'stored'} solution "
               f"(cost {obj.solution.cost:.4f}); solving its problem")  # fmt: skip

@@ -20,6 +20,7 @@ from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError
+from mrta_opt.files import check_output_path
 from mrta_opt.io import SolvedInstance, atomic_write_text, from_dict, load, save, to_dict
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution, Status
@@ -360,6 +361,9 @@ def _cmd_dataset_build(args: Any) -> int:
     names = [n if args.capacity == "loose" or args.input else f"{n}-{args.capacity}" for n in names]
     for n in names:
         check_dataset_name(n)
+    sources = [args.input] if args.input else []
+    for n in names:  # a build never writes over the file it builds from
+        check_output_path(Path(args.cache) / f"{n}.json", sources=sources)
     problems = None
     if args.input:
         obj = load(args.input)
@@ -370,9 +374,9 @@ def _cmd_dataset_build(args: Any) -> int:
         problems = obj.problems if isinstance(obj, Dataset) else [obj]
     client = None
     if args.scheduler:
-        from distributed import Client
+        from mrta_opt._cli_args import dask_client
 
-        client = Client(args.scheduler)
+        client = dask_client(args.scheduler)
     try:
         for name in names:
             ds = build_dataset(

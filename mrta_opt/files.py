@@ -72,7 +72,11 @@ def _kind(mode: int) -> str:
 
 def _resolve_target(path: Path) -> Path:
     """Where a write to ``path`` lands: the final target of a symlink chain."""
-    if not path.is_symlink():
+    try:
+        link = path.is_symlink()
+    except OSError as exc:  # a name too long for the file system, say
+        raise PathError(f"{str(path)[:80]}: cannot use this path: {exc.strerror}") from None
+    if not link:
         return path
     try:
         return Path(os.path.realpath(path, strict=True))

@@ -210,8 +210,9 @@ def write_vrplib(
     PathError
         If either file would replace a folder, FIFO or device, lies under a
         regular file, is one of ``sources``, or the two are the same file
-        (an instance named ``.sol``). Both are checked before either is
-        written.
+        (an instance named ``.sol``), or if the ``.sol`` is a symlink (the
+        user named the instance, so a link beside it is not followed). Both
+        are checked before either is written.
     DataFormatError
         If the distances do not fit VRPLIB's integer weights (see
         :func:`vrplib_instance`).
@@ -229,6 +230,9 @@ def write_vrplib(
                 "'.sol'); name the instance '.vrp'"
             )
         check_output_path(sol_path, sources=sources)
+        if sol_path.is_symlink():  # the user named the instance, not this file
+            raise PathError(f"{sol_path}: is a link; the solution beside {path.name} is "
+                            "never written through one (remove it or name another instance)")
         if check_output_path(sol_path) == target:
             raise PathError(f"{sol_path}: is the instance file {path} (a link to it)")
     data = vrplib_instance(prob, name=path.stem)
@@ -297,6 +301,9 @@ def _capacity(inst: dict[str, Any], demand: np.ndarray, clients: np.ndarray, whe
     if not np.all(cap == cap[0]):
         raise DataFormatError(f"{where}: vehicles have different capacities; one capacity fits")
     per = float(cap[0]) / float(unit[0]) if unit.size else float(cap[0])
+    if not math.isfinite(per) or per > VRPLIB_MAX_LOCATIONS:
+        raise DataFormatError(f"{where}: CAPACITY {cap[0]:g} over a demand of {unit[0]:g} "
+                              "each is not a number of tasks a vehicle can do")  # fmt: skip
     return max(1, math.floor(per + 1e-9))
 
 
