@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from mrta_opt.errors import InvalidOptionError, MrtaError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 
 __all__ = ["RELAXATIONS", "assignment_bound", "lower_bound"]
 
@@ -71,6 +71,7 @@ def lower_bound(
     """
     from mrta_opt import cut_loop
 
+    require_problem("lower_bound", problem)
     if not isinstance(relaxation, str) or relaxation not in RELAXATIONS:
         raise InvalidOptionError(
             f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"

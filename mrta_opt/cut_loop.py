@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from mrta_opt.backends.base import BACKENDS, Session, open_session, remaining
+from mrta_opt.backends.base import BACKENDS, Session, backend_solvers, open_session, remaining
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.formulation import (
     FORMULATIONS,
@@ -97,6 +97,10 @@ SP_MAX_ROUTE = 8
 #: relative gap at or below which an incumbent counts as proven optimal; every
 #: tolerance of the loop is relative to the incumbent's cost, never absolute
 OPTIMALITY_TOL = 1e-6
+
+#: the most solver threads an option may ask for (more cores than a large server has); a
+#: typo far beyond it (threads=100000) makes HiGHS hang or abort the interpreter
+MAX_THREADS = 1024
 
 #: an offered allocation replaces the incumbent only when cheaper by this fraction
 _IMPROVE_TOL = 1e-12
@@ -198,7 +202,7 @@ def check_milp_options(
         )
     check_number(w, "time_limit", time_limit, low=0.0, low_open=True, allow_none=True)
     check_number(w, "mip_gap", mip_gap, low=0.0, high=1.0, high_open=True)
-    check_int(w, "threads", threads, minimum=1, allow_none=True)
+    check_int(w, "threads", threads, minimum=1, maximum=MAX_THREADS, allow_none=True)
     for name, value in (("root_cuts", root_cuts), ("presolve", presolve)):
         if value is not None:
             check_bool(w, name, value)
@@ -208,6 +212,11 @@ def check_milp_options(
         raise InvalidOptionError(
             "formulation 'sp' runs on HiGHS through highspy: use backend='highs' "
             f"(solver None or 'highs'), got backend={backend!r}, solver={solver!r}"
+        )
+    if solver is not None and solver not in (names := backend_solvers(backend)):
+        raise InvalidOptionError(
+            f"milp: backend {backend!r} has no solver {solver!r}; its solvers are: "
+            f"{', '.join(names)}"
         )
 
 

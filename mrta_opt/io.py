@@ -13,7 +13,7 @@ import numpy as np
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, MrtaError
 from mrta_opt.files import atomic_write_text, read_regular_text
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 from mrta_opt.solution import BOUND_TOL, Solution, Status, normalize_routes
 
 __all__ = [
@@ -152,9 +152,24 @@ def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None
     PathError
         If ``path`` is a folder, a FIFO, a device or anything else that is
         not a regular file (see :func:`mrta_opt.files.atomic_write`).
+    DataFormatError
+        If ``obj`` holds what the file format cannot (NaN or infinity,
+        objects JSON cannot hold) or what :func:`load` would refuse: nothing
+        is written then.
+    TypeError
+        If ``problem`` is given and is not a :class:`Problem`.
     """
+    if problem is not None:
+        require_problem("save(problem=...)", problem)
     doc = to_dict(obj, problem)
-    atomic_write_text(path, json.dumps(doc, default=_json_default, allow_nan=False))
+    try:
+        text = json.dumps(doc, default=_json_default, allow_nan=False)
+    except (ValueError, TypeError, RecursionError) as exc:
+        raise DataFormatError(f"{path}: cannot write this {type(obj).__name__} as JSON ({exc}); "
+                              "its fields, info and metadata must be finite numbers, text, "
+                              "lists and objects") from None  # fmt: skip
+    loads(text, where=f"{path} (not written)")  # the file load() will read back, or nothing
+    atomic_write_text(path, text)
 
 
 # -- decoding --------------------------------------------------------------
@@ -380,7 +395,7 @@ def loads(text: str, where: str = "document") -> Saveable:
     """
     try:
         doc = json.loads(text)
-    except json.JSONDecodeError as exc:
+    except ValueError as exc:  # JSONDecodeError, or an integer beyond Python's digit limit
         raise DataFormatError(f"{where}: corrupt JSON: {exc}") from None
     except RecursionError:
         raise DataFormatError(f"{where}: corrupt JSON: nested too deeply") from None

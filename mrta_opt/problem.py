@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mrta_opt.errors import InvalidProblemError
+from mrta_opt.errors import InvalidProblemError, InvalidSolutionError
 
 __all__ = ["MAX_COORDINATE", "Problem"]
 
@@ -278,10 +278,31 @@ class Problem:
 
     # -- routes -----------------------------------------------------------
     def route_cost(self, agent: int, route: tuple[int, ...] | list[int]) -> float:
-        """Length of the open route of ``agent`` visiting ``route`` in order."""
+        """Length of the open route of ``agent`` visiting ``route`` in order.
+
+        Raises
+        ------
+        InvalidSolutionError
+            If ``agent`` is not an agent's index or ``route`` holds anything
+            but task indices (negative indices do not count from the end).
+        """
+        if isinstance(agent, (bool, np.bool_)) or not isinstance(agent, (int, np.integer)) or not (
+            0 <= agent < self.n_agents
+        ):
+            raise InvalidSolutionError(
+                f"route_cost: agent must be an index in 0..{self.n_agents - 1}, got {agent!r}"
+            )
         if len(route) == 0:
             return 0.0
-        idx = np.asarray(route, dtype=np.intp)
+        given = np.asarray(route)
+        if given.ndim != 1 or given.dtype.kind not in "iu" or not (
+            0 <= given.min() and given.max() < self.n_tasks
+        ):
+            raise InvalidSolutionError(
+                f"route_cost: a route is a sequence of task indices in 0..{self.n_tasks - 1}, "
+                f"got {list(route)!r}"
+            )
+        idx = given.astype(np.intp, copy=False)
         cost = self.agent_task_dist[agent, idx[0]]
         if idx.size > 1:
             cost += self.task_task_dist[idx[:-1], idx[1:]].sum()
@@ -332,6 +353,13 @@ class Problem:
         if self._capacities is None:
             return (Problem, (self._agents, self._tasks, self._capacity))
         return (_rebuild, (self._agents, self._tasks, self._capacity, self._capacities))
+
+
+def require_problem(where: str, value: Any) -> Problem:
+    """``value`` if it is a :class:`Problem`, else a ``TypeError`` naming ``where``."""
+    if not isinstance(value, Problem):
+        raise TypeError(f"{where} expects a mrta_opt.Problem, got {type(value).__name__}")
+    return value
 
 
 def _rebuild(

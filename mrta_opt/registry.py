@@ -14,7 +14,7 @@ import inspect
 import math
 import numbers
 import threading
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass, field
 from dataclasses import replace as replace_spec
@@ -94,6 +94,20 @@ class MethodSpec:
         rule = self.thread_safe
         return bool(rule(options) if callable(rule) else rule)
 
+    def check_option_names(self, names: Iterable[str], where: str | None = None) -> None:
+        """:class:`InvalidOptionError` for any of ``names`` this method does not take.
+
+        ``where`` (a command, a flag) starts the message when given.
+        """
+        unknown = sorted(set(names) - set(self.options))
+        if unknown:
+            allowed = ", ".join(sorted(self.options)) or "none"
+            raise InvalidOptionError(
+                (f"{where}: " if where else "")
+                + f"method {self.name!r} does not take option(s) {', '.join(unknown)}; "
+                f"its options are: {allowed}"
+            )
+
     def lock_for(self, options: Mapping[str, Any]) -> AbstractContextManager[Any]:
         """The lock a solve with ``options`` holds: this method's, or none if thread-safe."""
         if self.is_thread_safe(options):
@@ -146,7 +160,13 @@ def _as_real(value: Any) -> float | None:
 
 
 def check_int(
-    where: str, name: str, value: Any, *, minimum: int | None = None, allow_none: bool = False
+    where: str,
+    name: str,
+    value: Any,
+    *,
+    minimum: int | None = None,
+    maximum: int | None = None,
+    allow_none: bool = False,
 ) -> int | None:
     """``value`` as an int, or :class:`InvalidOptionError` naming the option.
 
@@ -163,6 +183,8 @@ def check_int(
         What was given.
     minimum : int, optional
         Smallest accepted value.
+    maximum : int, optional
+        Largest accepted value.
     allow_none : bool
         Accept ``None`` (returned as is).
 
@@ -173,8 +195,11 @@ def check_int(
     if value is None and allow_none:
         return None
     ok = _is_integer(value)
-    if not ok or (minimum is not None and int(value) < minimum):
-        accepted = "an integer" + (f" >= {minimum}" if minimum is not None else "")
+    if (not ok or (minimum is not None and int(value) < minimum)
+            or (maximum is not None and int(value) > maximum)):  # fmt: skip
+        bounds = [f">= {minimum}" if minimum is not None else "",
+                  f"<= {maximum}" if maximum is not None else ""]  # fmt: skip
+        accepted = " ".join(["an integer", " and ".join(b for b in bounds if b)]).strip()
         raise _bad(where, name, value, accepted + (" or None" if allow_none else ""))
     return int(value)
 

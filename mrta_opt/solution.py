@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import numbers
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
 from itertools import pairwise
@@ -12,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mrta_opt.errors import InvalidSolutionError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -48,8 +49,13 @@ def normalize_routes(routes: Sequence[Sequence[Any]]) -> Routes:
     InvalidSolutionError
         If an entry is not an integer.
     """
+    if isinstance(routes, (str, bytes)) or not isinstance(routes, Iterable):
+        raise InvalidSolutionError(f"routes must be a sequence of routes, got {routes!r}")
     out = []
     for a, route in enumerate(routes):
+        if isinstance(route, (str, bytes)) or not isinstance(route, Iterable):
+            raise InvalidSolutionError(f"route {a} must be a sequence of task indices, "
+                                       f"got {route!r}")
         clean = []
         for t in route:
             if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
@@ -153,11 +159,18 @@ class Solution:
         InvalidSolutionError
             If the routes do not form a valid allocation for ``problem``.
         """
+        require_problem("Solution.from_routes", problem)
+        if status not in {s.value for s in Status} and not isinstance(status, Status):
+            raise InvalidSolutionError(
+                f"status must be one of {', '.join(s.value for s in Status)}, got {status!r}"
+            )
         clean = normalize_routes(routes)
         check_routes(problem, clean)
         cost = problem.total_cost(clean)
         gap = None
         if bound is not None:
+            if isinstance(bound, bool) or not isinstance(bound, numbers.Real):
+                raise InvalidSolutionError(f"bound must be a real number or None, got {bound!r}")
             bound = float(bound)
             if not math.isfinite(bound):
                 raise InvalidSolutionError(f"bound must be a finite number, got {bound!r}")
@@ -182,6 +195,7 @@ class Solution:
             :data:`BOUND_TOL`) or not finite, a gap outside ``[0, 1]``, or
             negative iterations or messages.
         """
+        require_problem("Solution.verify", problem)
         check_routes(problem, normalize_routes(self.routes))
         actual = problem.total_cost(self.routes)
         # relative only: an absolute slack would excuse any cost at small scales
@@ -210,6 +224,8 @@ class Solution:
         optimal_cost : float
             ``D*``, the optimal (or best known) cost.
         """
+        if isinstance(optimal_cost, bool) or not isinstance(optimal_cost, numbers.Real):
+            raise TypeError(f"optimal_cost must be a real number, got {optimal_cost!r}")
         if optimal_cost < 0 or not math.isfinite(optimal_cost):
             raise ValueError(f"optimal_cost must be finite and >= 0, got {optimal_cost}")
         if self.cost <= 0:
@@ -275,6 +291,17 @@ class Solution:
         import matplotlib.pyplot as plt
         from matplotlib.lines import Line2D
 
+        require_problem("Solution.plot", problem)
+        tasks_visited = [t for route in self.routes for t in route]
+        if len(self.routes) != problem.n_agents or not all(
+            0 <= t < problem.n_tasks for t in tasks_visited
+        ):
+            raise InvalidSolutionError(
+                f"Solution.plot: these {len(self.routes)} routes are not of this problem "
+                f"({problem.n_agents} agents, {problem.n_tasks} tasks)"
+            )
+        if ax is not None and not callable(getattr(ax, "scatter", None)):
+            raise TypeError(f"Solution.plot: ax must be matplotlib Axes, got {type(ax).__name__}")
         if ax is None:
             _, ax = plt.subplots(figsize=(6, 6))
         tasks, agents = problem.tasks, problem.agents

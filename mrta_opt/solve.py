@@ -6,8 +6,7 @@ import time
 from typing import Any
 
 from mrta_opt.algorithms import get_method
-from mrta_opt.errors import InvalidOptionError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import MethodResult
 from mrta_opt.solution import Solution
 
@@ -45,16 +44,9 @@ def solve(problem: Problem, method: str, **options: Any) -> Solution:
     thread-safe (``milp`` with ``backend="pyomo"``) run one at a time; the
     time spent waiting for another such solve is not part of ``runtime_s``.
     """
-    if not isinstance(problem, Problem):
-        raise TypeError(f"solve expects a mrta_opt.Problem, got {type(problem).__name__}")
+    require_problem("solve", problem)
     spec = get_method(method)
-    unknown = sorted(set(options) - set(spec.options))
-    if unknown:
-        allowed = ", ".join(sorted(spec.options)) or "none"
-        raise InvalidOptionError(
-            f"method {method!r} does not take option(s) {', '.join(unknown)}; "
-            f"its options are: {allowed}"
-        )
+    spec.check_option_names(options)
     with spec.lock_for(options):  # methods that are not thread-safe run one at a time
         start = time.perf_counter()
         result = spec.func(problem, **options)

@@ -113,7 +113,7 @@ def test_atomic_write_keeps_old_file_on_failure(tmp_path, problem):
     mrta_opt.save(problem, path)
     before = path.read_text()
     bad = Dataset("d", [problem], metadata={"not json": object()})
-    with pytest.raises(TypeError):
+    with pytest.raises(DataFormatError, match="cannot write this Dataset as JSON"):
         mrta_opt.save(bad, path)
     assert path.read_text() == before
     assert [p.name for p in tmp_path.iterdir()] == ["p.json"]  # no temp file left

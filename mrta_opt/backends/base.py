@@ -231,6 +231,12 @@ def require(module: str, package: str, what: str) -> object:
         ) from None
 
 
+def backend_solvers(backend: str) -> tuple[str, ...]:
+    """The solver names ``backend`` takes (its session class's ``solvers``; light to import)."""
+    module, cls, _ = BACKENDS[backend]
+    return getattr(importlib.import_module(module), cls).solvers
+
+
 def available_backends() -> tuple[str, ...]:
     """Backends whose Python package is importable here."""
     out = []

@@ -202,7 +202,13 @@ def check_bids(
 def _as_array(x: Any, name: str = "bids", bidder: object = None) -> NDArray[np.float64]:
     if hasattr(x, "detach"):  # torch tensors
         x = x.detach().cpu().numpy()
-    arr = x if isinstance(x, np.ndarray) else np.asarray(x)
+    try:
+        arr = x if isinstance(x, np.ndarray) else np.asarray(x)
+    except ValueError:  # ragged rows
+        raise InvalidBidError(
+            f"{_who(bidder)} returned {name} that are not a rectangular array "
+            f"({type(x).__name__}); bids must be real numbers, one row per agent"
+        ) from None
     if arr.dtype.kind not in "fiu":
         raise InvalidBidError(
             f"{_who(bidder)} returned {name} of dtype {arr.dtype} ({type(x).__name__}); "

@@ -53,7 +53,7 @@ from mrta_opt.consensus.state import AgentState
 from mrta_opt.consensus.table import DEFAULT_EPS
 from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, check_improve_options
 from mrta_opt.errors import InvalidOptionError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_choice, check_int, check_number
 from mrta_opt.solution import Status
 
@@ -189,7 +189,7 @@ class CbbaEngine:
         :func:`~mrta_opt.bidders.run_bidder` of the bidder given (its own copy
         for a bidder with memory), so one bidder object can serve many engines.
         """
-        self._problem = problem
+        self._problem = require_problem("CbbaEngine.reset", problem)
         self.graph: CommGraph = communication_graph(
             self.graph_spec, problem, comm_range=self.comm_range
         )
@@ -228,7 +228,17 @@ class CbbaEngine:
     def observe(self, agents: ArrayLike | None = None) -> LocalView:
         """The local view of ``agents`` (default all) as a bidder would get it now."""
         p = self.problem
-        rows = np.arange(p.n_agents) if agents is None else np.asarray(agents, dtype=np.intp)
+        if agents is None:
+            rows = np.arange(p.n_agents)
+        else:
+            given = np.asarray(agents)
+            if given.ndim != 1 or given.dtype.kind not in "iu" or not (
+                given.size == 0 or (0 <= given.min() and given.max() < p.n_agents)
+            ):
+                raise InvalidOptionError(
+                    f"observe: agents must be indices in 0..{p.n_agents - 1}, got {agents!r}"
+                )
+            rows = given.astype(np.intp, copy=False)
         return LocalView(p, self.state, rows, round=self.round + 1, step=0, scale=self.scale)
 
     def agreed(self) -> bool:

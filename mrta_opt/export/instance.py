@@ -8,7 +8,7 @@ from mrta_opt.errors import (
     InvalidSolutionError,
 )
 from mrta_opt.io import SolvedInstance
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 from mrta_opt.solution import Solution
 
 __all__ = ["split_instance"]
@@ -33,6 +33,6 @@ def split_instance(obj: Any, problem: Problem | None = None) -> tuple[Problem, S
             raise InvalidSolutionError(
                 "a Solution needs its problem: pass problem=, or a SolvedInstance"
             )
-        obj.verify(problem)
+        obj.verify(require_problem("export (problem=...)", problem))
         return problem, obj
     raise TypeError(f"expected a Problem, Solution or SolvedInstance, got {type(obj).__name__}")

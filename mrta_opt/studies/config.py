@@ -307,13 +307,7 @@ def check_method_options(method: Any, names: Iterable[str], where: str) -> None:
         raise InvalidOptionError(
             f"{where}: unknown method {method!r}; available methods: {', '.join(sorted(specs))}"
         )
-    allowed = specs[method].options
-    bad = sorted(set(names) - set(allowed))
-    if bad:
-        raise InvalidOptionError(
-            f"{where}: method {method!r} does not take option(s) {', '.join(bad)}; its options "
-            f"are: {', '.join(sorted(allowed)) or 'none'}"
-        )
+    specs[method].check_option_names(names, where)
 
 
 def check_option_values(method: str, options: Mapping[str, Any], where: str) -> None:
