@@ -38,17 +38,19 @@ as a message.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from mrta_opt.algorithms import get_method
 from mrta_opt.consensus.engine import CbbaEngine
 from mrta_opt.consensus.graphs import communication_graph
 from mrta_opt.consensus.state import AgentState
 from mrta_opt.dynamic.events import Event, Transition, World, agent_order, transition
 from mrta_opt.errors import InvalidOptionError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_choice, check_int
 from mrta_opt.routing import insertion_costs
 from mrta_opt.solution import Solution, Status
@@ -61,6 +63,43 @@ _ENGINE_OPTIONS = (
     "bidder", "graph", "drop_prob", "seed", "tie_eps", "patience", "comm_range",
     "release_reset", "bidder_options", "improve", "improve_rounds",
 )  # fmt: skip
+_MAX_ITERATIONS = 100  # the CBBA round cap by default (as ``solve``)
+
+
+def options_mapping(where: str, name: str, value: Any) -> dict[str, Any]:
+    """``value`` (a mapping of option names to values, or ``None``) as a new dict.
+
+    Raises
+    ------
+    InvalidOptionError
+        Naming ``where`` and ``name``, for anything but ``None`` or a
+        mapping whose keys are all strings.
+    """
+    if value is None:
+        return {}
+    if not isinstance(value, Mapping):
+        shown = repr(value)
+        shown = shown if len(shown) <= 60 else shown[:45] + "..." + shown[-12:]
+        raise InvalidOptionError(
+            f"{where}: {name} must be a mapping of option names to values (e.g. "
+            f"{{'time_limit': 30}}) or None, got {type(value).__name__} {shown}"
+        )
+    bad = [k for k in value if not isinstance(k, str)]
+    if bad:
+        raise InvalidOptionError(f"{where}: {name} keys must be option names (str), got {bad[0]!r}")
+    return dict(value)
+
+
+def check_solve_options(where: str, method: str, options: Mapping[str, Any], label: str) -> None:
+    """What ``solve(p, method, **options)`` would refuse before solving, refused now."""
+    get_method(method).check_option_names(options, f"{where} ({label})")
+    if method == "milp":
+        from mrta_opt.cut_loop import check_milp_options
+
+        try:
+            check_milp_options(**options)
+        except InvalidOptionError as exc:
+            raise InvalidOptionError(f"{where}: {exc} ({label})") from None
 
 
 @dataclass(frozen=True)
@@ -169,13 +208,26 @@ class Mission:
         allowed with ``replan="cold"`` or ``"milp"`` only.
     replan : {"warm", "partial_reset", "cold", "milp"}
         How each event re-allocates.
-    max_iterations : int
-        Consensus round cap of each run (as ``solve``).
-    milp_options : dict, optional
-        Options of the ``"milp"`` re-solve (e.g. ``{"time_limit": 30}``).
+    max_iterations : int, optional
+        Consensus round cap of each CBBA run (as ``solve``; default 100).
+        ``method="cbba"`` only: another method has no rounds to cap.
+    milp_options : mapping, optional
+        Options of the ``"milp"`` re-solves (e.g. ``{"time_limit": 30}``):
+        only with ``replan="milp"`` or ``method="milp"``, where nothing
+        else would read them.
     **options
         The method's options (for ``cbba``: ``bidder``, ``graph``,
         ``drop_prob``, ``seed``, ..., ``improve`` default ``"trade"``).
+        With ``method="milp"``, they and ``milp_options`` together are the
+        options of every MILP solve (an option given in both is refused).
+
+    Raises
+    ------
+    InvalidOptionError
+        For an option the mission would not use, or that the method
+        refuses, naming it (checked before the first allocation).
+    UnknownMethodError
+        For a method that is not registered.
 
     Attributes
     ----------
@@ -198,22 +250,56 @@ class Mission:
         method: str = "cbba",
         replan: str = "warm",
         *,
-        max_iterations: int = 100,
-        milp_options: dict[str, Any] | None = None,
+        max_iterations: int | None = None,
+        milp_options: Mapping[str, Any] | None = None,
         **options: Any,
     ) -> None:
-        if not isinstance(problem, Problem):
-            raise TypeError(f"Mission expects a mrta_opt.Problem, got {type(problem).__name__}")
+        require_problem("Mission", problem)
         self.replan = check_choice("Mission", "replan", replan, POLICIES)
+        if not isinstance(method, str):
+            raise InvalidOptionError(
+                f"Mission: method must be a method name (str), got {type(method).__name__}"
+            )
+        if method != "cbba":
+            get_method(method)  # UnknownMethodError listing the methods
         self.method = method
         if method != "cbba" and self.replan in ("warm", "partial_reset"):
             raise InvalidOptionError(
                 f"Mission: replan={replan!r} warm-starts CBBA; with method={method!r} use "
                 "replan='cold' or 'milp'"
             )
-        self.max_iterations = check_int("Mission", "max_iterations", max_iterations, minimum=1)
-        self.milp_options = dict(milp_options or {})
+        if method != "cbba" and max_iterations is not None:
+            raise InvalidOptionError(
+                f"Mission: max_iterations caps CBBA's consensus rounds; method={method!r} "
+                "does not use it"
+            )
+        self.max_iterations = check_int(
+            "Mission", "max_iterations",
+            _MAX_ITERATIONS if max_iterations is None else max_iterations, minimum=1,
+        )  # fmt: skip
+        self.milp_options = options_mapping("Mission", "milp_options", milp_options)
         self.options = dict(options)
+        if self.milp_options and "milp" not in (method, self.replan):
+            raise InvalidOptionError(
+                f"Mission: milp_options ({', '.join(sorted(self.milp_options))}) are read only "
+                f"with replan='milp' or method='milp', not with replan={self.replan!r}, "
+                f"method={method!r}"
+            )
+        # the options of every "milp" solve (with method="milp", the method's options too)
+        self._milp_opts = dict(self.milp_options)
+        if method == "milp":
+            both = sorted(set(self.milp_options) & set(self.options))
+            if both:
+                raise InvalidOptionError(
+                    f"Mission: option(s) {', '.join(both)} given both in milp_options and as "
+                    "options of method 'milp'; give each once"
+                )
+            self._milp_opts.update(self.options)
+        if "milp" in (method, self.replan):
+            label = "milp_options" if method != "milp" else "options of method 'milp'"
+            check_solve_options("Mission", "milp", self._milp_opts, label)
+        if method not in ("cbba", "milp"):
+            check_solve_options("Mission", method, self.options, "options")
         adjacency = None
         self._engine: CbbaEngine | None = None
         if method == "cbba":
@@ -319,7 +405,7 @@ class Mission:
             bids = np.maximum(engine.state.y.max(axis=0), 0.0)
             clock = engine.state.s - float(engine.round)
         else:
-            opts = self.milp_options if method == "milp" else self.options
+            opts = self._milp_opts if method == "milp" else self.options
             sol = solve(problem, method, **opts)
             routes, status, iters, msgs = sol.routes, sol.status, sol.iterations, sol.messages
             info.update(sol.info, bound=sol.bound)

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -28,8 +28,10 @@ from mrta_opt.dynamic.events import (
     TasksAppear,
     TasksDone,
 )
-from mrta_opt.dynamic.mission import Mission
-from mrta_opt.problem import Problem
+from mrta_opt.dynamic.mission import Mission, check_solve_options, options_mapping
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.problem import Problem, require_problem
+from mrta_opt.registry import check_bool, check_int, check_number
 from mrta_opt.solution import Status
 from mrta_opt.solve import solve
 
@@ -52,6 +54,14 @@ SCENARIO_COLUMNS = (
     "world", "seed", "step", "event", "policy", "n_agents", "n_tasks", "cost", "optimum",
     "proven", "eta", "rounds", "messages", "wall_s", "status", "lost", "error",
 )  # fmt: skip
+_MAX_EVENTS = 10**6  # most events of one random sequence (a typo must not hang)
+_MAX_ARRIVAL_RATE = 1e6  # largest mean of a random task arrival (tasks are built in memory)
+
+
+def _check_seed(where: str, seed: Any) -> int:
+    out = check_int(where, "seed", seed, minimum=0)
+    assert out is not None
+    return out
 
 
 @dataclass(frozen=True)
@@ -60,6 +70,10 @@ class DoneByRandomAgent:
 
     seed: int
     count: int = 1
+
+    def __post_init__(self) -> None:
+        _check_seed("DoneByRandomAgent", self.seed)
+        check_int("DoneByRandomAgent", "count", self.count, minimum=1)
 
     def __call__(self, mission: Mission) -> TasksDone:
         """The :class:`TasksDone` of a seeded choice among agents with a route."""
@@ -74,6 +88,9 @@ class FailRandomAgent:
     """Choose, when applied, a random agent (seeded) that fails."""
 
     seed: int
+
+    def __post_init__(self) -> None:
+        _check_seed("FailRandomAgent", self.seed)
 
     def __call__(self, mission: Mission) -> AgentFails:
         """The :class:`AgentFails` of a seeded choice among the current agents."""
@@ -95,10 +112,28 @@ def _rows(points: np.ndarray) -> tuple[tuple[float, ...], ...]:
 def standard_events(problem: Problem, seed: int = 0, share: float = 0.1) -> list[Step]:
     """The benchmark's five events: a task done, ``share`` new tasks, a failure, a join, again new.
 
-    New tasks (``ceil(share * n_tasks)``) and the newcomer are uniform in the
-    world's bounding box; the failing agent and the one finishing a task are
-    drawn when applied (seeded).
+    New tasks (``ceil(share * n_tasks)``, at least one) and the newcomer are
+    uniform in the world's bounding box; the failing agent and the one
+    finishing a task are drawn when applied (seeded).
+
+    Parameters
+    ----------
+    problem : Problem
+        The world at the start.
+    seed : int
+        Seed of the sequence, an integer ``>= 0``.
+    share : float
+        New tasks per arrival, as a share of the world's tasks, in ``(0, 1]``.
+
+    Raises
+    ------
+    InvalidOptionError
+        For an argument of the wrong type or out of range, naming it.
     """
+    require_problem("standard_events", problem)
+    seed = _check_seed("standard_events", seed)
+    share = check_number("standard_events", "share", share, low=0.0, high=1.0, low_open=True)
+    assert share is not None
     rng = np.random.default_rng([seed, 7])
     k = max(1, math.ceil(share * problem.n_tasks))
     pts = np.vstack([problem.agents, problem.tasks])
@@ -129,7 +164,37 @@ def random_events(
     tasks, Poisson with mean ``arrival_rate`` (default 5 % of the tasks; at
     least one). Failures keep at least one agent; an event the mission
     cannot take (e.g. capacity) is recorded by :func:`simulate` and skipped.
+
+    Parameters
+    ----------
+    problem : Problem
+        The world at the start.
+    seed : int
+        Seed of the sequence, an integer ``>= 0``.
+    n_events : int
+        Length of the sequence, ``0 <= n_events <= 10**6``.
+    arrival_rate : float, optional
+        Mean of the Poisson task arrivals, finite, in ``[0, 1e6]``.
+    p_done, p_fail, p_join : float
+        Probabilities of each kind of event, each in ``[0, 1]``.
+
+    Raises
+    ------
+    InvalidOptionError
+        For an argument of the wrong type or out of range, naming it.
     """
+    w = "random_events"
+    require_problem(w, problem)
+    seed = _check_seed(w, seed)
+    n_events = check_int(w, "n_events", n_events, minimum=0)
+    assert n_events is not None
+    if n_events > _MAX_EVENTS:
+        raise InvalidOptionError(
+            f"{w}: n_events={n_events} is above the limit of {_MAX_EVENTS:,} events"
+        )
+    check_number(w, "arrival_rate", arrival_rate, low=0.0, high=_MAX_ARRIVAL_RATE, allow_none=True)
+    for name, value in (("p_done", p_done), ("p_fail", p_fail), ("p_join", p_join)):
+        check_number(w, name, value, low=0.0, high=1.0)
     rng = np.random.default_rng([seed, 11])
     rate = arrival_rate if arrival_rate is not None else max(1.0, 0.05 * problem.n_tasks)
     pts = np.vstack([problem.agents, problem.tasks])
@@ -162,7 +227,7 @@ def simulate(
     *,
     policies: Sequence[str] = ("warm", "cold"),
     reference: bool = True,
-    milp_options: dict[str, Any] | None = None,
+    milp_options: Mapping[str, Any] | None = None,
     world: Any = 0,
     seed: int | None = None,
     **options: Any,
@@ -179,8 +244,10 @@ def simulate(
         Re-allocation policies (:data:`~mrta_opt.dynamic.POLICIES`).
     reference : bool
         Solve each new problem exactly (``milp``) for ``optimum`` and ``eta``.
-    milp_options : dict, optional
-        Options of those solves (default ``{"time_limit": 60}``).
+    milp_options : mapping, optional
+        Options of those solves and of the ``"milp"`` policy's (default
+        ``{"time_limit": 60}``); checked up front, and refused when neither
+        reads them.
     world, seed
         Labels copied to every row (``seed`` is also CBBA's message-loss seed).
     **options
@@ -192,8 +259,35 @@ def simulate(
         Columns :data:`SCENARIO_COLUMNS`. ``lost`` counts tasks missing or
         duplicated in the allocation (0 by construction: it is verified);
         ``error`` names an event the mission refused (its row has no cost).
+
+    Raises
+    ------
+    InvalidOptionError
+        For an argument or option of the wrong type or out of range, or an
+        option nothing would read, naming it (before anything is solved).
     """
-    mopts = {"time_limit": 60.0, **(milp_options or {})}
+    require_problem("simulate", problem)
+    if isinstance(policies, str):
+        raise InvalidOptionError(
+            f"simulate: policies must be a sequence of policy names, e.g. ({policies!r},), "
+            f"got the string {policies!r}"
+        )
+    try:
+        policies = tuple(policies)
+    except TypeError:
+        raise InvalidOptionError(
+            f"simulate: policies must be a sequence of policy names, got {policies!r}"
+        ) from None
+    check_bool("simulate", "reference", reference)
+    given = options_mapping("simulate", "milp_options", milp_options)
+    if given and not reference and "milp" not in policies:
+        raise InvalidOptionError(
+            f"simulate: milp_options ({', '.join(sorted(given))}) are read only by the "
+            "reference solves (reference=True) or the 'milp' policy; neither is asked for"
+        )
+    mopts = {"time_limit": 60.0, **given}
+    if reference or "milp" in policies:
+        check_solve_options("simulate", "milp", mopts, "milp_options")
     cache: dict[Problem, tuple[float, bool]] = {}
 
     def optimum(p: Problem) -> tuple[float, bool]:
@@ -204,7 +298,8 @@ def simulate(
 
     rows: list[dict[str, Any]] = []
     for policy in policies:
-        mission = Mission(problem, replan=policy, milp_options=mopts, seed=seed, **options)
+        mission_milp = mopts if policy == "milp" else None  # read by that policy only
+        mission = Mission(problem, replan=policy, milp_options=mission_milp, seed=seed, **options)
         for i, step in enumerate(events, start=1):
             event = step(mission) if callable(step) else step
             row: dict[str, Any] = {
