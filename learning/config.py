@@ -306,6 +306,9 @@ def find_config(name: str | Path) -> Path:
     if path.suffix == "" and path.parent == Path(".") and shipped.is_file():
         return shipped
     names = ", ".join(sorted(p.stem for p in CONFIG_DIR.glob("*.toml")))
+    if path.exists():  # a folder, a FIFO, a device: not a file to read a config from
+        raise FileNotFoundError(f"{name}: is not a regular file; give a config file (.toml) or "
+                                f"a shipped config: {names}")  # fmt: skip
     raise FileNotFoundError(f"{name}: no such config file; shipped configs: {names}")
 
 

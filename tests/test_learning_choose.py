@@ -207,7 +207,8 @@ def test_a_record_over_an_input_of_the_choice_is_refused_and_the_input_kept(
     model = folder / "candidate.pt"
     save_model(build_net("nam", N_FEATURES), model)
     inputs = {"config": config, "training set": folder / "tight.json",
-              "extra set": folder / "more.json", "candidate": model.with_suffix(".json")}  # fmt: skip
+              "extra set": folder / "more.json",
+              "candidate": model.with_suffix(".json")}  # fmt: skip
     before = inputs[target].read_bytes()
     with pytest.raises(SystemExit):
         main(["--config", str(config), "--extra", str(folder / "more.json"),
