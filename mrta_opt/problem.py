@@ -10,13 +10,17 @@ from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.errors import InvalidProblemError, InvalidSolutionError
 
-__all__ = ["MAX_COORDINATE", "Problem"]
+__all__ = ["MAX_COORDINATE", "MIN_EXTENT", "Problem", "require_problem"]
 
 
 #: Largest absolute coordinate accepted. Differences are then at most 2e150 and
 #: squared distances 8e300, below the float maximum (1.8e308), so every pairwise
 #: distance, route length and bid is finite.
 MAX_COORDINATE = 1e150
+#: Smallest extent (largest coordinate difference) of a world whose points do not all
+#: coincide. Below it squared distances fall under the smallest normal float, distances
+#: computed as ``sqrt(dx**2 + dy**2)`` round to 0 and every route would cost nothing.
+MIN_EXTENT = 1e-150
 
 
 def _as_points(name: str, value: ArrayLike, allow_empty: bool) -> NDArray[np.float64]:
@@ -163,6 +167,13 @@ class Problem:
         set_field = object.__setattr__
         set_field(self, "_agents", _as_points("agents", agents, allow_empty=False))
         set_field(self, "_tasks", _as_points("tasks", tasks, allow_empty=True))
+        pts = np.vstack([self._agents, self._tasks])
+        extent = float(np.max(pts.max(axis=0) - pts.min(axis=0)))
+        if 0.0 < extent < MIN_EXTENT:
+            raise InvalidProblemError(
+                f"the points span only {extent:g}, below {MIN_EXTENT:g}: distances would round "
+                "to 0; scale the coordinates up (the toolkit is unit-free)"
+            )
         set_field(self, "_capacity", _as_capacity(capacity))
         set_field(self, "_capacities", _as_capacities(capacities, self._capacity, self.n_agents))
         if self._capacities is not None and int(self._capacities.sum()) < self.n_tasks:

@@ -32,7 +32,7 @@ from mrta_opt.cli import main
 from mrta_opt.compare import compare, reference_costs, summary_table
 from mrta_opt.consensus import CbbaEngine
 from mrta_opt.consensus.graphs import _min_connecting_range
-from mrta_opt.problem import MAX_COORDINATE
+from mrta_opt.problem import MAX_COORDINATE, MIN_EXTENT
 
 
 # -- bids ----------------------------------------------------------------------------
@@ -228,8 +228,16 @@ def test_coordinates_whose_distances_could_overflow_are_refused(big, sign, in_ag
     st.floats(min_value=-MAX_COORDINATE, max_value=MAX_COORDINATE),
 )
 def test_accepted_coordinates_give_finite_distances_and_costs(x, y):
-    p = Problem([[x, y], [-x, -y]], [[y, x], [-y, x], [x, -y]])
+    agents, tasks = [[x, y], [-x, -y]], [[y, x], [-y, x], [x, -y]]
+    points = np.array([*agents, *tasks])
+    extent = float(np.max(points.max(axis=0) - points.min(axis=0)))
+    if 0 < extent < MIN_EXTENT:  # squared distances would underflow: refused, not costed at 0
+        with pytest.raises(InvalidProblemError, match="distances would round to 0"):
+            Problem(agents, tasks)
+        return
+    p = Problem(agents, tasks)
     assert np.isfinite(p.agent_task_dist).all() and np.isfinite(p.task_task_dist).all()
+    assert (max(p.agent_task_dist.max(), p.task_task_dist.max()) > 0) == (extent > 0)
     s = solve(p, "greedy")
     assert np.isfinite(s.cost)
 
