@@ -105,17 +105,20 @@ def _as_capacities(capacities: Any, capacity: int | None, n_agents: int) -> NDAr
         raw = np.asarray(capacities)
     except (TypeError, ValueError) as exc:  # pragma: no cover - numpy accepts most input
         raise InvalidProblemError(f"capacities must be integers: {exc}") from None
-    if raw.dtype.kind == "f" and np.isfinite(raw).all() and (raw == np.round(raw)).all():
-        raw = raw.astype(np.intp)
-    if raw.dtype.kind not in "iu" or raw.shape != (n_agents,):
+    if raw.dtype.kind not in "iuf" or raw.shape != (n_agents,):
         raise InvalidProblemError(
             f"capacities must be {n_agents} integers (one per agent), got {capacities!r}"
         )
-    arr = raw.astype(np.intp)
-    if (arr < 0).any() or (arr > capacity).any():
+    if raw.dtype.kind == "f" and not (np.isfinite(raw).all() and (raw == np.round(raw)).all()):
         raise InvalidProblemError(
-            f"capacities must lie in [0, capacity={capacity}], got {arr.tolist()}"
+            f"capacities must be {n_agents} integers (one per agent), got {capacities!r}"
         )
+    # compared before any cast, so a value beyond the integer range is named as given
+    if (raw < 0).any() or (raw > capacity).any():
+        raise InvalidProblemError(
+            f"capacities must lie in [0, capacity={capacity}], got {raw.tolist()}"
+        )
+    arr = raw.astype(np.intp)
     arr.setflags(write=False)
     return arr
 
