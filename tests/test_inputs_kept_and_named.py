@@ -210,3 +210,8 @@ def test_ragged_bids_are_a_broken_bidder():
     engine = mrta_opt.CbbaEngine().reset(P)
     with pytest.raises(InvalidBidError, match="not a rectangular array"):
         engine.step(bids=[[1.0, 2.0], [1.0, 2.0, 3.0]])
+
+
+def test_a_search_of_more_attempts_than_minutes_allow_is_refused():
+    with pytest.raises(InvalidOptionError, match="attempts"):
+        mrta_opt.solve(P, "cbba", improve="search", improve_options={"attempts": 10**12})

@@ -6,11 +6,15 @@ from mrta_opt.consensus.trading.search import SEARCH_ATTEMPTS
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.registry import check_bool, check_int
 
-__all__ = ["IMPROVE_MODES", "IMPROVE_OPTIONS", "check_improve_options"]
+__all__ = ["IMPROVE_MODES", "IMPROVE_OPTIONS", "MAX_SEARCH_ATTEMPTS", "check_improve_options"]
 
 IMPROVE_MODES = ("none", "route", "trade", "search")
 IMPROVE_OPTIONS = {"chains": True, "chain_tasks": 4, "attempts": SEARCH_ATTEMPTS, "patience": 3}
 """The keys of ``improve_options`` and their defaults."""
+
+#: most ruin-and-recreate attempts one search may make (about 6000 take a second, so this is
+#: minutes per search; a typo far beyond it would run for days)
+MAX_SEARCH_ATTEMPTS = 10**6
 
 
 def check_improve_options(options: object) -> dict[str, object]:
@@ -34,6 +38,8 @@ def check_improve_options(options: object) -> dict[str, object]:
     out["chain_tasks"] = check_int(
         w, "improve_options['chain_tasks']", out["chain_tasks"], minimum=2
     )
-    out["attempts"] = check_int(w, "improve_options['attempts']", out["attempts"], minimum=1)
+    out["attempts"] = check_int(
+        w, "improve_options['attempts']", out["attempts"], minimum=1, maximum=MAX_SEARCH_ATTEMPTS
+    )
     out["patience"] = check_int(w, "improve_options['patience']", out["patience"], minimum=1)
     return out
