@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mrta_opt.errors import InvalidSolutionError
+from mrta_opt.errors import InvalidOptionError, InvalidSolutionError
 from mrta_opt.problem import Problem, require_problem
 
 if TYPE_CHECKING:
@@ -196,6 +196,11 @@ class Solution:
             negative iterations or messages.
         """
         require_problem("Solution.verify", problem)
+        if isinstance(rel_tol, bool) or not isinstance(rel_tol, numbers.Real) or not (
+            0 <= rel_tol < 1
+        ):
+            raise InvalidOptionError(f"Solution.verify: rel_tol must be a number in [0, 1), "
+                                     f"got {rel_tol!r}")  # fmt: skip
         check_routes(problem, normalize_routes(self.routes))
         actual = problem.total_cost(self.routes)
         # relative only: an absolute slack would excuse any cost at small scales

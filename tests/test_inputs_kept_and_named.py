@@ -215,3 +215,18 @@ def test_ragged_bids_are_a_broken_bidder():
 def test_a_search_of_more_attempts_than_minutes_allow_is_refused():
     with pytest.raises(InvalidOptionError, match="attempts"):
         mrta_opt.solve(P, "cbba", improve="search", improve_options={"attempts": 10**12})
+
+
+def test_an_instance_without_client_demands_is_named(tmp_path):
+    text = ("NAME : x\nTYPE : CVRP\nDIMENSION : 3\nEDGE_WEIGHT_TYPE : EUC_2D\nCAPACITY : 5\n"
+            "NODE_COORD_SECTION\n1 0 0\n2 1 1\n3 2 2\nDEPOT_SECTION\n1\n-1\nEOF\n")  # fmt: skip
+    path = tmp_path / "a.vrp"
+    path.write_text(text)
+    with pytest.raises(DataFormatError, match="every client demand is 0"):
+        read_vrplib(path)
+
+
+@pytest.mark.parametrize("rel_tol", [-1, 1.5, float("nan"), "x", True])
+def test_verify_names_a_tolerance_out_of_range(rel_tol):
+    with pytest.raises(InvalidOptionError, match="rel_tol"):
+        mrta_opt.solve(P, "greedy").verify(P, rel_tol=rel_tol)

@@ -285,7 +285,12 @@ def _count(inst: dict[str, Any], key: str, where: str, limit: int) -> int:
 def _capacity(inst: dict[str, Any], demand: np.ndarray, clients: np.ndarray, where: str) -> int:
     cap = inst.get("capacity")
     unit = demand[clients]
-    if unit.size and not (np.all(unit == unit[0]) and unit[0] > 0):
+    if unit.size and np.all(unit == unit[0]) and unit[0] <= 0:
+        raise DataFormatError(
+            f"{where}: every client demand is {unit[0]:g} (no DEMAND_SECTION, or zeros); "
+            "mrta-opt's tasks have unit demand: give each client the same positive demand"
+        )
+    if unit.size and not np.all(unit == unit[0]):
         raise DataFormatError(
             f"{where}: client demands differ ({sorted(set(unit.tolist()))[:5]}); mrta-opt's tasks "
             "have unit demand, so only instances with equal demands fit"
