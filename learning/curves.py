@@ -187,10 +187,6 @@ _LABELS = {
 }
 
 
-#: the figure formats the output's suffix may name (matplotlib's, without a backend choice)
-_FORMATS = ("png", "pdf", "svg")
-
-
 def _window(text: str) -> int:
     try:
         value = int(text)
@@ -214,12 +210,15 @@ def main(argv: list[str] | None = None) -> int:
         help="draw each seed's trailing mean over this many points (default 1)",
     )
     args = ap.parse_args(argv)
+    from matplotlib.backend_bases import FigureCanvasBase
+
     from mrta_opt.errors import PathError
     from mrta_opt.files import check_output_path
 
+    formats = sorted(FigureCanvasBase.get_supported_filetypes())
     fmt = args.output.suffix[1:].lower() or "png"
-    if fmt not in _FORMATS:
-        print(f"{args.output}: cannot draw a .{fmt} figure; use one of .{', .'.join(_FORMATS)}",
+    if fmt not in formats:
+        print(f"{args.output}: cannot draw a .{fmt} figure; use one of .{', .'.join(formats)}",
               file=sys.stderr)  # fmt: skip
         return 2
     try:

@@ -409,8 +409,10 @@ def _read_run(run_dir: Path) -> tuple[bytes, dict[str, Any]]:
         record = json.loads(read_regular_bytes(run_dir / "best.json", "run record"))
     except json.JSONDecodeError as exc:
         raise ValueError(f"{run_dir / 'best.json'}: not JSON ({exc.msg})") from None
-    if not isinstance(record, dict) or not isinstance(record.get("training"), dict):
-        raise ValueError(f'{run_dir / "best.json"}: not a run record (no "training" object)')
+    training = record.get("training") if isinstance(record, dict) else None
+    if not isinstance(training, dict) or not isinstance(training.get("config"), dict):
+        raise ValueError(f'{run_dir / "best.json"}: not a run record (no "training" object '
+                         'with its "config")')  # fmt: skip
     load_net(run_dir / "best.pt")  # a readable model of a known architecture, or ModelFormatError
     return read_regular_bytes(run_dir / "best.pt", "weights"), record
 

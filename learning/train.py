@@ -435,6 +435,8 @@ def _loop(run: _Run, saved: dict[str, Any] | None, changes: dict[str, tuple[Any,
     if saved is not None:
         try:
             run.restore(saved)
+        except CheckpointError:
+            raise  # already names the checkpoint and what does not fit
         except (TypeError, ValueError, KeyError) as exc:
             raise CheckpointError(f"{run_dir / 'checkpoint.pt'}: cannot resume, it is damaged "
                                   f"({exc}); use --fresh to start over") from None  # fmt: skip

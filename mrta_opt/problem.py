@@ -300,23 +300,24 @@ class Problem:
             If ``agent`` is not an agent's index or ``route`` holds anything
             but task indices (negative indices do not count from the end).
         """
-        if isinstance(agent, (bool, np.bool_)) or not isinstance(agent, (int, np.integer)) or not (
-            0 <= agent < self.n_agents
-        ):
+        if not (_is_index(agent) and 0 <= agent < self.n_agents):
             raise InvalidSolutionError(
                 f"route_cost: agent must be an index in 0..{self.n_agents - 1}, got {agent!r}"
             )
         if len(route) == 0:
             return 0.0
-        given = np.asarray(route)
-        if given.ndim != 1 or given.dtype.kind not in "iu" or not (
-            0 <= given.min() and given.max() < self.n_tasks
-        ):
+        n = self.n_tasks
+        if isinstance(route, np.ndarray):
+            ok = route.ndim == 1 and route.dtype.kind in "iu"
+            ok = ok and 0 <= route.min() and route.max() < n
+        else:  # a plain loop: cheaper than numpy reductions on the short routes of the hot paths
+            ok = all(_is_index(t) and 0 <= t < n for t in route)
+        if not ok:
             raise InvalidSolutionError(
-                f"route_cost: a route is a sequence of task indices in 0..{self.n_tasks - 1}, "
+                f"route_cost: a route is a sequence of task indices in 0..{n - 1}, "
                 f"got {list(route)!r}"
             )
-        idx = given.astype(np.intp, copy=False)
+        idx = np.asarray(route, dtype=np.intp)
         cost = self.agent_task_dist[agent, idx[0]]
         if idx.size > 1:
             cost += self.task_task_dist[idx[:-1], idx[1:]].sum()
@@ -367,6 +368,11 @@ class Problem:
         if self._capacities is None:
             return (Problem, (self._agents, self._tasks, self._capacity))
         return (_rebuild, (self._agents, self._tasks, self._capacity, self._capacities))
+
+
+def _is_index(value: Any) -> bool:
+    """An int or numpy integer that is not a bool."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 def require_problem(where: str, value: Any) -> Problem:

@@ -202,6 +202,7 @@ def test_an_engine_observes_only_its_agents(agents):
     with pytest.raises(InvalidOptionError, match="agents must be indices in 0..1"):
         engine.observe(agents)
     assert engine.observe([1]) is not None
+    assert engine.observe([]) is not None and engine.observe(range(0)) is not None
 
 
 def test_ragged_bids_are_a_broken_bidder():
@@ -230,3 +231,14 @@ def test_an_instance_without_client_demands_is_named(tmp_path):
 def test_verify_names_a_tolerance_out_of_range(rel_tol):
     with pytest.raises(InvalidOptionError, match="rel_tol"):
         mrta_opt.solve(P, "greedy").verify(P, rel_tol=rel_tol)
+
+
+def test_a_capacity_beyond_any_instance_is_read_as_not_binding(tmp_path):
+    body = ("NAME : x\nTYPE : CVRP\nDIMENSION : 4\nEDGE_WEIGHT_TYPE : EUC_2D\nCAPACITY : {}\n"
+            "NODE_COORD_SECTION\n1 0 0\n2 1 1\n3 2 2\n4 3 3\nDEMAND_SECTION\n1 0\n2 1\n3 1\n"
+            "4 1\nDEPOT_SECTION\n1\n-1\nEOF\n")  # fmt: skip
+    path = tmp_path / "a.vrp"
+    path.write_text(body.format("1000000"))
+    assert read_vrplib(path).capacity == 3
+    path.write_text(body.format("50000"))
+    assert read_vrplib(path).capacity == 50000

@@ -94,11 +94,12 @@ def test_ship_refuses_a_bad_name_or_count_before_reading_anything(tmp_path, caps
 def test_ship_refuses_a_run_folder_that_is_not_one(tmp_path, capsys):
     from learning.ship import main
 
-    (tmp_path / "best.json").write_text("[1]")
     with pytest.raises(SystemExit) as exc:
         main([str(tmp_path / "nowhere"), "never-shipped"])
     assert "not a run folder" in capsys.readouterr().err
-    with pytest.raises(SystemExit) as exc:
-        main([str(tmp_path), "never-shipped"])
-    assert exc.value.code == 2
-    assert "not a run record" in capsys.readouterr().err
+    for record in ("[1]", '{"training": {"config": ["x"]}}'):
+        (tmp_path / "best.json").write_text(record)
+        with pytest.raises(SystemExit) as exc:
+            main([str(tmp_path), "never-shipped"])
+        assert exc.value.code == 2
+        assert "not a run record" in capsys.readouterr().err

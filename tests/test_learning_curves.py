@@ -68,6 +68,8 @@ def test_an_es_figure_is_drawn_smoothed(tmp_path):
     runs = _es_runs(tmp_path)
     assert main([str(runs), "-o", str(out), "--column", "pair_median_delta", "--smooth", "3"]) == 0
     assert b"<svg" in out.read_bytes()[:400]
+    assert main([str(runs), "-o", str(tmp_path / "es.eps"), "--column", "median_delta"]) == 0
+    assert (tmp_path / "es.eps").read_bytes()[:4] == b"%!PS"
 
 
 @pytest.mark.parametrize("case", ["not a folder", "bad cell", "bad suffix", "output is the runs",

@@ -232,6 +232,8 @@ class CbbaEngine:
             rows = np.arange(p.n_agents)
         else:
             given = np.asarray(agents)
+            if given.size == 0:
+                given = given.astype(np.intp).reshape(0)  # no agents: an empty view
             if given.ndim != 1 or given.dtype.kind not in "iu" or not (
                 given.size == 0 or (0 <= given.min() and given.max() < p.n_agents)
             ):

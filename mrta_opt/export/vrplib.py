@@ -306,9 +306,11 @@ def _capacity(inst: dict[str, Any], demand: np.ndarray, clients: np.ndarray, whe
     if not np.all(cap == cap[0]):
         raise DataFormatError(f"{where}: vehicles have different capacities; one capacity fits")
     per = float(cap[0]) / float(unit[0]) if unit.size else float(cap[0])
-    if not math.isfinite(per) or per > VRPLIB_MAX_LOCATIONS:
+    if not math.isfinite(per):
         raise DataFormatError(f"{where}: CAPACITY {cap[0]:g} over a demand of {unit[0]:g} "
                               "each is not a number of tasks a vehicle can do")  # fmt: skip
+    if per > VRPLIB_MAX_LOCATIONS:  # more than any instance read has clients: not binding
+        return max(1, int(clients.size))
     return max(1, math.floor(per + 1e-9))
 
 
