@@ -103,6 +103,84 @@ def test_corrupt_journal_lines_are_named_and_recomputed(tmp_path):
     assert "line" not in log.getvalue() and _rows_new(tmp_path) == 0
 
 
+@pytest.mark.parametrize("field, value", [
+    ("stored_optimum", "abc"), ("variant", [1, 2]), ("rounds", "x"), ("agents", "two"),
+    ("capacity_policy", "x/../../escaped"), ("capacity_policy", 3), ("cost", -5.0),
+    ("cost", None), ("status", "done"),
+])  # fmt: skip
+def test_a_journal_row_of_the_wrong_kinds_is_recomputed(tmp_path, field, value):
+    cfg = _small(tmp_path, [MethodEntry("greedy")])
+    first = run_study(cfg, progress=False, log=io.StringIO())
+    journal = tmp_path / "rows.jsonl"
+    rows = [json.loads(line) for line in journal.read_text().splitlines()]
+    rows[0][field] = value
+    journal.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    log = io.StringIO()
+    again = run_study(cfg, progress=False, log=log)
+    assert "line 1: not a study row" in log.getvalue()
+    assert _rows_new(tmp_path) == 1
+    assert again["cost"].to_list() == pytest.approx(first["cost"].to_list())
+
+
+def test_a_resumed_row_takes_the_current_stored_optimum_and_variant(tmp_path):
+    from mrta_opt import Dataset, save, solve, worlds
+
+    problems = [worlds.random_problem(3, 6, seed=k, capacity="tight") for k in range(2)]
+    data = tmp_path / "ds.json"
+    save(Dataset(name="ds", problems=problems), data)
+    cfg = StudyConfig(worlds=[WorldSet("files", paths=[str(data)])],
+                      methods=[MethodEntry("cbba", sweep={"drop_prob": [0.0]})],
+                      out_dir=str(tmp_path / "out"), figures=False)  # fmt: skip
+    first = run_study(cfg, progress=False, log=io.StringIO())
+    assert set(first["variant"]) == {"cbba[drop_prob=0.0]"}
+    optimum = [solve(p, "milp").cost for p in problems]  # solved since the first run
+    save(Dataset(name="ds", problems=problems, optimal_costs=optimum), data)
+    cfg.methods = [MethodEntry("cbba", options={"drop_prob": 0.0})]
+    again = run_study(cfg, progress=False, log=io.StringIO())
+    assert _rows_new(tmp_path / "out") == 0  # the same solves, served from the journal
+    assert again["optimum"].to_list() == pytest.approx(optimum)
+    expected = [100 * o / c for o, c in zip(optimum, first["cost"])]
+    assert again["eta"].to_list() == pytest.approx(expected)
+    assert set(again["variant"]) == {"cbba"}
+
+
+def test_a_world_file_dataset_that_names_a_path_as_its_capacity_is_refused(tmp_path):
+    from mrta_opt import Dataset, save, worlds
+
+    data = tmp_path / "ds.json"
+    save(Dataset(name="ds", problems=[worlds.random_problem(3, 5, seed=0)],
+                 metadata={"capacity": "x/../../escaped"}), data)  # fmt: skip
+    cfg = StudyConfig(worlds=[WorldSet("files", paths=[str(data)])],
+                      methods=[MethodEntry("greedy")], out_dir=str(tmp_path / "out"))  # fmt: skip
+    with pytest.raises(DataFormatError, match="is not a capacity policy"):
+        run_study(cfg, progress=False, log=io.StringIO())
+    assert not list(tmp_path.glob("**/escaped*"))
+
+
+def test_a_study_never_writes_through_a_link_to_a_world_file_it_reads(tmp_path):
+    from mrta_opt import Dataset, save, worlds
+
+    data = tmp_path / "ds.json"
+    save(Dataset(name="ds", problems=[worlds.random_problem(3, 5, seed=0)]), data)
+    before = data.read_bytes()
+    for name in ("study.json", "rows.jsonl"):
+        out = tmp_path / f"out-{name}"
+        out.mkdir()
+        (out / name).symlink_to(data)
+        cfg = StudyConfig(worlds=[WorldSet("files", paths=[str(data)])],
+                          methods=[MethodEntry("greedy")], out_dir=str(out),
+                          figures=False)  # fmt: skip
+        with pytest.raises(PathError, match="is the input file"):
+            run_study(cfg, progress=False, log=io.StringIO())
+        assert data.read_bytes() == before
+
+
+def test_an_output_folder_with_a_nul_is_named(tmp_path):
+    cfg = _small("a\0b", [MethodEntry("greedy")])
+    with pytest.raises(PathError, match="NUL"):
+        run_study(cfg, progress=False, log=io.StringIO())
+
+
 def test_a_cut_last_line_does_not_swallow_the_next_row(tmp_path):
     cfg = _small(tmp_path, [MethodEntry("greedy"), MethodEntry("bruteforce")])
     run_study(cfg, progress=False, log=io.StringIO())

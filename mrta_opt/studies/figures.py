@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 from mrta_opt.errors import DataFormatError
 from mrta_opt.files import atomic_write
+from mrta_opt.studies.worlds import is_policy_name
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -264,6 +265,8 @@ def write_figures(
     if d.empty:
         return written
     for cap in sorted(d["capacity_policy"].dropna().unique()):
+        if not is_policy_name(cap):  # names a file: never a path of its own
+            raise DataFormatError(f"capacity_policy {cap!r} is not a capacity policy name")
         save(plot_eta_boxes(df, capacity=cap), f"eta-by-agents-{cap}.png")
     if d["rounds"].notna().any():
         save(plot_rounds(df), "rounds-by-agents.png")

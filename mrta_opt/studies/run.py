@@ -38,9 +38,10 @@ from mrta_opt.datasets import reference_cost
 from mrta_opt.errors import DataFormatError, PathError
 from mrta_opt.files import atomic_write, atomic_write_text, check_output_path
 from mrta_opt.problem import Problem
+from mrta_opt.solution import Status
 from mrta_opt.studies.config import MethodEntry, StudyConfig, check_study
 from mrta_opt.studies.figures import figure_names, write_figures
-from mrta_opt.studies.worlds import World, study_worlds, world_seed
+from mrta_opt.studies.worlds import World, is_policy_name, study_worlds, world_seed
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -64,9 +65,12 @@ _ROW_FIELDS = frozenset({
 
 
 def _prepare_output(cfg: StudyConfig, policies: set[str]) -> Path:
-    """The output folder, made; every file the study writes checked before any solve."""
+    """The output folder, made; every file the study writes checked before any solve
+    (none may be a world file the study reads, even through a link)."""
     if not isinstance(cfg.out_dir, (str, os.PathLike)) or not os.fspath(cfg.out_dir):
         raise PathError(f"out_dir must name a folder, got {cfg.out_dir!r}")
+    if "\0" in os.fspath(cfg.out_dir):
+        raise PathError(f"out_dir {os.fspath(cfg.out_dir)!r} contains a NUL character")
     out = Path(cfg.out_dir)
     if (out.exists() or out.is_symlink()) and not out.is_dir():
         check_output_path(out)  # names a FIFO or device
@@ -76,8 +80,9 @@ def _prepare_output(cfg: StudyConfig, policies: set[str]) -> Path:
     except OSError as exc:
         raise PathError(f"{out}: cannot create the study folder: {exc.strerror}") from None
     names = [ROWS, *OUTPUTS, *(figure_names(sorted(policies)) if cfg.figures else [])]
+    sources = [p for ws in cfg.worlds if ws.source == "files" for p in ws.paths]
     for name in names:
-        check_output_path(out / name)
+        check_output_path(out / name, sources=sources)
     return out
 
 
@@ -147,16 +152,33 @@ def resume_key(w: World, m: MethodEntry, opts: dict[str, Any]) -> str:
     return f"{fingerprint(w.problem)}|{m.label}|{m.method}|{content}"
 
 
+def _number(x: Any, *, minimum: float | None = 0.0, whole: bool = False) -> bool:
+    """``x`` is None or a finite number (an int if ``whole``) of at least ``minimum``."""
+    if x is None:
+        return True
+    if isinstance(x, bool) or not isinstance(x, int if whole else (int, float)):
+        return False
+    return math.isfinite(x) and (minimum is None or x >= minimum)
+
+
+_STATUSES = frozenset({*(s.value for s in Status), "skipped"})
+
+
 def _is_row(row: Any) -> bool:
     """A journal line's object holds a whole row of the right kinds."""
     if not (isinstance(row, dict) and _ROW_FIELDS <= set(row)):
         return False
-    cost, runtime = row["cost"], row["runtime_s"]
+    texts = ("_key", "world", "block", "label", "variant", "method", "options")
     return (
-        isinstance(row["_key"], str)
-        and isinstance(row["status"], str)
-        and (cost is None or (isinstance(cost, (int, float)) and not isinstance(cost, bool)))
-        and (runtime is None or isinstance(runtime, (int, float)))
+        all(isinstance(row[k], str) for k in texts)
+        and row["status"] in _STATUSES
+        and is_policy_name(row["capacity_policy"])
+        and all(_number(row[k], minimum=0, whole=True) for k in ("agents", "tasks", "capacity"))
+        and all(_number(row[k], minimum=0, whole=True) for k in ("rounds", "messages"))
+        and all(_number(row[k]) for k in ("cost", "stored_optimum", "runtime_s"))
+        and _number(row["bound"], minimum=None)
+        and (row["cost"] is not None or row["status"] in ("skipped", "error"))
+        and (row["error"] is None or isinstance(row["error"], str))
     )
 
 
@@ -207,8 +229,10 @@ def _plan(
         for m in cfg.methods:
             for variant, opts in m.variants():
                 key = resume_key(w, m, opts)
-                if key in done:
-                    kept.append({**done[key], "world": w.wid, "block": w.block})
+                if key in done:  # what the current config and world say, over the journal's
+                    kept.append({**done[key], "world": w.wid, "block": w.block,
+                                 "label": m.label, "variant": variant,
+                                 "capacity_policy": w.policy, "stored_optimum": w.optimum})
                 else:
                     todo.append(_Todo(w, m, variant, opts, key))
     return kept, todo

@@ -8,6 +8,7 @@ compare`` use them too.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,7 +17,7 @@ from typing import Any
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, InvalidOptionError
 from mrta_opt.problem import Problem
-from mrta_opt.studies.config import StudyConfig, WorldSet
+from mrta_opt.studies.config import StudyConfig, WorldSet, capacity_policy
 
 __all__ = ["generate_worlds", "read_world_file", "read_world_files", "study_worlds"]
 
@@ -38,10 +39,22 @@ def policy_name(c: Any) -> str:
     return "none" if c is None else str(c)
 
 
-def _file_policy(stored: Any, name: str, p: Problem) -> str:
+def is_policy_name(text: Any) -> bool:
+    """``text`` is what :func:`policy_name` makes: ``loose``, ``tight``, ``none`` or digits
+    (so it is safe in a file name: no separator, no ``..``)."""
+    return isinstance(text, str) and re.fullmatch(r"loose|tight|none|[1-9][0-9]*", text) is not None
+
+
+def _file_policy(stored: Any, name: str, p: Problem, path: str) -> str:
     """A file's capacity policy: the dataset's record, its ``-tight`` name, or the capacity."""
     if stored is not None:
-        return policy_name(stored)
+        try:
+            return policy_name(capacity_policy(stored))
+        except InvalidOptionError:
+            raise DataFormatError(
+                f"{path}: metadata capacity {stored!r} is not a capacity policy ('loose', "
+                "'tight', 'none' or an integer >= 1)"
+            ) from None
     if name.endswith("-tight"):
         return "tight"
     if p.capacity is None or p.capacity >= p.n_tasks:
@@ -129,7 +142,7 @@ def _file_worlds(ws: WorldSet) -> list[World]:
         ds = read_world_file(path)
         block = Path(path).stem
         for k, (p, o) in enumerate(zip(ds.problems[: ws.worlds], ds.optimal_costs)):
-            policy = _file_policy(ds.metadata.get("capacity"), block, p)
+            policy = _file_policy(ds.metadata.get("capacity"), block, p, path)
             out.append(World(f"{block}/{k}", block, p, policy, o))
     return out
 
