@@ -10,11 +10,13 @@ import os
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from mrta_opt.problem import Problem
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.problem import Problem, require_problem
+from mrta_opt.registry import check_int
 from mrta_opt.solution import Solution
 
 __all__ = ["Job", "JobResult", "exit_with_parent", "limit_threads", "run_jobs"]
@@ -30,6 +32,13 @@ class Job:
     problem: Problem
     method: str
     options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        require_problem("Job", self.problem)
+        if not isinstance(self.method, str):
+            raise InvalidOptionError(f"Job: method must be a method name, got {self.method!r}")
+        if not isinstance(self.options, Mapping):
+            raise InvalidOptionError(f"Job: options must be a mapping, got {self.options!r}")
 
 
 @dataclass(frozen=True)
@@ -159,6 +168,18 @@ def run_jobs(
     """
     from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
+    check_int("run_jobs", "workers", workers, minimum=1)
+    if not isinstance(skip, tuple) or not all(
+        isinstance(e, type) and issubclass(e, BaseException) for e in skip
+    ):
+        raise InvalidOptionError(f"run_jobs: skip must be a tuple of exception types, got {skip!r}")
+    if isinstance(jobs, (str, bytes)) or not isinstance(jobs, Iterable):
+        raise InvalidOptionError(f"run_jobs: jobs must be a sequence of Job, got {jobs!r}")
+    jobs = list(jobs)
+    bad = [k for k, job in enumerate(jobs) if not isinstance(job, Job)]
+    if bad:
+        raise InvalidOptionError(f"run_jobs: jobs must be Job objects; entry {bad[0]} is "
+                                 f"{type(jobs[bad[0]]).__name__}")  # fmt: skip
     if not jobs:
         return
     if executor is None and workers <= 1:

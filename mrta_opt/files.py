@@ -114,6 +114,8 @@ def check_output_path(path: PathLike, *, sources: Iterable[PathLike] = ()) -> Pa
         The target (a symlink resolved to the file it points to).
     """
     given = _as_path(path, "output")
+    if isinstance(sources, (str, bytes, os.PathLike)) or not isinstance(sources, Iterable):
+        raise PathError(f"{given}: sources must be a list of the files read, got {sources!r}")
     target = _resolve_target(given)
     try:
         mode = os.stat(target).st_mode

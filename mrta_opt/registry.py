@@ -13,6 +13,7 @@ import decimal
 import inspect
 import math
 import numbers
+import re
 import threading
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import AbstractContextManager, nullcontext
@@ -315,9 +316,31 @@ def register_method(
         Whether solves may run concurrently in one process (default ``True``),
         or a function of the options deciding it; ``solve`` serialises the
         others per method.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a name that is not a plain word (letters, digits, ``_``, ``-``,
+        ``.``), a description that is not text, ``replace`` or
+        ``thread_safe`` of the wrong kind, or a decorated object that is not
+        a function.
     """
+    if not isinstance(name, str) or re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.\-]*", name) is None:
+        raise InvalidOptionError(f"register_method: name must be a plain word, got {name!r}")
+    if not isinstance(description, str):
+        raise InvalidOptionError(f"register_method: description must be text, got {description!r}")
+    check_bool("register_method", "replace", replace)
+    if not (isinstance(thread_safe, bool) or callable(thread_safe)):
+        raise InvalidOptionError(
+            f"register_method: thread_safe must be a bool or a function of the options, "
+            f"got {thread_safe!r}"
+        )
 
     def decorate(func: Callable[..., MethodResult]) -> Callable[..., MethodResult]:
+        if not callable(func):
+            raise InvalidOptionError(
+                f"register_method({name!r}) decorates a function, got {type(func).__name__}"
+            )
         if name in _REGISTRY and not replace and _REGISTRY[name].func is not func:
             raise ValueError(f"method {name!r} is already registered")
         doc = description or (inspect.getdoc(func) or "").split("\n", 1)[0]

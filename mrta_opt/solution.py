@@ -297,6 +297,9 @@ class Solution:
         from matplotlib.lines import Line2D
 
         require_problem("Solution.plot", problem)
+        if labels not in (True, False, "agents", "tasks"):
+            raise TypeError(f"Solution.plot: labels must be a bool, 'agents' or 'tasks', "
+                            f"got {labels!r}")  # fmt: skip
         tasks_visited = [t for route in self.routes for t in route]
         if len(self.routes) != problem.n_agents or not all(
             0 <= t < problem.n_tasks for t in tasks_visited

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 from typing import Any
 
 from mrta_opt.algorithms import get_method
+from mrta_opt.errors import InvalidSolutionError
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import MethodResult
 from mrta_opt.solution import Solution
@@ -53,6 +55,10 @@ def solve(problem: Problem, method: str, **options: Any) -> Solution:
         runtime = time.perf_counter() - start
     if not isinstance(result, MethodResult):
         raise TypeError(f"method {method!r} returned {type(result).__name__}, not MethodResult")
+    if not isinstance(result.info, Mapping):
+        raise InvalidSolutionError(
+            f"method {method!r} returned info of type {type(result.info).__name__}, not a mapping"
+        )
     solution = Solution.from_routes(
         problem,
         result.routes,

@@ -242,3 +242,63 @@ def test_a_capacity_beyond_any_instance_is_read_as_not_binding(tmp_path):
     assert read_vrplib(path).capacity == 3
     path.write_text(body.format("50000"))
     assert read_vrplib(path).capacity == 50000
+
+
+def test_sources_given_as_one_path_are_refused_not_read_letter_by_letter(tmp_path):
+    from mrta_opt.export import write_routes_csv
+
+    out = tmp_path / "r.csv"
+    out.write_text("mine")
+    sol = mrta_opt.solve(P, "greedy")
+    for sources in (str(out), out, None):
+        with pytest.raises(PathError, match="sources must be a list"):
+            write_routes_csv(sol, out, problem=P, sources=sources)
+    assert out.read_text() == "mine"
+
+
+@pytest.mark.parametrize("kwargs, words", [
+    ({"workers": 0}, "workers"), ({"workers": True}, "workers"), ({"workers": "2"}, "workers"),
+    ({"workers": 2.5}, "workers"), ({"skip": [ValueError]}, "skip must be a tuple"),
+    ({"skip": ("x",)}, "skip must be a tuple"),
+])  # fmt: skip
+def test_run_jobs_names_bad_arguments_before_any_solve(kwargs, words):
+    from mrta_opt.batch import Job, run_jobs
+
+    with pytest.raises(InvalidOptionError, match=words):
+        list(run_jobs([Job(P, "greedy")], **kwargs))
+
+
+def test_jobs_are_jobs_of_a_problem():
+    from mrta_opt.batch import Job, run_jobs
+
+    with pytest.raises(InvalidOptionError, match="entry 0 is Problem"):
+        list(run_jobs([P]))
+    with pytest.raises(InvalidOptionError, match="jobs must be a sequence"):
+        list(run_jobs(None))
+    with pytest.raises(TypeError, match="Job expects a mrta_opt.Problem"):
+        Job("abc", "greedy")
+    with pytest.raises(InvalidOptionError, match="options must be a mapping"):
+        Job(P, "greedy", None)
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"name": 5}, {"name": ""}, {"name": "a b/c"}, {"name": "ok", "replace": 1},
+    {"name": "ok", "thread_safe": "yes"}, {"name": "ok", "description": 3},
+])  # fmt: skip
+def test_a_method_is_registered_only_under_a_plain_name_and_settings(kwargs):
+    from mrta_opt.registry import register_method
+
+    with pytest.raises(InvalidOptionError):
+        register_method(**kwargs)
+    assert all(isinstance(m, str) for m in mrta_opt.methods())
+
+
+def test_engines_and_graphs_name_a_missing_or_wrong_problem():
+    from mrta_opt.consensus.graphs import communication_graph
+
+    with pytest.raises(RuntimeError, match="call reset"):
+        mrta_opt.CbbaEngine().run(5)
+    with pytest.raises(TypeError, match="communication_graph expects a mrta_opt.Problem"):
+        communication_graph("ring", "x")
+    with pytest.raises(TypeError, match="labels must be"):
+        mrta_opt.solve(P, "greedy").plot(P, labels="bogus")

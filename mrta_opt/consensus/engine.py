@@ -434,6 +434,8 @@ class CbbaEngine:
         ``improve_rounds`` more rounds.
         """
         check_int("cbba", "max_iterations", max_iterations, minimum=1)
+        if self._problem is None:
+            raise RuntimeError("call reset(problem) first")
         while not self.converged and self.round < max_iterations and self._improver is None:
             self.step()
         if self.improve != "none":

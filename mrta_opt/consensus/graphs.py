@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.errors import CommunicationGraphError, InvalidGraphError, InvalidOptionError
-from mrta_opt.problem import Problem
+from mrta_opt.problem import Problem, require_problem
 
 if TYPE_CHECKING:  # networkx is imported on first use (it takes ~85 ms)
     import networkx as nx
@@ -227,6 +227,7 @@ def communication_graph(
     """
     import networkx as nx
 
+    require_problem("communication_graph", problem)
     check_graph_options(spec, comm_range)
     n = problem.n_agents
     if spec is None or isinstance(spec, str):
