@@ -302,3 +302,33 @@ def test_engines_and_graphs_name_a_missing_or_wrong_problem():
         communication_graph("ring", "x")
     with pytest.raises(TypeError, match="labels must be"):
         mrta_opt.solve(P, "greedy").plot(P, labels="bogus")
+
+
+@pytest.mark.parametrize("body, words", [
+    ("0,0,,0,0\n0,1,2,0,0\n1,0,,0,0\n1,1,2,0,0\n", "task 2 is visited twice"),
+    ("0,0,,0,0\n0,1,2,0,0\n0,1,1,0,0\n", "agent 0 has order 1 twice"),
+    ("0,0,2,0,0\n", "order 0 is the start row"),
+    ("0,1\n", "must be integers written in digits"),
+    ("0,+1,2,0,0\n", "must be integers written in digits"),
+    ("0,1_0,2,0,0\n", "must be integers written in digits"),
+    ('0,0,,"0,0\n', "not a readable CSV"),
+])  # fmt: skip
+def test_a_routes_csv_that_is_not_an_allocation_is_named(tmp_path, body, words):
+    from mrta_opt.export import read_routes_csv
+
+    path = tmp_path / "r.csv"
+    path.write_text("agent,order,task,x,y\n" + body)
+    with pytest.raises(DataFormatError, match=words):
+        read_routes_csv(path)
+
+
+def test_a_routes_csv_written_is_read_back():
+    import tempfile
+    from pathlib import Path
+
+    from mrta_opt.export import read_routes_csv, write_routes_csv
+
+    sol = mrta_opt.solve(P, "greedy")
+    with tempfile.TemporaryDirectory() as d:
+        out = write_routes_csv(sol, Path(d) / "r.csv", problem=P)
+        assert read_routes_csv(out) == {a: list(r) for a, r in enumerate(sol.routes)}

@@ -68,29 +68,48 @@ def read_routes_csv(path: PathLike) -> dict[int, list[int]]:
     Raises
     ------
     DataFormatError
-        When a column is missing or an agent, order or task is not a
-        non-negative integer (and :class:`PathError` for a path that is not
-        a regular file).
+        When a column is missing, an agent, order or task is not a
+        non-negative integer written in digits, a start row (order 0) holds
+        a task or a stop (order >= 1) none, an (agent, order) pair repeats,
+        or a task is visited twice (and :class:`PathError` for a path that is
+        not a regular file).
     """
     text = read_regular_text(path, "routes CSV")
     routes: dict[int, list[tuple[int, int]]] = {}
-    reader = csv.DictReader(io.StringIO(text, newline=""))
-    missing = {"agent", "order", "task"} - set(reader.fieldnames or ())
-    if missing:
-        raise DataFormatError(f"{path}: no column {', '.join(sorted(missing))} in the header")
-    for line, row in enumerate(reader, start=2):
-        try:
-            a = int(row["agent"])
-            order = int(row["order"])
-            task = None if row["task"] in ("", None) else int(row["task"])
-        except (TypeError, ValueError):
-            raise DataFormatError(
-                f"{path}: line {line}: agent, order and task must be integers, got "
-                f"{row.get('agent')!r}, {row.get('order')!r}, {row.get('task')!r}"
-            ) from None
-        if a < 0 or order < 0 or (task is not None and task < 0):
-            raise DataFormatError(f"{path}: line {line}: negative agent, order or task")
-        routes.setdefault(a, [])
-        if task is not None:
-            routes[a].append((order, task))
+    seen_stops: set[tuple[int, int]] = set()
+    visited: dict[int, int] = {}
+    reader = csv.DictReader(io.StringIO(text, newline=""), strict=True)
+    try:
+        missing = {"agent", "order", "task"} - set(reader.fieldnames or ())
+        if missing:
+            raise DataFormatError(f"{path}: no column {', '.join(sorted(missing))} in the header")
+        for line, row in enumerate(reader, start=2):
+            cells = [row.get(k) for k in ("agent", "order", "task")]
+            if any(isinstance(c, str) and c[:1] == "-" and c[1:].isdigit() for c in cells):
+                raise DataFormatError(f"{path}: line {line}: negative agent, order or task")
+            if not all(isinstance(c, str) and (c == "" or c.isdigit()) for c in cells) or (
+                cells[0] == "" or cells[1] == ""
+            ):
+                raise DataFormatError(
+                    f"{path}: line {line}: agent, order and task must be integers written in "
+                    f"digits (task empty on a start row), got {cells[0]!r}, {cells[1]!r}, "
+                    f"{cells[2]!r}"
+                )
+            a, order = int(cells[0]), int(cells[1])
+            task = None if cells[2] == "" else int(cells[2])
+            if (order == 0) != (task is None):
+                raise DataFormatError(f"{path}: line {line}: order 0 is the start row (no task), "
+                                      "every later order a task")  # fmt: skip
+            if (a, order) in seen_stops:
+                raise DataFormatError(f"{path}: line {line}: agent {a} has order {order} twice")
+            seen_stops.add((a, order))
+            routes.setdefault(a, [])
+            if task is not None:
+                if task in visited:
+                    raise DataFormatError(f"{path}: line {line}: task {task} is visited twice "
+                                          f"(agents {visited[task]} and {a})")  # fmt: skip
+                visited[task] = a
+                routes[a].append((order, task))
+    except csv.Error as exc:
+        raise DataFormatError(f"{path}: not a readable CSV ({exc})") from None
     return {a: [j for _, j in sorted(stops)] for a, stops in routes.items()}
