@@ -24,7 +24,9 @@ import time
 import pandas as pd
 from tabulate import tabulate
 
+import mrta_opt
 from mrta_opt.dynamic import simulate, standard_events
+from mrta_opt.files import atomic_write_text, check_output_path
 from mrta_opt.worlds import validation_set
 
 TARGET_ETA = {"loose": 0.99, "tight": 0.97}
@@ -93,13 +95,19 @@ def main(argv=None) -> int:
     ap.add_argument("--no-robust", action="store_true", help="skip the ring + loss pass")
     ap.add_argument("--csv", default=None, help="write every row here")
     a = ap.parse_args(argv)
+    if a.csv:  # checked before the run, not after it (a FIFO there would block the write)
+        try:
+            check_output_path(a.csv)
+        except mrta_opt.MrtaError as exc:
+            print(f"bench_dynamic: --csv: {exc}", file=sys.stderr)
+            return 2
     sizes = [int(s) for s in a.sizes.split(",")]
     caps = a.capacities.split(",")
     pols = tuple(a.policies.split(","))
     t0 = time.perf_counter()
     df = run(sizes, caps, a.worlds, pols, a.time_limit, a.graph, a.drop, not a.no_robust)
     if a.csv:
-        df.to_csv(a.csv, index=False)
+        atomic_write_text(a.csv, df.to_csv(index=False))
     print("$ python benchmarks/bench_dynamic.py " + " ".join(argv or sys.argv[1:]))
     s = summarise(df)
     print(tabulate(s, headers="keys", tablefmt="github", floatfmt=".3f", showindex=False))

@@ -237,6 +237,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--speed-worlds", type=int, default=20,
                     help="20 x 80 worlds per capacity in the speed table (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
+    reads_sets = max(args.worlds, args.tight_worlds, args.nowarp_worlds, args.loss_worlds) > 0
+    if reads_sets and not Path(args.datasets).is_dir():
+        print(f"bench_learned: --datasets {args.datasets}: not a folder of solved validation "
+              "sets (build them with `mrta-opt dataset build`, or set the world counts to 0)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     args.sizes = tuple(int(s) for s in args.sizes.split(","))
     aliases = model_aliases()  # another name for a shipped model: one row each
     bidders = (args.bidders.split(",") if args.bidders

@@ -146,6 +146,10 @@ def main(argv: list[str] | None = None) -> int:
     except mrta_opt.MrtaError as exc:
         print(f"bench_portfolio: --rows: {exc}", file=sys.stderr)
         return 2
+    if not Path(args.datasets).is_dir():
+        print(f"bench_portfolio: --datasets {args.datasets}: not a folder of solved validation "
+              "sets (build them with `mrta-opt dataset build`)", file=sys.stderr)  # fmt: skip
+        return 2
     given = sys.argv[1:] if argv is None else argv
     print("python benchmarks/bench_portfolio.py " + " ".join(given))
     for capacity, n_worlds in (("tight", args.tight_worlds), ("loose", args.loose_worlds)):
