@@ -228,19 +228,14 @@ class CbbaEngine:
     def observe(self, agents: ArrayLike | None = None) -> LocalView:
         """The local view of ``agents`` (default all) as a bidder would get it now."""
         p = self.problem
-        if agents is None:
-            rows = np.arange(p.n_agents)
-        else:
-            given = np.asarray(agents)
-            if given.size == 0:
-                given = given.astype(np.intp).reshape(0)  # no agents: an empty view
-            if given.ndim != 1 or given.dtype.kind not in "iu" or not (
-                given.size == 0 or (0 <= given.min() and given.max() < p.n_agents)
-            ):
-                raise InvalidOptionError(
-                    f"observe: agents must be indices in 0..{p.n_agents - 1}, got {agents!r}"
-                )
-            rows = given.astype(np.intp, copy=False)
+        rows = np.arange(p.n_agents) if agents is None else np.asarray(agents).reshape(-1)
+        if rows.size == 0:
+            rows = rows.astype(np.intp)  # no agents: an empty view
+        if np.ndim(agents) > 1 or rows.dtype.kind not in "iu" or not (
+            rows.size == 0 or (0 <= rows.min() and rows.max() < p.n_agents)
+        ):
+            raise InvalidOptionError(f"observe: agents must be indices in 0..{p.n_agents - 1}, "
+                                     f"got {agents!r}")  # fmt: skip
         return LocalView(p, self.state, rows, round=self.round + 1, step=0, scale=self.scale)
 
     def agreed(self) -> bool:

@@ -8,10 +8,8 @@ Resume
     by the SHA-256 of its weight and record files. A changed world, graph or
     model file therefore never gets an old row.
 Corrupt journal lines
-    A line that is not a complete row (cut by a kill, or damaged) is
-    reported on ``log`` by file and line number, dropped from the journal
-    (rewritten atomically) and its row is recomputed: a row is cheap to
-    solve again and is deterministic, so nothing is lost by not refusing.
+    See :mod:`mrta_opt.studies.journal`: a line that is not a complete row
+    of the right kinds is reported, dropped and its row recomputed.
     ``results.parquet`` and ``results.csv`` are outputs only, rebuilt from
     the rows on every run; :func:`load_table` refuses a corrupt one by name.
 """
@@ -38,10 +36,10 @@ from mrta_opt.datasets import reference_cost
 from mrta_opt.errors import DataFormatError, PathError
 from mrta_opt.files import atomic_write, atomic_write_text, check_output_path
 from mrta_opt.problem import Problem
-from mrta_opt.solution import Status
 from mrta_opt.studies.config import MethodEntry, StudyConfig, check_study
 from mrta_opt.studies.figures import figure_names, write_figures
-from mrta_opt.studies.worlds import World, is_policy_name, study_worlds, world_seed
+from mrta_opt.studies.journal import ROWS, read_journal
+from mrta_opt.studies.worlds import World, study_worlds, world_seed
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -54,16 +52,7 @@ COLUMNS: tuple[str, ...] = (
     "rounds", "messages", "runtime_s", "status", "error",
 )  # fmt: skip
 
-ROWS = "rows.jsonl"
 OUTPUTS = ("results.csv", "results.parquet", "study.json")
-#: what a journal line must hold to be served again (every field :func:`_row` writes)
-_ROW_FIELDS = frozenset({
-    "_key", "world", "block", "agents", "tasks", "capacity", "capacity_policy", "label",
-    "variant", "method", "options", "stored_optimum", "status", "error", "cost", "bound",
-    "rounds", "messages", "runtime_s",
-})  # fmt: skip
-
-
 def _prepare_output(cfg: StudyConfig, policies: set[str]) -> Path:
     """The output folder, made; every file the study writes checked before any solve
     (none may be a world file the study reads, even through a link)."""
@@ -150,64 +139,6 @@ def resume_key(w: World, m: MethodEntry, opts: dict[str, Any]) -> str:
     """The journal key of one row: world content, label, method, options by content."""
     content = json.dumps(_content(opts), sort_keys=True, default=str)
     return f"{fingerprint(w.problem)}|{m.label}|{m.method}|{content}"
-
-
-def _number(x: Any, *, minimum: float | None = 0.0, whole: bool = False) -> bool:
-    """``x`` is None or a finite number (an int if ``whole``) of at least ``minimum``."""
-    if x is None:
-        return True
-    if isinstance(x, bool) or not isinstance(x, int if whole else (int, float)):
-        return False
-    return math.isfinite(x) and (minimum is None or x >= minimum)
-
-
-_STATUSES = frozenset({*(s.value for s in Status), "skipped"})
-
-
-def _is_row(row: Any) -> bool:
-    """A journal line's object holds a whole row of the right kinds."""
-    if not (isinstance(row, dict) and _ROW_FIELDS <= set(row)):
-        return False
-    texts = ("_key", "world", "block", "label", "variant", "method", "options")
-    return (
-        all(isinstance(row[k], str) for k in texts)
-        and row["status"] in _STATUSES
-        and is_policy_name(row["capacity_policy"])
-        and all(_number(row[k], minimum=0, whole=True) for k in ("agents", "tasks", "capacity"))
-        and all(_number(row[k], minimum=0, whole=True) for k in ("rounds", "messages"))
-        and all(_number(row[k]) for k in ("cost", "stored_optimum", "runtime_s"))
-        and _number(row["bound"], minimum=None)
-        and (row["cost"] is not None or row["status"] in ("skipped", "error"))
-        and (row["error"] is None or isinstance(row["error"], str))
-    )
-
-
-def _read_journal(path: Path, log: Any) -> dict[str, dict[str, Any]]:
-    """The complete rows of ``rows.jsonl`` by key; bad lines reported and dropped."""
-    from mrta_opt.files import read_regular_text
-
-    if not (path.exists() or path.is_symlink()):
-        return {}
-    text = read_regular_text(path, "study journal")
-    lines = text.splitlines()
-    good: list[str] = []
-    done: dict[str, dict[str, Any]] = {}
-    for n, line in enumerate(lines, start=1):
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as exc:
-            why = f"not JSON ({exc.msg})"
-        else:
-            if _is_row(row):
-                done[row["_key"]] = row
-                good.append(line)
-                continue
-            why = "not a study row"
-        if line.strip():
-            print(f"{path}: line {n}: {why}; its row is recomputed", file=log)
-    if len(good) != len(lines) or (text and not text.endswith("\n")):
-        atomic_write_text(path, "".join(g + "\n" for g in good))
-    return done
 
 
 @dataclass(frozen=True)
@@ -356,7 +287,7 @@ def run_study(
     worlds = study_worlds(cfg)
     out = _prepare_output(cfg, {w.policy for w in worlds})
     journal = out / ROWS
-    kept, todo = _plan(cfg, worlds, _read_journal(journal, log))
+    kept, todo = _plan(cfg, worlds, read_journal(journal, log))
     if kept:
         print(f"resuming: {len(kept)} row(s) already done, {len(todo)} to run", file=log)
     started = time.time()
