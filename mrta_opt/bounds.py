@@ -70,23 +70,24 @@ def lower_bound(
     True
     """
     from mrta_opt import cut_loop
+    from mrta_opt.milp_options import SP_FORMULATION, check_milp_options
 
     require_problem("lower_bound", problem)
     if not isinstance(relaxation, str) or relaxation not in RELAXATIONS:
         raise InvalidOptionError(
             f"unknown relaxation {relaxation!r}; available relaxations: {', '.join(RELAXATIONS)}"
         )
-    cut_loop.check_milp_options(
+    check_milp_options(
         formulation=formulation, backend=backend, solver=solver, time_limit=time_limit
     )
     if relaxation == "sp":
-        if formulation not in ("auto", cut_loop.SP_FORMULATION):
+        if formulation not in ("auto", SP_FORMULATION):
             raise InvalidOptionError(
                 "relaxation 'sp' is the root of formulation 'sp'; got "
                 f"formulation={formulation!r} (leave it at 'auto', or ask for 'lp+cuts')"
             )
-        relaxation, formulation = "lp+cuts", cut_loop.SP_FORMULATION
-        cut_loop.check_milp_options(formulation=formulation, backend=backend, solver=solver)
+        relaxation, formulation = "lp+cuts", SP_FORMULATION
+        check_milp_options(formulation=formulation, backend=backend, solver=solver)
     formulation = cut_loop.resolve_formulation(problem, formulation, backend)
     if problem.n_tasks == 0:
         return 0.0
@@ -94,7 +95,7 @@ def lower_bound(
     unit, scale = cut_loop.normalise(problem)
     if relaxation == "assignment":
         return assignment_bound(unit) * scale
-    if formulation == cut_loop.SP_FORMULATION:
+    if formulation == SP_FORMULATION:
         from mrta_opt.sp import sp_root_bound
 
         bound, inc_cost = sp_root_bound(unit, time_limit=time_limit, cuts=relaxation == "lp+cuts")

@@ -33,10 +33,9 @@ from typing import Any
 
 import numpy as np
 
-from mrta_opt.backends.base import BACKENDS, Session, backend_solvers, open_session, remaining
+from mrta_opt.backends.base import Session, open_session, remaining
 from mrta_opt.errors import InvalidOptionError, MrtaError
 from mrta_opt.formulation import (
-    FORMULATIONS,
     build_model,
     cut_rows,
     decode,
@@ -48,20 +47,17 @@ from mrta_opt.formulation.model import MilpModel
 from mrta_opt.formulation.scale import milp_unit
 from mrta_opt.heuristics.insertion import sequential_greedy
 from mrta_opt.heuristics.local_search import improve_routes
+from mrta_opt.milp_options import FORMULATION_CHOICES, SP_FORMULATION
 from mrta_opt.problem import Problem
-from mrta_opt.registry import check_bool, check_choice, check_int, check_number
 from mrta_opt.routing import insertion_costs
 
 __all__ = [
-    "FORMULATION_CHOICES",
     "LOAD_SLACK",
     "OPTIMALITY_TOL",
-    "SP_FORMULATION",
     "SP_MAX_ROUTE",
     "CutLoop",
     "SolverSetup",
     "capacity_tight",
-    "check_milp_options",
     "info",
     "mip_loop",
     "normalise",
@@ -76,11 +72,6 @@ __all__ = [
     "start_loop",
 ]
 
-#: the route (set-partitioning) formulation, solved by :mod:`mrta_opt.sp` on HiGHS
-SP_FORMULATION = "sp"
-
-#: what ``formulation=`` accepts: ``"auto"``, the model variants and ``"sp"``
-FORMULATION_CHOICES: tuple[str, ...] = ("auto", *FORMULATIONS, SP_FORMULATION)
 Routes = tuple[tuple[int, ...], ...]
 
 
@@ -97,10 +88,6 @@ SP_MAX_ROUTE = 8
 #: relative gap at or below which an incumbent counts as proven optimal; every
 #: tolerance of the loop is relative to the incumbent's cost, never absolute
 OPTIMALITY_TOL = 1e-6
-
-#: the most solver threads an option may ask for (more cores than a large server has); a
-#: typo far beyond it (threads=100000) makes HiGHS hang or abort the interpreter
-MAX_THREADS = 1024
 
 #: an offered allocation replaces the incumbent only when cheaper by this fraction
 _IMPROVE_TOL = 1e-12
@@ -164,60 +151,6 @@ def sp_suits(problem: Problem) -> bool:
     if not problem.capacity_binding:
         return False
     return capacity_tight(problem) or problem.capacity <= SP_MAX_ROUTE
-
-
-def check_milp_options(
-    *,
-    formulation: Any = "auto",
-    backend: Any = "highs",
-    solver: Any = None,
-    time_limit: Any = None,
-    mip_gap: Any = 0.0,
-    threads: Any = None,
-    root_cuts: Any = None,
-    warm_start: Any = True,
-    presolve: Any = None,
-    max_columns: Any = None,
-) -> None:
-    """Check every option of ``solve(p, "milp", ...)`` before anything is built.
-
-    Parameters
-    ----------
-    formulation, backend, solver, time_limit, mip_gap, threads, root_cuts, warm_start, presolve
-        As for :func:`mrta_opt.algorithms.milp.solve_milp`.
-    max_columns
-        As for :func:`mrta_opt.algorithms.milp.solve_milp`.
-
-    Raises
-    ------
-    InvalidOptionError
-        Naming the option and the values it accepts.
-    """
-    w = "milp"
-    check_choice(w, "formulation", formulation, FORMULATION_CHOICES)
-    check_choice(w, "backend", backend, BACKENDS)
-    if solver is not None and not isinstance(solver, str):
-        raise InvalidOptionError(
-            f"milp: option solver={solver!r} is invalid; accepted: None or a solver name (str)"
-        )
-    check_number(w, "time_limit", time_limit, low=0.0, low_open=True, allow_none=True)
-    check_number(w, "mip_gap", mip_gap, low=0.0, high=1.0, high_open=True)
-    check_int(w, "threads", threads, minimum=1, maximum=MAX_THREADS, allow_none=True)
-    for name, value in (("root_cuts", root_cuts), ("presolve", presolve)):
-        if value is not None:
-            check_bool(w, name, value)
-    check_bool(w, "warm_start", warm_start)
-    check_int(w, "max_columns", max_columns, minimum=1, allow_none=True)
-    if formulation == SP_FORMULATION and (backend != "highs" or solver not in (None, "highs")):
-        raise InvalidOptionError(
-            "formulation 'sp' runs on HiGHS through highspy: use backend='highs' "
-            f"(solver None or 'highs'), got backend={backend!r}, solver={solver!r}"
-        )
-    if solver is not None and solver not in (names := backend_solvers(backend)):
-        raise InvalidOptionError(
-            f"milp: backend {backend!r} has no solver {solver!r}; its solvers are: "
-            f"{', '.join(names)}"
-        )
 
 
 def normalise(problem: Problem) -> tuple[Problem, float]:

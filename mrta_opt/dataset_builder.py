@@ -99,7 +99,7 @@ def check_build_options(method: Any, options: dict[str, Any]) -> None:
             f"its options are: {', '.join(sorted(spec.options)) or 'none'}"
         )
     if method == "milp":
-        from mrta_opt.cut_loop import check_milp_options
+        from mrta_opt.milp_options import check_milp_options
 
         check_milp_options(**options)
 

@@ -7,9 +7,7 @@ import time
 
 from mrta_opt.cut_loop import (
     OPTIMALITY_TOL,
-    SP_FORMULATION,
     SolverSetup,
-    check_milp_options,
     mip_loop,
     normalise,
     proves,
@@ -18,6 +16,7 @@ from mrta_opt.cut_loop import (
     root_stage,
 )
 from mrta_opt.cut_loop import info as loop_info
+from mrta_opt.milp_options import SP_FORMULATION, check_milp_options
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.solution import Status
@@ -94,7 +93,7 @@ def solve_milp(
     ------
     InvalidOptionError
         For any option of the wrong type or out of range, naming the option
-        and the values it accepts (:func:`~mrta_opt.cut_loop.check_milp_options`).
+        and the values it accepts (:func:`~mrta_opt.milp_options.check_milp_options`).
     """
     check_milp_options(
         formulation=formulation,

@@ -94,7 +94,7 @@ def check_solve_options(where: str, method: str, options: Mapping[str, Any], lab
     """What ``solve(p, method, **options)`` would refuse before solving, refused now."""
     get_method(method).check_option_names(options, f"{where} ({label})")
     if method == "milp":
-        from mrta_opt.cut_loop import check_milp_options
+        from mrta_opt.milp_options import check_milp_options
 
         try:
             check_milp_options(**options)
