@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import mrta_opt
 from mrta_opt import InvalidProblemError, Problem
+from mrta_opt.problem import MIN_EXTENT
 
 coords = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False)
 
@@ -22,6 +23,12 @@ def points(min_size: int = 0, max_size: int = 6):
 
 @given(points(1), points(0))
 def test_valid_points_build_and_distances_match(agents, tasks):
+    pts = np.array([*agents, *tasks])
+    extent = float(np.max(pts.max(axis=0) - pts.min(axis=0)))
+    if 0 < extent < MIN_EXTENT:  # distances would round to 0: refused (see the coordinates test)
+        with pytest.raises(InvalidProblemError, match="distances would round to 0"):
+            Problem(agents, tasks)
+        return
     p = Problem(agents, tasks)
     assert p.agent_task_dist.shape == (len(agents), len(tasks))
     for a, (ax, ay) in enumerate(agents):
