@@ -85,23 +85,14 @@ def check_build_options(method: Any, options: dict[str, Any]) -> None:
     InvalidOptionError
         For an option the method does not take, or (``milp``) a bad value.
     """
-    from mrta_opt.algorithms import get_method
+    from mrta_opt.algorithms import check_request, get_method
 
     if not isinstance(method, str):
         raise InvalidOptionError(f"method must be a method name (str), got {method!r}")
-    spec = get_method(method)
+    get_method(method)
     if not isinstance(options, dict):
         raise InvalidOptionError(f"options must be a dict of option values, got {options!r}")
-    unknown = sorted(set(options) - set(spec.options))
-    if unknown:
-        raise InvalidOptionError(
-            f"method {method!r} does not take option(s) {', '.join(map(str, unknown))}; "
-            f"its options are: {', '.join(sorted(spec.options)) or 'none'}"
-        )
-    if method == "milp":
-        from mrta_opt.milp_options import check_milp_options
-
-        check_milp_options(**options)
+    check_request(method, options)
 
 
 def _plain(options: dict[str, Any]) -> dict[str, Any]:

@@ -24,10 +24,13 @@ import threading
 from collections.abc import Mapping
 from typing import Any
 
-from mrta_opt.errors import UnknownMethodError
+from mrta_opt.errors import InvalidOptionError, UnknownMethodError
 from mrta_opt.registry import MethodSpec, lookup, registered, set_thread_safety
 
-__all__ = ["BUILTIN_MODULES", "NOT_THREAD_SAFE_BACKENDS", "get_method", "method_specs", "methods"]
+__all__ = [
+    "BUILTIN_MODULES", "NOT_THREAD_SAFE_BACKENDS", "check_request", "get_method", "method_specs",
+    "methods",
+]  # fmt: skip
 
 #: modules defining the built-in methods (imported lazily, in this order)
 BUILTIN_MODULES: tuple[str, ...] = (
@@ -94,4 +97,30 @@ def get_method(name: str) -> MethodSpec:
         raise UnknownMethodError(
             f"unknown method {name!r}; available methods: {', '.join(methods())}"
         )
+    return spec
+
+
+def check_request(method: str, options: Mapping[str, Any], where: str | None = None) -> MethodSpec:
+    """What ``solve(p, method, **options)`` would refuse before solving, refused now.
+
+    The option names for every method, and for ``milp`` the values too
+    (:func:`~mrta_opt.milp_options.check_milp_options`); ``where`` (a
+    command, an argument) starts the message when given.
+
+    Raises
+    ------
+    UnknownMethodError
+        If ``method`` is not registered.
+    InvalidOptionError
+        For an option the method does not take, or (``milp``) a bad value.
+    """
+    spec = get_method(method)
+    spec.check_option_names(options, where)
+    if method == "milp":
+        from mrta_opt.milp_options import check_milp_options
+
+        try:
+            check_milp_options(**options)
+        except InvalidOptionError as exc:
+            raise InvalidOptionError(f"{where}: {exc}" if where else str(exc)) from None
     return spec

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from mrta_opt.algorithms import get_method
+from mrta_opt.algorithms import check_request, get_method
 from mrta_opt.consensus.engine import CbbaEngine
 from mrta_opt.consensus.graphs import communication_graph
 from mrta_opt.consensus.state import AgentState
@@ -88,18 +88,6 @@ def options_mapping(where: str, name: str, value: Any) -> dict[str, Any]:
     if bad:
         raise InvalidOptionError(f"{where}: {name} keys must be option names (str), got {bad[0]!r}")
     return dict(value)
-
-
-def check_solve_options(where: str, method: str, options: Mapping[str, Any], label: str) -> None:
-    """What ``solve(p, method, **options)`` would refuse before solving, refused now."""
-    get_method(method).check_option_names(options, f"{where} ({label})")
-    if method == "milp":
-        from mrta_opt.milp_options import check_milp_options
-
-        try:
-            check_milp_options(**options)
-        except InvalidOptionError as exc:
-            raise InvalidOptionError(f"{where}: {exc} ({label})") from None
 
 
 @dataclass(frozen=True)
@@ -297,9 +285,9 @@ class Mission:
             self._milp_opts.update(self.options)
         if "milp" in (method, self.replan):
             label = "milp_options" if method != "milp" else "options of method 'milp'"
-            check_solve_options("Mission", "milp", self._milp_opts, label)
+            check_request("milp", self._milp_opts, f"Mission ({label})")
         if method not in ("cbba", "milp"):
-            check_solve_options("Mission", method, self.options, "options")
+            check_request(method, self.options, "Mission (options)")
         adjacency = None
         self._engine: CbbaEngine | None = None
         if method == "cbba":

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from mrta_opt.algorithms import check_request
 from mrta_opt.dynamic.events import (
     AgentFails,
     AgentJoins,
@@ -28,7 +29,7 @@ from mrta_opt.dynamic.events import (
     TasksAppear,
     TasksDone,
 )
-from mrta_opt.dynamic.mission import Mission, check_solve_options, options_mapping
+from mrta_opt.dynamic.mission import Mission, options_mapping
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_bool, check_int, check_number
@@ -287,7 +288,7 @@ def simulate(
         )
     mopts = {"time_limit": 60.0, **given}
     if reference or "milp" in policies:
-        check_solve_options("simulate", "milp", mopts, "milp_options")
+        check_request("milp", mopts, "simulate (milp_options)")
     cache: dict[Problem, tuple[float, bool]] = {}
 
     def optimum(p: Problem) -> tuple[float, bool]:
