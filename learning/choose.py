@@ -70,6 +70,7 @@ import numpy as np
 from learning.config import ConfigError, TrainConfig, load_config
 from learning.data import TrainingWorld, load_worlds, split
 from learning.evaluation import _group_order, is_family_group, paired_stats, world_group
+from learning.run_files import COMMAND_ERRORS, error_message
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import make_bidder
 from mrta_opt.errors import MrtaError
@@ -292,12 +293,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
         _, held = split(sets, cfg.held_out)
-    except (KeyError, MrtaError, OSError) as exc:
-        ap.error(f"--config {args.config}: {exc.args[0] if isinstance(exc, KeyError) else exc}")
+    except COMMAND_ERRORS as exc:
+        ap.error(f"--config {args.config}: {error_message(exc)}")
     try:
         extra = [w for name in args.extra for w in load_worlds(name, data_dir)]
-    except (KeyError, MrtaError, OSError) as exc:
-        ap.error(f"--extra: {exc.args[0] if isinstance(exc, KeyError) else exc}")
+    except COMMAND_ERRORS as exc:
+        ap.error(f"--extra: {error_message(exc)}")
     shown = ["learning.choose", *(sys.argv[1:] if argv is None else argv)]
     command = "python -m " + " ".join(shown)
     print("command: " + command)

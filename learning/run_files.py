@@ -66,11 +66,15 @@ class CheckpointError(DataFormatError):
 COMMAND_ERRORS = (MrtaError, ValueError, KeyError, OSError)
 
 
+def error_message(exc: BaseException) -> str:
+    """The message of one of :data:`COMMAND_ERRORS` (a KeyError's without its quotes)."""
+    return str(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
+
+
 def report_command_error(prog: str, exc: BaseException) -> int:
     """Print ``prog: error: MESSAGE`` to stderr for one of :data:`COMMAND_ERRORS`;
     returns the exit status, 2."""
-    message = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-    print(f"{prog}: error: {message}", file=sys.stderr)
+    print(f"{prog}: error: {error_message(exc)}", file=sys.stderr)
     return 2
 
 
