@@ -5,7 +5,7 @@
     python -m learning.es --config learning/configs/lstm-gated-report.toml \\
         --init lstm-gated-report --out-dir runs/es/s0 [--iterations 120] [--seed 0] \\
         [--start runs/es/other:120] [--workers 2] [--data-dir mrta-datasets] \\
-        [--partner learned]
+        [--partner learned] [--improve trade]
 
 The bidder's network ``g(x)`` gets a linear term in its features, ``g(x) + w . x``
 (inside the load gate), and ES fits ``w`` (antithetic Gaussian perturbations,
@@ -16,6 +16,10 @@ Salimans et al. 2017, with an Adam step on the estimated gradient) for
 where ``eta_w`` is the eta of the allocation consensus returns with that
 bidder (deterministic, ``improve="none"``), ``eta_warped`` warped CBBA's on
 the same world, both in points, and ``T`` the ``--temperature`` (1 point).
+With ``--improve trade`` both etas are those of the allocation after Phase 3
+(``CbbaEngine(bidder, improve="trade")``, what ``solve(p, "cbba")`` returns by
+default): the fitness then rewards bids that leave allocations the trade
+improves well, not the best consensus allocation.
 PPO improves the mean return of the *sampled* policy; the targets ask how
 the *deterministic* bidder's paired difference to warped CBBA is spread over
 worlds, and ES optimises a statistic of exactly those runs. The tanh makes
@@ -76,6 +80,7 @@ from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
+from mrta_opt.errors import InvalidOptionError
 from mrta_opt.files import read_regular_text
 from mrta_opt.registry import check_int, check_number
 
@@ -87,6 +92,9 @@ __all__ = [
     "win_rate",
     "with_linear_term",
 ]
+
+#: what runs after consensus in the fitness: nothing (bids alone) or Phase-3 trade
+IMPROVE_CHOICES = ("none", "trade")
 
 #: the hidden units a linear term takes in the head: ``relu(w . x) - relu(-w . x)``
 LINEAR_UNITS = 2
@@ -110,6 +118,7 @@ class EsSettings:
     seed: int = 0
     workers: int = 2
     save_every: int = 40
+    improve: str = "none"
 
     def __post_init__(self) -> None:
         for name in ("iterations", "pairs", "per_set", "workers", "save_every"):
@@ -118,6 +127,9 @@ class EsSettings:
         for name in ("sigma", "temperature"):
             check_number("learning.es", name, getattr(self, name), low=0.0, low_open=True)
         check_number("learning.es", "lr", self.lr, low=0.0)
+        if self.improve not in IMPROVE_CHOICES:
+            raise InvalidOptionError(f"learning.es: option improve={self.improve!r}: expected "
+                                     f"one of {', '.join(IMPROVE_CHOICES)}")  # fmt: skip
 
 
 def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> LstmNet:
@@ -189,19 +201,21 @@ def adam_ascent(
     return w + lr * m_hat / (np.sqrt(v_hat) + 1e-8), m, v
 
 
-# what each evaluating process holds: the base network, its record and the worlds
+# what each evaluating process holds: the base network, its record, the worlds and what
+# runs after consensus
 _held: dict[str, Any] = {}
 
 
-def _hold(base_path: str, worlds: list[TrainingWorld]) -> None:
+def _hold(base_path: str, worlds: list[TrainingWorld], improve: str) -> None:
     torch.set_num_threads(1)
     net, doc = load_net(base_path)
-    _held.update(net=net, doc=doc, worlds=worlds)
+    _held.update(net=net, doc=doc, worlds=worlds, improve=improve)
 
 
-def _bids_alone_etas(bidder: Bidder, index: Sequence[int]) -> NDArray[np.float64]:
-    """eta (points) of consensus with ``bidder`` (bids alone) on the held worlds ``index``."""
-    engine = CbbaEngine(bidder, improve="none")
+def _consensus_etas(bidder: Bidder, index: Sequence[int]) -> NDArray[np.float64]:
+    """eta (points) of consensus with ``bidder``, then the held ``improve``, on the held
+    worlds ``index``."""
+    engine = CbbaEngine(bidder, improve=_held["improve"])
     out = []
     for i in index:
         world = _held["worlds"][i]
@@ -215,12 +229,12 @@ def _etas(w: NDArray[np.float64], index: Sequence[int]) -> NDArray[np.float64]:
     net, doc = _held["net"], _held["doc"]
     bidder = NeuralBidder(with_linear_term(net, w), residual=doc["residual"], warp=doc["warp"],
                           obs_version=doc["obs_version"])  # fmt: skip
-    return _bids_alone_etas(bidder, index)
+    return _consensus_etas(bidder, index)
 
 
 def _named_etas(bidder: str, index: Sequence[int]) -> NDArray[np.float64]:
-    """eta (points) of the bidder named ``bidder`` (bids alone) on the held worlds ``index``."""
-    return _bids_alone_etas(make_bidder(bidder), index)
+    """eta (points) of the bidder named ``bidder`` on the held worlds ``index``."""
+    return _consensus_etas(make_bidder(bidder), index)
 
 
 def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float64], Any]:
@@ -296,8 +310,8 @@ def run_es(
         train, _ = split({name: loaded}, cfg.held_out)
         sets.append(np.arange(len(worlds), len(worlds) + len(train)))
         worlds += train
-    worlds = with_warped_eta(worlds)
-    warped = np.array([100.0 * world.warped_eta for world in worlds])
+    if settings.improve == "none":
+        worlds = with_warped_eta(worlds)  # the bids-alone reference, computed once per set
     out.mkdir(parents=True, exist_ok=True)
     s = settings
     rng = np.random.default_rng(s.seed)
@@ -312,13 +326,19 @@ def run_es(
     pool = None
     if s.workers > 1:
         pool = ProcessPoolExecutor(s.workers, mp_context=multiprocessing.get_context("spawn"),
-                                   initializer=_hold, initargs=(base_path, worlds))  # fmt: skip
+                                   initializer=_hold,
+                                   initargs=(base_path, worlds, s.improve))  # fmt: skip
     else:
-        _hold(base_path, worlds)
+        _hold(base_path, worlds, s.improve)
     try:
+        everywhere = np.arange(len(worlds))
+        if s.improve == "none":
+            warped = np.array([100.0 * world.warped_eta for world in worlds])
+        else:
+            warped = _evaluate(pool, ["warped"], everywhere, s.workers, _named_etas)[0]
         floor = np.full(len(worlds), -np.inf)  # a portfolio keeps at least the partner's eta
         if partner is not None:
-            floor = _evaluate(pool, [partner], np.arange(len(worlds)), s.workers, _named_etas)[0]
+            floor = _evaluate(pool, [partner], everywhere, s.workers, _named_etas)[0]
         for it in range(1, s.iterations + 1):
             index = np.concatenate([rng.choice(ix, size=min(s.per_set, len(ix)), replace=False)
                                     for ix in sets])  # fmt: skip

@@ -202,3 +202,43 @@ def test_a_partner_makes_the_fitness_the_portfolio_s(es_inputs):
             assert row["pair_median_delta"] == row["median_delta"]
     with pytest.raises(InvalidOptionError, match="unknown bidder 'nobody'"):
         run_es(config, str(model), root / "nobody", settings, partner="nobody")
+
+
+def test_with_trade_the_fitness_reads_the_allocation_after_phase_3(es_inputs):
+    """``improve="trade"``: the logged deltas are those of ``solve(p, "cbba")`` (trade by
+    default) against warped CBBA with trade, not those of the bids alone."""
+    import csv
+
+    from learning.config import load_config
+    from learning.data import load_worlds, split
+    from learning.rewards import optimality
+
+    config, model, root = es_inputs
+    cfg = load_config(config)
+    (name,) = cfg.datasets
+    train, _ = split({name: load_worlds(name, cfg.data_dir)}, cfg.held_out)
+
+    def deltas(improve):
+        out = []
+        for world in train:
+            etas = [100.0 * optimality(mrta_opt.solve(world.problem, "cbba", bidder=b,
+                                                      improve=improve).cost, world.optimum)
+                    for b in (str(model), "warped")]  # fmt: skip
+            out.append(etas[0] - etas[1])
+        return np.array(out)
+
+    settings = dict(iterations=1, pairs=1, per_set=len(train), lr=0.0, workers=1)
+    logged = {}
+    for improve in ("none", "trade"):
+        run = run_es(config, str(model), root / f"improve-{improve}",
+                     EsSettings(**settings, improve=improve))  # fmt: skip
+        with open(run / "log.csv", encoding="utf-8") as fh:
+            (row,) = csv.DictReader(fh)
+        logged[improve] = float(row["mean_delta"]), float(row["median_delta"])
+        expected = deltas(improve)
+        assert logged[improve] == pytest.approx((expected.mean(), np.median(expected)), abs=1e-9)
+        _, doc = load_net(run / "iter-1" / "best.pt")
+        assert doc["training"]["es"]["improve"] == improve
+    assert logged["none"] != logged["trade"]  # the two objectives read different allocations
+    with pytest.raises(InvalidOptionError, match="improve='search'"):
+        EsSettings(improve="search")
