@@ -28,7 +28,11 @@ trains on), has a median no more than :data:`FAMILY_TOLERANCE` points below
 warped on both figures. Among the eligible, the best is the one with the
 highest worst-group median on bids alone over the uniform groups, then the
 highest mean after trade over all worlds, then the highest mean on bids
-alone. With no eligible candidate nothing is chosen (exit status 1). The
+alone. With ``--rank trade``, for candidates trained for the allocation
+after Phase 3 (``learning.es --improve trade``), the best is the one with
+the highest worst-group median after trade, then the highest mean after
+trade, then the highest mean on bids alone: the eligibility is the same.
+With no eligible candidate nothing is chosen (exit status 1). The
 family groups guard against a model that has learned the training layout
 rather than the problem; they do not rank, so a choice is not steered
 towards them.
@@ -76,13 +80,16 @@ from mrta_opt.bidders import make_bidder
 from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_text, check_output_path
 
-__all__ = ["FAMILY_TOLERANCE", "RULE", "Candidate", "choice_sets", "choose", "chosen_on",
+__all__ = ["FAMILY_TOLERANCE", "RANKS", "RULE", "Candidate", "choice_sets", "choose", "chosen_on",
            "evaluate_candidates", "main"]  # fmt: skip
 
 #: the rule of :func:`choose`, as a record states it
 RULE = ("learning.choose: no harm in any uniform-layout group (bids alone and after trade) and "
         "no median more than 0.5 below warped in any other layout family's group, then the worst "
         "uniform group's median on bids alone, then the mean after trade")  # fmt: skip
+
+#: the figure the best eligible candidate is ranked by: consensus alone, or after Phase 3
+RANKS = ("bids", "trade")
 
 #: a paired difference (eta points) within this of 0 is a tie in the better / worse shares
 TIE = 1e-9
@@ -137,8 +144,16 @@ class Candidate:
     def worst_bids(self) -> float:
         """The worst uniform-layout group's median difference, bids alone (the
         worst group's, where every group is of another family)."""
+        return self._worst("bids")
+
+    @property
+    def worst_trade(self) -> float:
+        """As :attr:`worst_bids`, after Phase-3 trade."""
+        return self._worst("trade")
+
+    def _worst(self, figure: str) -> float:
         ranked = [g for label, g in self.groups.items() if not is_family_group(label)]
-        return min(g["bids"]["median"] for g in ranked or self.groups.values())
+        return min(g[figure]["median"] for g in ranked or self.groups.values())
 
 
 def _etas(worlds: Sequence[TrainingWorld], bidder: str, workers: int) -> tuple[Any, Any]:
@@ -188,11 +203,16 @@ def evaluate_candidates(
     return out
 
 
-def choose(candidates: Sequence[Candidate]) -> Candidate | None:
-    """The best eligible candidate by the module's rule, or ``None``."""
+def choose(candidates: Sequence[Candidate], rank: str = "bids") -> Candidate | None:
+    """The best eligible candidate by the module's rule, or ``None``; ``rank`` (one of
+    :data:`RANKS`) names the figure whose worst uniform group ranks them."""
+    if rank not in RANKS:
+        raise ValueError(f"rank must be one of {', '.join(RANKS)}, got {rank!r}")
     eligible = [c for c in candidates if c.eligible]
     if not eligible:
         return None
+    if rank == "trade":
+        return max(eligible, key=lambda c: (c.worst_trade, c.mean_trade, c.mean_bids))
     return max(eligible, key=lambda c: (c.worst_bids, c.mean_trade, c.mean_bids))
 
 
@@ -212,15 +232,21 @@ def chosen_on(name: str) -> list[str]:
 
 
 def _record(candidates: Sequence[Candidate], best: Candidate | None, command: str,
-            sets: Sequence[str], portfolio_with: str | None = None) -> dict[str, Any]:  # fmt: skip
+            sets: Sequence[str], portfolio_with: str | None = None,
+            rank: str = "bids") -> dict[str, Any]:  # fmt: skip
     """The choice as a record's ``chosen_by``."""
-    rule = RULE if portfolio_with is None else (
-        f"{RULE}; each candidate judged as the second bidder of a portfolio with "
-        f"{portfolio_with} (each world's eta the better of the two runs')")  # fmt: skip
+    rule = RULE if rank == "bids" else RULE.replace(
+        "the worst uniform group's median on bids alone", "the worst uniform group's median "
+        "after trade")  # fmt: skip
+    if portfolio_with is not None:
+        rule = (f"{rule}; each candidate judged as the second bidder of a portfolio with "
+                f"{portfolio_with} (each world's eta the better of the two runs')")  # fmt: skip
     return {"chosen_by": {
         "command": command, "rule": rule, "sets": list(sets), "portfolio_with": portfolio_with,
         "eligible": {c.name: c.eligible for c in candidates},
+        "rank": rank,
         "worst_group_bids_median": {c.name: round(c.worst_bids, 4) for c in candidates},
+        "worst_group_trade_median": {c.name: round(c.worst_trade, 4) for c in candidates},
         "mean_delta_bids": {c.name: round(c.mean_bids, 4) for c in candidates},
         "mean_delta_trade": {c.name: round(c.mean_trade, 4) for c in candidates},
         "chosen": None if best is None else best.name,
@@ -267,6 +293,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="write the choice as JSON, for learning.ship --extra")
     ap.add_argument("--portfolio-with", metavar="BIDDER",
                     help="judge each candidate as the second bidder of a portfolio with BIDDER")
+    ap.add_argument("--rank", choices=RANKS, default="bids",
+                    help="the figure whose worst uniform group ranks the eligible: bids alone "
+                    "(default) or after trade")  # fmt: skip
     ap.add_argument("candidates", nargs="+", help="bidder names or .pt paths")
     args = ap.parse_args(argv)
     if args.workers < 1:
@@ -312,13 +341,13 @@ def main(argv: list[str] | None = None) -> int:
     candidates = evaluate_candidates(args.candidates, [*held, *extra], workers=args.workers,
                                      portfolio_with=args.portfolio_with)  # fmt: skip
     print(_table(candidates))
-    best = choose(candidates)
+    best = choose(candidates, args.rank)
     sets = choice_sets(cfg.datasets, args.extra)
     print()
     for c in candidates:
         verdict = "eligible" if c.eligible else f"harms in {', '.join(c.failing)}"
-        print(f"{c.name}: {verdict}, worst-group bids median "
-              f"{c.worst_bids:+.2f}, mean after trade {c.mean_trade:+.2f}")
+        print(f"{c.name}: {verdict}, worst-group median bids {c.worst_bids:+.2f}, "
+              f"after trade {c.worst_trade:+.2f}, mean after trade {c.mean_trade:+.2f}")
     for c in candidates:
         shared = [s for s in chosen_on(c.name) if s in sets]
         if shared:
@@ -327,7 +356,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.record:
         atomic_write_text(args.record,
                           json.dumps(_record(candidates, best, command, sets,
-                                             args.portfolio_with), indent=2) + "\n")  # fmt: skip
+                                             args.portfolio_with, args.rank),
+                                     indent=2) + "\n")  # fmt: skip
     if best is None:
         print("\nchosen: none (every candidate harms in some group)")
         return 1

@@ -35,6 +35,20 @@ def test_the_rule_wants_no_harm_then_the_worst_size_on_bids_then_the_gain_after_
     assert choose([harmful, significant]) is None
 
 
+def test_ranked_after_trade_the_worst_size_after_trade_decides_with_the_same_eligibility():
+    bids_first = _candidate("bids", [_stats(2.0), _stats(1.5)], [_stats(0.0), _stats(0.1)], 0.2)
+    trade_first = _candidate("trade", [_stats(0.5), _stats(0.4)], [_stats(0.3), _stats(0.2)],
+                             0.1)  # fmt: skip
+    harms = _candidate("harms", [_stats(1.0), _stats(-0.1)], [_stats(1.0), _stats(1.0)], 1.0)
+    assert trade_first.worst_trade == 0.2 and bids_first.worst_trade == 0.0
+    assert choose([bids_first, trade_first, harms]) is bids_first
+    assert choose([bids_first, trade_first, harms], "trade") is trade_first
+    tied = _candidate("tied", [_stats(0.1), _stats(0.1)], [_stats(0.3), _stats(0.2)], 0.5)
+    assert choose([trade_first, tied], "trade") is tied  # equal worst size: the mean after trade
+    with pytest.raises(ValueError, match="rank must be one of bids, trade"):
+        choose([bids_first], "mean")
+
+
 def test_a_layout_family_guards_the_choice_within_its_tolerance_and_does_not_rank():
     def with_family(name, family_bids, family_trade=None, worst=0.5):
         family_trade = family_trade or _stats(0.0)
@@ -252,6 +266,12 @@ def test_a_portfolio_is_judged_by_the_better_run_on_each_world(tiny_split, capsy
     assert "the better of warped's and the candidate's" in capsys.readouterr().out
     chosen_by = json.loads(record.read_text())["chosen_by"]
     assert chosen_by["portfolio_with"] == "warped" and "portfolio with warped" in chosen_by["rule"]
+    assert chosen_by["rank"] == "bids" and "median on bids alone" in chosen_by["rule"]
+    assert main(["--config", str(config), "--portfolio-with", "warped", "--rank", "trade",
+                 "--record", str(record), "path_time"]) == 0  # fmt: skip
+    chosen_by = json.loads(record.read_text())["chosen_by"]
+    assert chosen_by["rank"] == "trade" and "median after trade" in chosen_by["rule"]
+    assert chosen_by["worst_group_trade_median"]["path_time"] >= 0.0  # never below warped
     with pytest.raises(SystemExit):
         main(["--config", str(config), "--portfolio-with", "nobody", "path_time"])
     assert "nobody" in capsys.readouterr().err
