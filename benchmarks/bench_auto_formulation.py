@@ -21,6 +21,8 @@ import time
 from tabulate import tabulate
 
 from mrta_opt import Problem, solve
+from mrta_opt._script_args import count, int_list, milp_configs, names, seconds
+from mrta_opt.errors import MrtaError
 from mrta_opt.worlds import validation_set
 
 RULES = {
@@ -34,18 +36,27 @@ RULES = {
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", default="10,20", help="agent counts")
-    ap.add_argument("--worlds", type=int, default=8, help="worlds per cell")
-    ap.add_argument("--rules", default=",".join(RULES), help="capacity rules")
-    ap.add_argument("--configs", default="highs:dfj,highs:load")
-    ap.add_argument("--cap", type=float, default=60.0, help="time limit per solve (s)")
+    ap.add_argument("--sizes", default="10,20", type=int_list("agent counts"), help="agent counts")
+    ap.add_argument("--worlds", type=count(1), default=8, help="worlds per cell")
+    ap.add_argument("--rules", default=",".join(RULES), type=names("capacity rules", RULES),
+                    help="capacity rules")  # fmt: skip
+    ap.add_argument("--configs", default="highs:dfj,highs:load", type=milp_configs,
+                    help="BACKEND:FORMULATION, comma-separated")  # fmt: skip
+    ap.add_argument("--cap", type=seconds, default=60.0, help="time limit per solve (s)")
     args = ap.parse_args(argv)
-    configs = args.configs.split(",")
+    try:
+        return _run(args, argv)
+    except MrtaError as exc:  # a solver missing from this machine, named by mrta_opt
+        ap.error(str(exc))
+
+
+def _run(args: argparse.Namespace, argv: list[str] | None) -> int:
+    configs = args.configs
     print("command: python benchmarks/bench_auto_formulation.py " + " ".join(argv or sys.argv[1:]))
     rows = []
-    for n_a in (int(s) for s in args.sizes.split(",")):
+    for n_a in args.sizes:
         worlds = validation_set(n_a, args.worlds)
-        for rule in args.rules.split(","):
+        for rule in args.rules:
             times = {c: [] for c in configs}
             outs = dict.fromkeys(configs, 0)
             wins = dict.fromkeys(configs, 0)
@@ -57,7 +68,7 @@ def main(argv=None) -> int:
                 p = Problem(base.agents, base.tasks, capacity=cap)
                 got = {}
                 for cfg in configs:
-                    backend, formulation = cfg.split(":")
+                    backend, _, formulation = cfg.partition(":")
                     t0 = time.perf_counter()
                     s = solve(p, "milp", backend=backend, formulation=formulation,
                               time_limit=args.cap, threads=1)

@@ -32,8 +32,10 @@ import numpy as np
 
 import mrta_opt
 from mrta_opt import worlds
+from mrta_opt._script_args import count, int_list, names
 from mrta_opt.algorithms import methods
-from mrta_opt.bidders import available_bidders
+from mrta_opt.bidders import available_bidders, make_bidder
+from mrta_opt.errors import MrtaError
 
 SWARMS = (5, 10, 15, 20)
 SCALING = ((5, 20), (10, 40), (20, 80), (50, 200), (100, 400))
@@ -180,16 +182,18 @@ def graph_table(n_worlds: int) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--worlds", type=int, default=100, help="worlds per swarm size")
-    parser.add_argument("--scaling-repeats", type=int, default=5)
-    parser.add_argument("--graph-worlds", type=int, default=30)
+    parser.add_argument("--worlds", type=count(1), default=100, help="worlds per swarm size")
+    parser.add_argument("--scaling-repeats", type=count(1), default=5)
+    parser.add_argument("--graph-worlds", type=count(1), default=30)
     parser.add_argument(
         "--datasets",
         type=Path,
         default=None,
         help="folder holding paper-validation-<n>.json solved datasets",
     )
-    parser.add_argument("--bidders", default=",".join(available_bidders()))
+    parser.add_argument(
+        "--bidders", default=",".join(available_bidders()), type=names("bidders")
+    )
     parser.add_argument(
         "--capacity",
         choices=["loose", "tight"],
@@ -197,21 +201,28 @@ def main(argv: list[str] | None = None) -> None:
         help="capacity policy of the quality table (tight: ceil(N_t/N_u) + 1)",
     )
     parser.add_argument(
-        "--sizes", default=",".join(map(str, SWARMS)), help="swarm sizes of the quality table"
+        "--sizes",
+        default=",".join(map(str, SWARMS)),
+        type=int_list("swarm sizes"),
+        help="swarm sizes of the quality table",
     )
     parser.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
     parser.add_argument("--no-graphs", action="store_true", help="skip the graph table")
     parser.add_argument("--quick", action="store_true", help="small settings (smoke run)")
     args = parser.parse_args(argv)
+    for bidder in args.bidders:  # a name or a .pt path, refused by name before any run
+        try:
+            make_bidder(bidder)
+        except MrtaError as exc:
+            parser.error(f"--bidders: {exc}")
     if args.quick:
         args.worlds, args.scaling_repeats, args.graph_worlds = 5, 1, 3
     print("# CBBA benchmark")
     print(
         "command: python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     )
-    bidders = tuple(b for b in args.bidders.split(",") if b)
-    swarms = tuple(int(n) for n in args.sizes.split(",") if n)
-    quality_table(args.worlds, args.datasets, bidders, args.capacity, swarms)
+    quality_table(args.worlds, args.datasets, tuple(args.bidders), args.capacity,
+                  tuple(args.sizes))  # fmt: skip
     if not args.no_scaling:
         scaling_table(args.scaling_repeats, (100, 400) if not args.quick else (20, 80))
     if not args.no_graphs:

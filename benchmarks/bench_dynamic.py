@@ -25,11 +25,16 @@ import pandas as pd
 from tabulate import tabulate
 
 import mrta_opt
-from mrta_opt.dynamic import simulate, standard_events
+from mrta_opt._script_args import GRAPHS, count, int_list, names, probability, seconds
+from mrta_opt.dynamic import POLICIES, simulate, standard_events
 from mrta_opt.files import atomic_write_text, check_output_path
 from mrta_opt.worlds import validation_set
 
 TARGET_ETA = {"loose": 0.99, "tight": 0.97}
+
+
+#: the capacity policies the command offers
+CAPACITIES = ("loose", "tight")
 
 
 def run(sizes, capacities, worlds, policies, time_limit, graph, drop, robust):
@@ -85,13 +90,15 @@ def summarise(df: pd.DataFrame) -> pd.DataFrame:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", default="10,20", help="agent counts")
-    ap.add_argument("--capacities", default="loose,tight")
-    ap.add_argument("--worlds", type=int, default=100, help="worlds per cell")
-    ap.add_argument("--policies", default="warm,partial_reset,cold")
-    ap.add_argument("--time-limit", type=float, default=30.0, help="milp seconds per problem")
-    ap.add_argument("--graph", default="complete")
-    ap.add_argument("--drop", type=float, default=0.2, help="message loss of the ring pass")
+    ap.add_argument("--sizes", default="10,20", type=int_list("agent counts"), help="agent counts")
+    ap.add_argument("--capacities", default="loose,tight",
+                    type=names("capacity policies", CAPACITIES))  # fmt: skip
+    ap.add_argument("--worlds", type=count(1), default=100, help="worlds per cell")
+    ap.add_argument("--policies", default="warm,partial_reset,cold",
+                    type=names("policies", POLICIES))  # fmt: skip
+    ap.add_argument("--time-limit", type=seconds, default=30.0, help="milp seconds per problem")
+    ap.add_argument("--graph", default="complete", choices=GRAPHS)
+    ap.add_argument("--drop", type=probability, default=0.2, help="message loss of the ring pass")
     ap.add_argument("--no-robust", action="store_true", help="skip the ring + loss pass")
     ap.add_argument("--csv", default=None, help="write every row here")
     a = ap.parse_args(argv)
@@ -101,11 +108,9 @@ def main(argv=None) -> int:
         except mrta_opt.MrtaError as exc:
             print(f"bench_dynamic: --csv: {exc}", file=sys.stderr)
             return 2
-    sizes = [int(s) for s in a.sizes.split(",")]
-    caps = a.capacities.split(",")
-    pols = tuple(a.policies.split(","))
     t0 = time.perf_counter()
-    df = run(sizes, caps, a.worlds, pols, a.time_limit, a.graph, a.drop, not a.no_robust)
+    df = run(a.sizes, a.capacities, a.worlds, tuple(a.policies), a.time_limit, a.graph, a.drop,
+             not a.no_robust)  # fmt: skip
     if a.csv:
         atomic_write_text(a.csv, df.to_csv(index=False))
     print("$ python benchmarks/bench_dynamic.py " + " ".join(argv or sys.argv[1:]))

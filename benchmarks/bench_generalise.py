@@ -62,7 +62,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training pac
 import mrta_opt
 from learning.evaluation import paired_stats
 from mrta_opt import worlds
+from mrta_opt._script_args import count, int_list, names, seconds
 from mrta_opt.batch import Job, run_jobs
+from mrta_opt.bidders import make_bidder
 
 SIZES = (5, 10, 15, 20, 30, 50)
 
@@ -182,16 +184,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--portfolio",
                     help="bidders each model runs beside it (solve's portfolio=), '+'-separated, "
                          "e.g. time_discounted or warped+time_discounted")  # fmt: skip
-    ap.add_argument("--worlds", type=int, default=30, help="worlds per cell")
-    ap.add_argument("--sizes", default=",".join(map(str, SIZES)))
-    ap.add_argument("--families", default=",".join(worlds.WORLD_FAMILIES))
-    ap.add_argument("--capacities", default="loose,tight")
-    ap.add_argument("--milp-limit", type=float, default=20.0,
+    ap.add_argument("--worlds", type=count(1), default=30, help="worlds per cell")
+    ap.add_argument("--sizes", default=",".join(map(str, SIZES)), type=int_list("swarm sizes"))
+    ap.add_argument("--families", default=",".join(worlds.WORLD_FAMILIES),
+                    type=names("world families", worlds.WORLD_FAMILIES))  # fmt: skip
+    ap.add_argument("--capacities", default="loose,tight",
+                    type=names("capacity policies", ("loose", "tight")))  # fmt: skip
+    ap.add_argument("--milp-limit", type=seconds, default=20.0,
                     help="seconds for the MILP reference (0: lp+cuts only)")  # fmt: skip
-    ap.add_argument("--workers", type=int, default=2, help="process-pool size for the solves")
+    ap.add_argument("--workers", type=count(1), default=2, help="process-pool size for the solves")
     ap.add_argument("--validation", type=Path,
                     help="folder of the solved paper validation sets (instead of families)")
-    ap.add_argument("--tight-worlds", type=int, default=300,
+    ap.add_argument("--tight-worlds", type=count(0), default=300,
                     help="tight worlds per size with --validation")  # fmt: skip
     args = ap.parse_args(argv)
     models = [m for m in args.model.split(",") if m]
@@ -199,6 +203,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--model must name one or more distinct models, got {args.model!r}")
     named = len(models) > 1
     portfolio = [b for b in (args.portfolio or "").split("+") if b] or None
+    for bidder in [*models, *(portfolio or [])]:  # a name or a .pt path, refused by name first
+        try:
+            make_bidder(bidder)
+        except mrta_opt.MrtaError as exc:
+            ap.error(f"{bidder}: {exc}")
     shown = sys.argv if argv is None else ["benchmarks/bench_generalise.py", *argv]
     print("command: python " + " ".join(shown))
     per_row = (f"the first {args.worlds} loose and {args.tight_worlds} tight worlds of each "
@@ -213,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| " + " | ".join(header) + " |")
     print("|" + "---|" * len(header))
     t0 = time.perf_counter()
-    sizes = [int(s) for s in args.sizes.split(",")]
+    sizes = args.sizes
     if args.validation is not None:
         unproven = 0
         for capacity, n_agents, problems, refs, missing in validation_cells(
@@ -224,9 +233,9 @@ def main(argv: list[str] | None = None) -> int:
             _print_rows("paper", n_agents, capacity, cell, named)
         print(f"\nworlds without a proven optimum (left out): {unproven}")
     else:
-        for family in args.families.split(","):
+        for family in args.families:
             for n_agents in sizes:
-                for capacity in args.capacities.split(","):
+                for capacity in args.capacities:
                     problems = worlds.family_set(family, n_agents, args.worlds, capacity=capacity)
                     refs = references(problems, args.milp_limit, args.workers)
                     cell = rows(problems, models, refs, args.workers, portfolio)

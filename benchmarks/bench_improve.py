@@ -39,6 +39,7 @@ import numpy as np
 
 import mrta_opt
 from mrta_opt import worlds
+from mrta_opt._script_args import count, int_list, names, seconds
 from mrta_opt.dataset_builder import _read_record, build_dataset
 
 SWARMS = (5, 10, 15, 20)
@@ -51,6 +52,11 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "pairs+chains+search": {"improve": "search"},
 }
 BUDGETS = (0.05, 0.1, 0.25, 0.5, 1.0, 2.0)
+
+# the flags' converters: each value is checked when the command line is read
+sizes = int_list("swarm sizes")
+capacities = names("capacity policies", ("loose", "tight"))
+configs = names("Phase-3 configurations", CONFIGS)
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -207,55 +213,63 @@ def speed_table(repeats: int, configs: list[str]) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--worlds", type=int, default=100, help="worlds per size (quality)")
+    parser.add_argument("--worlds", type=count(0), default=100, help="worlds per size (quality)")
     parser.add_argument(
         "--tight-worlds",
         default=None,
-        help="worlds per size for tight capacity, e.g. '100,100,50,50' (0 skips a size)",
+        type=int_list("worlds per size", minimum=0),
+        help="worlds per size for tight capacity, e.g. '100,100,50,50' (0 skips a size), or one "
+        "count for every size",
     )
-    parser.add_argument("--sizes", default=",".join(map(str, SWARMS)))
-    parser.add_argument("--capacities", default="loose,tight")
-    parser.add_argument("--configs", default=",".join(CONFIGS), help="comma list of CONFIGS")
-    parser.add_argument("--graph-worlds", type=int, default=50)
-    parser.add_argument("--graph-sizes", default="10")
-    parser.add_argument("--graph-configs", default="none,pairs+chains,pairs+chains+search")
-    parser.add_argument("--budget-worlds", type=int, default=50)
-    parser.add_argument("--budget-size", type=int, default=10)
-    parser.add_argument("--budget-configs", default="pairs+chains,pairs+chains+search")
-    parser.add_argument("--speed-repeats", type=int, default=10)
+    parser.add_argument("--sizes", default=",".join(map(str, SWARMS)), type=sizes)
+    parser.add_argument("--capacities", default="loose,tight", type=capacities)
+    parser.add_argument("--configs", default=",".join(CONFIGS), type=configs,
+                        help="comma list of CONFIGS")  # fmt: skip
+    parser.add_argument("--graph-worlds", type=count(0), default=50)
+    parser.add_argument("--graph-sizes", default="10", type=sizes)
+    parser.add_argument("--graph-configs", default="none,pairs+chains,pairs+chains+search",
+                        type=configs)  # fmt: skip
+    parser.add_argument("--budget-worlds", type=count(0), default=50)
+    parser.add_argument("--budget-size", type=count(1), default=10)
+    parser.add_argument("--budget-configs", default="pairs+chains,pairs+chains+search",
+                        type=configs)  # fmt: skip
+    parser.add_argument("--speed-repeats", type=count(0), default=10)
     parser.add_argument("--datasets", type=Path, default=None, help="folder of solved datasets")
     parser.add_argument("--cache", type=Path, default=Path("bench-improve-cache"))
-    parser.add_argument("--time-limit", type=float, default=60.0, help="milp s per world")
+    parser.add_argument("--time-limit", type=seconds, default=60.0, help="milp s per world")
     parser.add_argument("--quick", action="store_true", help="small settings (smoke run)")
     args = parser.parse_args(argv)
+    if args.tight_worlds is not None and len(args.tight_worlds) == 1:
+        args.tight_worlds = args.tight_worlds * len(args.sizes)
+    if args.tight_worlds is not None and len(args.tight_worlds) != len(args.sizes):
+        parser.error(f"--tight-worlds gives {len(args.tight_worlds)} counts for "
+                     f"{len(args.sizes)} sizes; give one per size, or one for all")  # fmt: skip
     if args.quick:
         args.worlds, args.graph_worlds, args.budget_worlds, args.speed_repeats = 4, 3, 3, 1
-        args.sizes, args.graph_sizes, args.budget_size, args.tight_worlds = "5", "5", 5, None
+        args.sizes, args.graph_sizes, args.budget_size, args.tight_worlds = [5], [5], 5, None
     print("# Phase 3 benchmark")
     print(
         "command: python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     )
-    swarms = tuple(int(n) for n in args.sizes.split(",") if n)
-    configs = [c for c in args.configs.split(",") if c]
-    for capacity in args.capacities.split(","):
+    swarms = tuple(args.sizes)
+    for capacity in args.capacities:
         n_worlds = {n: args.worlds for n in swarms}
         if capacity == "tight" and args.tight_worlds:
-            n_worlds.update(zip(swarms, (int(x) for x in args.tight_worlds.split(","))))
-        quality_table(capacity, swarms, n_worlds, configs, args)
+            n_worlds.update(zip(swarms, args.tight_worlds))
+        quality_table(capacity, swarms, n_worlds, args.configs, args)
     if args.graph_worlds > 0:
-        gs = tuple(int(n) for n in args.graph_sizes.split(",") if n)
-        gconf = [c for c in args.graph_configs.split(",") if c]
+        gs = tuple(args.graph_sizes)
         for graph in ("ring", "geometric"):
-            for capacity in args.capacities.split(","):
+            for capacity in args.capacities:
                 quality_table(
-                    capacity, gs, dict.fromkeys(gs, args.graph_worlds), gconf, args, graph
-                )
+                    capacity, gs, dict.fromkeys(gs, args.graph_worlds), args.graph_configs, args,
+                    graph,
+                )  # fmt: skip
     if args.budget_worlds > 0:
-        bconf = [c for c in args.budget_configs.split(",") if c]
-        for capacity in args.capacities.split(","):
-            budget_table(capacity, args.budget_size, args.budget_worlds, bconf, args)
+        for capacity in args.capacities:
+            budget_table(capacity, args.budget_size, args.budget_worlds, args.budget_configs, args)
     if args.speed_repeats > 0:
-        speed_table(args.speed_repeats, configs)
+        speed_table(args.speed_repeats, args.configs)
 
 
 if __name__ == "__main__":

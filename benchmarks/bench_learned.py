@@ -52,8 +52,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training pac
 import mrta_opt
 from learning.evaluation import paired_stats
 from mrta_opt import worlds
+from mrta_opt._script_args import count, int_list
 from mrta_opt.batch import Job, run_jobs
-from mrta_opt.bidders import shipped_models
+from mrta_opt.bidders import make_bidder, shipped_models
 from mrta_opt.bidders.shipped import model_aliases
 
 SWARMS = (5, 10, 15, 20)
@@ -224,17 +225,19 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--datasets", default="mrta-datasets", help="solved validation datasets")
-    ap.add_argument("--worlds", type=int, default=1000, help="loose worlds per swarm size")
-    ap.add_argument("--tight-worlds", type=int, default=300, help="tight worlds per size")
-    ap.add_argument("--sizes", default="5,10,15,20", help="swarm sizes")
+    ap.add_argument("--worlds", type=count(0), default=1000, help="loose worlds per swarm size")
+    ap.add_argument("--tight-worlds", type=count(0), default=300, help="tight worlds per size")
+    ap.add_argument("--sizes", default="5,10,15,20", type=int_list("swarm sizes"),
+                    help="swarm sizes")  # fmt: skip
     ap.add_argument("--bidders", help="learned bidders (default: every shipped model); "
                     "A+B is a portfolio of A and B (solve(..., bidder=A, portfolio=[B]))")
-    ap.add_argument("--large", type=int, default=5, help="50 x 200 worlds (0: skip)")
-    ap.add_argument("--loss-worlds", type=int, default=300, help="worlds of the message-loss row")
-    ap.add_argument("--workers", type=int, default=2, help="process-pool size")
-    ap.add_argument("--nowarp-worlds", type=int, default=1000,
+    ap.add_argument("--large", type=count(0), default=5, help="50 x 200 worlds (0: skip)")
+    ap.add_argument("--loss-worlds", type=count(0), default=300,
+                    help="worlds of the message-loss row")  # fmt: skip
+    ap.add_argument("--workers", type=count(1), default=2, help="process-pool size")
+    ap.add_argument("--nowarp-worlds", type=count(0), default=1000,
                     help="worlds per set for the warping-off rows (run to the cap)")  # fmt: skip
-    ap.add_argument("--speed-worlds", type=int, default=20,
+    ap.add_argument("--speed-worlds", type=count(0), default=20,
                     help="20 x 80 worlds per capacity in the speed table (0: skip)")  # fmt: skip
     args = ap.parse_args(argv)
     reads_sets = max(args.worlds, args.tight_worlds, args.nowarp_worlds, args.loss_worlds) > 0
@@ -243,10 +246,16 @@ def main(argv: list[str] | None = None) -> int:
               "sets (build them with `mrta-opt dataset build`, or set the world counts to 0)",
               file=sys.stderr)  # fmt: skip
         return 2
-    args.sizes = tuple(int(s) for s in args.sizes.split(","))
+    args.sizes = tuple(args.sizes)
     aliases = model_aliases()  # another name for a shipped model: one row each
     bidders = (args.bidders.split(",") if args.bidders
                else [n for n in shipped_models() if n not in aliases])  # fmt: skip
+    for spec in bidders:  # a name, a .pt path, or A+B; refused by name before any run
+        for name in spec.split("+"):
+            try:
+                make_bidder(name)
+            except mrta_opt.MrtaError as exc:
+                ap.error(f"--bidders {spec}: {exc}")
     print("command: python " + " ".join(sys.argv))
     print(f"learned bidders: {', '.join(bidders) or 'none shipped'}")
     methods = _methods(bidders)

@@ -26,47 +26,81 @@ import numpy as np
 from tabulate import tabulate
 
 from mrta_opt import lower_bound, solve
+from mrta_opt._script_args import count, int_list, milp_configs, names, seconds
+from mrta_opt.errors import MrtaError
 from mrta_opt.worlds import random_problem, validation_set
 
 BASELINE = "pulp:mtz"
 
 
 def _run(p, config, cap):
-    backend, formulation = config.split(":")
+    backend, _, formulation = config.partition(":")
     t0 = time.perf_counter()
     s = solve(p, "milp", backend=backend, formulation=formulation, time_limit=cap, threads=1)
     return time.perf_counter() - t0, s
 
 
+def _config_worlds(text: str) -> dict[str, int]:
+    """``CONFIG=N,...`` (or nothing) as ``{CONFIG: N}``."""
+    out: dict[str, int] = {}
+    for item in text.split(",") if text.strip() else []:
+        config, sep, n = item.partition("=")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"{item!r} is not CONFIG=N")
+        out[milp_configs(config)[0]] = count(0)(n)
+    return out
+
+
+def _large(text: str) -> list[tuple[int, int]]:
+    """``AxT,...`` (or nothing) as ``[(agents, tasks), ...]``."""
+    out = []
+    for item in text.split(",") if text.strip() else []:
+        a, sep, t = item.partition("x")
+        if not sep:
+            raise argparse.ArgumentTypeError(f"{item!r} is not AGENTSxTASKS")
+        out.append((count(1)(a), count(1)(t)))
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--worlds", type=int, default=10, help="worlds per swarm size")
-    ap.add_argument("--sizes", default="5,10,15,20", help="agent counts")
-    ap.add_argument("--capacity", default="loose,tight")
+    ap.add_argument("--worlds", type=count(1), default=10, help="worlds per swarm size")
+    ap.add_argument("--sizes", default="5,10,15,20", type=int_list("agent counts"),
+                    help="agent counts")  # fmt: skip
+    ap.add_argument("--capacity", default="loose,tight",
+                    type=names("capacity policies", ("loose", "tight")))  # fmt: skip
     ap.add_argument(
         "--configs",
         default="highs:dfj,highs:load,highs:flow,highs:mtz,pyomo:dfj,cvxpy:dfj,pulp:dfj,pulp:mtz",
+        type=milp_configs,
         help="backend:formulation list (formulation 'auto' allowed; scip:dfj is SCIP's "
         "branch-and-cut); pulp:mtz is the baseline",
     )
     ap.add_argument(
         "--config-worlds",
         default="",
+        type=_config_worlds,
         help="CONFIG=N,...: run CONFIG on the first N worlds of each row only",
     )
     ap.add_argument("--no-gaps", action="store_true", help="skip the root-gap table")
-    ap.add_argument("--cap", type=float, default=60.0, help="time limit per solve (s)")
-    ap.add_argument("--large", default="50x200,100x400", help="single loose instances, or ''")
-    ap.add_argument("--large-cap", type=float, default=120.0)
+    ap.add_argument("--cap", type=seconds, default=60.0, help="time limit per solve (s)")
+    ap.add_argument("--large", default="50x200,100x400", type=_large,
+                    help="single loose instances, or ''")  # fmt: skip
+    ap.add_argument("--large-cap", type=seconds, default=120.0)
     args = ap.parse_args(argv)
-    configs = args.configs.split(",")
-    limit = {
-        c: int(n) for c, n in (kv.split("=") for kv in args.config_worlds.split(",") if kv)
-    }
+    try:
+        return _tables(args, argv)
+    except MrtaError as exc:  # a solver missing from this machine, named by mrta_opt
+        ap.error(str(exc))
+
+
+def _tables(args: argparse.Namespace, argv: list[str] | None) -> int:
+    configs = args.configs
+    limit = args.config_worlds
     print("command: python benchmarks/bench_milp.py " + " ".join(argv or sys.argv[1:]))
     rows, gaps = [], []
-    for cap_policy in args.capacity.split(","):
-        for n_a in (int(s) for s in args.sizes.split(",")):
+    for cap_policy in args.capacity:
+        for n_a in args.sizes:
             worlds = validation_set(n_a, args.worlds, capacity=cap_policy)
             times: dict[str, list[float]] = {c: [] for c in configs}
             outs: dict[str, int] = {c: 0 for c in configs}
@@ -111,8 +145,8 @@ def main(argv=None) -> int:
                                       "LP+cuts median", "LP+cuts max"]))
     if args.large:
         big = []
-        for spec in args.large.split(","):
-            n_a, n_t = (int(v) for v in spec.split("x"))
+        for n_a, n_t in args.large:
+            spec = f"{n_a}x{n_t}"
             p = random_problem(n_a, n_t, seed=0, capacity="loose")
             t, s = _run(p, "highs:dfj", args.large_cap)
             big.append([spec, "highs:dfj", s.status, f"{t:.1f}", f"{s.cost:.3f}",

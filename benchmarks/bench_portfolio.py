@@ -48,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training pac
 
 import mrta_opt
 from learning.evaluation import paired_stats
+from mrta_opt._script_args import GRAPHS, count, int_list, probability
 from mrta_opt.batch import Job, run_jobs
 
 DEFAULT_ROWS = ("warped", "learned", "warped+path_time", "learned+warped", "learned+path_time",
@@ -128,12 +129,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--datasets", default="mrta-datasets", help="solved validation datasets")
-    ap.add_argument("--tight-worlds", type=int, default=300, help="tight worlds per size")
-    ap.add_argument("--loose-worlds", type=int, default=300, help="loose worlds per size")
-    ap.add_argument("--sizes", default="5,10,15,20", help="swarm sizes")
-    ap.add_argument("--workers", type=int, default=2, help="process-pool size")
-    ap.add_argument("--graph", default="complete", help="communication graph of every run")
-    ap.add_argument("--drop-prob", type=float, default=0.0,
+    ap.add_argument("--tight-worlds", type=count(0), default=300, help="tight worlds per size")
+    ap.add_argument("--loose-worlds", type=count(0), default=300, help="loose worlds per size")
+    ap.add_argument("--sizes", default="5,10,15,20", type=int_list("swarm sizes"),
+                    help="swarm sizes")  # fmt: skip
+    ap.add_argument("--workers", type=count(1), default=2, help="process-pool size")
+    ap.add_argument("--graph", default="complete", choices=GRAPHS,
+                    help="communication graph of every run")  # fmt: skip
+    ap.add_argument("--drop-prob", type=probability, default=0.0,
                     help="message loss of every run (loss seed 0)")  # fmt: skip
     ap.add_argument("--rows", default=",".join(DEFAULT_ROWS),
                     help="comma-separated rows, each a bidder or bidders joined by +")  # fmt: skip
@@ -155,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
     for capacity, n_worlds in (("tight", args.tight_worlds), ("loose", args.loose_worlds)):
         if n_worlds <= 0:
             continue
-        for n_a in (int(s) for s in args.sizes.split(",")):
+        for n_a in args.sizes:
             suffix = "-tight" if capacity == "tight" else ""
             path = Path(args.datasets) / f"paper-validation-{n_a}{suffix}.json"
             if not path.exists():

@@ -32,7 +32,9 @@ from learning.data import load_worlds, split
 from learning.policy import Actor, Critic
 from learning.rewards import RewardWeights
 from learning.rollout import GROUP_STD_FLOOR, collect, group_advantages
+from learning.run_files import COMMAND_ERRORS, error_message
 from learning.workers import RolloutSpec
+from mrta_opt._script_args import count
 from mrta_opt.bidders.neural import load_bidder
 
 
@@ -42,14 +44,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--config", required=True, help="a training config (its sets and sampling)")
     ap.add_argument("--model", default="learned", help="a shipped model's name or a .pt path")
     ap.add_argument("--data-dir", default="mrta-datasets")
-    ap.add_argument("--worlds", type=int, default=24, help="training worlds per set")
-    ap.add_argument("--rollouts", type=int, default=8, help="sampled episodes per world")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--worlds", type=count(1), default=24, help="training worlds per set")
+    ap.add_argument("--rollouts", type=count(1), default=8, help="sampled episodes per world")
+    ap.add_argument("--seed", type=count(0), default=0)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    cfg = load_config(args.config, data_dir=args.data_dir)
-    actor = Actor(load_bidder(args.model).net, residual=cfg.residual, warp=cfg.warp,
-                  tau=cfg.tau, obs_version=cfg.obs_version).eval()  # fmt: skip
+    try:  # the inputs: a bad one is named in one line, before any rollout
+        cfg = load_config(args.config, data_dir=args.data_dir)
+        net = load_bidder(args.model).net
+        sets = {name: load_worlds(name, cfg.data_dir) for name in cfg.datasets}
+    except COMMAND_ERRORS as exc:
+        ap.error(error_message(exc))
+    actor = Actor(net, residual=cfg.residual, warp=cfg.warp, tau=cfg.tau,
+                  obs_version=cfg.obs_version).eval()  # fmt: skip
     spec = RolloutSpec(arch=cfg.arch, net=cfg.net, residual=cfg.residual, warp=cfg.warp,
                        obs_version=cfg.obs_version, objective=cfg.objective,
                        weights=RewardWeights(cfg.w_distance, cfg.w_coverage, cfg.w_agreement),
@@ -57,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(args.seed)
     picked, set_of = [], []
     for name in cfg.datasets:
-        train, _ = split({name: load_worlds(name, cfg.data_dir)}, cfg.held_out)
+        train, _ = split({name: sets[name]}, cfg.held_out)
         chosen = rng.choice(len(train), size=min(args.worlds, len(train)), replace=False)
         picked += [train[int(i)] for i in chosen]
         set_of += [name] * len(chosen)

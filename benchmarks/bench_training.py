@@ -37,7 +37,9 @@ from learning.policy import Critic
 from learning.ppo import ppo_update
 from learning.rewards import RewardWeights
 from learning.rollout import collect, finish
+from learning.run_files import COMMAND_ERRORS, error_message
 from learning.workers import RolloutSpec, RolloutWorkers
+from mrta_opt._script_args import count, int_list, names
 
 ARCHS = ("nam", "lstm", "set_transformer", "hybrid")
 
@@ -87,29 +89,34 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--data-dir", default="mrta-datasets")
-    ap.add_argument("--worlds", type=int, default=12)
-    ap.add_argument("--rollouts", type=int, default=8)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--archs", default=",".join(ARCHS))
-    ap.add_argument("--workers", default="1", help="worker counts to time, e.g. 1,2")
-    ap.add_argument("--update-threads", default="1",
+    ap.add_argument("--worlds", type=count(1), default=12)
+    ap.add_argument("--rollouts", type=count(1), default=8)
+    ap.add_argument("--repeats", type=count(1), default=3)
+    ap.add_argument("--archs", default=",".join(ARCHS), type=names("architectures", ARCHS))
+    ap.add_argument("--workers", default="1", type=int_list("worker counts"),
+                    help="worker counts to time, e.g. 1,2")  # fmt: skip
+    ap.add_argument("--update-threads", default="1", type=int_list("thread counts"),
                     help="torch threads of the PPO update to time, e.g. 1,2")
     ap.add_argument("--objective", default="consensus", choices=("consensus", "trade"))
     ap.add_argument("--sets", default="paper-training,paper-training-tight",
+                    type=names("training sets"),
                     help="training sets the worlds are drawn from, in equal shares")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
-    sets = [load_worlds(name, args.data_dir) for name in args.sets.split(",")]
+    try:  # a set that is not one is named in one line, before any rollout
+        sets = [load_worlds(name, args.data_dir) for name in args.sets]
+    except COMMAND_ERRORS as exc:
+        ap.error(error_message(exc))
     pool, sizes = [w for s in sets for w in s], [len(s) for s in sets]
     print("command: python " + " ".join(sys.argv))
     print(f"\n{args.worlds} worlds x {args.rollouts} episodes per update, median of "
           f"{args.repeats} updates, 1 torch thread per rollout process, "
-          f"objective {args.objective}, sets {args.sets} in equal shares\n")
+          f"objective {args.objective}, sets {','.join(args.sets)} in equal shares\n")
     print(f"{'arch':<16} {'workers':>7} {'update threads':>14} {'env steps/s':>11} "
           f"{'choices/s':>10} {'rollout s':>10} {'update s':>9} {'s/update':>9}")  # fmt: skip
-    for arch in args.archs.split(","):
-        for n_workers in (int(w) for w in args.workers.split(",")):
-            for threads in (int(t) for t in args.update_threads.split(",")):
+    for arch in args.archs:
+        for n_workers in args.workers:
+            for threads in args.update_threads:
                 m = _time(arch, n_workers, threads, pool, sizes, args)
                 print(f"{arch:<16} {n_workers:>7} {threads:>14} {m[0]:>11.0f} {m[1]:>10.0f} "
                       f"{m[2]:>10.2f} {m[3]:>9.2f} {m[4]:>9.2f}", flush=True)  # fmt: skip

@@ -1,0 +1,117 @@
+"""Argparse ``type=`` converters for the repository's scripts (``benchmarks/``).
+
+Each converter checks one flag's value when the command line is read, so a
+bad value is refused by argparse in one line (``error: argument --sizes:
+...``, exit status 2) before any world is solved, not by a traceback from
+deep inside the run. Comma lists keep their order; an empty entry or an
+empty list is refused.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Callable, Iterable
+
+__all__ = ["GRAPHS", "count", "int_list", "milp_configs", "names", "probability", "seconds"]
+
+#: the communication graphs a script may name (``communication_graph``'s names)
+GRAPHS = ("complete", "line", "ring", "star", "geometric")
+
+
+def _items(text: str, what: str) -> list[str]:
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of {what}")
+    return items
+
+
+def int_list(what: str, minimum: int = 1) -> Callable[[str], list[int]]:
+    """A converter of comma-separated integers, each at least ``minimum``."""
+
+    def convert(text: str) -> list[int]:
+        out = []
+        for item in _items(text, what):
+            try:
+                value = int(item)
+            except ValueError:
+                value = None
+            if value is None or value < minimum:
+                where = "" if item == text.strip() else f" in {text!r}"
+                raise argparse.ArgumentTypeError(
+                    f"{item!r}{where} is not an integer >= {minimum} ({what})"
+                )
+            out.append(value)
+        return out
+
+    return convert
+
+
+def names(what: str, choices: Iterable[str] | None = None) -> Callable[[str], list[str]]:
+    """A converter of comma-separated names; with ``choices``, each must be one of them."""
+    known = None if choices is None else tuple(choices)
+
+    def convert(text: str) -> list[str]:
+        items = _items(text, what)
+        if known is not None:
+            unknown = [t for t in items if t not in known]
+            if unknown:
+                raise argparse.ArgumentTypeError(
+                    f"unknown {what} {', '.join(map(repr, unknown))}; known: {', '.join(known)}"
+                )
+        return items
+
+    return convert
+
+
+def count(minimum: int = 0) -> Callable[[str], int]:
+    """A converter of one integer of at least ``minimum`` (a count of worlds, repeats...)."""
+
+    def convert(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer >= {minimum}")
+        return value
+
+    return convert
+
+
+def seconds(text: str) -> float:
+    """A converter of a finite, non-negative number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number of seconds >= 0")
+    return value
+
+
+def milp_configs(text: str) -> list[str]:
+    """A converter of comma-separated ``BACKEND:FORMULATION`` pairs of ``solve(p, "milp")``."""
+    from mrta_opt.backends.base import BACKENDS
+    from mrta_opt.milp_options import FORMULATION_CHOICES
+
+    out = _items(text, "BACKEND:FORMULATION pairs")
+    for item in out:
+        backend, sep, formulation = item.partition(":")
+        if not sep or backend not in BACKENDS or formulation not in FORMULATION_CHOICES:
+            raise argparse.ArgumentTypeError(
+                f"{item!r} is not BACKEND:FORMULATION with a backend of "
+                f"{', '.join(BACKENDS)} and a formulation of {', '.join(FORMULATION_CHOICES)}"
+            )
+    return out
+
+
+def probability(text: str) -> float:
+    """A converter of a message-loss probability in ``[0, 1)``."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a probability in [0, 1)")
+    return value
