@@ -21,8 +21,7 @@ import time
 from tabulate import tabulate
 
 from mrta_opt import Problem, solve
-from mrta_opt._script_args import count, int_list, milp_configs, names, seconds
-from mrta_opt.errors import MrtaError
+from mrta_opt._script_args import count, int_list, milp_configs, names, run_or_refuse, seconds
 from mrta_opt.worlds import validation_set
 
 RULES = {
@@ -44,10 +43,7 @@ def main(argv=None) -> int:
                     help="BACKEND:FORMULATION, comma-separated")  # fmt: skip
     ap.add_argument("--cap", type=seconds, default=60.0, help="time limit per solve (s)")
     args = ap.parse_args(argv)
-    try:
-        return _run(args, argv)
-    except MrtaError as exc:  # a solver missing from this machine, named by mrta_opt
-        ap.error(str(exc))
+    return run_or_refuse(ap, _run, args, argv)
 
 
 def _run(args: argparse.Namespace, argv: list[str] | None) -> int:

@@ -26,8 +26,7 @@ import numpy as np
 from tabulate import tabulate
 
 from mrta_opt import lower_bound, solve
-from mrta_opt._script_args import count, int_list, milp_configs, names, seconds
-from mrta_opt.errors import MrtaError
+from mrta_opt._script_args import count, int_list, milp_configs, names, run_or_refuse, seconds
 from mrta_opt.worlds import random_problem, validation_set
 
 BASELINE = "pulp:mtz"
@@ -88,10 +87,7 @@ def main(argv=None) -> int:
                     help="single loose instances, or ''")  # fmt: skip
     ap.add_argument("--large-cap", type=seconds, default=120.0)
     args = ap.parse_args(argv)
-    try:
-        return _tables(args, argv)
-    except MrtaError as exc:  # a solver missing from this machine, named by mrta_opt
-        ap.error(str(exc))
+    return run_or_refuse(ap, _tables, args, argv)
 
 
 def _tables(args: argparse.Namespace, argv: list[str] | None) -> int:

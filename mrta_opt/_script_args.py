@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable, Iterable
+from typing import Any
 
-__all__ = ["GRAPHS", "count", "int_list", "milp_configs", "names", "probability", "seconds"]
+__all__ = ["GRAPHS", "count", "int_list", "milp_configs", "names", "probability", "run_or_refuse",
+           "seconds"]
 
 #: the communication graphs a script may name (``communication_graph``'s names)
 GRAPHS = ("complete", "line", "ring", "star", "geometric")
@@ -115,3 +117,14 @@ def probability(text: str) -> float:
     if not 0.0 <= value < 1.0:
         raise argparse.ArgumentTypeError(f"{text!r} is not a probability in [0, 1)")
     return value
+
+
+def run_or_refuse(parser: argparse.ArgumentParser, run: Callable[..., int], *args: Any) -> int:
+    """``run(*args)``; an :class:`~mrta_opt.errors.MrtaError` it raises (a solver missing
+    from this machine, an option a method refuses) is reported by ``parser`` in one line."""
+    from mrta_opt.errors import MrtaError
+
+    try:
+        return run(*args)
+    except MrtaError as exc:
+        parser.error(str(exc))

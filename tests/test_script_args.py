@@ -73,3 +73,25 @@ def test_a_benchmark_refuses_a_bad_flag_in_one_line_before_any_run(
     lines = err.strip().splitlines()  # argparse's usage, then the one error line
     assert lines[0].startswith("usage:") and words in lines[-1]
     assert [line for line in lines if "error:" in line] == [lines[-1]]
+
+
+def test_a_project_error_of_the_run_is_refused_in_one_line_and_others_propagate(capsys):
+    from mrta_opt._script_args import run_or_refuse
+    from mrta_opt.errors import SolverUnavailableError
+
+    parser = argparse.ArgumentParser(prog="bench_x")
+
+    def missing_solver():
+        raise SolverUnavailableError("backend 'scip' needs pyscipopt")
+
+    with pytest.raises(SystemExit) as info:
+        run_or_refuse(parser, missing_solver)
+    assert info.value.code == 2
+    assert capsys.readouterr().err.strip().endswith("bench_x: error: backend 'scip' needs pyscipopt")
+    assert run_or_refuse(parser, lambda n: n + 1, 4) == 5
+
+    def bug():
+        raise ZeroDivisionError
+
+    with pytest.raises(ZeroDivisionError):  # a defect is not dressed up as bad input
+        run_or_refuse(parser, bug)
