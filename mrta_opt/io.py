@@ -372,16 +372,28 @@ def load(path: str | os.PathLike[str]) -> Saveable:
     Raises
     ------
     DataFormatError
-        On unreadable or corrupt JSON, a wrong format or schema version, or
-        a solution that does not fit its problem.
+        On unreadable or corrupt JSON, a wrong format or schema version, a
+        solution that does not fit its problem, or a file too large for the
+        machine's memory.
     """
     try:
         text = read_regular_text(path)
+        return loads(text, where=str(path))
     except FileNotFoundError:
         raise
     except OSError as exc:
         raise DataFormatError(f"{path}: cannot read: {exc}") from None
-    return loads(text, where=str(path))
+    except MemoryError:
+        raise DataFormatError(f"{path}: cannot read: {_size(path)} does not fit in this "
+                              "machine's memory; split the dataset into smaller files") from None
+
+
+def _size(path: str | os.PathLike[str]) -> str:
+    """The file's size in words, for a message."""
+    try:
+        return f"the file ({os.stat(path).st_size / 2**20:,.0f} MiB)"
+    except OSError:
+        return "the file"
 
 
 def loads(text: str, where: str = "document") -> Saveable:

@@ -78,6 +78,22 @@ def test_corrupt_and_foreign_files(tmp_path, problem):
         mrta_opt.load(path)
 
 
+def test_a_file_too_large_for_memory_is_named_with_its_size(tmp_path, problem, monkeypatch):
+    """The decoder runs out of memory (forced here: a real one needs a file of gigabytes)."""
+    import mrta_opt.io as io_module
+
+    path = tmp_path / "big.json"
+    mrta_opt.save(problem, path)
+
+    def out_of_memory(text, *args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(io_module.json, "loads", out_of_memory)
+    with pytest.raises(DataFormatError, match=r"big.json: cannot read: the file \(0 MiB\) does "
+                       "not fit in this machine's memory"):  # fmt: skip
+        mrta_opt.load(path)
+
+
 def test_solution_that_does_not_fit_its_problem(problem):
     s = mrta_opt.solve(problem, "greedy")
     doc = to_dict(s, problem)
