@@ -80,9 +80,8 @@ from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.errors import InvalidOptionError
 from mrta_opt.files import read_regular_text
-from mrta_opt.registry import check_int, check_number
+from mrta_opt.registry import check_choice, check_int, check_number
 
 __all__ = [
     "EsSettings",
@@ -127,9 +126,7 @@ class EsSettings:
         for name in ("sigma", "temperature"):
             check_number("learning.es", name, getattr(self, name), low=0.0, low_open=True)
         check_number("learning.es", "lr", self.lr, low=0.0)
-        if self.improve not in IMPROVE_CHOICES:
-            raise InvalidOptionError(f"learning.es: option improve={self.improve!r}: expected "
-                                     f"one of {', '.join(IMPROVE_CHOICES)}")  # fmt: skip
+        check_choice("learning.es", "improve", self.improve, IMPROVE_CHOICES)
 
 
 def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> LstmNet:
