@@ -87,7 +87,8 @@ def test_a_project_error_of_the_run_is_refused_in_one_line_and_others_propagate(
     with pytest.raises(SystemExit) as info:
         run_or_refuse(parser, missing_solver)
     assert info.value.code == 2
-    assert capsys.readouterr().err.strip().endswith("bench_x: error: backend 'scip' needs pyscipopt")
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("bench_x: error: backend 'scip' needs pyscipopt")
     assert run_or_refuse(parser, lambda n: n + 1, 4) == 5
 
     def bug():
