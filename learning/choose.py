@@ -83,10 +83,6 @@ from mrta_opt.files import atomic_write_text, check_output_path
 __all__ = ["FAMILY_TOLERANCE", "RANKS", "RULE", "Candidate", "choice_sets", "choose", "chosen_on",
            "evaluate_candidates", "main"]  # fmt: skip
 
-#: the rule of :func:`choose`, as a record states it
-RULE = ("learning.choose: no harm in any uniform-layout group (bids alone and after trade) and "
-        "no median more than 0.5 below warped in any other layout family's group, then the worst "
-        "uniform group's median on bids alone, then the mean after trade")  # fmt: skip
 
 #: the figure the best eligible candidate is ranked by: consensus alone, or after Phase 3
 RANKS = ("bids", "trade")
@@ -98,6 +94,19 @@ HARM_P = 0.05
 #: how far (eta points) below warped CBBA a median may be in a group of a layout family
 #: no config trains on
 FAMILY_TOLERANCE = 0.5
+
+
+def rule(rank: str = "bids") -> str:
+    """The rule of :func:`choose` with ``rank``, as a record states it."""
+    figure = "on bids alone" if rank == "bids" else "after trade"
+    return ("learning.choose: no harm in any uniform-layout group (bids alone and after trade) "
+            f"and no median more than {FAMILY_TOLERANCE:g} below warped in any other layout "
+            f"family's group, then the worst uniform group's median {figure}, then the mean "
+            "after trade")  # fmt: skip
+
+
+#: the rule of :func:`choose` with the default rank
+RULE = rule()
 
 
 def _passes(label: str, stats: dict[str, float]) -> bool:
@@ -211,9 +220,10 @@ def choose(candidates: Sequence[Candidate], rank: str = "bids") -> Candidate | N
     eligible = [c for c in candidates if c.eligible]
     if not eligible:
         return None
-    if rank == "trade":
-        return max(eligible, key=lambda c: (c.worst_trade, c.mean_trade, c.mean_bids))
-    return max(eligible, key=lambda c: (c.worst_bids, c.mean_trade, c.mean_bids))
+    def worst(c: Candidate) -> float:
+        return c.worst_trade if rank == "trade" else c.worst_bids
+
+    return max(eligible, key=lambda c: (worst(c), c.mean_trade, c.mean_bids))
 
 
 def choice_sets(datasets: Sequence[str], extras: Sequence[str]) -> list[str]:
@@ -235,14 +245,12 @@ def _record(candidates: Sequence[Candidate], best: Candidate | None, command: st
             sets: Sequence[str], portfolio_with: str | None = None,
             rank: str = "bids") -> dict[str, Any]:  # fmt: skip
     """The choice as a record's ``chosen_by``."""
-    rule = RULE if rank == "bids" else RULE.replace(
-        "the worst uniform group's median on bids alone", "the worst uniform group's median "
-        "after trade")  # fmt: skip
+    text = rule(rank)
     if portfolio_with is not None:
-        rule = (f"{rule}; each candidate judged as the second bidder of a portfolio with "
+        text = (f"{text}; each candidate judged as the second bidder of a portfolio with "
                 f"{portfolio_with} (each world's eta the better of the two runs')")  # fmt: skip
     return {"chosen_by": {
-        "command": command, "rule": rule, "sets": list(sets), "portfolio_with": portfolio_with,
+        "command": command, "rule": text, "sets": list(sets), "portfolio_with": portfolio_with,
         "eligible": {c.name: c.eligible for c in candidates},
         "rank": rank,
         "worst_group_bids_median": {c.name: round(c.worst_bids, 4) for c in candidates},
