@@ -24,6 +24,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 from mrta_opt.errors import DataFormatError, PathError
 
@@ -32,6 +33,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "check_output_path",
+    "check_sources",
     "read_regular_bytes",
     "read_regular_text",
     "regular_file",
@@ -114,8 +116,7 @@ def check_output_path(path: PathLike, *, sources: Iterable[PathLike] = ()) -> Pa
         The target (a symlink resolved to the file it points to).
     """
     given = _as_path(path, "output")
-    if isinstance(sources, (str, bytes, os.PathLike)) or not isinstance(sources, Iterable):
-        raise PathError(f"{given}: sources must be a list of the files read, got {sources!r}")
+    sources = check_sources(given, sources)
     target = _resolve_target(given)
     try:
         mode = os.stat(target).st_mode
@@ -129,8 +130,7 @@ def check_output_path(path: PathLike, *, sources: Iterable[PathLike] = ()) -> Pa
         what = _kind(mode)
         hint = "; give a file name to write to" if what == "a folder" else ""
         raise PathError(f"{given}: is {what}; refusing to replace it{hint}")
-    for src in sources:
-        src_path = Path(os.fspath(src))
+    for src_path in sources:
         if mode is not None and _same_file(target, src_path):
             raise PathError(
                 f"{given}: is the input file {src_path}; writing would destroy it "
@@ -143,6 +143,38 @@ def check_output_path(path: PathLike, *, sources: Iterable[PathLike] = ()) -> Pa
                 raise PathError(f"{given}: {up} is not a folder, so nothing can be written in it")
             break
     return target
+
+
+def check_sources(path: PathLike, sources: Any) -> list[Path]:
+    """The files read for a write to ``path``, as a list, or :class:`PathError` naming them.
+
+    Every writer normalises its ``sources`` here, once, before it checks or
+    writes anything: a single path (a str is not a list of paths), ``None``
+    or an entry that is not a path would otherwise protect nothing.
+
+    Parameters
+    ----------
+    path : path-like
+        The output, named in the message.
+    sources : iterable of path-like
+        What the caller gave as the files read.
+
+    Returns
+    -------
+    list of Path
+    """
+    if isinstance(sources, (str, bytes, os.PathLike)) or not isinstance(sources, Iterable):
+        raise PathError(f"{path}: sources must be a list of the files read, got {sources!r}")
+    out = []
+    for src in sources:
+        text = os.fspath(src) if isinstance(src, (str, os.PathLike)) else None
+        if not isinstance(text, str) or text == "" or "\x00" in text:
+            raise PathError(
+                f"{path}: sources must be a list of the files read; entry {src!r} is not "
+                "a file name"
+            )
+        out.append(Path(text))
+    return out
 
 
 def atomic_write(
@@ -180,6 +212,7 @@ def atomic_write(
         If the output is a folder, FIFO, device or socket, lies under a
         regular file, is empty or holds a NUL, or is one of ``sources``.
     """
+    sources = check_sources(path, sources)  # checked twice below: a list, not an iterator
     target = check_output_path(path, sources=sources)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from mrta_opt.errors import (
-    InvalidSolutionError,
-)
+from mrta_opt.errors import InvalidOptionError, InvalidSolutionError
 from mrta_opt.io import SolvedInstance
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.solution import Solution
@@ -21,8 +19,8 @@ def split_instance(obj: Any, problem: Problem | None = None) -> tuple[Problem, S
     ------
     InvalidSolutionError
         For a Solution without ``problem`` or one that does not fit it.
-    TypeError
-        For anything else.
+    InvalidOptionError
+        For anything else (a ``TypeError``).
     """
     if isinstance(obj, SolvedInstance):
         return obj.problem, obj.solution
@@ -35,4 +33,6 @@ def split_instance(obj: Any, problem: Problem | None = None) -> tuple[Problem, S
             )
         obj.verify(require_problem("export (problem=...)", problem))
         return problem, obj
-    raise TypeError(f"expected a Problem, Solution or SolvedInstance, got {type(obj).__name__}")
+    raise InvalidOptionError(
+        f"expected a Problem, Solution or SolvedInstance, got {type(obj).__name__}"
+    )

@@ -52,13 +52,14 @@ import numpy as np
 
 from mrta_opt.errors import (
     DataFormatError,
+    InvalidOptionError,
     InvalidProblemError,
     PathError,
     ProblemTooLargeError,
     SolverUnavailableError,
 )
 from mrta_opt.export.instance import split_instance
-from mrta_opt.files import atomic_write, check_output_path, read_regular_text
+from mrta_opt.files import atomic_write, check_output_path, check_sources, read_regular_text
 from mrta_opt.io import SolvedInstance
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution
@@ -130,6 +131,11 @@ def _weights(problem: Problem, unit: float) -> np.ndarray:
     return np.rint(dist).astype(np.int64)
 
 
+def _breaks_line(text: str) -> bool:
+    """Whether ``text`` holds a line break (``\\n``, ``\\r``, ...) a header line cannot."""
+    return "".join(text.splitlines()) != text
+
+
 def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
     """The VRPLIB instance of ``problem`` as the dict ``vrplib.write_instance`` takes.
 
@@ -143,7 +149,13 @@ def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
     ProblemTooLargeError
         Above :data:`VRPLIB_MAX_MATRIX_LOCATIONS` locations, before the
         matrix is allocated.
+    InvalidOptionError
+        If ``name`` is not a str on one line (it is the ``NAME`` header line).
     """
+    if not isinstance(name, str) or _breaks_line(name):
+        raise InvalidOptionError(
+            f"vrplib_instance: name={name!r} is invalid; accepted: a str without line breaks"
+        )
     n_a, n_t = problem.n_agents, problem.n_tasks
     if n_a + n_t > VRPLIB_MAX_MATRIX_LOCATIONS:
         raise ProblemTooLargeError(
@@ -212,16 +224,23 @@ def write_vrplib(
         regular file, is one of ``sources``, or the two are the same file
         (an instance named ``.sol``), or if the ``.sol`` is a symlink (the
         user named the instance, so a link beside it is not followed). Both
-        are checked before either is written.
+        are checked before either is written. Also if ``sources`` is not a
+        list of file names (a single str, say), or the instance's file name
+        (its ``NAME`` line) holds a line break.
     DataFormatError
         If the distances do not fit VRPLIB's integer weights (see
         :func:`vrplib_instance`).
     """
     prob, sol = split_instance(obj, problem)
     vrplib = _vrplib()
-    sources = list(sources)
+    sources = check_sources(path, sources)
     target = check_output_path(path, sources=sources)
     path = Path(os.fspath(path))
+    if _breaks_line(path.stem):
+        raise PathError(
+            f"{str(path)!r}: the file name is the instance's NAME line and holds a line break; "
+            "give a name without one"
+        )
     sol_path = path.with_suffix(".sol")
     if sol is not None:
         if path.suffix.lower() == ".sol":
