@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from mrta_opt.errors import InvalidProblemError, InvalidSolutionError
+from mrta_opt.errors import InvalidOptionError, InvalidProblemError, InvalidSolutionError
 
 __all__ = ["MAX_COORDINATE", "MIN_EXTENT", "Problem", "require_problem"]
 
@@ -376,9 +376,10 @@ def _is_index(value: Any) -> bool:
 
 
 def require_problem(where: str, value: Any) -> Problem:
-    """``value`` if it is a :class:`Problem`, else a ``TypeError`` naming ``where``."""
+    """``value`` if it is a :class:`Problem`, else :class:`InvalidOptionError` (a
+    ``TypeError``) naming ``where``."""
     if not isinstance(value, Problem):
-        raise TypeError(f"{where} expects a mrta_opt.Problem, got {type(value).__name__}")
+        raise InvalidOptionError(f"{where} expects a mrta_opt.Problem, got {type(value).__name__}")
     return value
 
 

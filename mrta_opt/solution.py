@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence, Set
 from dataclasses import dataclass, field
 from enum import Enum
 from itertools import pairwise
@@ -18,13 +18,33 @@ from mrta_opt.problem import Problem, require_problem
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
-__all__ = ["BOUND_TOL", "Solution", "Status", "agent_color", "normalize_routes"]
+__all__ = [
+    "BOUND_TOL",
+    "GAP_TOL",
+    "OPTIMALITY_TOL",
+    "Solution",
+    "Status",
+    "agent_color",
+    "normalize_routes",
+]
 
 Routes = tuple[tuple[int, ...], ...]
 
 #: relative slack by which a stored lower bound may exceed its solution's cost
 #: (solver round-off); more means the bound or the cost is wrong
 BOUND_TOL = 1e-6
+
+#: relative gap at or below which a solution counts as proven optimal; a stored
+#: status ``optimal`` whose bound leaves a larger gap contradicts itself (the exact
+#: methods report ``optimal`` only within it)
+OPTIMALITY_TOL = 1e-6
+
+#: how far (absolute, plus :data:`OPTIMALITY_TOL` relative) a stored gap may differ
+#: from ``(cost - bound) / cost``: the round-off of computing it again
+GAP_TOL = 1e-9
+
+#: the fields :meth:`Solution.from_routes` computes itself, never taken from its caller
+_COMPUTED_FIELDS = ("cost", "gap")
 
 
 class Status(str, Enum):
@@ -51,11 +71,20 @@ def normalize_routes(routes: Sequence[Sequence[Any]]) -> Routes:
     """
     if isinstance(routes, (str, bytes)) or not isinstance(routes, Iterable):
         raise InvalidSolutionError(f"routes must be a sequence of routes, got {routes!r}")
+    if isinstance(routes, (Set, Mapping)):  # no order: which route is whose is arbitrary
+        raise InvalidSolutionError(
+            f"routes must be an ordered sequence of routes, one per agent "
+            f"(got {type(routes).__name__})"
+        )
     out = []
     for a, route in enumerate(routes):
         if isinstance(route, (str, bytes)) or not isinstance(route, Iterable):
             raise InvalidSolutionError(f"route {a} must be a sequence of task indices, "
                                        f"got {route!r}")
+        if isinstance(route, (Set, Mapping)):  # no order: the route's cost would be arbitrary
+            raise InvalidSolutionError(
+                f"route {a} must be an ordered sequence (got {type(route).__name__})"
+            )
         clean = []
         for t in route:
             if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
@@ -97,6 +126,73 @@ def check_routes(problem: Problem, routes: Routes) -> None:
         missing = sorted(set(range(problem.n_tasks)) - seen.keys())
         raise InvalidSolutionError(
             f"{len(missing)} tasks are not assigned to any agent: {missing[:10]}"
+        )
+
+
+def _is_real(value: Any) -> bool:
+    """A real number (numpy scalars included) that is not a bool."""
+    return isinstance(value, (numbers.Real, np.floating, np.integer)) and not isinstance(
+        value, (bool, np.bool_)
+    )
+
+
+def _is_flag(value: Any) -> bool:
+    """``True`` or ``False`` (a numpy bool too), not another truthy or falsy value."""
+    return isinstance(value, (bool, np.bool_))
+
+
+def _check_metadata(sol: Solution) -> None:
+    """:class:`InvalidSolutionError` naming the first metadata field of the wrong kind."""
+    if not isinstance(sol.status, Status):
+        raise InvalidSolutionError(
+            f"status must be a Status ({', '.join(s.value for s in Status)}), got {sol.status!r}"
+        )
+    if not isinstance(sol.method, str):
+        raise InvalidSolutionError(f"method must be a str, got {sol.method!r}")
+    if not _is_real(sol.cost):
+        raise InvalidSolutionError(f"cost must be a real number, got {sol.cost!r}")
+    for name in ("bound", "gap"):
+        value = getattr(sol, name)
+        if value is not None and not (_is_real(value) and math.isfinite(value)):
+            raise InvalidSolutionError(f"{name} must be a finite number or None, got {value!r}")
+    for name in ("iterations", "messages"):
+        value = getattr(sol, name)
+        if value is None:
+            continue
+        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+            raise InvalidSolutionError(f"{name} must be an integer or None, got {value!r}")
+        if value < 0:
+            raise InvalidSolutionError(f"{name} {value!r} is negative")
+    if not (_is_real(sol.runtime_s) and math.isfinite(sol.runtime_s) and sol.runtime_s >= 0):
+        raise InvalidSolutionError(
+            f"runtime_s must be a finite number of seconds >= 0, got {sol.runtime_s!r}"
+        )
+    if not isinstance(sol.info, dict):
+        raise InvalidSolutionError(f"info must be a dict, got {sol.info!r}")
+
+
+def _check_bound_and_gap(sol: Solution, cost: float) -> None:
+    """:class:`InvalidSolutionError` unless bound, gap and status agree with ``cost``."""
+    bound, gap = sol.bound, sol.gap
+    if bound is not None and not bound <= cost * (1 + BOUND_TOL):
+        raise InvalidSolutionError(
+            f"lower bound {bound!r} is not a finite number at most the cost {cost!r}"
+        )
+    if gap is not None and not 0 <= gap <= 1:
+        raise InvalidSolutionError(f"gap {gap!r} is not a number in [0, 1]")
+    if bound is None:
+        if gap is not None:
+            raise InvalidSolutionError(f"gap {gap!r} needs a bound; bound is None")
+        return
+    want = 0.0 if cost <= 0 else max(0.0, (cost - bound) / cost)
+    if gap is not None and abs(gap - want) > GAP_TOL + OPTIMALITY_TOL * want:
+        raise InvalidSolutionError(
+            f"gap {gap!r} does not match cost {cost!r} and bound {bound!r} (expected {want!r})"
+        )
+    if sol.status == Status.OPTIMAL and want > OPTIMALITY_TOL + GAP_TOL:
+        raise InvalidSolutionError(
+            f"status optimal, but bound {bound!r} leaves a gap of {want:.3g} to the cost "
+            f"{cost!r} (optimal means a gap of at most {OPTIMALITY_TOL:g})"
         )
 
 
@@ -157,12 +253,21 @@ class Solution:
         Raises
         ------
         InvalidSolutionError
-            If the routes do not form a valid allocation for ``problem``.
+            If the routes do not form a valid allocation for ``problem`` (or
+            are a set or a mapping, whose order is arbitrary), or if
+            ``fields`` name ``cost`` or ``gap`` (computed here). The other
+            fields are checked by :meth:`verify`.
         """
         require_problem("Solution.from_routes", problem)
         if status not in {s.value for s in Status} and not isinstance(status, Status):
             raise InvalidSolutionError(
                 f"status must be one of {', '.join(s.value for s in Status)}, got {status!r}"
+            )
+        computed = [name for name in _COMPUTED_FIELDS if name in fields]
+        if computed:
+            raise InvalidSolutionError(
+                f"Solution.from_routes computes {', '.join(computed)} from the routes and "
+                "the bound; do not pass it"
             )
         clean = normalize_routes(routes)
         check_routes(problem, clean)
@@ -192,8 +297,13 @@ class Solution:
             visited twice or out of range, capacity exceeded, a stored
             cost that differs (relatively, by more than ``rel_tol``) from the
             cost of the routes, a bound above the cost (beyond
-            :data:`BOUND_TOL`) or not finite, a gap outside ``[0, 1]``, or
-            negative iterations or messages.
+            :data:`BOUND_TOL`) or not finite, a gap outside ``[0, 1]``, one
+            that is not ``(cost - bound) / cost`` or is given without a bound,
+            a status ``optimal`` whose bound leaves a gap above
+            :data:`OPTIMALITY_TOL`, a status that is not a :class:`Status`, or
+            a field of the wrong kind (a non-numeric bound, gap or cost,
+            iterations or messages that are not integers >= 0, a runtime
+            that is not a number of seconds >= 0, info that is not a dict).
         """
         require_problem("Solution.verify", problem)
         if isinstance(rel_tol, bool) or not isinstance(rel_tol, numbers.Real) or not (
@@ -202,24 +312,14 @@ class Solution:
             raise InvalidOptionError(f"Solution.verify: rel_tol must be a number in [0, 1), "
                                      f"got {rel_tol!r}")  # fmt: skip
         check_routes(problem, normalize_routes(self.routes))
+        _check_metadata(self)
         actual = problem.total_cost(self.routes)
         # relative only: an absolute slack would excuse any cost at small scales
         if not math.isclose(actual, self.cost, rel_tol=rel_tol, abs_tol=0.0):
             raise InvalidSolutionError(
                 f"stored cost {self.cost!r} differs from the cost of the routes {actual!r}"
             )
-        if self.bound is not None and not (
-            math.isfinite(self.bound) and self.bound <= actual * (1 + BOUND_TOL)
-        ):
-            raise InvalidSolutionError(
-                f"lower bound {self.bound!r} is not a finite number at most the cost {actual!r}"
-            )
-        if self.gap is not None and not (math.isfinite(self.gap) and 0 <= self.gap <= 1):
-            raise InvalidSolutionError(f"gap {self.gap!r} is not a number in [0, 1]")
-        for name in ("iterations", "messages"):
-            value = getattr(self, name)
-            if value is not None and value < 0:
-                raise InvalidSolutionError(f"{name} {value!r} is negative")
+        _check_bound_and_gap(self, actual)
 
     def percent_optimality(self, optimal_cost: float) -> float:
         """Percent optimality ``eta = 100 * D* / D_hat``.
@@ -228,14 +328,38 @@ class Solution:
         ----------
         optimal_cost : float
             ``D*``, the optimal (or best known) cost.
+
+        Raises
+        ------
+        InvalidOptionError
+            If ``optimal_cost`` is not a real number (a ``TypeError``).
+        InvalidSolutionError
+            If it is NaN, infinite, too large for a float, negative, or so
+            large against this cost that the percentage is not a finite
+            number (a ``ValueError``).
         """
-        if isinstance(optimal_cost, bool) or not isinstance(optimal_cost, numbers.Real):
-            raise TypeError(f"optimal_cost must be a real number, got {optimal_cost!r}")
-        if optimal_cost < 0 or not math.isfinite(optimal_cost):
-            raise ValueError(f"optimal_cost must be finite and >= 0, got {optimal_cost}")
+        if not _is_real(optimal_cost):
+            raise InvalidOptionError(f"optimal_cost must be a real number, got {optimal_cost!r}")
+        try:
+            reference = float(optimal_cost)
+        except OverflowError:  # an int beyond the float range
+            raise InvalidSolutionError(
+                f"optimal_cost must be finite and >= 0, got an int of {len(str(optimal_cost))} "
+                "digits, beyond the float range"
+            ) from None
+        if reference < 0 or not math.isfinite(reference):
+            raise InvalidSolutionError(
+                f"optimal_cost must be finite and >= 0, got {optimal_cost!r}"
+            )
         if self.cost <= 0:
             return 100.0
-        return 100.0 * optimal_cost / self.cost
+        eta = 100.0 * reference / self.cost
+        if not math.isfinite(eta):
+            raise InvalidSolutionError(
+                f"optimal_cost {optimal_cost!r} over the cost {self.cost!r} is not a finite "
+                "percentage"
+            )
+        return eta
 
     # -- convenience --------------------------------------------------------
     @property
@@ -281,7 +405,7 @@ class Solution:
         ax : matplotlib Axes, optional
             Where to draw; a new 6 x 6 inch figure by default.
         title : str, optional
-            Default: method and cost.
+            Default (``None``): method and cost; ``""`` leaves the title empty.
         labels : bool or {'agents', 'tasks'}
             Write agent numbers (``a0``, ...) and task numbers beside the
             markers: ``True`` both, or only the one named.
@@ -292,14 +416,31 @@ class Solution:
             tasks; default on up to 12 agents.
 
         Save the figure with ``ax.figure.savefig("routes.png", dpi=150)``.
+
+        Raises
+        ------
+        InvalidOptionError
+            For ``labels``, ``arrows`` or ``legend`` of the wrong kind (``1``
+            or ``"no"`` is not a bool), a ``title`` that is not a str, or an
+            ``ax`` that is not matplotlib Axes.
+        InvalidSolutionError
+            If the routes are not of ``problem``.
         """
         import matplotlib.pyplot as plt
         from matplotlib.lines import Line2D
 
         require_problem("Solution.plot", problem)
-        if labels not in (True, False, "agents", "tasks"):
-            raise TypeError(f"Solution.plot: labels must be a bool, 'agents' or 'tasks', "
-                            f"got {labels!r}")  # fmt: skip
+        if not (_is_flag(labels) or (isinstance(labels, str) and labels in ("agents", "tasks"))):
+            raise InvalidOptionError(f"Solution.plot: labels must be a bool, 'agents' or "
+                                     f"'tasks', got {labels!r}")  # fmt: skip
+        for name, value in (("arrows", arrows), ("legend", legend)):
+            if not (_is_flag(value) or (name == "legend" and value is None)):
+                accepted = "True, False or None" if name == "legend" else "True or False"
+                raise InvalidOptionError(
+                    f"Solution.plot: {name} must be {accepted}, got {value!r}"
+                )
+        if title is not None and not isinstance(title, str):
+            raise InvalidOptionError(f"Solution.plot: title must be a str or None, got {title!r}")
         tasks_visited = [t for route in self.routes for t in route]
         if len(self.routes) != problem.n_agents or not all(
             0 <= t < problem.n_tasks for t in tasks_visited
@@ -309,12 +450,15 @@ class Solution:
                 f"({problem.n_agents} agents, {problem.n_tasks} tasks)"
             )
         if ax is not None and not callable(getattr(ax, "scatter", None)):
-            raise TypeError(f"Solution.plot: ax must be matplotlib Axes, got {type(ax).__name__}")
+            raise InvalidOptionError(
+                f"Solution.plot: ax must be matplotlib Axes, got {type(ax).__name__}"
+            )
         if ax is None:
             _, ax = plt.subplots(figsize=(6, 6))
         tasks, agents = problem.tasks, problem.agents
-        show_agents = labels is True or labels == "agents"
-        show_tasks = labels is True or labels == "tasks"
+        both = bool(labels) if _is_flag(labels) else None  # None: only the one named
+        show_agents = labels == "agents" if both is None else both
+        show_tasks = labels == "tasks" if both is None else both
         if legend is None:
             legend = problem.n_agents <= 12
         handles = []
@@ -376,7 +520,9 @@ class Solution:
         ax.set_aspect("equal")
         ax.set_xlabel("x")
         ax.set_ylabel("y")
-        ax.set_title(title or f"{self.method or 'solution'}: cost {self.cost:.2f}")
+        if title is None:
+            title = f"{self.method or 'solution'}: cost {self.cost:.2f}"
+        ax.set_title(title)
         return ax
 
 
