@@ -26,6 +26,7 @@ registered method is :mod:`mrta_opt.algorithms.milp`;
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -50,14 +51,17 @@ from mrta_opt.heuristics.local_search import improve_routes
 from mrta_opt.milp_options import FORMULATION_CHOICES, SP_FORMULATION
 from mrta_opt.problem import Problem
 from mrta_opt.routing import insertion_costs
+from mrta_opt.solution import OPTIMALITY_TOL
 
 __all__ = [
     "LOAD_SLACK",
     "OPTIMALITY_TOL",
     "SP_MAX_ROUTE",
+    "START_SHARE",
     "CutLoop",
     "SolverSetup",
     "capacity_tight",
+    "improve_until",
     "info",
     "mip_loop",
     "normalise",
@@ -85,9 +89,19 @@ LOAD_SLACK = 2
 #: :func:`resolve_formulation`)
 SP_MAX_ROUTE = 8
 
-#: relative gap at or below which an incumbent counts as proven optimal; every
-#: tolerance of the loop is relative to the incumbent's cost, never absolute
-OPTIMALITY_TOL = 1e-6
+#: the start heuristic (greedy, then local-search passes) of a solve with a
+#: ``time_limit`` may use this share of it; the solver keeps the rest. A pass that
+#: would end past that share is not started (see :func:`improve_until`)
+START_SHARE = 0.25
+
+#: a local-search pass costs about this many insertion-cost evaluations per task:
+#: its relocate step makes one per task, swap, 2-opt* and 2-opt about half as many
+#: again (measured on 5 x 50 to 5 x 400 worlds); the first pass is predicted so
+_PASS_EVALUATIONS_PER_TASK = 1.5
+
+#: the local search's own pass limit (``improve_routes(max_passes=...)``), kept
+#: when its passes are run one at a time against a deadline
+_LOCAL_SEARCH_PASSES: int = inspect.signature(improve_routes).parameters["max_passes"].default
 
 #: an offered allocation replaces the incumbent only when cheaper by this fraction
 _IMPROVE_TOL = 1e-12
@@ -121,7 +135,7 @@ def resolve_formulation(problem: Problem, formulation: str, backend: str = "high
         # per-agent route limits: only the flow and load models bound each agent's route
         if formulation == "auto":
             return "load" if capacity_tight(problem) else "flow"
-        if formulation in ("dfj", "mtz"):
+        if formulation in ("dfj", "mtz", SP_FORMULATION):
             raise InvalidOptionError(
                 f"formulation {formulation!r} knows one capacity for all agents; this "
                 "problem has per-agent capacities: use 'load', 'flow' or 'auto'"
@@ -172,6 +186,33 @@ def relative_gap(cost: float, bound: float | None) -> float | None:
     if cost <= 0:
         return 0.0 if bound >= cost else math.inf
     return max(0.0, (cost - bound) / cost)
+
+
+def improve_until(problem: Problem, routes: Routes, stop: float | None) -> Routes:
+    """``improve_routes(problem, routes)``, with no pass started that would end past ``stop``.
+
+    Without ``stop`` (a ``time.perf_counter()`` value) this is exactly
+    ``improve_routes``. With it, the passes run one at a time, each only when
+    the time it is expected to take (the last pass's, or for the first one
+    :data:`_PASS_EVALUATIONS_PER_TASK` insertion-cost evaluations per task)
+    still fits before ``stop``; as long as every pass fits, the result is the
+    same as ``improve_routes``'s.
+    """
+    if stop is None:
+        return improve_routes(problem, routes)
+    t0 = time.perf_counter()
+    insertion_costs(problem, [list(r) for r in routes])
+    expected = (time.perf_counter() - t0) * _PASS_EVALUATIONS_PER_TASK * problem.n_tasks
+    for _ in range(_LOCAL_SEARCH_PASSES):
+        start = time.perf_counter()
+        if start + expected > stop:
+            break
+        better = improve_routes(problem, routes, max_passes=1)
+        expected = time.perf_counter() - start
+        if better == routes:  # a pass that moves nothing ends improve_routes too
+            break
+        routes = better
+    return routes
 
 
 def repair(problem: Problem, decoded: Decoded) -> Routes:
@@ -364,7 +405,7 @@ def mip_loop(loop: CutLoop, mip_gap: float, warm_start: bool) -> tuple[bool, boo
                 # nothing relative (the caller checks the relative gap)
                 return True, False
             return False, True
-        loop.offer(improve_routes(problem, repair(problem, dec)))
+        loop.offer(improve_until(problem, repair(problem, dec), loop.deadline))
         sets = integer_cut_sets(dec, L)
         loop.session.add_rows(*cut_rows(model, sets))
         loop.mip_cuts += len(sets)
@@ -409,13 +450,18 @@ def _restage(loop: CutLoop, formulation: str, setup: SolverSetup) -> CutLoop:
 def start_loop(
     problem: Problem, formulation: str, setup: SolverSetup, time_limit: float | None
 ) -> CutLoop:
-    """Build and load the model, with a greedy + local-search incumbent."""
+    """Build and load the model, with a greedy + local-search incumbent.
+
+    With a ``time_limit`` the local search stops before a pass that would
+    end past :data:`START_SHARE` of it (:func:`improve_until`).
+    """
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)
     model = build_model(problem, formulation)
     t1 = time.perf_counter()
     session = setup.open(model)
-    start = improve_routes(problem, sequential_greedy(problem))
+    stop = None if time_limit is None else t0 + START_SHARE * float(time_limit)
+    start = improve_until(problem, sequential_greedy(problem), stop)
     loop = CutLoop(problem, model, session, deadline, start, problem.total_cost(start))
     loop.timings["build_s"] = t1 - t0
     return loop
