@@ -8,6 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mrta_opt.backends.base import Session, SolveRequest, SolveResult, row_senses
+from mrta_opt.backends.scip import SCIP_MAX_TIME_LIMIT
 from mrta_opt.errors import SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
 
@@ -120,7 +121,7 @@ class CvxpySession(Session):
         elif self.solver == "SCIP":
             params: dict[str, Any] = {"limits/gap": float(mip_gap)}
             if time_limit is not None:
-                params["limits/time"] = float(time_limit)
+                params["limits/time"] = min(float(time_limit), SCIP_MAX_TIME_LIMIT)
             opts["scip_params"] = params
         try:
             problem.solve(solver=self.solver, **opts)

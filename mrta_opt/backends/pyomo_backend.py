@@ -105,7 +105,9 @@ class PyomoSession(NativeModelSession):
         kwargs: dict[str, Any] = {"load_solutions": False}
         if hasattr(opt, "config") and hasattr(opt.config, "time_limit"):
             opt.config.time_limit = time_limit
-            opt.config.mip_gap = float(mip_gap)
+            # appsi_highs calls the relative gap mip_gap; the newer interfaces (highs) rel_gap
+            gap_key = "mip_gap" if hasattr(opt.config, "mip_gap") else "rel_gap"
+            setattr(opt.config, gap_key, float(mip_gap))
         else:  # shell solvers (cbc, glpk, scip)
             if time_limit is not None:
                 kwargs["timelimit"] = max(1, int(np.ceil(time_limit)))

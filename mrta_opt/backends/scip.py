@@ -34,7 +34,11 @@ from mrta_opt.formulation.cuts import cut_rows, integer_cut_sets, separate_fract
 from mrta_opt.formulation.decode import decode
 from mrta_opt.formulation.model import MilpModel
 
-__all__ = ["RoundedCapacityHandler", "ScipSession", "build_scip"]
+__all__ = ["SCIP_MAX_TIME_LIMIT", "RoundedCapacityHandler", "ScipSession", "build_scip"]
+
+#: the largest ``limits/time`` SCIP accepts (its infinity, 1e20 s); a longer
+#: ``time_limit`` is no limit at all, so it is passed as this
+SCIP_MAX_TIME_LIMIT = 1e20
 
 _STATUS = {
     "optimal": "optimal",
@@ -239,7 +243,7 @@ class ScipSession(Session):
                 needscons=False,
             )
         if request.time_limit is not None:
-            scip.setParam("limits/time", float(request.time_limit))
+            scip.setParam("limits/time", min(float(request.time_limit), SCIP_MAX_TIME_LIMIT))
         if not request.relax:
             scip.setParam("limits/gap", float(request.mip_gap))
         for key, value in self.options.items():
