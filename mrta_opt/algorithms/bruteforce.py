@@ -20,9 +20,16 @@ from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.solution import Status
 
-__all__ = ["MAX_BRUTEFORCE_TASKS", "solve_bruteforce"]
+__all__ = ["MAX_BRUTEFORCE_STEPS", "MAX_BRUTEFORCE_TASKS", "solve_bruteforce"]
 
+#: the most tasks: the dynamic program enumerates every subset of them, and every
+#: subset of each (3 ** tasks pairs per agent)
 MAX_BRUTEFORCE_TASKS = 11
+
+#: the most (agent, subset, sub-subset) steps of the program, ``agents * 3 ** tasks``:
+#: 64 agents at 11 tasks, about 4 s of Python loops and 12 MB of route costs; more
+#: agents would take minutes (about 0.065 s an agent at 11 tasks) and gigabytes
+MAX_BRUTEFORCE_STEPS = 64 * 3**MAX_BRUTEFORCE_TASKS
 
 
 def _shortest_paths(dtt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -59,7 +66,16 @@ def _route(mask: int, first: int, succ: np.ndarray) -> tuple[int, ...]:
 
 @register_method("bruteforce")
 def solve_bruteforce(problem: Problem) -> MethodResult:
-    """Exact exhaustive dynamic program for tiny instances (at most 11 tasks)."""
+    """Exact exhaustive dynamic program for tiny instances (at most 11 tasks).
+
+    Raises
+    ------
+    ProblemTooLargeError
+        Above :data:`MAX_BRUTEFORCE_TASKS` tasks or :data:`MAX_BRUTEFORCE_STEPS`
+        steps (agents x 3^tasks), before any work.
+    InvalidProblemError
+        For per-agent capacities.
+    """
     n_t, n_a, cap = problem.n_tasks, problem.n_agents, problem.max_route_length
     if not problem.uniform_capacity:
         raise InvalidProblemError(
@@ -73,6 +89,12 @@ def solve_bruteforce(problem: Problem) -> MethodResult:
         )
     if n_t == 0:
         return MethodResult(routes=[()] * n_a, status=Status.OPTIMAL, bound=0.0)
+    if n_a * 3**n_t > MAX_BRUTEFORCE_STEPS:
+        raise ProblemTooLargeError(
+            f"bruteforce takes agents x 3^tasks steps, at most {MAX_BRUTEFORCE_STEPS}; this "
+            f"problem has {n_a} agents and {n_t} tasks, {n_a * 3**n_t} steps "
+            "(use method='milp', or fewer agents)"
+        )
     size = 1 << n_t
     path_cost, succ = _shortest_paths(problem.task_task_dist)
     # agent_cost[a, S]: best route of agent a over exactly S; its first task.
