@@ -14,9 +14,13 @@ from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 
-__all__ = ["DEFAULT_IMPROVE", "solve_cbba"]
+__all__ = ["DEFAULT_IMPROVE", "MAX_PORTFOLIO", "solve_cbba"]
 
 DEFAULT_IMPROVE = "trade"  # solve-level only; CbbaEngine keeps "none" (see the README)
+
+#: most further bidders a portfolio may list: each is a whole CBBA run (and Phase 3), run
+#: one after another, so a list beyond it is hours of work on a large world
+MAX_PORTFOLIO = 100
 
 
 @register_method("cbba")
@@ -63,7 +67,7 @@ def solve_cbba(
     patience : int, optional
         Quiet rounds that declare convergence (default: the graph diameter).
     tie_eps : float
-        Bid tie tolerance; ties go to the lower agent index.
+        Bid tie tolerance, in ``[0, 1)``; ties go to the lower agent index.
     release_reset : {"own", "all"}
         Which released tasks an outbid agent forgets (see :class:`CbbaEngine`).
     bidder_options : dict, optional
@@ -91,7 +95,8 @@ def solve_cbba(
         True), ``attempts`` and ``patience`` (the neighbourhood search of
         ``improve="search"``).
     portfolio : str, Bidder, or list or tuple of them, optional
-        Further bidders the team also runs (:mod:`mrta_opt.consensus.portfolio`):
+        Further bidders the team also runs (:mod:`mrta_opt.consensus.portfolio`;
+        each listed once, at most :data:`MAX_PORTFOLIO`):
         each runs the same consensus and Phase 3 on the same graph, the
         agents flood their route costs to agree on the cheapest of the
         allocations, and ``bidder``'s wins ties, so the result is never
@@ -144,6 +149,19 @@ def _portfolio_bidders(portfolio: Any) -> list[str | Bidder]:
     if isinstance(portfolio, (list, tuple)) and all(
         isinstance(b, (str, Bidder)) for b in portfolio
     ):
+        if len(portfolio) > MAX_PORTFOLIO:
+            raise InvalidOptionError(
+                f"cbba: option portfolio lists {len(portfolio)} bidders; at most "
+                f"{MAX_PORTFOLIO} are accepted (each is a whole run)"
+            )
+        seen: list[str | Bidder] = []
+        for b in portfolio:
+            if any(b is o or (isinstance(b, str) and b == o) for o in seen):
+                raise InvalidOptionError(
+                    f"cbba: option portfolio lists bidder {getattr(b, 'name', b)!r} twice; "
+                    "the same bidder runs the same auction, so list each bidder once"
+                )
+            seen.append(b)
         return list(portfolio)
     shown = repr(portfolio)
     if len(shown) > 60:

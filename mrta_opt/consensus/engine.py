@@ -45,13 +45,20 @@ from mrta_opt.bidders import (
 )
 from mrta_opt.consensus.allocation import bundle_owners, final_routes
 from mrta_opt.consensus.bid_report import MESSAGES, bid_report, hear_runner_up, message_bytes
-from mrta_opt.consensus.graphs import CommGraph, GraphSpec, communication_graph
+from mrta_opt.consensus.graphs import (
+    CommGraph,
+    GraphSpec,
+    check_graph_options,
+    communication_graph,
+)
+from mrta_opt.consensus.options import check_patience, check_round_cap, check_tie_eps
 from mrta_opt.consensus.phase1 import bundle_steps, drive
 from mrta_opt.consensus.phase2 import exchange, exchange_complete, release_outbid
 from mrta_opt.consensus.results import CbbaResult, StepResult, TradeStepResult
-from mrta_opt.consensus.state import AgentState
+from mrta_opt.consensus.state import AgentState, check_warm_state
 from mrta_opt.consensus.table import DEFAULT_EPS
 from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, check_improve_options
+from mrta_opt.consensus.trading.options import check_improve_messages
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_choice, check_int, check_number
@@ -81,13 +88,17 @@ class CbbaEngine:
         Seed of the message-loss draws.
     tie_eps : float
         Bids within ``tie_eps * bid_scale(bidder, problem.diagonal)`` of each other
-        tie; ties go to the lower agent index. For the distance bidders
-        (``warped``, ``marginal``, ``path_time``) this is relative to the
-        mission scale, so results do not depend on the units; for other
-        bidders it is absolute unless they define ``bid_scale``.
+        tie; ties go to the lower agent index. At least 0 and below
+        :data:`~mrta_opt.consensus.options.MAX_TIE_EPS` (a whole bid scale).
+        For the distance bidders (``warped``, ``marginal``, ``path_time``)
+        this is relative to the mission scale, so results do not depend on
+        the units; for other bidders it is absolute unless they define
+        ``bid_scale``.
     patience : int, optional
         Quiet rounds needed to declare convergence; default the graph's
         diameter (at least 1), the rounds news needs to cross the network.
+        At most :data:`~mrta_opt.consensus.options.MAX_ROUNDS`, and refused by
+        :meth:`run` above its ``max_iterations``.
     comm_range : float, optional
         Radius of the ``"geometric"`` graph.
     release_reset : {"own", "all"}
@@ -105,10 +116,12 @@ class CbbaEngine:
     improve_rounds : int
         Round cap of Phase 3 (default 100).
     improve_messages : int, optional
-        Phase-3 message budget (see :class:`~mrta_opt.consensus.trading.Improver`).
+        Phase-3 message budget (see :class:`~mrta_opt.consensus.trading.Improver`);
+        refused with ``improve="none"`` or ``"route"``, which send no message.
     improve_options : dict, optional
-        ``chains`` (bool, default True), ``attempts`` and ``patience`` (the
-        neighbourhood search of ``"search"``); see
+        ``chains`` (bool, default True), ``chain_tasks``, ``attempts`` and
+        ``patience`` (the neighbourhood search of ``"search"``); a key the
+        ``improve`` mode ignores is refused, see
         :func:`~mrta_opt.consensus.trading.check_improve_options`.
     """
 
@@ -132,18 +145,16 @@ class CbbaEngine:
         w = "cbba"
         improve = check_choice(w, "improve", improve, IMPROVE_MODES)
         improve_rounds = check_int(w, "improve_rounds", improve_rounds, minimum=1)
-        improve_messages = check_int(
-            w, "improve_messages", improve_messages, minimum=0, allow_none=True
-        )
-        self.improve_messages = improve_messages
-        self.improve_options = check_improve_options(improve_options)
+        self.improve_messages = check_improve_messages(improve_messages, improve)
+        self.improve_options = check_improve_options(improve_options, improve)
         drop_prob = check_number(w, "drop_prob", drop_prob, low=0.0, high=1.0, high_open=True)
-        tie_eps = check_number(w, "tie_eps", tie_eps, low=0.0)
-        patience = check_int(w, "patience", patience, minimum=1, allow_none=True)
+        tie_eps = check_tie_eps(tie_eps)
+        patience = check_patience(patience)
         seed = check_int(w, "seed", seed, minimum=0, allow_none=True)
         if comm_range is not None:
             comm_range = check_number(w, "comm_range", comm_range, low=0.0)
         release_reset = check_choice(w, "release_reset", release_reset, ("own", "all"))
+        check_graph_options(graph, comm_range)
         if bidder_options is not None and not (
             isinstance(bidder_options, dict) and all(isinstance(k, str) for k in bidder_options)
         ):
@@ -194,7 +205,7 @@ class CbbaEngine:
             self.graph_spec, problem, comm_range=self.comm_range
         )
         self.patience = self._patience_opt or max(1, self.graph.diameter)
-        self.state = AgentState.empty(problem) if warm is None else _warm_state(problem, warm)
+        self.state = AgentState.empty(problem) if warm is None else check_warm_state(problem, warm)
         self.scale = problem.diagonal
         # a run bids with its own copy of the bidder (its memory), so one bidder serves many runs
         self.bidder = run_bidder(self._bidder, problem.n_agents, problem.n_tasks)
@@ -240,17 +251,23 @@ class CbbaEngine:
 
     def agreed(self) -> bool:
         """All agents hold identical winning bids and winners."""
-        y, z = self.state.y, self.state.z
+        s = self._state()
+        y, z = s.y, s.z
         return bool((y == y[:1]).all() and (z == z[:1]).all())
 
     def assignment(self) -> NDArray[np.intp]:
         """Lowest agent holding each task in its bundle (``-1``: none)."""
-        return bundle_owners(self.state)[0]
+        return bundle_owners(self._state())[0]
 
     def paths(self) -> tuple[tuple[int, ...], ...]:
         """Every agent's current path (may conflict before convergence)."""
-        s = self.state
+        s = self._state()
         return tuple(tuple(int(t) for t in s.path[i, : s.length[i]]) for i in range(s.length.size))
+
+    def _state(self) -> AgentState:
+        """The agents' state, once ``reset`` has made one."""
+        _ = self.problem  # raises before reset
+        return self.state
 
     # -- phase 3 -----------------------------------------------------------------
     @property
@@ -331,7 +348,7 @@ class CbbaEngine:
 
         Once consensus has converged (or :meth:`start_improvement` was
         called) with ``improve`` set, a step is one round of Phase 3 instead
-        (no bid requests; ``bids`` is ignored).
+        (no bid requests; ``bids`` given to it are refused).
 
         Parameters
         ----------
@@ -348,7 +365,7 @@ class CbbaEngine:
             :class:`TradeStepResult` (trades, messages, routes, cost change,
             status); ``result.phase`` is ``"consensus"`` or ``"improve"``.
         """
-        return drive(self.step_requests(bids), self.bidder.bid)
+        return drive(self._round(bids, self.bidder), self.bidder.bid)
 
     def step_requests(
         self, bids: Bids | ArrayLike | None = None
@@ -364,7 +381,18 @@ class CbbaEngine:
         Phase-3 round yields no request: the coroutine returns its
         :class:`TradeStepResult` at once.
         """
+        return self._round(bids, "the answer to a CbbaEngine.step_requests request")
+
+    def _round(
+        self, bids: Bids | ArrayLike | None, who: object
+    ) -> Generator[LocalView, Bids | ArrayLike, StepResult | TradeStepResult]:
+        """One round as a coroutine; ``who`` answers its requests (named when they are bad)."""
         if self.improve != "none" and (self.converged or self._improver is not None):
+            if bids is not None:
+                raise InvalidOptionError(
+                    "CbbaEngine.step: bids are given in a Phase-3 round, which takes none "
+                    "(consensus has ended; call step() without bids)"
+                )
             self.start_improvement()
             return self._improve_step()
         p, s = self.problem, self.state
@@ -377,7 +405,7 @@ class CbbaEngine:
         added, picks = yield from bundle_steps(
             p, s, round_=self.round, scale=self.scale, eps=self.eps, fixed=fixed,
             recompute=fixed is None and bool(self.bidder.recompute),
-            who=self.bidder if fixed is None else "bids given to CbbaEngine.step",
+            who=who if fixed is None else "bids given to CbbaEngine.step",
             record_bids=self.message == "bid_report",
         )  # fmt: skip
         report = bid_report(p, s) if self.message == "bid_report" else None
@@ -424,11 +452,14 @@ class CbbaEngine:
         """Step until converged or ``max_iterations`` rounds; return valid routes.
 
         A capped run has status ``not_converged`` and routes made valid as
-        described in :mod:`mrta_opt.consensus.allocation`. With ``improve``
+        described in :mod:`mrta_opt.consensus.allocation`. ``max_iterations``
+        is at most :data:`~mrta_opt.consensus.options.MAX_ROUNDS` and, before
+        convergence, not below an explicit ``patience``. With ``improve``
         set, Phase 3 then runs on those routes until a local optimum or
         ``improve_rounds`` more rounds.
         """
-        check_int("cbba", "max_iterations", max_iterations, minimum=1)
+        ended = self._problem is None or self.converged  # (refused below) or none awaited
+        check_round_cap(max_iterations, None if ended else self._patience_opt)
         if self._problem is None:
             raise RuntimeError("call reset(problem) first")
         while not self.converged and self.round < max_iterations and self._improver is None:
@@ -487,23 +518,6 @@ class CbbaEngine:
             if r.phase == "consensus" and r.changed.any():
                 return r.round
         return 0
-
-
-def _warm_state(problem: Problem, warm: AgentState) -> AgentState:
-    """A copy of ``warm`` after checking it fits ``problem`` (see ``CbbaEngine.reset``)."""
-    n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
-    if not isinstance(warm, AgentState):
-        raise InvalidOptionError(f"cbba: warm must be an AgentState, got {type(warm).__name__}")
-    shapes = {"y": (n_a, n_t), "z": (n_a, n_t), "s": (n_a, n_a), "bundle": (n_a, cap)}
-    for name, shape in shapes.items():
-        if getattr(warm, name).shape != shape:
-            raise InvalidOptionError(
-                f"cbba: warm state {name} has shape {getattr(warm, name).shape}, expected "
-                f"{shape} for {problem!r}"
-            )
-    if (warm.length > problem.route_limits).any():
-        raise InvalidOptionError("cbba: warm state holds a bundle above its agent's capacity")
-    return warm.copy()
 
 
 def _checked_message(bidder: Bidder, message: Any) -> str:

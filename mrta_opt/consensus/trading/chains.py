@@ -306,12 +306,13 @@ def _long_chains(S, M, E, K, own, ag, adj, wanted, tol, max_tasks) -> list[RawGr
     ``y`` enters an agent with room (``E``). Each end ``y`` and length keeps
     its best path only; paths that visit an owner twice, or whose
     coordinator (the lowest member linked to all others) is not looking,
-    are dropped.
+    are dropped. A chain of ``j`` tasks has ``j`` distinct owners and hands the last task
+    to one more agent, so lengths beyond ``len(ag) - 1`` find nothing and are not tried.
     """
     out: list[RawGroupMove] = []
     V = S.copy()
     preds: list[np.ndarray] = []
-    for j in range(2, max_tasks + 1):
+    for j in range(2, min(max_tasks, len(ag) - 1) + 1):
         tot = V[:, None] + M
         pred = np.argmax(tot, axis=0)
         V = tot[pred, np.arange(len(K))]
