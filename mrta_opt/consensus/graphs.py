@@ -124,7 +124,12 @@ def _min_connecting_range(points: NDArray[np.float64]) -> float:
 
 
 def _as_adjacency(spec: Any, n: int) -> NDArray[np.bool_]:
-    adj = np.asarray(spec)
+    try:
+        adj = np.asarray(spec)
+    except ValueError:  # ragged rows
+        raise InvalidGraphError(
+            f"graph: adjacency matrix must be rectangular ({n}, {n}); its rows differ in length"
+        ) from None
     if adj.shape != (n, n):
         raise InvalidGraphError(
             f"graph: adjacency matrix must have shape ({n}, {n}), got {adj.shape}"

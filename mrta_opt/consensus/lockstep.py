@@ -14,6 +14,7 @@ from typing import Any
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus.engine import CbbaEngine
 from mrta_opt.consensus.results import StepResult, TradeStepResult
+from mrta_opt.errors import InvalidBidError, InvalidOptionError
 
 __all__ = ["step_many"]
 
@@ -37,7 +38,22 @@ def step_many(
     list of StepResult or TradeStepResult
         One per engine, in order (a :class:`TradeStepResult` for an engine in
         Phase 3, which makes no requests).
+
+    Raises
+    ------
+    InvalidOptionError
+        For an entry of ``engines`` that is not a :class:`CbbaEngine`, or an
+        ``answer`` that is not callable.
+    InvalidBidError
+        For an ``answer`` that returns another number of bids than requests.
     """
+    for k, e in enumerate(engines):
+        if not isinstance(e, CbbaEngine):
+            raise InvalidOptionError(
+                f"step_many: engines[{k}] is {type(e).__name__}, expected a CbbaEngine"
+            )
+    if not callable(answer):
+        raise InvalidOptionError(f"step_many: answer must be callable, got {answer!r}")
     gens = [e.step_requests() for e in engines]
     results: list[StepResult | TradeStepResult | None] = [None] * len(gens)
     pending: dict[int, LocalView] = {}
@@ -49,8 +65,9 @@ def step_many(
     while pending:
         keys = list(pending)
         outs = answer([(k, pending[k]) for k in keys])
-        if len(outs) != len(keys):
-            raise ValueError(f"answer returned {len(outs)} bids for {len(keys)} requests")
+        if not hasattr(outs, "__len__") or len(outs) != len(keys):
+            got = len(outs) if hasattr(outs, "__len__") else type(outs).__name__
+            raise InvalidBidError(f"step_many: answer returned {got} bids for {len(keys)} requests")
         pending = {}
         for k, out in zip(keys, outs):
             try:

@@ -136,6 +136,9 @@ def bundle_steps(
         vals = fixed.values[rows]
         prio = vals if fixed.priority is None else fixed.priority[rows]
         recompute = False
+        # fixed bids stay in the bundle once taken, where the lazy checks below never
+        # look: check every row that bids, once, before any is used
+        _check(vals, prio, state.in_bundle[rows], who)
     else:
         vals, prio = yield from _ask(problem, state, rows, round_, 0, scale, who)
     if record_bids:

@@ -29,7 +29,9 @@ from numpy.typing import NDArray
 from mrta_opt.consensus.engine import CbbaEngine
 from mrta_opt.consensus.graphs import CommGraph
 from mrta_opt.consensus.results import CbbaResult
+from mrta_opt.errors import InvalidOptionError, InvalidSolutionError
 from mrta_opt.problem import Problem
+from mrta_opt.registry import check_int, check_number
 from mrta_opt.solution import Status
 
 __all__ = ["AGREEMENT_ROUND_CAP", "CostAgreement", "agree_on_cheapest", "run_portfolio"]
@@ -98,15 +100,44 @@ def agree_on_cheapest(
     CostAgreement
         The totals, the run chosen (lowest total, ties to the lower index)
         and the flood's accounting.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a ``graph`` that is not a :class:`CommGraph`, ``drop_prob``
+        outside ``[0, 1)`` or ``max_rounds`` below 1.
+    InvalidSolutionError
+        For ``route_costs`` that are not real numbers of that shape, or hold
+        one that is not finite (an infinite total would win the comparison).
+    ValueError
+        For a ``drop_prob > 0`` without an ``rng``.
     """
-    costs = np.asarray(route_costs, dtype=np.float64)
-    if costs.ndim != 2 or costs.shape[1] < 1:
-        raise ValueError(f"route_costs must be (n_agents, n_runs), got shape {costs.shape}")
+    w = "agree_on_cheapest"
+    if not isinstance(graph, CommGraph):
+        raise InvalidOptionError(f"{w}: graph must be a CommGraph, got {type(graph).__name__}")
+    drop_prob = check_number(w, "drop_prob", drop_prob, low=0.0, high=1.0, high_open=True)
+    max_rounds = check_int(w, "max_rounds", max_rounds, minimum=1)
+    try:
+        costs = np.asarray(route_costs, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InvalidSolutionError(
+            f"{w}: route_costs must be a real (n_agents, n_runs) array, got "
+            f"{type(route_costs).__name__}"
+        ) from None
+    if costs.ndim != 2 or costs.shape[1] < 1 or costs.shape[0] != graph.n_agents:
+        raise InvalidSolutionError(
+            f"{w}: route_costs must be (n_agents, n_runs) = ({graph.n_agents}, n_runs >= 1) for "
+            f"a graph of {graph.n_agents} agents, got shape {costs.shape}"
+        )
+    if not np.isfinite(costs).all():
+        i, k = np.argwhere(~np.isfinite(costs))[0].tolist()
+        raise InvalidSolutionError(
+            f"{w}: route_costs[{i}, {k}] is {costs[i, k].item()!r}; every route cost must be "
+            "a finite number"
+        )
     n_agents, n_runs = costs.shape
-    if n_agents != graph.n_agents:
-        raise ValueError(f"route_costs has {n_agents} rows for a graph of {graph.n_agents} agents")
     if drop_prob > 0 and rng is None:
-        raise ValueError("agree_on_cheapest: a drop_prob > 0 needs an rng")
+        raise ValueError(f"{w}: a drop_prob > 0 needs an rng")
     known = np.eye(n_agents, dtype=bool)  # known[i, j]: agent i holds agent j's costs
     rounds = messages = delivered = 0
     message_bytes = 0
@@ -165,8 +196,10 @@ def run_portfolio(
         flood's ``agreement_rounds``, ``agreement_messages``,
         ``agreement_message_bytes`` and ``agreement_complete``.
     """
-    if not engines:
-        raise ValueError("run_portfolio needs at least one engine")
+    if not engines or not all(isinstance(e, CbbaEngine) for e in engines):
+        raise InvalidOptionError(
+            f"run_portfolio: engines must be a non-empty sequence of CbbaEngine, got {engines!r}"
+        )
     results = [engine.reset(problem).run(max_iterations) for engine in engines]
     costs = np.array(
         [[problem.route_cost(i, r.routes[i]) for r in results] for i in range(problem.n_agents)],

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.routing import (
     insertion_advance,
@@ -19,7 +20,7 @@ from mrta_opt.routing import (
     path_edges,
 )
 
-__all__ = ["NO_AGENT", "AgentState", "route_lengths"]
+__all__ = ["NO_AGENT", "AgentState", "check_warm_state", "route_lengths"]
 
 NO_AGENT = -1  # "none" in z: no winner known
 
@@ -193,3 +194,68 @@ class AgentState:
         self.delta[rows] = np.minimum(inner, append)
         self.edges[rows] = path_edges(problem, pth[:, :w], rows, self.edges.shape[1])
         self.blocked[rows] = np.where(self.in_bundle[rows], np.inf, 0.0)
+
+
+def check_warm_state(problem: Problem, warm: AgentState) -> AgentState:
+    """A copy of ``warm`` after checking it fits ``problem`` (see ``CbbaEngine.reset``).
+
+    Raises
+    ------
+    InvalidOptionError
+        Naming the array and the offending entry, for a state that is not an
+        :class:`AgentState`, arrays of the wrong shape or type, a NaN or
+        ``-inf`` winning bid, a NaN timestamp, a winner that is not an agent
+        (or ``-1``), a bundle length outside ``0 ..`` the agent's capacity,
+        bundle or path slots that are not the agent's tasks followed by
+        ``-1`` padding, a task twice in one bundle, a path that does not hold
+        its bundle's tasks, or ``in_bundle`` that disagrees with the bundle.
+    """
+    n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
+    if not isinstance(warm, AgentState):
+        raise InvalidOptionError(f"cbba: warm must be an AgentState, got {type(warm).__name__}")
+    shapes = {
+        "y": (n_a, n_t), "z": (n_a, n_t), "s": (n_a, n_a), "bundle": (n_a, cap),
+        "path": (n_a, cap), "length": (n_a,), "in_bundle": (n_a, n_t),
+    }  # fmt: skip
+    kinds = {"y": "fiu", "z": "iu", "s": "fiu", "bundle": "iu", "path": "iu", "length": "iu"}
+    for name, shape in shapes.items():
+        arr = getattr(warm, name)
+        if not isinstance(arr, np.ndarray) or arr.shape != shape:
+            raise InvalidOptionError(
+                f"cbba: warm state {name} has shape {np.shape(arr)}, expected "
+                f"{shape} for {problem!r}"
+            )
+        if arr.dtype.kind not in kinds.get(name, "b"):
+            raise InvalidOptionError(f"cbba: warm state {name} holds {arr.dtype} values")
+
+    def refuse(name: str, bad: NDArray[np.bool_], expected: str) -> None:
+        if bad.any():
+            at = tuple(int(k) for k in np.argwhere(bad)[0])
+            shown = at[0] if len(at) == 1 else at
+            value = getattr(warm, name)[at].item()
+            raise InvalidOptionError(
+                f"cbba: warm state {name} holds {value!r} at {shown}; expected {expected}"
+            )
+
+    refuse("y", np.isnan(warm.y) | np.isneginf(warm.y), "a real number or +inf")
+    refuse("s", np.isnan(warm.s), "a round number")
+    refuse("z", (warm.z < NO_AGENT) | (warm.z >= n_a), f"an agent -1..{n_a - 1}")
+    limit = problem.route_limits
+    refuse("length", (warm.length < 0) | (warm.length > limit), "0 .. the agent's capacity")
+    used = np.arange(cap)[None, :] < warm.length[:, None]
+    for name in ("bundle", "path"):
+        arr = getattr(warm, name)
+        refuse(name, used & ((arr < 0) | (arr >= n_t)), f"a task 0..{n_t - 1}")
+        refuse(name, ~used & (arr != -1), "-1 past the bundle's length")
+    member = np.zeros((n_a, n_t + 1), dtype=np.intp)  # column n_t counts the -1 padding
+    np.add.at(member, (np.repeat(np.arange(n_a), cap), warm.bundle.reshape(-1)), 1)
+    twice = np.argwhere(member[:, :n_t] > 1)
+    if twice.size:
+        a, t = twice[0].tolist()
+        raise InvalidOptionError(f"cbba: warm state bundle of agent {a} holds task {t} twice")
+    refuse("in_bundle", (member[:, :n_t] > 0) != warm.in_bundle, "the bundle's membership")
+    on_path = np.zeros((n_a, n_t + 1), dtype=bool)
+    on_path[np.repeat(np.arange(n_a), cap), warm.path.reshape(-1)] = True
+    missing = used & ~np.take_along_axis(on_path, warm.bundle, axis=1)
+    refuse("bundle", missing, "a task that is also on the agent's path")
+    return warm.copy()
