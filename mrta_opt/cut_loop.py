@@ -26,7 +26,6 @@ registered method is :mod:`mrta_opt.algorithms.milp`;
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from dataclasses import dataclass, field
@@ -47,7 +46,7 @@ from mrta_opt.formulation.decode import Decoded
 from mrta_opt.formulation.model import MilpModel
 from mrta_opt.formulation.scale import milp_unit
 from mrta_opt.heuristics.insertion import sequential_greedy
-from mrta_opt.heuristics.local_search import improve_routes
+from mrta_opt.heuristics.local_search import MAX_PASSES, improve_routes
 from mrta_opt.milp_options import FORMULATION_CHOICES, SP_FORMULATION
 from mrta_opt.problem import Problem
 from mrta_opt.routing import insertion_costs
@@ -99,9 +98,6 @@ START_SHARE = 0.25
 #: again (measured on 5 x 50 to 5 x 400 worlds); the first pass is predicted so
 _PASS_EVALUATIONS_PER_TASK = 1.5
 
-#: the local search's own pass limit (``improve_routes(max_passes=...)``), kept
-#: when its passes are run one at a time against a deadline
-_LOCAL_SEARCH_PASSES: int = inspect.signature(improve_routes).parameters["max_passes"].default
 
 #: an offered allocation replaces the incumbent only when cheaper by this fraction
 _IMPROVE_TOL = 1e-12
@@ -203,7 +199,7 @@ def improve_until(problem: Problem, routes: Routes, stop: float | None) -> Route
     t0 = time.perf_counter()
     insertion_costs(problem, [list(r) for r in routes])
     expected = (time.perf_counter() - t0) * _PASS_EVALUATIONS_PER_TASK * problem.n_tasks
-    for _ in range(_LOCAL_SEARCH_PASSES):
+    for _ in range(MAX_PASSES):  # the local search's own pass limit, kept pass by pass
         start = time.perf_counter()
         if start + expected > stop:
             break

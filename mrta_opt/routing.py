@@ -17,9 +17,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.problem import Problem
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.problem import Problem, require_problem
+from mrta_opt.registry import check_int
 
 __all__ = [
+    "MAX_PATH_WIDTH",
     "insert_at",
     "insertion_advance",
     "insertion_cost_table",
@@ -28,17 +31,110 @@ __all__ = [
     "insertion_values",
     "path_array",
     "path_edges",
+    "unchecked_insertion_costs",
 ]
 
 
+#: widest padded path :func:`path_array` makes: a path holds each task at most once, and a
+#: world of a million tasks would need terabytes for its task-to-task distances alone
+MAX_PATH_WIDTH = 10**6
+
+
+def _is_index(value: Any) -> bool:
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+_PLAIN = (list, tuple)  # sequences checked without the slower abstract-class test
+
+
 def path_array(paths: Sequence[Sequence[int]], width: int | None = None) -> NDArray[np.intp]:
-    """Pad ``paths`` into an ``(n_paths, width)`` int array filled with ``-1``."""
+    """Pad ``paths`` into an ``(n_paths, width)`` int array filled with ``-1``.
+
+    Raises
+    ------
+    InvalidOptionError
+        For ``paths`` that are not sequences of task indices (ints >= 0, not
+        bools), or a ``width`` that is not an int in ``0 ..``
+        :data:`MAX_PATH_WIDTH`.
+    """
+    return _padded(paths, width, "path_array")
+
+
+def _padded(paths: Any, width: Any, where: str) -> NDArray[np.intp]:
+    """:func:`path_array`, its errors naming ``where``."""
+    if width is not None:
+        width = check_int(where, "width", width, minimum=0, maximum=MAX_PATH_WIDTH)
+    if type(paths) not in _PLAIN and (
+        isinstance(paths, (str, bytes)) or not isinstance(paths, Sequence)
+    ):  # fmt: skip
+        raise InvalidOptionError(f"{where}: paths must be a sequence of paths, got {paths!r}")
+    for i, p in enumerate(paths):
+        if type(p) not in _PLAIN and (
+            isinstance(p, (str, bytes)) or not isinstance(p, (Sequence, np.ndarray))
+        ):  # fmt: skip
+            raise InvalidOptionError(f"{where}: paths[{i}] must be a sequence of tasks, got {p!r}")
+        # the common case first, fast: a list or tuple of Python ints >= 0
+        if not (all(type(t) is int for t in p) and (not p or min(p) >= 0)):
+            for t in p:
+                if not (_is_index(t) and t >= 0):
+                    raise InvalidOptionError(
+                        f"{where}: paths[{i}] holds {t!r}; a task index is an int >= 0"
+                    )
+    return _pad(paths, width)
+
+
+def _pad(paths: Sequence[Sequence[int]], width: int | None = None) -> NDArray[np.intp]:
+    """:func:`path_array` of paths already known to be task indices."""
     longest = max((len(p) for p in paths), default=0)
     width = longest if width is None else max(width, longest)
     out = np.full((len(paths), width), -1, dtype=np.intp)
     for i, p in enumerate(paths):
         out[i, : len(p)] = p
     return out
+
+
+def _checked_paths(
+    where: str, problem: Problem, paths: Any, agents: Any
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """``paths`` as a padded 2-D int array and ``agents`` as indices, both checked.
+
+    The checks are reductions over the paths, far cheaper than the tables built from them.
+    """
+    require_problem(where, problem)
+    if isinstance(paths, np.ndarray):
+        if paths.dtype.kind not in "iu" or paths.ndim not in (1, 2):
+            raise InvalidOptionError(
+                f"{where}: paths must be an int array of shape (n_paths, width) padded with -1, "
+                f"got {paths.dtype} values of shape {paths.shape}"
+            )
+        arr = np.asarray(paths, dtype=np.intp)
+        arr = arr.reshape(-1, 1) if arr.ndim == 1 else arr
+        given = True
+    else:
+        arr = _padded(paths, None, where)  # tasks >= 0, padded at the end
+        given = False
+    n_paths, n_t = arr.shape[0], problem.n_tasks
+    if arr.size and (given or arr.max() >= n_t):
+        bad = (arr < -1) | (arr >= n_t)
+        bad[:, 1:] |= (arr[:, 1:] >= 0) & (arr[:, :-1] < 0)  # a task after padding
+        if bad.any():
+            r, q = np.argwhere(bad)[0].tolist()
+            raise InvalidOptionError(
+                f"{where}: paths[{r}, {q}] is {int(arr[r, q])}; expected a task 0..{n_t - 1}, "
+                "with -1 only as padding after the path's tasks"
+            )
+    if agents is None:
+        return arr, np.arange(n_paths)
+    idx = np.asarray(agents)
+    n_a = problem.n_agents
+    if idx.dtype.kind not in "iu" or idx.shape != (n_paths,) or (
+        n_paths and not (idx.min() >= 0 and idx.max() < n_a)
+    ):  # fmt: skip
+        raise InvalidOptionError(
+            f"{where}: agents must be {n_paths} agent indices in 0..{n_a - 1}, one per path, "
+            f"got {agents!r}"
+        )
+    return arr, idx.astype(np.intp, copy=False)
 
 
 def insertion_costs(
@@ -65,14 +161,45 @@ def insertion_costs(
     position : ndarray of int, shape (n_paths, n_tasks)
         Path position achieving ``delta`` (the task goes before the task
         now at that position; the path length means appending).
+
+    Raises
+    ------
+    InvalidOptionError
+        For paths that are not task indices of ``problem`` (ints, not bools,
+        ``0 .. n_tasks - 1``, ``-1`` only as trailing padding of an array), or
+        ``agents`` that are not one agent index of ``problem`` per path.
     """
-    arr = np.asarray(paths, dtype=np.intp) if isinstance(paths, np.ndarray) else path_array(paths)
+    arr, agent_idx = _checked_paths("insertion_costs", problem, paths, agents)
+    return _cheapest(problem, arr, agent_idx)
+
+
+def unchecked_insertion_costs(
+    problem: Problem,
+    paths: Sequence[Sequence[int]] | NDArray[np.intp],
+    agents: Sequence[int] | NDArray[np.intp] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """:func:`insertion_costs` without its argument checks, for loops over valid paths.
+
+    The heuristics call it on paths they built or checked themselves, once
+    per step, where the checks would cost a noticeable share of the step.
+    Bad paths or agents give wrong numbers or numpy errors here: use
+    :func:`insertion_costs` for anything given from outside.
+    """
+    arr = np.asarray(paths, dtype=np.intp) if isinstance(paths, np.ndarray) else _pad(paths)
+    arr = arr.reshape(-1, 1) if arr.ndim == 1 else arr
+    agent_idx = np.arange(arr.shape[0]) if agents is None else np.asarray(agents, dtype=np.intp)
+    return _cheapest(problem, arr, agent_idx)
+
+
+def _cheapest(
+    problem: Problem, arr: NDArray[np.intp], agent_idx: NDArray[np.intp]
+) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """:func:`insertion_costs` of a 2-D padded ``arr`` and ``agent_idx``."""
     n_paths, n_t = arr.shape[0], problem.n_tasks
     if n_paths == 0 or n_t == 0:
         shape = (n_paths, n_t)
         return np.full(shape, np.inf), np.zeros(shape, dtype=np.intp)
-    arr = arr.reshape(n_paths, -1)
-    delta_q = insertion_cost_table(problem, arr, agents)
+    delta_q = _cost_table(problem, arr, agent_idx)
     position = np.argmin(delta_q, axis=1)
     delta = np.take_along_axis(delta_q, position[:, None, :], axis=1)[:, 0, :]
     on_path = np.zeros((n_paths, n_t), dtype=bool)
@@ -101,14 +228,22 @@ def insertion_cost_table(
         position ``q`` of path ``r`` (``q`` equal to the path length appends);
         positions past a path's end are ``inf``. Tasks already on the path
         are not masked here.
+
+    Raises
+    ------
+    InvalidOptionError
+        As :func:`insertion_costs`.
     """
-    arr = np.asarray(paths, dtype=np.intp) if isinstance(paths, np.ndarray) else path_array(paths)
-    n_paths = arr.shape[0]
-    agent_idx = np.arange(n_paths) if agents is None else np.asarray(agents, dtype=np.intp)
+    arr, agent_idx = _checked_paths("insertion_cost_table", problem, paths, agents)
+    return _cost_table(problem, arr, agent_idx)
+
+
+def _cost_table(
+    problem: Problem, arr: NDArray[np.intp], agent_idx: NDArray[np.intp]
+) -> NDArray[np.float64]:
+    """:func:`insertion_cost_table` of checked 2-D ``arr`` and ``agent_idx`` (the kernels' own)."""
+    n_paths, width = arr.shape
     n_t = problem.n_tasks
-    if arr.ndim != 2:
-        arr = arr.reshape(n_paths, -1)
-    width = arr.shape[1]
     if n_paths == 0 or n_t == 0:
         return np.full((n_paths, width + 1, n_t), np.inf)
     dat = problem.agent_task_dist
@@ -139,8 +274,17 @@ def insertion_cost_table(
 
 
 def insert_at(path: Sequence[int], task: int, position: int) -> tuple[int, ...]:
-    """Return ``path`` with ``task`` inserted before index ``position``."""
+    """Return ``path`` with ``task`` inserted before index ``position``.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a ``task`` that is not an int >= 0, or a ``position`` that is
+        not an int in ``0 .. len(path)``.
+    """
     p = tuple(path)
+    check_int("insert_at", "task", task, minimum=0)
+    check_int("insert_at", "position", position, minimum=0, maximum=len(p))
     return (*p[:position], task, *p[position:])
 
 
@@ -182,7 +326,7 @@ def insertion_values(
     """``inner, append`` of the value-only kernel for padded ``paths`` (``inf`` on the path)."""
     arr = paths.reshape(paths.shape[0], -1)
     n_paths, n_t = arr.shape[0], problem.n_tasks
-    table = insertion_cost_table(problem, arr, agents)
+    table = _cost_table(problem, arr, agents)
     lengths = (arr >= 0).sum(axis=1)
     rows = np.arange(n_paths)
     append = table[rows, lengths]

@@ -15,8 +15,9 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.problem import Problem
-from mrta_opt.routing import insert_at, insertion_costs
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.problem import Problem, require_problem
+from mrta_opt.routing import insert_at, unchecked_insertion_costs
 
 __all__ = ["ScoreFunction", "sequential_greedy"]
 
@@ -49,11 +50,20 @@ def sequential_greedy(
     -------
     tuple of tuple of int
         One route per agent, every task assigned.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a ``score`` that is not callable, or that returns anything but
+        ``n_tasks`` real numbers (NaN included) for an agent.
     """
-    score = score or _negative_insertion_cost
+    require_problem("sequential_greedy", problem)
+    if score is not None and not callable(score):
+        raise InvalidOptionError(f"sequential_greedy: score must be callable, got {score!r}")
+    score = _negative_insertion_cost if score is None else _checked(score)
     n_a, n_t, lim = problem.n_agents, problem.n_tasks, problem.route_limits
     paths: list[tuple[int, ...]] = [() for _ in range(n_a)]
-    delta, position = insertion_costs(problem, paths)
+    delta, position = unchecked_insertion_costs(problem, paths)
     scores = np.vstack([score(problem, a, (), delta[a]) for a in range(n_a)])
     taken = np.zeros(n_t, dtype=bool)
     for _ in range(n_t):
@@ -66,7 +76,30 @@ def sequential_greedy(
             raise RuntimeError("sequential greedy found no feasible insertion")
         paths[agent] = insert_at(paths[agent], task, int(position[agent, task]))
         taken[task] = True
-        row_delta, row_pos = insertion_costs(problem, [paths[agent]], [agent])
+        row_delta, row_pos = unchecked_insertion_costs(problem, [paths[agent]], [agent])
         delta[agent], position[agent] = row_delta[0], row_pos[0]
         scores[agent] = score(problem, agent, paths[agent], delta[agent])
     return tuple(paths)
+
+
+def _checked(score: ScoreFunction) -> ScoreFunction:
+    """``score``, refusing any answer that is not ``n_tasks`` real numbers (``+-inf`` allowed)."""
+
+    def checked(
+        problem: Problem, agent: int, path: tuple[int, ...], delta: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        out = score(problem, agent, path, delta)
+        arr = np.asarray(out)
+        if arr.shape != (problem.n_tasks,) or arr.dtype.kind not in "fiu":
+            raise InvalidOptionError(
+                f"sequential_greedy: score returned {arr.dtype} values of shape {arr.shape} "
+                f"for agent {agent}; expected {problem.n_tasks} real numbers, one per task"
+            )
+        if arr.dtype.kind == "f" and np.isnan(arr).any():
+            task = int(np.flatnonzero(np.isnan(arr))[0])
+            raise InvalidOptionError(
+                f"sequential_greedy: score returned NaN for agent {agent}, task {task}"
+            )
+        return out
+
+    return checked

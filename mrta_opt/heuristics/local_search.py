@@ -12,10 +12,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from mrta_opt.problem import Problem
-from mrta_opt.routing import insertion_costs
+from mrta_opt.problem import Problem, require_problem
+from mrta_opt.registry import check_int
+from mrta_opt.routing import unchecked_insertion_costs
+from mrta_opt.solution import check_routes, normalize_routes
 
-__all__ = ["improve_routes"]
+__all__ = ["MAX_PASSES", "improve_routes"]
+
+#: the improvement passes :func:`improve_routes` makes at most by default
+MAX_PASSES = 50
 
 Routes = tuple[tuple[int, ...], ...]
 _EPS = 1e-9
@@ -33,7 +38,7 @@ def _relocate(problem: Problem, paths: list[list[int]]) -> bool:
         without = path[:q] + path[q + 1 :]
         gain = before - problem.route_cost(a, without)
         trial = [p if b != a else without for b, p in enumerate(paths)]
-        delta, pos = insertion_costs(problem, trial)
+        delta, pos = unchecked_insertion_costs(problem, trial)
         full = np.array([len(p) >= lim[b] for b, p in enumerate(trial)])
         delta[full, t] = np.inf
         b = int(np.argmin(delta[:, t]))
@@ -130,7 +135,7 @@ def _tails(problem: Problem, paths: list[list[int]]) -> bool:
     return True
 
 
-def improve_routes(problem: Problem, routes: Routes, max_passes: int = 50) -> Routes:
+def improve_routes(problem: Problem, routes: Routes, max_passes: int = MAX_PASSES) -> Routes:
     """Improve a feasible allocation by relocate, swap and 2-opt moves.
 
     Parameters
@@ -138,16 +143,30 @@ def improve_routes(problem: Problem, routes: Routes, max_passes: int = 50) -> Ro
     problem : Problem
         The instance.
     routes : tuple of tuple of int
-        A feasible allocation (capacity respected).
+        A feasible allocation: one route per agent, every task once, capacity respected.
     max_passes : int
-        Upper limit on improvement passes.
+        Upper limit on improvement passes (at least 1).
 
     Returns
     -------
     tuple of tuple of int
         A feasible allocation no longer than ``routes``.
+
+    Raises
+    ------
+    InvalidSolutionError
+        For ``routes`` that are not a feasible allocation of ``problem``
+        (a route count other than the agents', a task index that is not an
+        integer or out of range, a task missing or visited twice, a route
+        above its agent's capacity).
+    InvalidOptionError
+        For ``max_passes`` that is not an int >= 1.
     """
-    paths = [list(r) for r in routes]
+    require_problem("improve_routes", problem)
+    max_passes = check_int("improve_routes", "max_passes", max_passes, minimum=1)
+    checked = normalize_routes(routes)
+    check_routes(problem, checked)
+    paths = [list(r) for r in checked]
     if problem.n_tasks == 0:
         return tuple(tuple(p) for p in paths)
     for _ in range(max_passes):
