@@ -72,7 +72,7 @@ def plot_eta_boxes(
     ``capacity`` keeps one capacity policy (``"loose"``, ``"tight"``).
     Rows with message loss are left out (see :func:`plot_eta_vs_loss`).
     """
-    from mrta_opt.solution import agent_color
+    from mrta_opt.plotting import agent_color
 
     ax = _axes(ax)
     d = _base_rows(_solved(df))
@@ -129,7 +129,7 @@ def _median_lines(
     ax: Axes, d: pd.DataFrame, x: str, y: str, *, by: str = "variant", band: bool = True
 ) -> list[str]:
     """One line of the median of ``y`` against ``x`` per value of ``by`` (p10-p90 band)."""
-    from mrta_opt.solution import agent_color
+    from mrta_opt.plotting import agent_color
 
     drawn = []
     for k, v in enumerate(dict.fromkeys(d[by])):
@@ -218,7 +218,7 @@ def plot_training_curves(
     DataFormatError
         For a run folder with neither file, or a line that is not numbers.
     """
-    from mrta_opt.solution import agent_color
+    from mrta_opt.plotting import agent_color
 
     ax = _axes(ax)
     for k, run in enumerate(runs):
