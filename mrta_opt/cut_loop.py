@@ -46,7 +46,7 @@ from mrta_opt.formulation.decode import Decoded
 from mrta_opt.formulation.model import MilpModel
 from mrta_opt.formulation.scale import milp_unit
 from mrta_opt.heuristics.insertion import sequential_greedy
-from mrta_opt.heuristics.local_search import MAX_PASSES, improve_routes
+from mrta_opt.heuristics.local_search import improve_until
 from mrta_opt.milp_options import FORMULATION_CHOICES, SP_FORMULATION
 from mrta_opt.problem import Problem
 from mrta_opt.routing import insertion_costs
@@ -60,7 +60,6 @@ __all__ = [
     "CutLoop",
     "SolverSetup",
     "capacity_tight",
-    "improve_until",
     "info",
     "mip_loop",
     "normalise",
@@ -90,13 +89,10 @@ SP_MAX_ROUTE = 8
 
 #: the start heuristic (greedy, then local-search passes) of a solve with a
 #: ``time_limit`` may use this share of it; the solver keeps the rest. A pass that
-#: would end past that share is not started (see :func:`improve_until`)
+#: would end past that share is not started
+#: (:func:`~mrta_opt.heuristics.local_search.improve_until`)
 START_SHARE = 0.25
 
-#: a local-search pass costs about this many insertion-cost evaluations per task:
-#: its relocate step makes one per task, swap, 2-opt* and 2-opt about half as many
-#: again (measured on 5 x 50 to 5 x 400 worlds); the first pass is predicted so
-_PASS_EVALUATIONS_PER_TASK = 1.5
 
 
 #: an offered allocation replaces the incumbent only when cheaper by this fraction
@@ -182,33 +178,6 @@ def relative_gap(cost: float, bound: float | None) -> float | None:
     if cost <= 0:
         return 0.0 if bound >= cost else math.inf
     return max(0.0, (cost - bound) / cost)
-
-
-def improve_until(problem: Problem, routes: Routes, stop: float | None) -> Routes:
-    """``improve_routes(problem, routes)``, with no pass started that would end past ``stop``.
-
-    Without ``stop`` (a ``time.perf_counter()`` value) this is exactly
-    ``improve_routes``. With it, the passes run one at a time, each only when
-    the time it is expected to take (the last pass's, or for the first one
-    :data:`_PASS_EVALUATIONS_PER_TASK` insertion-cost evaluations per task)
-    still fits before ``stop``; as long as every pass fits, the result is the
-    same as ``improve_routes``'s.
-    """
-    if stop is None:
-        return improve_routes(problem, routes)
-    t0 = time.perf_counter()
-    insertion_costs(problem, [list(r) for r in routes])
-    expected = (time.perf_counter() - t0) * _PASS_EVALUATIONS_PER_TASK * problem.n_tasks
-    for _ in range(MAX_PASSES):  # the local search's own pass limit, kept pass by pass
-        start = time.perf_counter()
-        if start + expected > stop:
-            break
-        better = improve_routes(problem, routes, max_passes=1)
-        expected = time.perf_counter() - start
-        if better == routes:  # a pass that moves nothing ends improve_routes too
-            break
-        routes = better
-    return routes
 
 
 def repair(problem: Problem, decoded: Decoded) -> Routes:
@@ -449,7 +418,8 @@ def start_loop(
     """Build and load the model, with a greedy + local-search incumbent.
 
     With a ``time_limit`` the local search stops before a pass that would
-    end past :data:`START_SHARE` of it (:func:`improve_until`).
+    end past :data:`START_SHARE` of it
+    (:func:`~mrta_opt.heuristics.local_search.improve_until`).
     """
     t0 = time.perf_counter()
     deadline = None if time_limit is None else t0 + float(time_limit)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import mrta_opt
-from mrta_opt import Solution, Status, cut_loop
+from mrta_opt import Solution, Status
 from mrta_opt.backends import write_model
 from mrta_opt.cut_loop import SolverSetup, start_loop
 from mrta_opt.errors import (
@@ -26,7 +26,7 @@ from mrta_opt.errors import (
 )
 from mrta_opt.export import write_routes_csv, write_vrplib
 from mrta_opt.heuristics.insertion import sequential_greedy
-from mrta_opt.heuristics.local_search import improve_routes
+from mrta_opt.heuristics.local_search import improve_routes, improve_until
 from mrta_opt.worlds import random_problem
 
 matplotlib.use("Agg")
@@ -232,8 +232,8 @@ def test_the_start_heuristic_is_unchanged_when_its_passes_fit():
     p = random_problem(3, 30, seed=2)
     greedy = sequential_greedy(p)
     far = time.perf_counter() + 600.0
-    assert cut_loop.improve_until(p, greedy, far) == improve_routes(p, greedy)
-    assert cut_loop.improve_until(p, greedy, None) == improve_routes(p, greedy)
+    assert improve_until(p, greedy, far) == improve_routes(p, greedy)
+    assert improve_until(p, greedy, None) == improve_routes(p, greedy)
     assert start_loop(p, "dfj", SolverSetup(), time_limit=600.0).incumbent == improve_routes(
         p, greedy
     )

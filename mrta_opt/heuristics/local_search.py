@@ -10,6 +10,8 @@ integer point into a strong incumbent, which prunes the solver's search.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from mrta_opt.problem import Problem, require_problem
@@ -17,10 +19,15 @@ from mrta_opt.registry import check_int
 from mrta_opt.routing import unchecked_insertion_costs
 from mrta_opt.solution import check_routes, normalize_routes
 
-__all__ = ["MAX_PASSES", "improve_routes"]
+__all__ = ["MAX_PASSES", "improve_routes", "improve_until"]
 
 #: the improvement passes :func:`improve_routes` makes at most by default
 MAX_PASSES = 50
+
+#: a local-search pass costs about this many insertion-cost evaluations per task:
+#: its relocate step makes one per task, swap, 2-opt* and 2-opt about half as many
+#: again (measured on 5 x 50 to 5 x 400 worlds); the first pass is predicted so
+_PASS_EVALUATIONS_PER_TASK = 1.5
 
 Routes = tuple[tuple[int, ...], ...]
 _EPS = 1e-9
@@ -179,3 +186,30 @@ def improve_routes(problem: Problem, routes: Routes, max_passes: int = MAX_PASSE
         if not moved:
             break
     return tuple(tuple(p) for p in paths)
+
+
+def improve_until(problem: Problem, routes: Routes, stop: float | None) -> Routes:
+    """``improve_routes(problem, routes)``, with no pass started that would end past ``stop``.
+
+    Without ``stop`` (a ``time.perf_counter()`` value) this is exactly
+    ``improve_routes``. With it, the passes run one at a time, each only when
+    the time it is expected to take (the last pass's, or for the first one
+    :data:`_PASS_EVALUATIONS_PER_TASK` insertion-cost evaluations per task)
+    still fits before ``stop``; as long as every pass fits, the result is the
+    same as ``improve_routes``'s.
+    """
+    if stop is None:
+        return improve_routes(problem, routes)
+    t0 = time.perf_counter()
+    unchecked_insertion_costs(problem, [list(r) for r in routes])
+    expected = (time.perf_counter() - t0) * _PASS_EVALUATIONS_PER_TASK * problem.n_tasks
+    for _ in range(MAX_PASSES):  # improve_routes's own pass limit, kept pass by pass
+        start = time.perf_counter()
+        if start + expected > stop:
+            break
+        better = improve_routes(problem, routes, max_passes=1)
+        expected = time.perf_counter() - start
+        if better == routes:  # a pass that moves nothing ends improve_routes too
+            break
+        routes = better
+    return routes
