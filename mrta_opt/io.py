@@ -14,7 +14,7 @@ from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, MrtaError
 from mrta_opt.files import atomic_write_text, read_regular_text
 from mrta_opt.problem import Problem, require_problem
-from mrta_opt.solution import BOUND_TOL, Solution, Status, normalize_routes
+from mrta_opt.solution import Solution, Status, bound_gap_error, normalize_routes
 
 __all__ = [
     "SCHEMA_VERSION",
@@ -274,20 +274,9 @@ def _parse_solution(doc: Any, where: str, problem: Problem | None) -> Solution:
 
 def _check_bound(cost: float, bound: float | None, gap: float | None, where: str) -> None:
     """A stored bound is a lower bound (<= cost) and the gap is the one it gives."""
-    if bound is not None and bound > cost * (1 + BOUND_TOL):
-        raise DataFormatError(f"{where}: lower bound {bound!r} is above the cost {cost!r}")
-    if gap is None:
-        return
-    if gap > 1:
-        raise DataFormatError(f"{where}: field 'gap' must be in [0, 1], got {gap!r}")
-    if bound is None:
-        raise DataFormatError(f"{where}: a gap ({gap!r}) needs a bound; 'bound' is null")
-    want = 0.0 if cost <= 0 else max(0.0, (cost - bound) / cost)
-    if abs(gap - want) > 1e-9 + 1e-6 * want:
-        raise DataFormatError(
-            f"{where}: gap {gap!r} does not match cost {cost!r} and bound {bound!r} "
-            f"(expected {want!r})"
-        )
+    wrong = bound_gap_error(cost, bound, gap)
+    if wrong is not None:
+        raise DataFormatError(f"{where}: {wrong}")
 
 
 def from_dict(doc: Any, where: str = "document") -> Problem | Solution | Dataset:

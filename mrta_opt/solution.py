@@ -25,6 +25,7 @@ __all__ = [
     "Solution",
     "Status",
     "agent_color",
+    "bound_gap_error",
     "normalize_routes",
 ]
 
@@ -166,29 +167,26 @@ def _check_metadata(sol: Solution) -> None:
         raise InvalidSolutionError(f"info must be a dict, got {sol.info!r}")
 
 
-def _check_bound_and_gap(sol: Solution, cost: float) -> None:
-    """:class:`InvalidSolutionError` unless bound, gap and status agree with ``cost``."""
-    bound, gap = sol.bound, sol.gap
+def bound_gap_error(
+    cost: float, bound: float | None, gap: float | None, status: Status | None = None
+) -> str | None:
+    """How ``bound``, ``gap`` (and ``status``) contradict ``cost``, in words; ``None`` if they
+    agree: a bound above the cost (beyond :data:`BOUND_TOL`), a gap outside ``[0, 1]``, one
+    without a bound or other than ``(cost - bound) / cost`` (beyond :data:`GAP_TOL`), or a
+    status ``optimal`` whose bound leaves a gap above :data:`OPTIMALITY_TOL`."""
     if bound is not None and not bound <= cost * (1 + BOUND_TOL):
-        raise InvalidSolutionError(
-            f"lower bound {bound!r} is not a finite number at most the cost {cost!r}"
-        )
+        return f"lower bound {bound!r} is above the cost {cost!r} (or not a number)"
     if gap is not None and not 0 <= gap <= 1:
-        raise InvalidSolutionError(f"gap {gap!r} is not a number in [0, 1]")
+        return f"gap {gap!r} is not a number in [0, 1]"
     if bound is None:
-        if gap is not None:
-            raise InvalidSolutionError(f"gap {gap!r} needs a bound; bound is None")
-        return
+        return None if gap is None else f"gap {gap!r} needs a bound; bound is None"
     want = 0.0 if cost <= 0 else max(0.0, (cost - bound) / cost)
     if gap is not None and abs(gap - want) > GAP_TOL + OPTIMALITY_TOL * want:
-        raise InvalidSolutionError(
-            f"gap {gap!r} does not match cost {cost!r} and bound {bound!r} (expected {want!r})"
-        )
-    if sol.status == Status.OPTIMAL and want > OPTIMALITY_TOL + GAP_TOL:
-        raise InvalidSolutionError(
-            f"status optimal, but bound {bound!r} leaves a gap of {want:.3g} to the cost "
-            f"{cost!r} (optimal means a gap of at most {OPTIMALITY_TOL:g})"
-        )
+        return f"gap {gap!r} does not match cost {cost!r} and bound {bound!r} (expected {want!r})"
+    if status == Status.OPTIMAL and want > OPTIMALITY_TOL + GAP_TOL:
+        return (f"status optimal, but bound {bound!r} leaves a gap of {want:.3g} to the cost "
+                f"{cost!r} (optimal means a gap of at most {OPTIMALITY_TOL:g})")  # fmt: skip
+    return None
 
 
 @dataclass(frozen=True)
@@ -314,7 +312,9 @@ class Solution:
             raise InvalidSolutionError(
                 f"stored cost {self.cost!r} differs from the cost of the routes {actual!r}"
             )
-        _check_bound_and_gap(self, actual)
+        wrong = bound_gap_error(actual, self.bound, self.gap, self.status)
+        if wrong is not None:
+            raise InvalidSolutionError(wrong)
 
     def percent_optimality(self, optimal_cost: float) -> float:
         """Percent optimality ``eta = 100 * D* / D_hat``.
