@@ -80,6 +80,8 @@ def test_bad_bids_answered_to_step_requests_name_the_answer_not_the_bidder():
         ("none", "chain_tasks", 3),
         ("route", "attempts", 5),
         ("none", "patience", 9),
+        ("trade", "attempts", 5),
+        ("trade", "patience", 9),
     ],
 )
 def test_an_improve_option_the_mode_ignores_is_refused_naming_key_and_mode(improve, key, value):

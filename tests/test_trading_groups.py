@@ -200,7 +200,7 @@ def test_lossy_links_never_lose_a_task_nor_raise_the_cost(seed, drop, improve, g
     p = worlds.random_problem(5, 13, seed=seed % 50, capacity="tight")
     e = CbbaEngine(
         graph=graph, drop_prob=drop, seed=seed, improve=improve, improve_rounds=60,
-        improve_options={"attempts": 10},
+        improve_options={"attempts": 10} if improve == "search" else None,
     )  # fmt: skip
     e.reset(p)
     while not e.converged and e.round < 200:
@@ -257,6 +257,6 @@ def test_bad_improve_options_are_refused_by_name():
     with pytest.raises(InvalidOptionError, match="improve_options"):
         mrta_opt.solve(p, "cbba", improve_options={"chain": True})
     with pytest.raises(InvalidOptionError, match="attempts"):
-        mrta_opt.solve(p, "cbba", improve_options={"attempts": 0})
+        mrta_opt.solve(p, "cbba", improve="search", improve_options={"attempts": 0})
     with pytest.raises(InvalidOptionError, match="improve_messages"):
         mrta_opt.solve(p, "cbba", improve_messages=-1)

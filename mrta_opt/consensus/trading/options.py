@@ -29,13 +29,13 @@ MAX_SEARCH_ATTEMPTS = 10**6
 MAX_CHAIN_TASKS = 1000
 
 #: the ``improve`` modes that ignore each key of ``improve_options`` (given with one of them,
-#: the key is refused). ``"trade"`` ignores ``attempts`` and ``patience`` as well, but takes
-#: them, so that one options dict serves both trading modes
+#: the key is refused): ``attempts`` and ``patience`` tune the neighbourhood search of
+#: ``"search"`` alone
 IGNORED_BY: dict[str, tuple[str, ...]] = {
     "chains": ("none", "route"),
     "chain_tasks": ("none", "route"),
-    "attempts": ("none", "route"),
-    "patience": ("none", "route"),
+    "attempts": ("none", "route", "trade"),
+    "patience": ("none", "route", "trade"),
 }
 
 #: the ``improve`` modes that send no Phase-3 message, so have no use for ``improve_messages``
