@@ -10,7 +10,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from mrta_opt.errors import InvalidOptionError, InvalidProblemError, InvalidSolutionError
 
-__all__ = ["MAX_COORDINATE", "MIN_EXTENT", "Problem", "require_problem"]
+__all__ = ["MAX_COORDINATE", "MIN_EXTENT", "Problem", "is_index", "require_problem"]
 
 
 #: Largest absolute coordinate accepted. Differences are then at most 2e150 and
@@ -300,7 +300,7 @@ class Problem:
             If ``agent`` is not an agent's index or ``route`` holds anything
             but task indices (negative indices do not count from the end).
         """
-        if not (_is_index(agent) and 0 <= agent < self.n_agents):
+        if not (is_index(agent) and 0 <= agent < self.n_agents):
             raise InvalidSolutionError(
                 f"route_cost: agent must be an index in 0..{self.n_agents - 1}, got {agent!r}"
             )
@@ -311,7 +311,7 @@ class Problem:
             ok = route.ndim == 1 and route.dtype.kind in "iu"
             ok = ok and 0 <= route.min() and route.max() < n
         else:  # a plain loop: cheaper than numpy reductions on the short routes of the hot paths
-            ok = all(_is_index(t) and 0 <= t < n for t in route)
+            ok = all(is_index(t) and 0 <= t < n for t in route)
         if not ok:
             raise InvalidSolutionError(
                 f"route_cost: a route is a sequence of task indices in 0..{n - 1}, "
@@ -370,7 +370,7 @@ class Problem:
         return (_rebuild, (self._agents, self._tasks, self._capacity, self._capacities))
 
 
-def _is_index(value: Any) -> bool:
+def is_index(value: Any) -> bool:
     """An int or numpy integer that is not a bool."""
     return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mrta_opt.errors import InvalidOptionError
-from mrta_opt.problem import Problem, require_problem
+from mrta_opt.problem import Problem, is_index, require_problem
 from mrta_opt.registry import check_int
 
 __all__ = [
@@ -38,10 +38,6 @@ __all__ = [
 #: widest padded path :func:`path_array` makes: a path holds each task at most once, and a
 #: world of a million tasks would need terabytes for its task-to-task distances alone
 MAX_PATH_WIDTH = 10**6
-
-
-def _is_index(value: Any) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
 
 
 _PLAIN = (list, tuple)  # sequences checked without the slower abstract-class test
@@ -76,7 +72,7 @@ def _padded(paths: Any, width: Any, where: str) -> NDArray[np.intp]:
         # the common case first, fast: a list or tuple of Python ints >= 0
         if not (all(type(t) is int for t in p) and (not p or min(p) >= 0)):
             for t in p:
-                if not (_is_index(t) and t >= 0):
+                if not (is_index(t) and t >= 0):
                     raise InvalidOptionError(
                         f"{where}: paths[{i}] holds {t!r}; a task index is an int >= 0"
                     )

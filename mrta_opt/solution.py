@@ -13,7 +13,7 @@ import numpy as np
 
 from mrta_opt.errors import InvalidOptionError, InvalidSolutionError
 from mrta_opt.plotting import agent_color
-from mrta_opt.problem import Problem, require_problem
+from mrta_opt.problem import Problem, is_index, require_problem
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -88,7 +88,7 @@ def normalize_routes(routes: Sequence[Sequence[Any]]) -> Routes:
             )
         clean = []
         for t in route:
-            if isinstance(t, (bool, np.bool_)) or not isinstance(t, (int, np.integer)):
+            if not is_index(t):
                 if isinstance(t, (float, np.floating)) and float(t).is_integer():
                     t = int(t)
                 else:
@@ -155,7 +155,7 @@ def _check_metadata(sol: Solution) -> None:
         value = getattr(sol, name)
         if value is None:
             continue
-        if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        if not is_index(value):
             raise InvalidSolutionError(f"{name} must be an integer or None, got {value!r}")
         if value < 0:
             raise InvalidSolutionError(f"{name} {value!r} is negative")
