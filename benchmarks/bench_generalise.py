@@ -178,7 +178,7 @@ def _print_rows(family: str, n_agents: int, capacity: str, cell: dict[str, dict[
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    ap.add_argument("--model", required=True,
+    ap.add_argument("--model", required=True, type=names("models"),
                     help="a shipped learned model's name or a .pt path; several, comma-separated, "
                          "are compared side by side on the same worlds")  # fmt: skip
     ap.add_argument("--portfolio",
@@ -198,9 +198,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tight-worlds", type=count(0), default=300,
                     help="tight worlds per size with --validation")  # fmt: skip
     args = ap.parse_args(argv)
-    models = [m for m in args.model.split(",") if m]
-    if not models or len(set(models)) != len(models):
-        ap.error(f"--model must name one or more distinct models, got {args.model!r}")
+    models = args.model
+    if len(set(models)) != len(models):
+        ap.error(f"--model must name distinct models, got {','.join(models)!r}")
     named = len(models) > 1
     portfolio = [b for b in (args.portfolio or "").split("+") if b] or None
     for bidder in [*models, *(portfolio or [])]:  # a name or a .pt path, refused by name first
@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
     per_row = (f"the first {args.worlds} loose and {args.tight_worlds} tight worlds of each "
                "validation set" if args.validation is not None else f"{args.worlds} worlds per row")
     beside = f" with portfolio={portfolio}" if portfolio else ""
-    print(f"model: {args.model}{beside}; {per_row}; Δ = eta learned - eta warped "
+    print(f"model: {','.join(models)}{beside}; {per_row}; Δ = eta learned - eta warped "
           "(points), paired per world; p(worse): one-sided Wilcoxon\n")  # fmt: skip
     header = [*(["model"] if named else []), "family", "agents", "capacity", "worlds", "ref"]
     for figure in ("bids", "bids+trade"):

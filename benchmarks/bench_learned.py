@@ -52,7 +52,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the training pac
 import mrta_opt
 from learning.evaluation import paired_stats
 from mrta_opt import worlds
-from mrta_opt._script_args import count, int_list
+from mrta_opt._script_args import count, int_list, names
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import make_bidder, shipped_models
 from mrta_opt.bidders.shipped import model_aliases
@@ -229,7 +229,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tight-worlds", type=count(0), default=300, help="tight worlds per size")
     ap.add_argument("--sizes", default="5,10,15,20", type=int_list("swarm sizes"),
                     help="swarm sizes")  # fmt: skip
-    ap.add_argument("--bidders", help="learned bidders (default: every shipped model); "
+    ap.add_argument("--bidders", type=names("bidders"),
+                    help="learned bidders (default: every shipped model); "
                     "A+B is a portfolio of A and B (solve(..., bidder=A, portfolio=[B]))")
     ap.add_argument("--large", type=count(0), default=5, help="50 x 200 worlds (0: skip)")
     ap.add_argument("--loss-worlds", type=count(0), default=300,
@@ -248,8 +249,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     args.sizes = tuple(args.sizes)
     aliases = model_aliases()  # another name for a shipped model: one row each
-    bidders = (args.bidders.split(",") if args.bidders
-               else [n for n in shipped_models() if n not in aliases])  # fmt: skip
+    bidders = args.bidders or [n for n in shipped_models() if n not in aliases]
     for spec in bidders:  # a name, a .pt path, or A+B; refused by name before any run
         for name in spec.split("+"):
             try:

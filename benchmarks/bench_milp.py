@@ -26,7 +26,15 @@ import numpy as np
 from tabulate import tabulate
 
 from mrta_opt import lower_bound, solve
-from mrta_opt._script_args import count, int_list, milp_configs, names, run_or_refuse, seconds
+from mrta_opt._script_args import (
+    comma_items,
+    count,
+    int_list,
+    milp_configs,
+    names,
+    run_or_refuse,
+    seconds,
+)
 from mrta_opt.worlds import random_problem, validation_set
 
 BASELINE = "pulp:mtz"
@@ -39,10 +47,20 @@ def _run(p, config, cap):
     return time.perf_counter() - t0, s
 
 
+def _entries(text: str, what: str) -> list[str]:
+    """A comma list that may be empty (``''``: none); an empty entry is refused."""
+    if not text.strip():
+        return []
+    try:
+        return comma_items(text, what)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+
+
 def _config_worlds(text: str) -> dict[str, int]:
     """``CONFIG=N,...`` (or nothing) as ``{CONFIG: N}``."""
     out: dict[str, int] = {}
-    for item in text.split(",") if text.strip() else []:
+    for item in _entries(text, "CONFIG=N entries"):
         config, sep, n = item.partition("=")
         if not sep:
             raise argparse.ArgumentTypeError(f"{item!r} is not CONFIG=N")
@@ -53,7 +71,7 @@ def _config_worlds(text: str) -> dict[str, int]:
 def _large(text: str) -> list[tuple[int, int]]:
     """``AxT,...`` (or nothing) as ``[(agents, tasks), ...]``."""
     out = []
-    for item in text.split(",") if text.strip() else []:
+    for item in _entries(text, "AGENTSxTASKS sizes"):
         a, sep, t = item.partition("x")
         if not sep:
             raise argparse.ArgumentTypeError(f"{item!r} is not AGENTSxTASKS")

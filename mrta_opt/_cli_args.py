@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mrta_opt._script_args import comma_integers, comma_items
 from mrta_opt.algorithms import methods
 from mrta_opt.compare import DEFAULT_COMPARE_METHODS, LEARNED_COMPARE_METHODS, method_of
 from mrta_opt.errors import InvalidOptionError, MrtaError, SolverUnavailableError
@@ -72,24 +73,20 @@ def unique_options(pairs: Sequence[tuple[str, Any]]) -> dict[str, Any]:
 
 
 def csv_items(flag: str, text: str, what: str) -> list[str]:
-    """The non-empty entries of a comma-separated flag; none at all is refused."""
-    items = [t.strip() for t in text.split(",") if t.strip()]
-    if not items:
-        raise InvalidOptionError(f"{flag} {text!r} names no {what}; give a comma-separated list")
-    return items
+    """The entries of a comma-separated flag (:func:`~mrta_opt._script_args.comma_items`);
+    none at all, or an empty one, is refused."""
+    try:
+        return comma_items(text, what)
+    except ValueError as exc:
+        raise InvalidOptionError(f"{flag} {text!r}: {exc}") from None
 
 
 def int_items(flag: str, text: str, what: str, minimum: int = 1) -> list[int]:
-    out = []
-    for item in csv_items(flag, text, what):
-        try:
-            value = int(item)
-        except ValueError:
-            value = None
-        if value is None or value < minimum:
-            raise InvalidOptionError(f"{flag} {text!r}: {item!r} is not an integer >= {minimum}")
-        out.append(value)
-    return out
+    """The integers of a comma-separated flag, each at least ``minimum``."""
+    try:
+        return comma_integers(text, what, minimum)
+    except ValueError as exc:
+        raise InvalidOptionError(f"{flag} {text!r}: {exc}") from None
 
 
 def default_compare_methods() -> list[str]:
@@ -111,7 +108,8 @@ def default_compare_methods() -> list[str]:
 
 
 def split_methods(text: str) -> list[str]:
-    """``--methods``: the comma-separated entries, a comma inside ``[...]`` kept."""
+    """``--methods``: the comma-separated entries, stripped, a comma inside ``[...]`` kept
+    (an empty entry stays, as ``""``, for :func:`chosen_methods` to refuse)."""
     out, depth, start = [], 0, 0
     for k, ch in enumerate(text):
         depth += {"[": 1, "]": -1}.get(ch, 0)
@@ -119,7 +117,7 @@ def split_methods(text: str) -> list[str]:
             out.append(text[start:k])
             start = k + 1
     out.append(text[start:])
-    return [m.strip() for m in out if m.strip()]
+    return [m.strip() for m in out]
 
 
 def variant_options(label: str) -> dict[str, Any]:
@@ -152,11 +150,13 @@ def chosen_methods(text: str | None) -> list[str]:
     if text is None:
         return default_compare_methods()
     chosen = split_methods(text)
-    if not chosen:
+    if not any(chosen):
         raise MrtaError(
             f"--methods {text!r} names no method; give a comma-separated list of: "
             f"{', '.join(sorted(available))}"
         )
+    if not all(chosen):
+        raise MrtaError(f"--methods {text!r} has an empty entry; give a comma-separated list")
     for m in chosen:
         if method_of(m) not in available:
             raise MrtaError(

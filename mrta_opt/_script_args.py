@@ -14,37 +14,59 @@ import math
 from collections.abc import Callable, Iterable
 from typing import Any
 
-__all__ = ["GRAPHS", "count", "int_list", "milp_configs", "names", "probability", "run_or_refuse",
-           "seconds"]
+__all__ = ["GRAPHS", "comma_integers", "comma_items", "count", "int_list", "milp_configs", "names",
+           "probability", "run_or_refuse", "seconds"]
 
 #: the communication graphs a script may name (``communication_graph``'s names)
 GRAPHS = ("complete", "line", "ring", "star", "geometric")
 
 
-def _items(text: str, what: str) -> list[str]:
+def comma_items(text: str, what: str) -> list[str]:
+    """The entries of a comma-separated list, stripped, in order.
+
+    Raises
+    ------
+    ValueError
+        If the text holds no entry, or an empty one (``"5,,10"``, ``"5,"``):
+        a list is never read with an entry silently left out. The message
+        says why, without the text itself (the caller names the flag).
+    """
     items = [t.strip() for t in text.split(",")]
-    if not text.strip() or any(not t for t in items):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of {what}")
+    if not text.strip() or all(not t for t in items):
+        raise ValueError(f"names no {what}; give a comma-separated list")
+    if any(not t for t in items):
+        raise ValueError(f"has an empty entry; give a comma-separated list of {what}")
     return items
+
+
+def comma_integers(text: str, what: str, minimum: int = 1) -> list[int]:
+    """The integers of a comma-separated list, each at least ``minimum``.
+
+    Raises
+    ------
+    ValueError
+        As :func:`comma_items`, or naming the first entry that is not such an integer.
+    """
+    out = []
+    for item in comma_items(text, what):
+        try:
+            value = int(item)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise ValueError(f"{item!r} is not an integer >= {minimum} ({what})")
+        out.append(value)
+    return out
 
 
 def int_list(what: str, minimum: int = 1) -> Callable[[str], list[int]]:
     """A converter of comma-separated integers, each at least ``minimum``."""
 
     def convert(text: str) -> list[int]:
-        out = []
-        for item in _items(text, what):
-            try:
-                value = int(item)
-            except ValueError:
-                value = None
-            if value is None or value < minimum:
-                where = "" if item == text.strip() else f" in {text!r}"
-                raise argparse.ArgumentTypeError(
-                    f"{item!r}{where} is not an integer >= {minimum} ({what})"
-                )
-            out.append(value)
-        return out
+        try:
+            return comma_integers(text, what, minimum)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
 
     return convert
 
@@ -54,7 +76,10 @@ def names(what: str, choices: Iterable[str] | None = None) -> Callable[[str], li
     known = None if choices is None else tuple(choices)
 
     def convert(text: str) -> list[str]:
-        items = _items(text, what)
+        try:
+            items = comma_items(text, what)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
         if known is not None:
             unknown = [t for t in items if t not in known]
             if unknown:
@@ -97,7 +122,7 @@ def milp_configs(text: str) -> list[str]:
     from mrta_opt.backends.base import BACKENDS
     from mrta_opt.milp_options import FORMULATION_CHOICES
 
-    out = _items(text, "BACKEND:FORMULATION pairs")
+    out = names("BACKEND:FORMULATION pairs")(text)
     for item in out:
         backend, sep, formulation = item.partition(":")
         if not sep or backend not in BACKENDS or formulation not in FORMULATION_CHOICES:
