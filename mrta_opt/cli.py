@@ -291,11 +291,42 @@ def _export_target(args: argparse.Namespace, suffix: str) -> Path:
     return Path(args.output) if args.output else Path(args.file).with_suffix(suffix)
 
 
+def _export_vrplib(
+    args: argparse.Namespace, obj: Problem | SolvedInstance, sources: list[str]
+) -> list[Path]:
+    """``export --to vrplib``: the instance, and the solution of a solved file.
+
+    The solution goes to ``--solution-out``, or beside the instance (the
+    same name with ``.sol``), where an existing file is never replaced.
+    """
+    from mrta_opt.export import SolutionFileExistsError, write_vrplib
+
+    if args.solution_out is not None and isinstance(obj, Problem):
+        raise MrtaError(
+            f"{args.file}: holds a problem only; --solution-out names the solution file of a "
+            "solved file (leave it out to write the instance alone)"
+        )
+    out = _export_target(args, ".vrp")
+    try:
+        return write_vrplib(obj, out, sources=sources, solution_path=args.solution_out)
+    except SolutionFileExistsError as exc:
+        raise PathError(
+            f"{exc.path}: exists; the solution beside {out} would replace it. Name it as output "
+            f"(--solution-out {exc.path}) to replace it, name another file, or remove it"
+        ) from None
+
+
 def _cmd_export(args: argparse.Namespace) -> int:
-    from mrta_opt.export import write_routes_csv, write_vrplib
+    from mrta_opt.export import write_routes_csv
 
     if args.output is not None and args.output == "":
         raise MrtaError("-o/--output is empty; give a file name (or leave -o out)")
+    if args.solution_out is not None and args.solution_out == "":
+        raise MrtaError("--solution-out is empty; give a file name (or leave it out)")
+    if args.solution_out is not None and args.to != "vrplib":
+        raise MrtaError(
+            f"--solution-out applies to --to vrplib only; --to {args.to} writes no solution file"
+        )
     model_format = args.to in ("mps", "lp")
     if not model_format:
         ignored = [
@@ -330,7 +361,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
         )
         written = [out]
     elif args.to == "vrplib":
-        written = write_vrplib(obj, _export_target(args, ".vrp"), sources=sources)
+        written = _export_vrplib(args, obj, sources)
     else:
         if isinstance(obj, Problem):
             raise MrtaError(
@@ -484,6 +515,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="problem or solved-instance JSON")
     p.add_argument("--to", required=True, choices=["mps", "lp", "vrplib", "csv"], help="format")
     p.add_argument("-o", "--output", help="file to write (default: FILE with the format's suffix)")
+    p.add_argument(
+        "--solution-out",
+        metavar="SOL",
+        help="vrplib of a solved file: the solution file to write, replaced if it exists "
+        "(default: the output with .sol, never replacing an existing file)",
+    )
     p.add_argument(
         "--formulation",
         default=None,

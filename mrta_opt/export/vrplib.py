@@ -24,12 +24,16 @@ problem:
 * ``MRTA_CAPACITY`` keeps the problem's own capacity (``none``: unlimited)
   for :func:`read_vrplib`; other readers ignore both ``MRTA_`` fields.
 
-With a solution, a VRPLIB solution file (``.sol``) is written beside it:
-one ``Route #k:`` line per agent, in agent order and empty lines kept, so
-``pyvrp.read_solution`` gives route ``k`` to vehicle ``k`` (agent ``k``).
-Visits are location numbers as PyVRP counts them (``N_a + j`` for task
-``j``); ``Cost`` is the routes' cost in the instance's integer weights, and
-``Distance`` the total distance in the world's units.
+With a solution, a VRPLIB solution file is written too: beside it (the same
+name with ``.sol``), or where ``solution_path=`` names it. The file beside it
+is derived, not named by the user, so it never replaces an existing file
+(:class:`SolutionFileExistsError`); a ``solution_path`` given is named
+output and may. The solution file holds one ``Route #k:`` line per agent,
+in agent order and empty lines kept, so ``pyvrp.read_solution`` gives
+route ``k`` to vehicle ``k`` (agent ``k``). Visits are location numbers
+as PyVRP counts them (``N_a + j`` for task ``j``); ``Cost`` is the routes'
+cost in the instance's integer weights, and ``Distance`` the total distance
+in the world's units.
 
 :func:`read_vrplib` reads such files back, and also plain VRPLIB instances
 where they fit this problem: node coordinates, unit (or zero) demands at
@@ -69,6 +73,7 @@ __all__ = [
     "VRPLIB_MAX_MATRIX_LOCATIONS",
     "VRPLIB_MAX_WEIGHT",
     "VRPLIB_RESOLUTION",
+    "SolutionFileExistsError",
     "read_vrplib",
     "vrplib_instance",
     "vrplib_unit",
@@ -88,6 +93,19 @@ VRPLIB_MAX_MATRIX_LOCATIONS = 10_000
 #: the most locations (depots and clients) or vehicles :func:`read_vrplib` builds a
 #: problem of; checked before anything that size is allocated
 VRPLIB_MAX_LOCATIONS = 100_000
+
+
+class SolutionFileExistsError(PathError):
+    """The solution file :func:`write_vrplib` would write beside the instance exists.
+
+    The user named the instance only, so the file beside it is not replaced;
+    ``solution_path=`` names it as output (or it can be removed).
+    ``path`` is the existing file.
+    """
+
+    def __init__(self, message: str, path: Path) -> None:
+        super().__init__(message)
+        self.path = path
 
 
 def _vrplib() -> Any:
@@ -193,12 +211,23 @@ def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
     }
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether writing ``a`` and ``b`` lands on one file (links and ``..`` resolved)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # either is not there yet
+        return False
+
+
 def write_vrplib(
     obj: Any,
     path: PathLike,
     *,
     problem: Problem | None = None,
     sources: Iterable[PathLike] = (),
+    solution_path: PathLike | None = None,
 ) -> list[Path]:
     """Write a problem (and its solution, if any) in VRPLIB; see the module docstring.
 
@@ -207,10 +236,16 @@ def write_vrplib(
     obj : Problem, SolvedInstance or Solution
         A solution needs ``problem=`` (or comes as a SolvedInstance).
     path : path-like
-        The instance file (``.vrp``); a solution goes to the same name with
-        ``.sol``.
+        The instance file (``.vrp``).
+    problem : Problem, optional
+        The problem of a Solution given as ``obj``.
     sources : iterable of path-like
         Files ``obj`` was read from; writing over one of them is refused.
+    solution_path : path-like, optional
+        The solution file, named as output: an existing regular file there
+        is replaced. Default ``path`` with ``.sol``, a file beside the
+        instance the user did not name, so one that exists is never
+        replaced (:class:`SolutionFileExistsError`). Only with a solution.
 
     Returns
     -------
@@ -222,11 +257,17 @@ def write_vrplib(
     PathError
         If either file would replace a folder, FIFO or device, lies under a
         regular file, is one of ``sources``, or the two are the same file
-        (an instance named ``.sol``), or if the ``.sol`` is a symlink (the
-        user named the instance, so a link beside it is not followed). Both
-        are checked before either is written. Also if ``sources`` is not a
+        (an instance named ``.sol``, or a link to it), or if the solution
+        file is a symlink (it is never written through one). Both are
+        checked before either is written. Also if ``sources`` is not a
         list of file names (a single str, say), or the instance's file name
         (its ``NAME`` line) holds a line break.
+    SolutionFileExistsError
+        A :class:`PathError`: without ``solution_path``, if the ``.sol``
+        beside the instance exists; nothing is written.
+    InvalidOptionError
+        If ``solution_path`` is given with ``obj`` a Problem (no solution to
+        write).
     DataFormatError
         If the distances do not fit VRPLIB's integer weights (see
         :func:`vrplib_instance`).
@@ -241,19 +282,39 @@ def write_vrplib(
             f"{str(path)!r}: the file name is the instance's NAME line and holds a line break; "
             "give a name without one"
         )
+    if solution_path is not None and sol is None:
+        raise InvalidOptionError(
+            f"write_vrplib: solution_path={solution_path!r} names the solution file, but a "
+            "Problem has no solution to write; give a SolvedInstance (or a Solution with "
+            "problem=), or leave solution_path out"
+        )
+    named = solution_path is not None
     sol_path = path.with_suffix(".sol")
     if sol is not None:
-        if path.suffix.lower() == ".sol":
+        if not named and path.suffix.lower() == ".sol":
             raise PathError(
                 f"{path}: the instance would be overwritten by its solution (same name with "
                 "'.sol'); name the instance '.vrp'"
             )
+        if solution_path is not None:
+            check_output_path(solution_path, sources=sources)  # a str or path-like, first
+            sol_path = Path(os.fspath(solution_path))
         check_output_path(sol_path, sources=sources)
-        if sol_path.is_symlink():  # the user named the instance, not this file
-            raise PathError(f"{sol_path}: is a link; the solution beside {path.name} is "
-                            "never written through one (remove it or name another instance)")
-        if check_output_path(sol_path) == target:
-            raise PathError(f"{sol_path}: is the instance file {path} (a link to it)")
+        if sol_path.is_symlink():  # the solution file is never written through a link
+            beside = "the solution file" if named else f"the solution beside {path.name}"
+            other = "another solution_path" if named else "another instance"
+            raise PathError(f"{sol_path}: is a link; {beside} is never written through one "
+                            f"(remove it or name {other})")  # fmt: skip
+        if check_output_path(sol_path) == target or _same_file(sol_path, path):
+            raise PathError(f"{sol_path}: is the instance file {path} (the same file or a "
+                            "link to it); name another solution file")  # fmt: skip
+        if not named and sol_path.exists():  # a regular file: the checks above refuse the rest
+            raise SolutionFileExistsError(
+                f"{sol_path}: exists, and only the instance {path} is named as output; "
+                f"pass solution_path={str(sol_path)!r} to name it as output (it is then "
+                "replaced), or remove it",
+                sol_path,
+            )
     data = vrplib_instance(prob, name=path.stem)
     atomic_write(path, lambda tmp: vrplib.write_instance(tmp, data), sources=sources)
     written = [path]
