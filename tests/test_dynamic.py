@@ -88,9 +88,12 @@ def test_engine_warm_start_checks_the_state() -> None:
     engine.reset(p)
     with pytest.raises(InvalidOptionError, match="warm state y has shape"):
         engine.reset(_world(3, 10), warm=engine.state)
-    # a warm start from a converged state re-agrees at once
+    # a warm start from a converged state (its timestamps shifted onto the new run's
+    # clock, so that the latest is 0) re-agrees at once
     res = engine.reset(p).run()
-    again = CbbaEngine().reset(p, warm=engine.state).run()
+    warm = engine.state.copy()
+    warm.s -= warm.s.max()
+    again = CbbaEngine().reset(p, warm=warm).run()
     assert sorted(map(sorted, again.routes)) == sorted(map(sorted, res.routes))
 
 

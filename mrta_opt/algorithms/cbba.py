@@ -38,7 +38,7 @@ def solve_cbba(
     release_reset: str = "own",
     bidder_options: dict[str, Any] | None = None,
     improve: str = DEFAULT_IMPROVE,
-    improve_rounds: int = 100,
+    improve_rounds: int | None = None,
     improve_messages: int | None = None,
     improve_options: dict[str, Any] | None = None,
     portfolio: str | Bidder | Sequence[str | Bidder] | None = None,
@@ -85,8 +85,10 @@ def solve_cbba(
         :class:`~mrta_opt.consensus.CbbaEngine` gives by default). Phase-3
         rounds and messages are counted in ``iterations`` and ``messages``
         (``info`` splits them).
-    improve_rounds : int
-        Round cap of Phase 3.
+    improve_rounds : int, optional
+        Round cap of Phase 3 (default 100,
+        :data:`~mrta_opt.consensus.trading.options.DEFAULT_IMPROVE_ROUNDS`); refused with
+        ``improve="none"``, which runs no Phase 3.
     improve_messages : int, optional
         Phase-3 message budget, split evenly among the agents; once spent,
         Phase 3 stops (``info["improve_status"] == "message_cap"``).

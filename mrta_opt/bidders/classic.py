@@ -30,16 +30,22 @@ class PathTimeBidder(BaseBidder):
     Parameters
     ----------
     reward : float, optional
-        ``R``. Default ``(capacity + 1) * scale + min(1, scale)`` (1 when the
-        scale is 0), above any arrival time and proportional to the world
-        below scale 1 (see :func:`~mrta_opt.bidders.base.length_margin`).
+        ``R``, a finite number > 0. Default ``(capacity + 1) * scale +
+        min(1, scale)`` (1 when the scale is 0), above any arrival time and
+        proportional to the world below scale 1 (see
+        :func:`~mrta_opt.bidders.base.length_margin`). ``R <= 0`` is refused:
+        arrival times are never negative, so every bid would be at most 0,
+        no agent would ever win a task, and the allocation would be the
+        engine's greedy completion instead of this bidder's.
     """
 
     name = "path_time"
     recompute = True
 
     def __init__(self, reward: float | None = None) -> None:
-        self.reward = check_number(self.name, "reward", reward, allow_none=True)
+        self.reward = check_number(
+            self.name, "reward", reward, low=0.0, low_open=True, allow_none=True
+        )
 
     def bid(self, view: LocalView) -> Bids:
         """``R`` minus the arrival time at each task appended to the path."""
@@ -72,7 +78,10 @@ class TimeDiscountedBidder(BaseBidder):
     half_life : float
         ``h`` in units of the mission scale (diagonal of the area).
     reward : float
-        ``R``, the undiscounted value of a task.
+        ``R``, the undiscounted value of a task: a finite number > 0. With
+        ``R <= 0`` every gain on an empty path is at most 0, so no agent would
+        ever win a task and the allocation would be the engine's greedy
+        completion instead of this bidder's; it is refused.
     warp : bool
         Cap bids at the last bid in the bundle (default ``True``).
     """
@@ -82,7 +91,7 @@ class TimeDiscountedBidder(BaseBidder):
 
     def __init__(self, half_life: float = 1.0, reward: float = 100.0, warp: bool = True) -> None:
         self.half_life = check_number(self.name, "half_life", half_life, low=0.0, low_open=True)
-        self.reward = check_number(self.name, "reward", reward)
+        self.reward = check_number(self.name, "reward", reward, low=0.0, low_open=True)
         self.warp = check_bool(self.name, "warp", warp)
 
     def bid(self, view: LocalView) -> Bids:

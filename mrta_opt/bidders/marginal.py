@@ -29,18 +29,24 @@ class MarginalBidder(BaseBidder):
     Parameters
     ----------
     reward : float, optional
-        ``C``. Default ``2 * scale + min(1, scale)`` (``scale`` the mission
-        diagonal; 1 when it is 0), which keeps every bid positive since no
-        insertion adds more than ``2 * scale``: ``2 * scale + 1`` on worlds of
-        scale at least 1, ``3 * scale`` on smaller ones, so the bids scale
-        with the world (see :func:`~mrta_opt.bidders.base.length_margin`).
+        ``C``, a finite number > 0. Default ``2 * scale + min(1, scale)``
+        (``scale`` the mission diagonal; 1 when it is 0), which keeps every
+        bid positive since no insertion adds more than ``2 * scale``: ``2 *
+        scale + 1`` on worlds of scale at least 1, ``3 * scale`` on smaller
+        ones, so the bids scale with the world (see
+        :func:`~mrta_opt.bidders.base.length_margin`). ``C <= 0`` is refused:
+        insertion costs are never negative, so every bid would be at most 0,
+        no agent would ever win a task, and the allocation would be the
+        engine's greedy completion instead of this bidder's.
     """
 
     name = "marginal"
     recompute = True
 
     def __init__(self, reward: float | None = None) -> None:
-        self.reward = check_number(self.name, "reward", reward, allow_none=True)
+        self.reward = check_number(
+            self.name, "reward", reward, low=0.0, low_open=True, allow_none=True
+        )
 
     def constant(self, scale: float) -> float:
         """``C`` on a world of mission scale ``scale``: ``reward``, or its default."""

@@ -58,7 +58,10 @@ from mrta_opt.consensus.results import CbbaResult, StepResult, TradeStepResult
 from mrta_opt.consensus.state import AgentState, check_warm_state
 from mrta_opt.consensus.table import DEFAULT_EPS
 from mrta_opt.consensus.trading import IMPROVE_MODES, Improver, check_improve_options
-from mrta_opt.consensus.trading.options import check_improve_messages
+from mrta_opt.consensus.trading.options import (
+    check_improve_messages,
+    check_improve_rounds,
+)
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_choice, check_int, check_number
@@ -113,8 +116,10 @@ class CbbaEngine:
         (default: the consensus routes, exactly), each agent re-orders its own
         route, re-orders and trades tasks with its neighbours (in pairs and
         in groups), or also searches its neighbourhood by ruin-and-recreate.
-    improve_rounds : int
-        Round cap of Phase 3 (default 100).
+    improve_rounds : int, optional
+        Round cap of Phase 3 (default ``None``:
+        :data:`~mrta_opt.consensus.trading.options.DEFAULT_IMPROVE_ROUNDS`,
+        100); refused with ``improve="none"``, which runs no Phase 3.
     improve_messages : int, optional
         Phase-3 message budget (see :class:`~mrta_opt.consensus.trading.Improver`);
         refused with ``improve="none"`` or ``"route"``, which send no message.
@@ -138,13 +143,13 @@ class CbbaEngine:
         release_reset: str = "own",
         bidder_options: dict[str, Any] | None = None,
         improve: str = "none",
-        improve_rounds: int = 100,
+        improve_rounds: int | None = None,
         improve_messages: int | None = None,
         improve_options: dict[str, Any] | None = None,
     ) -> None:
         w = "cbba"
         improve = check_choice(w, "improve", improve, IMPROVE_MODES)
-        improve_rounds = check_int(w, "improve_rounds", improve_rounds, minimum=1)
+        rounds = check_improve_rounds(improve_rounds, improve)
         self.improve_messages = check_improve_messages(improve_messages, improve)
         self.improve_options = check_improve_options(improve_options, improve)
         drop_prob = check_number(w, "drop_prob", drop_prob, low=0.0, high=1.0, high_open=True)
@@ -177,7 +182,8 @@ class CbbaEngine:
         self.release_reset = release_reset
         self._patience_opt = patience
         self.improve = improve
-        self.improve_rounds = int(improve_rounds)
+        #: the Phase-3 round cap (100 unless given)
+        self.improve_rounds = rounds
         self._problem: Problem | None = None
         self._improver: Improver | None = None
 
@@ -189,9 +195,10 @@ class CbbaEngine:
         warm start, e.g. the surviving bundles of a mission after an event,
         see :mod:`mrta_opt.dynamic`). It must be shaped for ``problem``
         (``n_agents`` rows, ``n_tasks`` columns, ``max_route_length`` bundle
-        slots) and is copied; its timestamps should not exceed 0, so that
-        every round of this run (1, 2, ...) is news. Rounds and messages are
-        counted from 0 as in any run.
+        slots) and is copied; its timestamps must not exceed 0, so that
+        every round of this run (1, 2, ...) is news (a later one is refused,
+        see :func:`~mrta_opt.consensus.state.check_warm_state`). Rounds and
+        messages are counted from 0 as in any run.
 
         The tie tolerance used on this world is ``eps = tie_eps *
         bid_scale(bidder, scale)``: relative to the mission scale for the

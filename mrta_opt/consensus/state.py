@@ -199,6 +199,15 @@ class AgentState:
 def check_warm_state(problem: Problem, warm: AgentState) -> AgentState:
     """A copy of ``warm`` after checking it fits ``problem`` (see ``CbbaEngine.reset``).
 
+    The timestamps ``s`` are rounds on the new run's clock, whose rounds are
+    1, 2, ...: every one must be at most 0 (``-inf``: never heard), as the
+    last run's shifted so that the latest is 0 (what
+    :mod:`mrta_opt.dynamic` starts from). A timestamp ``s[i, k] > 0`` would
+    claim news from agent ``k`` of a round still to come: the consensus
+    table takes the fresher timestamp, so real news about ``k`` would lose
+    to it (and stale beliefs carrying it would win) until the run's clock
+    passed it.
+
     Raises
     ------
     InvalidOptionError
@@ -208,7 +217,9 @@ def check_warm_state(problem: Problem, warm: AgentState) -> AgentState:
         (or ``-1``), a bundle length outside ``0 ..`` the agent's capacity,
         bundle or path slots that are not the agent's tasks followed by
         ``-1`` padding, a task twice in one bundle, a path that does not hold
-        its bundle's tasks, or ``in_bundle`` that disagrees with the bundle.
+        its bundle's tasks, or ``in_bundle`` that disagrees with the bundle;
+        then, for a state sound otherwise, a timestamp above 0 (a round this
+        run has not reached: see above), naming both agents.
     """
     n_a, n_t, cap = problem.n_agents, problem.n_tasks, problem.max_route_length
     if not isinstance(warm, AgentState):
@@ -258,4 +269,13 @@ def check_warm_state(problem: Problem, warm: AgentState) -> AgentState:
     on_path[np.repeat(np.arange(n_a), cap), warm.path.reshape(-1)] = True
     missing = used & ~np.take_along_axis(on_path, warm.bundle, axis=1)
     refuse("bundle", missing, "a task that is also on the agent's path")
+    future = np.argwhere(warm.s > 0)
+    if future.size:
+        i, k = future[0].tolist()
+        raise InvalidOptionError(
+            f"cbba: warm state s holds {warm.s[i, k].item()!r} at ({i}, {k}): agent {i}'s "
+            f"timestamp of agent {k} is after round 0, a round the new run has not reached, "
+            "so it would beat every real update until then; timestamps must be at most 0 "
+            "(shift them so that the latest is 0: s - s.max())"
+        )
     return warm.copy()

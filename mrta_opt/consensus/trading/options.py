@@ -7,12 +7,14 @@ from mrta_opt.errors import InvalidOptionError
 from mrta_opt.registry import check_bool, check_int
 
 __all__ = [
+    "DEFAULT_IMPROVE_ROUNDS",
     "IMPROVE_MODES",
     "IMPROVE_OPTIONS",
     "MAX_CHAIN_TASKS",
     "MAX_SEARCH_ATTEMPTS",
     "check_improve_messages",
     "check_improve_options",
+    "check_improve_rounds",
 ]
 
 IMPROVE_MODES = ("none", "route", "trade", "search")
@@ -37,6 +39,9 @@ IGNORED_BY: dict[str, tuple[str, ...]] = {
     "attempts": ("none", "route", "trade"),
     "patience": ("none", "route", "trade"),
 }
+
+#: the Phase-3 round cap when ``improve_rounds`` is not given
+DEFAULT_IMPROVE_ROUNDS = 100
 
 #: the ``improve`` modes that send no Phase-3 message, so have no use for ``improve_messages``
 NO_MESSAGES = ("none", "route")
@@ -109,3 +114,22 @@ def check_improve_messages(messages: object, improve: str) -> int | None:
         readers = tuple(m for m in IMPROVE_MODES if m not in NO_MESSAGES)
         raise InvalidOptionError(_not_read("improve_messages", budget, improve, readers))
     return budget
+
+
+def check_improve_rounds(rounds: object, improve: str) -> int:
+    """``improve_rounds`` as an int >= 1 (``None``: :data:`DEFAULT_IMPROVE_ROUNDS`),
+    refused with ``improve="none"``, which runs no Phase 3.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a value that is not ``None`` or an int >= 1, or one given with
+        ``improve="none"``.
+    """
+    cap = check_int("cbba", "improve_rounds", rounds, minimum=1, allow_none=True)
+    if cap is None:
+        return DEFAULT_IMPROVE_ROUNDS
+    if improve == "none":
+        readers = tuple(m for m in IMPROVE_MODES if m != "none")
+        raise InvalidOptionError(_not_read("improve_rounds", cap, improve, readers))
+    return cap
