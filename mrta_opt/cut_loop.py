@@ -217,7 +217,9 @@ class SolverSetup:
     threads : int or None
         Solver threads.
     presolve : bool or None
-        HiGHS presolve on/off (``None``: the solver's default).
+        Presolve on/off (``None``: the solver's default); a backend and
+        solver that cannot switch it refuse a value
+        (:mod:`mrta_opt.backends.capabilities`).
     """
 
     backend: str = "highs"
@@ -226,11 +228,16 @@ class SolverSetup:
     presolve: bool | None = None
 
     def open(self, model: MilpModel) -> Session:
-        """Load ``model`` into a new session of this backend."""
-        session = open_session(model, self.backend, solver=self.solver, threads=self.threads)
-        if self.backend == "highs" and self.presolve is not None:
-            session.options["presolve"] = "on" if self.presolve else "off"
-        return session
+        """Load ``model`` into a new session of this backend, with these options.
+
+        Raises
+        ------
+        InvalidOptionError
+            For ``threads`` or ``presolve`` the backend and solver cannot honour.
+        """
+        return open_session(
+            model, self.backend, solver=self.solver, threads=self.threads, presolve=self.presolve
+        )
 
 
 @dataclass
@@ -330,7 +337,11 @@ def root_cut_loop(
 
 
 def mip_loop(loop: CutLoop, mip_gap: float, warm_start: bool) -> tuple[bool, bool]:
-    """Solve, cut, repeat. Returns ``(proven, timed_out)``."""
+    """Solve, cut, repeat. Returns ``(proven, timed_out)``.
+
+    ``warm_start``: start every MIP from the incumbent; only for a session
+    that takes a start (``loop.session.takes_warm_start``), others refuse it.
+    """
     problem, model = loop.problem, loop.model
     L = problem.max_route_length
     while True:

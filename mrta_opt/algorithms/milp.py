@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 
+from mrta_opt.backends.capabilities import solver_options
 from mrta_opt.cut_loop import (
     OPTIMALITY_TOL,
     SolverSetup,
@@ -16,7 +17,12 @@ from mrta_opt.cut_loop import (
     root_stage,
 )
 from mrta_opt.cut_loop import info as loop_info
-from mrta_opt.milp_options import SP_FORMULATION, check_milp_options
+from mrta_opt.milp_options import (
+    SP_FORMULATION,
+    WARM_START_AUTO,
+    check_milp_options,
+    check_sp_warm_start,
+)
 from mrta_opt.problem import Problem
 from mrta_opt.registry import MethodResult, register_method
 from mrta_opt.solution import Status
@@ -35,7 +41,7 @@ def solve_milp(
     mip_gap: float = 0.0,
     threads: int | None = None,
     root_cuts: bool | None = None,
-    warm_start: bool = True,
+    warm_start: bool | str = WARM_START_AUTO,
     presolve: bool | None = None,
     max_columns: int | None = None,
 ) -> MethodResult:
@@ -71,16 +77,30 @@ def solve_milp(
         :func:`~mrta_opt.cut_loop.normalise`); a run that stopped at
         ``mip_gap`` without closing the gap is ``feasible``.
     threads : int, optional
-        Solver threads, an integer >= 1.
+        Solver threads, an integer >= 1 (default: the solver's). A solver
+        that runs one thread (``scip``; ``glpk`` and ``scip`` under Pyomo;
+        ``SCIP``, ``GLPK_MI`` and ``CBC`` under cvxpy) takes only
+        ``threads=1``; a larger count is refused.
     root_cuts : bool, optional
         Run the LP cut loop at the root (default: for ``dfj``, ``load`` and
         ``sp``, whose cuts are the rounded capacity cuts on the route LP).
-    warm_start : bool
-        Give the solver the best known routes (greedy at first).
+    warm_start : {'auto', True, False}
+        Give the MIP solves the best known routes (greedy at first).
+        ``"auto"`` (default): where the backend and solver take a start
+        (not ``pulp`` with ``HiGHS``, not ``cvxpy``, not Pyomo's ``glpk``
+        and ``scip``); ``True``: always, refused where they take none;
+        ``False``: never. ``info["warm_start_applied"]`` says whether the
+        MIP solves (where any ran) were given the start. With ``formulation="sp"`` the route MIPs
+        take a start only with presolve off: ``"auto"`` starts them only
+        with ``presolve=False``, ``True`` turns presolve off when it is
+        ``None`` and is refused with ``presolve=True``.
     presolve : bool, optional
-        HiGHS presolve; default off for ``dfj``/``load`` (faster on these
-        models, measured), the solver's default otherwise (for ``sp``, in
-        its MIPs).
+        Presolve on (``True``) or off (``False``), refused by a backend and
+        solver that cannot switch it (Pyomo's ``glpk``; cvxpy's ``GLPK_MI``
+        and ``CBC``). ``None`` (default): off on backend ``highs`` for
+        ``dfj``/``load`` (faster on these models, measured), the solver's
+        default otherwise (for ``sp``, in its MIPs). ``info["presolve"]``
+        records the setting: ``"on"``, ``"off"`` or ``"default"``.
     max_columns : int, optional
         ``formulation="sp"`` only (ignored otherwise): the most enumerated
         routes its final MIP may hold (default
@@ -89,11 +109,18 @@ def solve_milp(
         (``dfj`` on loose capacities) finishes the solve from the SP
         incumbent and bound; ``info["sp"]["fallback"]`` says so.
 
+    What each backend and solver does with ``threads``, ``presolve`` and
+    ``warm_start`` is the table of :mod:`mrta_opt.backends.capabilities`;
+    nothing asked for is dropped: a value is passed to the solver or
+    refused before anything is built.
+
     Raises
     ------
     InvalidOptionError
         For any option of the wrong type or out of range, naming the option
-        and the values it accepts (:func:`~mrta_opt.milp_options.check_milp_options`).
+        and the values it accepts (:func:`~mrta_opt.milp_options.check_milp_options`);
+        for an explicit ``threads``, ``presolve`` or ``warm_start=True`` the
+        backend and solver cannot honour, naming them and the option.
     """
     check_milp_options(
         formulation=formulation,
@@ -107,19 +134,27 @@ def solve_milp(
         presolve=presolve,
         max_columns=max_columns,
     )
+    presolve = None if presolve is None else bool(presolve)
+    if not isinstance(warm_start, str):
+        warm_start = bool(warm_start)
     formulation = resolve_formulation(problem, formulation, backend)
+    if formulation == SP_FORMULATION:  # also when "auto" picked it
+        check_sp_warm_start(warm_start, presolve)
     if problem.n_tasks == 0:
+        info = {"formulation": formulation, "backend": backend, "rows": 0, "columns": 0}
+        info.update(_applied(False, presolve))
         return MethodResult(
-            routes=[()] * problem.n_agents,
-            status=Status.OPTIMAL,
-            bound=0.0,
-            info={"formulation": formulation, "backend": backend, "rows": 0, "columns": 0},
+            routes=[()] * problem.n_agents, status=Status.OPTIMAL, bound=0.0, info=info
         )
     if formulation == SP_FORMULATION:
+        if warm_start is True and presolve is None:
+            presolve = False  # its route MIPs take a start only with presolve off
         return _solve_sp(problem, time_limit, float(mip_gap), threads, root_cuts,
-                         warm_start, presolve, max_columns)  # fmt: skip
-    if presolve is None and formulation in ("dfj", "load"):
+                         warm_start is not False, presolve, max_columns)  # fmt: skip
+    if presolve is None and formulation in ("dfj", "load") and backend == "highs":
         presolve = False
+    if warm_start == WARM_START_AUTO:
+        warm_start = solver_options(backend, solver).warm_start
     t0 = time.perf_counter()
     # solve in units of the mission (see cut_loop.normalise): the same world
     # at any scale gives the same model, so the same routes and status
@@ -145,6 +180,7 @@ def solve_milp(
         status = Status.TIME_LIMIT
     info = loop_info(loop, formulation, backend)
     info["scale"] = scale
+    info.update(_applied(warm_start, presolve))
     for key in ("lp_bound", "root_bound"):
         if info.get(key) is not None:
             info[key] = info[key] * scale
@@ -173,8 +209,9 @@ def _solve_sp(
         threads=threads,
         max_columns=MAX_COLUMNS if max_columns is None else int(max_columns),
         cuts=root_cuts is not False,
-        warm_start=warm_start,
+        warm_start=warm_start and presolve is False,  # the route MIPs: see solve_sp
         presolve=presolve,
+        fallback_warm_start=warm_start,
     )
     cost = problem.total_cost(res.routes)
     bound = None if res.bound == -math.inf else min(res.bound * scale, cost)
@@ -199,9 +236,20 @@ def _solve_sp(
         "root_bound": sp_info["root_bound"],
         "scale": scale,
         "total_s": time.perf_counter() - t0,
+        # started: the route MIPs (presolve off only), or the fallback's, if it ran
+        **_applied(warm_start and (presolve is False or sp_info["fallback"] is not None),
+                   presolve),
         "sp": sp_info,
     }
     return MethodResult(routes=res.routes, status=status, bound=bound, info=info)
+
+
+def _applied(warm_start: bool, presolve: bool | None) -> dict[str, object]:
+    """The ``info`` entries saying what reached the solver: the warm start and presolve."""
+    return {
+        "warm_start_applied": bool(warm_start),
+        "presolve": "default" if presolve is None else ("on" if presolve else "off"),
+    }
 
 
 def _highs_version() -> str:

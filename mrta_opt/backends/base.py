@@ -12,6 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from mrta_opt.backends.capabilities import SolverOptions, check_solver_options
 from mrta_opt.errors import InvalidOptionError, SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
 
@@ -74,7 +75,7 @@ class SolveRequest:
     mip_gap : float
         Relative MILP gap.
     warm_start : ndarray or None
-        Full column vector to start from.
+        Full column vector to start from (only where the backend takes one).
     """
 
     relax: bool = False
@@ -94,13 +95,35 @@ class Session(ABC):
         Backend-specific solver choice (``None``: the backend's default).
     threads : int or None
         Solver threads (``None``: the solver's default).
+    presolve : bool or None
+        Presolve on or off (``None``: the solver's default).
+
+    Raises
+    ------
+    InvalidOptionError
+        For an unknown solver, or a ``threads`` / ``presolve`` value this
+        backend and solver cannot honour
+        (:func:`~mrta_opt.backends.capabilities.check_solver_options`).
+
+    Attributes
+    ----------
+    capabilities : SolverOptions
+        What this backend and solver do with threads, presolve and warm
+        starts (:data:`~mrta_opt.backends.capabilities.SOLVER_OPTIONS`).
     """
 
     backend: str = ""
     default_solver: str = ""
     solvers: tuple[str, ...] = ()
 
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
+    def __init__(
+        self,
+        model: MilpModel,
+        *,
+        solver: str | None = None,
+        threads: int | None = None,
+        presolve: bool | None = None,
+    ):
         self.model = model
         self.solver = solver or self.default_solver
         if self.solvers and self.solver not in self.solvers:
@@ -108,7 +131,16 @@ class Session(ABC):
                 f"backend {self.backend!r} has no solver {self.solver!r}; "
                 f"its solvers are: {', '.join(self.solvers)}"
             )
+        self.capabilities: SolverOptions = check_solver_options(
+            self.backend, self.solver, threads=threads, presolve=presolve, where="session"
+        )
         self.threads = threads
+        self.presolve = presolve
+
+    @property
+    def takes_warm_start(self) -> bool:
+        """Whether the MIP solves of this backend and solver take a start point."""
+        return self.capabilities.warm_start
 
     @property
     @abstractmethod
@@ -147,8 +179,19 @@ class Session(ABC):
         mip_gap : float
             Relative gap at which the MILP solve may stop.
         warm_start : ndarray, optional
-            A full column vector to start from (MILP; ignored where unsupported).
+            A full column vector to start from (MILP only; ignored for an LP).
+
+        Raises
+        ------
+        InvalidOptionError
+            For a MILP warm start on a backend and solver that take none
+            (:attr:`takes_warm_start`).
         """
+        if warm_start is not None and not relax and not self.takes_warm_start:
+            raise InvalidOptionError(
+                f"session: backend {self.backend!r} with solver {self.solver!r} cannot take a "
+                "warm start; solve without one, or use backend='highs'"
+            )
         return self._solve(SolveRequest(relax, time_limit, float(mip_gap), warm_start))
 
     @abstractmethod
@@ -184,8 +227,15 @@ class NativeModelSession(Session):
     add rows to one (:meth:`_append`); :meth:`native` builds on first use.
     """
 
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
-        super().__init__(model, solver=solver, threads=threads)
+    def __init__(
+        self,
+        model: MilpModel,
+        *,
+        solver: str | None = None,
+        threads: int | None = None,
+        presolve: bool | None = None,
+    ):
+        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
         self._built: dict[bool, Any] = {}
 
     def native(self, relax: bool) -> Any:
@@ -252,13 +302,29 @@ def open_session(
     *,
     solver: str | None = None,
     threads: int | None = None,
+    presolve: bool | None = None,
 ) -> Session:
     """Load ``model`` into ``backend``.
+
+    Parameters
+    ----------
+    model : MilpModel
+        The model.
+    backend : str
+        A name of :data:`BACKENDS`.
+    solver : str, optional
+        The backend's solver (``None``: its default).
+    threads : int, optional
+        Solver threads (``None``: the solver's default).
+    presolve : bool, optional
+        Presolve on or off (``None``: the solver's default).
 
     Raises
     ------
     InvalidOptionError
-        For an unknown backend or solver, naming the available ones.
+        For an unknown backend or solver, naming the available ones, or a
+        ``threads`` / ``presolve`` value the pair cannot honour (checked
+        before the backend is imported).
     SolverUnavailableError
         If the backend's package is not installed (says what to install).
     """
@@ -267,10 +333,11 @@ def open_session(
             f"unknown backend {backend!r}; available backends: {', '.join(BACKENDS)} "
             f"(installed here: {', '.join(available_backends())})"
         )
+    check_solver_options(backend, solver, threads=threads, presolve=presolve, where="session")
     module, cls, package = BACKENDS[backend]
     require(package, package, f"backend {backend!r}")
     session_cls = getattr(importlib.import_module(module), cls)
-    return session_cls(model, solver=solver, threads=threads)
+    return session_cls(model, solver=solver, threads=threads, presolve=presolve)
 
 
 def row_senses(

@@ -82,14 +82,25 @@ def _row_constraints(z: Any, A: sp.csr_matrix, lo: Any, hi: Any) -> list[Any]:
 
 
 class CvxpySession(Session):
-    """Rebuilds the (cheap, matrix-form) cvxpy problem for every solve."""
+    """Rebuilds the (cheap, matrix-form) cvxpy problem for every solve.
+
+    ``threads`` and ``presolve`` reach HiGHS, ``presolve`` SCIP; cvxpy gives
+    none of its solvers a start point (:mod:`mrta_opt.backends.capabilities`).
+    """
 
     backend = "cvxpy"
     default_solver = "HIGHS"
     solvers = ("HIGHS", "SCIP", "GLPK_MI", "CBC")
 
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
-        super().__init__(model, solver=solver, threads=threads)
+    def __init__(
+        self,
+        model: MilpModel,
+        *,
+        solver: str | None = None,
+        threads: int | None = None,
+        presolve: bool | None = None,
+    ):
+        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
         import cvxpy as cp
 
         if self.solver not in cp.installed_solvers():
@@ -117,11 +128,17 @@ class CvxpySession(Session):
             if not relax:
                 opts["mip_rel_gap"] = float(mip_gap)
             if self.threads is not None:
-                opts["threads"] = int(self.threads)
+                from mrta_opt.backends.highs import sync_scheduler
+
+                opts["threads"] = sync_scheduler(self.threads)  # the scheduler is global
+            if self.presolve is not None:
+                opts["presolve"] = "on" if self.presolve else "off"
         elif self.solver == "SCIP":
             params: dict[str, Any] = {"limits/gap": float(mip_gap)}
             if time_limit is not None:
                 params["limits/time"] = min(float(time_limit), SCIP_MAX_TIME_LIMIT)
+            if self.presolve is not None:
+                params["presolving/maxrounds"] = -1 if self.presolve else 0
             opts["scip_params"] = params
         try:
             problem.solve(solver=self.solver, **opts)

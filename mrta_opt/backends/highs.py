@@ -16,7 +16,14 @@ from mrta_opt.backends.base import Session, SolveRequest, SolveResult
 from mrta_opt.errors import PathError
 from mrta_opt.formulation.model import MilpModel
 
-__all__ = ["HighsSession", "model_status", "new_highs", "use_threads", "write_model"]
+__all__ = [
+    "HighsSession",
+    "model_status",
+    "new_highs",
+    "sync_scheduler",
+    "use_threads",
+    "write_model",
+]
 
 _banner_shown = False
 _scheduler_threads = 0  # threads the global HiGHS scheduler runs with (0: its default)
@@ -61,9 +68,24 @@ def model_status(h: Any) -> str:
     }.get(h.getModelStatus(), "error")
 
 
-def use_threads(h: Any, threads: int | None) -> None:
-    """Set ``threads`` on ``h``; HiGHS's scheduler is global, so restart it when the count
-    changes (every ``highspy.Highs`` of the process must go through here)."""
+def sync_scheduler(threads: int | None) -> int:
+    """Make HiGHS's global scheduler run ``threads`` threads; the value of the ``threads`` option.
+
+    The scheduler is shared by every ``highspy.Highs`` of the process (PuLP's,
+    Pyomo's and cvxpy's too), and a run asking for another count than the one
+    it was started with fails (``kError``); so it is restarted when the count
+    changes. Call this before a run that sets a thread count.
+
+    Parameters
+    ----------
+    threads : int or None
+        The count (``None``: HiGHS's default).
+
+    Returns
+    -------
+    int
+        What to set as the ``threads`` option (``0``: HiGHS's default).
+    """
     global _scheduler_threads
     import highspy
 
@@ -71,7 +93,13 @@ def use_threads(h: Any, threads: int | None) -> None:
     if wanted != _scheduler_threads:
         highspy.Highs.resetGlobalScheduler(True)
         _scheduler_threads = wanted
-    h.setOptionValue("threads", wanted)
+    return wanted
+
+
+def use_threads(h: Any, threads: int | None) -> None:
+    """Set ``threads`` on ``h``, restarting the global scheduler when the count changes
+    (:func:`sync_scheduler`; every ``highspy.Highs`` of the process must go through it)."""
+    h.setOptionValue("threads", sync_scheduler(threads))
 
 
 def _pass(h: Any, model: MilpModel, integer: bool) -> None:
@@ -151,12 +179,21 @@ class HighsSession(Session):
     default_solver = "highs"
     solvers = ("highs",)
 
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
-        super().__init__(model, solver=solver, threads=threads)
+    def __init__(
+        self,
+        model: MilpModel,
+        *,
+        solver: str | None = None,
+        threads: int | None = None,
+        presolve: bool | None = None,
+    ):
+        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
         self._lp: Any = None
         self._mip: Any = None
         # HiGHS options set before every run (e.g. {"presolve": "off"})
         self.options: dict[str, Any] = {}
+        if presolve is not None:
+            self.options["presolve"] = "on" if presolve else "off"
 
     @property
     def version(self) -> str:

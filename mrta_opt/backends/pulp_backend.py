@@ -65,7 +65,12 @@ def build_pulp(model: MilpModel, relax: bool = False) -> tuple[Any, list[Any]]:
 
 
 class PulpSession(NativeModelSession):
-    """PuLP models (integer and relaxed) kept in sync; CBC's command line solves them."""
+    """PuLP models (integer and relaxed) kept in sync; CBC's command line or HiGHS solves them.
+
+    ``threads`` and ``presolve`` reach both solvers; a warm start reaches CBC
+    only (PuLP's HiGHS API gives HiGHS no start point, see
+    :mod:`mrta_opt.backends.capabilities`).
+    """
 
     backend = "pulp"
     default_solver = "CBC"
@@ -94,6 +99,8 @@ class PulpSession(NativeModelSession):
         if self.threads is not None:
             kwargs["threads"] = int(self.threads)
         if self.solver == "CBC":
+            if self.presolve is not None:
+                kwargs["presolve"] = bool(self.presolve)  # "-presolve on|off"
             if warm_start is not None and not relax:
                 for v, x in zip(cols, warm_start):
                     v.setInitialValue(float(x))
@@ -102,7 +109,13 @@ class PulpSession(NativeModelSession):
                 warnings.simplefilter("ignore", DeprecationWarning)
                 solver = pulp.PULP_CBC_CMD(**kwargs)
         else:
-            kwargs.pop("threads", None)
+            from mrta_opt.backends.highs import sync_scheduler
+
+            if self.threads is not None:
+                sync_scheduler(self.threads)  # HiGHS's scheduler is process-global
+            if self.presolve is not None:
+                # extra keywords of pulp.HiGHS go to Highs.setOptionValue
+                kwargs["presolve"] = "on" if self.presolve else "off"
             solver = pulp.HiGHS(**kwargs)
         prob.solve(solver)
         sol = prob.sol_status

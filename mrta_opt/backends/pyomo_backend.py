@@ -61,15 +61,38 @@ def build_pyomo(model: MilpModel, relax: bool = False) -> Any:
     return m
 
 
+#: the shell solvers' own name of the thread count
+_SHELL_THREADS = {"cbc": "threads", "gurobi": "Threads", "cplex": "threads"}
+#: the shell solvers' own presolve option: (name, value for off, value for on)
+_SHELL_PRESOLVE: dict[str, tuple[str, Any, Any]] = {
+    "cbc": ("presolve", "off", "on"),
+    "gurobi": ("Presolve", 0, -1),
+    "cplex": ("preprocessing_presolve", 0, 1),
+    "scip": ("presolving/maxrounds", 0, -1),
+}
+
+
 class PyomoSession(NativeModelSession):
-    """Pyomo models (integer and relaxed) kept in sync; any Pyomo MIP solver."""
+    """Pyomo models (integer and relaxed) kept in sync; any Pyomo MIP solver.
+
+    ``threads``, ``presolve`` and MIP warm starts reach each solver as its
+    Pyomo interface takes them (:mod:`mrta_opt.backends.capabilities`);
+    what a solver cannot take is refused when the session opens.
+    """
 
     backend = "pyomo"
     default_solver = "appsi_highs"
     solvers = ("appsi_highs", "highs", "cbc", "glpk", "scip", "gurobi", "cplex")
 
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
-        super().__init__(model, solver=solver, threads=threads)
+    def __init__(
+        self,
+        model: MilpModel,
+        *,
+        solver: str | None = None,
+        threads: int | None = None,
+        presolve: bool | None = None,
+    ):
+        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
         import pyomo.environ as pyo
 
         self._opt = pyo.SolverFactory(self.solver)
@@ -95,26 +118,62 @@ class PyomoSession(NativeModelSession):
     def _append(self, native: Any, rows: RowBlock, first: int) -> None:
         _add_rows(native, *rows)
 
+    def _highs_options(self, options: Any) -> None:
+        """Put ``threads`` and ``presolve`` into a HiGHS option mapping of Pyomo's."""
+        if self.threads is not None:
+            from mrta_opt.backends.highs import sync_scheduler
+
+            options["threads"] = sync_scheduler(self.threads)  # the scheduler is global
+        if self.presolve is not None:
+            options["presolve"] = "on" if self.presolve else "off"
+
+    def _options(self, request: SolveRequest, start: bool) -> dict[str, Any]:
+        """Set the options of ``request`` on the solver; the keywords of its ``solve``."""
+        time_limit, mip_gap = request.time_limit, float(request.mip_gap)
+        opt = self._opt
+        kwargs: dict[str, Any] = {"load_solutions": False}
+        if self.solver == "appsi_highs":
+            # its legacy solve() resets config.time_limit and config.warmstart from
+            # these keywords, so they are passed here rather than set on the config
+            kwargs["timelimit"] = time_limit
+            kwargs["warmstart"] = start
+            opt.config.mip_gap = mip_gap
+            self._highs_options(opt.highs_options)
+        elif self.solver == "highs":
+            opt.config.time_limit = time_limit
+            opt.config.rel_gap = mip_gap
+            opt.config.warmstart_discrete_vars = start
+            if self.threads is not None:
+                from mrta_opt.backends.highs import sync_scheduler
+
+                opt.config.threads = sync_scheduler(self.threads)
+            if self.presolve is not None:
+                opt.config.solver_options["presolve"] = "on" if self.presolve else "off"
+        else:  # shell solvers
+            if time_limit is not None:
+                kwargs["timelimit"] = max(1, int(np.ceil(time_limit)))
+            if self.solver == "cbc":
+                opt.options["ratioGap"] = mip_gap
+            if self.threads is not None and self.solver in _SHELL_THREADS:
+                opt.options[_SHELL_THREADS[self.solver]] = int(self.threads)
+            if self.presolve is not None and self.solver in _SHELL_PRESOLVE:
+                key, off, on = _SHELL_PRESOLVE[self.solver]
+                opt.options[key] = on if self.presolve else off
+            if start:
+                kwargs["warmstart"] = True
+        return kwargs
+
     def _solve(self, request: SolveRequest) -> SolveResult:
         import pyomo.environ as pyo
         from pyomo.opt import SolutionStatus, TerminationCondition
 
-        time_limit, mip_gap = request.time_limit, request.mip_gap
         m = self.native(request.relax)
-        opt = self._opt
-        kwargs: dict[str, Any] = {"load_solutions": False}
-        if hasattr(opt, "config") and hasattr(opt.config, "time_limit"):
-            opt.config.time_limit = time_limit
-            # appsi_highs calls the relative gap mip_gap; the newer interfaces (highs) rel_gap
-            gap_key = "mip_gap" if hasattr(opt.config, "mip_gap") else "rel_gap"
-            setattr(opt.config, gap_key, float(mip_gap))
-        else:  # shell solvers (cbc, glpk, scip)
-            if time_limit is not None:
-                kwargs["timelimit"] = max(1, int(np.ceil(time_limit)))
-            opt.options.update({"ratioGap": float(mip_gap)} if self.solver == "cbc" else {})
-        if self.threads is not None and self.solver == "cbc":
-            opt.options["threads"] = int(self.threads)
-        res = opt.solve(m, **kwargs)
+        start = request.warm_start is not None and not request.relax
+        if start:
+            for var, x in zip(m._mrta_cols, np.asarray(request.warm_start, dtype=np.float64)):
+                var.set_value(float(x), skip_validation=True)
+        kwargs = self._options(request, start)
+        res = self._opt.solve(m, **kwargs)
         tc = res.solver.termination_condition
         if tc == TerminationCondition.optimal:
             status = "optimal"

@@ -200,19 +200,31 @@ RoundedCapacityHandler: Any = None
 class ScipSession(Session):
     """SCIP solves of one model; MILP solves are a branch-and-cut with lazy cuts.
 
-    SCIP's tree search runs in one thread: ``threads`` is accepted (any
-    value keeps to one thread). The SCIP model is rebuilt for every solve
-    from the rows so far (SCIP takes no rows once solving has started).
+    SCIP's tree search runs in one thread: ``threads=1`` holds, a larger
+    count is refused when the session opens
+    (:mod:`mrta_opt.backends.capabilities`). ``presolve`` sets
+    ``presolving/maxrounds`` (0: off, -1: SCIP's unlimited rounds). The SCIP
+    model is rebuilt for every solve from the rows so far (SCIP takes no
+    rows once solving has started).
     """
 
     backend = "scip"
     default_solver = "scip"
     solvers = ("scip",)
 
-    def __init__(self, model: MilpModel, *, solver: str | None = None, threads: int | None = None):
-        super().__init__(model, solver=solver, threads=threads)
+    def __init__(
+        self,
+        model: MilpModel,
+        *,
+        solver: str | None = None,
+        threads: int | None = None,
+        presolve: bool | None = None,
+    ):
+        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
         #: SCIP parameters set before every solve, e.g. ``{"presolving/maxrounds": 0}``
         self.options: dict[str, Any] = {}
+        if presolve is not None:
+            self.options["presolving/maxrounds"] = -1 if presolve else 0
         #: lazy and separated cuts of the last MILP solve
         self.last_cuts: dict[str, int] = {}
 

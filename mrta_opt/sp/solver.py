@@ -142,14 +142,15 @@ def _prove(
     return enum
 
 
-def _fallback(run: SpRun, formulation: str) -> None:
-    """Hand the problem, the incumbent and the bound to the cut loop."""
-    setup = SolverSetup("highs", None, run.threads, False)
+def _fallback(run: SpRun, formulation: str, warm_start: bool, presolve: bool | None) -> None:
+    """Hand the problem, the incumbent and the bound to the cut loop (presolve off
+    unless asked for, as ``solve(p, "milp")`` runs ``formulation``)."""
+    setup = SolverSetup("highs", None, run.threads, False if presolve is None else presolve)
     loop = root_stage(run.p, formulation, setup, run.left(), None)
     loop.offer(run.routes)
     loop.bound = max(loop.bound, run.bound)
     if not (loop.bound >= loop.inc_cost - OPTIMALITY_TOL * abs(loop.inc_cost)):
-        mip_loop(loop, run.mip_gap, True)
+        mip_loop(loop, run.mip_gap, warm_start)
     run.offer(loop.incumbent)
     run.raise_bound(min(loop.bound, run.ub), f"fallback:{formulation}")
 
@@ -164,6 +165,7 @@ def solve_sp(
     cuts: bool = True,
     warm_start: bool = True,
     presolve: bool | None = None,
+    fallback_warm_start: bool = True,
 ) -> SpResult:
     """Solve ``problem`` (in mission units) by set partitioning.
 
@@ -185,7 +187,10 @@ def solve_sp(
         Start the MIPs from the incumbent (only with ``presolve=False``, see
         :func:`~mrta_opt.sp.master.solve_route_mip`).
     presolve : bool, optional
-        HiGHS presolve in the MIPs (``None``: its default).
+        HiGHS presolve in the MIPs (``None``: its default; off in the fallback).
+    fallback_warm_start : bool
+        Start the fallback's MIPs (the cut loop of ``dfj`` or ``load``, when
+        the routes within the gap pass ``max_columns``) from the incumbent.
 
     Returns
     -------
@@ -206,7 +211,7 @@ def solve_sp(
         formulation = "load" if capacity_tight(problem) else "dfj"
         run.info["fallback"] = formulation
         t = time.perf_counter()
-        _fallback(run, formulation)
+        _fallback(run, formulation, fallback_warm_start, presolve)
         run.timings["fallback_s"] = time.perf_counter() - t
     run.info.update(run.timings)
     stopped = run.done()
