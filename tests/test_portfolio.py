@@ -146,3 +146,60 @@ def test_missions_do_not_take_a_portfolio():
     p = worlds.random_problem(3, 6, seed=0)
     with pytest.raises(InvalidOptionError, match="portfolio"):
         Mission(p, portfolio="time_discounted")
+
+
+# -- costs carried by consensus messages -----------------------------------------------
+def test_costs_final_a_diameter_before_the_last_broadcast_need_no_flood():
+    g = _graph("line", 5)  # diameter 4
+    costs = np.array([[2.0, 1.0]] * 5)
+    carried = agree_on_cheapest(g, costs, final_after=[3, 2], broadcast_rounds=7)
+    assert (carried.carried, carried.rounds, carried.messages) == (2, 0, 0)
+    assert carried.complete and carried.chosen == 1
+    # run 0 final too late to cross the line before the broadcasts end: its costs are flooded
+    short = agree_on_cheapest(g, costs, final_after=[4, 2], broadcast_rounds=7)
+    assert (short.carried, short.rounds, short.chosen) == (1, 4, 1)
+    assert short.totals == carried.totals
+
+
+def test_carried_tables_cost_bytes_with_a_version_per_cost():
+    g = _graph("complete", 3)
+    a = agree_on_cheapest(g, np.ones((3, 1)), final_after=[0], broadcast_rounds=2)
+    # round 1: each of 6 messages carries its sender's own cost; round 2: all three
+    assert a.carried == 1 and a.rounds == 0
+    assert a.message_bytes == (6 * 1 + 6 * 3) * (8 + 4)
+
+
+def test_nothing_is_carried_on_lossy_links():
+    g = _graph("ring", 6)
+    a = agree_on_cheapest(g, np.ones((6, 2)), drop_prob=0.2, rng=np.random.default_rng(0),
+                          final_after=[0, 0], broadcast_rounds=50)  # fmt: skip
+    assert a.carried == 0 and a.rounds >= 3
+
+
+@pytest.mark.parametrize("final_after", [[0], [0, -1], "01", [0, 1.5]])
+def test_bad_final_rounds_are_refused(final_after):
+    with pytest.raises(InvalidOptionError, match="final_after"):
+        agree_on_cheapest(_graph("complete", 3), np.ones((3, 2)), final_after=final_after)
+
+
+@pytest.mark.parametrize("graph", ["complete", "line", "ring", "star"])
+@pytest.mark.parametrize("seed", range(3))
+def test_a_portfolio_with_bids_alone_agrees_within_its_runs_rounds(graph, seed):
+    p = worlds.random_problem(6, 20, seed=seed, capacity="tight")
+    both = mrta_opt.solve(p, "cbba", bidder="warped", portfolio="path_time", improve="none",
+                          graph=graph)  # fmt: skip
+    runs = both.info["portfolio_runs"]
+    assert both.info["agreement_carried"] == 2 and both.info["agreement_rounds"] == 0
+    assert both.iterations == max(r["iterations"] for r in runs)
+    assert both.messages == sum(r["messages"] for r in runs)
+    costs = both.info["portfolio_costs"]
+    assert both.info["portfolio_choice"] == int(np.argmin(costs))
+    assert both.cost == pytest.approx(min(costs))
+
+
+def test_a_portfolio_with_trade_floods_after_its_runs():
+    p = worlds.random_problem(6, 20, seed=1, capacity="tight")
+    both = mrta_opt.solve(p, "cbba", bidder="warped", portfolio="path_time", graph="line")
+    assert both.info["agreement_carried"] == 0 and both.info["agreement_rounds"] == 5
+    assert both.iterations == (max(r["iterations"] for r in both.info["portfolio_runs"])
+                               + both.info["agreement_rounds"])  # fmt: skip

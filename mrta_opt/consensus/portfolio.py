@@ -11,6 +11,17 @@ its neighbours, until every agent holds every agent's costs. Each then sums
 the same numbers in the same order and takes the same allocation: the
 cheapest in team cost, ties to the earlier run (the first bidder).
 
+On lossless links the costs also ride on the consensus messages: each
+carries the sender's table of the costs it holds, each tagged with the
+round of its route, the latest winning. A run with bids alone is final
+after the last round in which anything changed, and the quiet rounds that
+confirm its convergence (the graph's diameter of them, by default) carry
+its final costs across the whole graph, so it needs no round of flood. A
+run with Phase 3 is final only when it ends, and Phase 3 sends no
+broadcast, so its costs go in the flood's own rounds after every run has
+ended, as do all costs on lossy links, where an agent could not tell a
+stale cost it was carried from the final one.
+
 Since the first run's allocation is always a candidate, a portfolio is never
 costlier than its first bidder alone on any world. What it costs: the
 other runs' messages (and their compute: here the runs go one after
@@ -41,6 +52,7 @@ __all__ = ["AGREEMENT_ROUND_CAP", "CostAgreement", "agree_on_cheapest", "run_por
 AGREEMENT_ROUND_CAP = 100
 
 _COST_BYTES = 8  # one float64 route cost per (agent, run)
+_VERSION_BYTES = 4  # the round of the route a carried cost is of (the latest wins)
 
 
 @dataclass(frozen=True)
@@ -56,10 +68,15 @@ class CostAgreement:
     rounds, messages, delivered : int
         Rounds of the cost flood, messages sent (lost ones too) and received.
     message_bytes : int
-        Bytes sent: each message carries the sender's table of known costs.
+        Bytes sent: each message carries the sender's table of known costs
+        (8 bytes a cost), the tables carried by consensus messages included.
     complete : bool
         Every agent learned every agent's costs within the round cap; if
         not, ``chosen`` is 0 (the first run's allocation).
+    carried : int
+        Runs whose costs the consensus messages carried to every agent, so
+        that the flood's own rounds had no need to (they add bytes to those
+        messages, no message).
     """
 
     totals: tuple[float, ...]
@@ -69,6 +86,7 @@ class CostAgreement:
     delivered: int
     message_bytes: int
     complete: bool
+    carried: int = 0
 
 
 def agree_on_cheapest(
@@ -78,6 +96,8 @@ def agree_on_cheapest(
     drop_prob: float = 0.0,
     rng: np.random.Generator | None = None,
     max_rounds: int = AGREEMENT_ROUND_CAP,
+    final_after: Sequence[int] | None = None,
+    broadcast_rounds: int = 0,
 ) -> CostAgreement:
     """Flood each agent's route costs until all agree on the cheapest allocation.
 
@@ -94,18 +114,33 @@ def agree_on_cheapest(
         The draws of the losses (needed when ``drop_prob > 0``).
     max_rounds : int
         Rounds after which the flood stops (see :data:`AGREEMENT_ROUND_CAP`).
+    final_after : sequence of int, optional
+        One per run: the round after which its allocation is final (its
+        costs known to their agents). ``None``: nothing is carried.
+    broadcast_rounds : int
+        The last round in which consensus messages go to every neighbour
+        (the runs' rounds are shared, so any run's broadcast carries every
+        run's table). On lossless links, every consensus message carries
+        the sender's table of costs it holds, each with its version, and a
+        run whose last ``broadcast_rounds - final_after[k]`` rounds of
+        broadcasts span the graph's diameter needs no flood: every agent
+        holds its final costs. The other runs' costs are flooded as
+        without it. On lossy links nothing is carried (an agent could not
+        tell a stale cost from the final one).
 
     Returns
     -------
     CostAgreement
         The totals, the run chosen (lowest total, ties to the lower index)
-        and the flood's accounting.
+        and the flood's accounting (``rounds`` and ``messages`` count its
+        own rounds, after the runs).
 
     Raises
     ------
     InvalidOptionError
         For a ``graph`` that is not a :class:`CommGraph`, ``drop_prob``
-        outside ``[0, 1)`` or ``max_rounds`` below 1.
+        outside ``[0, 1)``, ``max_rounds`` below 1, ``final_after`` that is
+        not one round ``>= 0`` per run, or ``broadcast_rounds`` below 0.
     InvalidSolutionError
         For ``route_costs`` that are not real numbers of that shape, or hold
         one that is not finite (an infinite total would win the comparison).
@@ -136,11 +171,23 @@ def agree_on_cheapest(
             "a finite number"
         )
     n_agents, n_runs = costs.shape
+    broadcast_rounds = check_int(w, "broadcast_rounds", broadcast_rounds, minimum=0)
+    final = _final_rounds(w, final_after, n_runs)
     if drop_prob > 0 and rng is None:
         raise ValueError(f"{w}: a drop_prob > 0 needs an rng")
+    carried = np.zeros(n_runs, dtype=bool)
+    carried_bytes = 0
+    if final_after is not None and drop_prob == 0:
+        # a run's costs have crossed the graph once the diameter's rounds of broadcasts
+        # followed its last change; on lossy links a stale cost could not be told apart
+        carried = broadcast_rounds - final >= graph.diameter
+        carried_bytes = _carried_bytes(graph, n_runs, broadcast_rounds)
+    flooded = int(n_runs - carried.sum())  # runs whose costs need the flood's own rounds
     known = np.eye(n_agents, dtype=bool)  # known[i, j]: agent i holds agent j's costs
+    if not flooded:
+        known[:] = True
     rounds = messages = delivered = 0
-    message_bytes = 0
+    message_bytes = carried_bytes
     while not known.all() and rounds < max_rounds:
         rounds += 1
         heard = graph.adjacency.copy()  # heard[i, j]: j's message reaches i this round
@@ -149,7 +196,7 @@ def agree_on_cheapest(
             heard &= rng.random(heard.shape) >= drop_prob
         sent = graph.n_directed_edges
         rows_sent = int((graph.adjacency * known.sum(axis=1)[None, :]).sum())
-        message_bytes += rows_sent * n_runs * _COST_BYTES
+        message_bytes += rows_sent * flooded * _COST_BYTES
         messages += sent
         delivered += int(heard.sum())
         known = known | ((heard.astype(np.int64) @ known.astype(np.int64)) > 0)
@@ -161,7 +208,49 @@ def agree_on_cheapest(
         for k in range(1, n_runs):
             if totals[k] < totals[chosen] - 1e-9 * max(1.0, abs(totals[chosen])):
                 chosen = k
-    return CostAgreement(totals, chosen, rounds, messages, delivered, message_bytes, complete)
+    return CostAgreement(
+        totals, chosen, rounds, messages, delivered, message_bytes, complete, int(carried.sum())
+    )
+
+
+def _carried_bytes(graph: CommGraph, n_runs: int, broadcast_rounds: int) -> int:
+    """Bytes the cost tables add to ``broadcast_rounds`` rounds of consensus messages.
+
+    Every message carries the sender's table of every run's costs it holds,
+    each with its version (the round of that route), so that the latest
+    wins: in round ``r`` the costs of the agents within ``r - 1`` links.
+    """
+    degree = graph.adjacency.sum(axis=0).astype(np.int64)  # messages each agent sends
+    reach = np.eye(graph.n_agents, dtype=bool)
+    adjacency = graph.adjacency.astype(np.int64)
+    total = 0
+    for r in range(broadcast_rounds):
+        held = reach.sum(axis=1)
+        total += int(degree @ held)
+        if held.min() == graph.n_agents:  # every table is whole: the same from here on
+            total += int(degree @ held) * (broadcast_rounds - r - 1)
+            break
+        reach = reach | ((adjacency @ reach.astype(np.int64)) > 0)
+    return total * n_runs * (_COST_BYTES + _VERSION_BYTES)
+
+
+def _final_rounds(where: str, final_after: Sequence[int] | None, n_runs: int) -> NDArray[np.int64]:
+    """``final_after`` checked: one round >= 0 per run (``None``: after every broadcast)."""
+    if final_after is None:
+        return np.full(n_runs, np.iinfo(np.int64).max, dtype=np.int64)
+    if isinstance(final_after, (str, bytes)) or not isinstance(final_after, Sequence):
+        raise InvalidOptionError(
+            f"{where}: final_after must be a sequence of one round per run, got "
+            f"{type(final_after).__name__}"
+        )
+    if len(final_after) != n_runs:
+        raise InvalidOptionError(
+            f"{where}: final_after holds {len(final_after)} rounds for {n_runs} runs"
+        )
+    return np.array(
+        [check_int(where, f"final_after[{k}]", v, minimum=0) for k, v in enumerate(final_after)],
+        dtype=np.int64,
+    )
 
 
 def run_portfolio(
@@ -194,7 +283,9 @@ def run_portfolio(
         ``portfolio_runs`` (each run's rounds, messages, consensus bytes and
         status) and the
         flood's ``agreement_rounds``, ``agreement_messages``,
-        ``agreement_message_bytes`` and ``agreement_complete``.
+        ``agreement_message_bytes`` (the cost tables carried by consensus
+        messages included), ``agreement_complete`` and
+        ``agreement_carried`` (runs whose costs needed no flood).
     """
     if not engines or not all(isinstance(e, CbbaEngine) for e in engines):
         raise InvalidOptionError(
@@ -212,6 +303,10 @@ def run_portfolio(
     agreement = agree_on_cheapest(
         graph, costs, drop_prob=drop_prob,
         rng=np.random.default_rng(rng_seed) if drop_prob > 0 else None,
+        # with Phase 3 to come, no consensus allocation is final: nothing is carried
+        final_after=(None if engines[0].improve != "none"
+                     else [_final_after(e, r) for e, r in zip(engines, results)]),
+        broadcast_rounds=max(_broadcast_rounds(e, r) for e, r in zip(engines, results)),
     )  # fmt: skip
     chosen = results[agreement.chosen]
     ok = agreement.complete and all(r.status == Status.FEASIBLE for r in results)
@@ -234,6 +329,7 @@ def run_portfolio(
         agreement_messages=agreement.messages,
         agreement_message_bytes=agreement.message_bytes,
         agreement_complete=agreement.complete,
+        agreement_carried=agreement.carried,
     )
     return CbbaResult(
         routes=chosen.routes,
@@ -242,3 +338,18 @@ def run_portfolio(
         messages=sum(r.messages for r in results) + agreement.messages,
         info=info,
     )
+
+
+def _final_after(engine: CbbaEngine, result: CbbaResult) -> int:
+    """The round after which a run with bids alone is final: its last change if it
+    converged, else its end (a capped run's routes are completed then)."""
+    if result.status == Status.FEASIBLE:
+        return int(result.info["rounds_to_agreement"])
+    return int(result.iterations)
+
+
+def _broadcast_rounds(engine: CbbaEngine, result: CbbaResult) -> int:
+    """The rounds in which a run sends consensus messages to every neighbour."""
+    if engine.improve == "none":
+        return int(result.iterations)
+    return int(result.info["consensus_rounds"])
