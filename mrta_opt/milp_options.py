@@ -3,9 +3,10 @@
 Kept apart from :mod:`mrta_opt.cut_loop` so that whatever checks a milp
 request before solving (the method, lower bounds, dataset builds,
 missions) reads the same rules without the exact engine. What each backend
-and solver does with ``threads``, ``presolve`` and ``warm_start`` is the
-table of :mod:`mrta_opt.backends.capabilities`; :func:`check_milp_options`
-refuses, before anything is built, an explicit value the pair cannot honour.
+and solver does with ``threads``, ``presolve``, ``warm_start``, ``mip_gap``
+and ``time_limit`` is the table of :mod:`mrta_opt.backends.capabilities`;
+:func:`check_milp_options` refuses, before anything is built, an explicit
+value the pair cannot honour.
 """
 
 from __future__ import annotations
@@ -90,7 +91,8 @@ def check_milp_options(
     InvalidOptionError
         Naming the option and the values it accepts; or naming the backend,
         the solver and the option when the pair cannot honour an explicit
-        ``threads``, ``presolve`` or ``warm_start=True``
+        ``threads``, ``presolve``, ``warm_start=True``, ``mip_gap > 0`` or
+        ``time_limit``
         (:func:`~mrta_opt.backends.capabilities.check_solver_options`).
     """
     w = "milp"
@@ -125,7 +127,13 @@ def check_milp_options(
             f"{', '.join(names)}"
         )
     check_solver_options(
-        backend, solver, threads=threads, presolve=presolve, warm_start=warm_start is True
+        backend,
+        solver,
+        threads=threads,
+        presolve=presolve,
+        warm_start=warm_start is True,
+        mip_gap=mip_gap,
+        time_limit=time_limit,
     )
     if formulation == SP_FORMULATION:
         check_sp_warm_start(warm_start, presolve)

@@ -1,4 +1,4 @@
-"""threads, presolve and warm_start: passed to the solver, or refused before anything is built.
+"""threads, presolve, warm_start, mip_gap, time_limit: passed to the solver, or refused first.
 
 Every (backend, solver) pair either hands an explicit option to its solver
 or refuses it with an InvalidOptionError naming the backend, the solver and
@@ -94,6 +94,7 @@ REFUSED = [
     ({"backend": "cvxpy", "solver": "SCIP", "warm_start": True}, "cvxpy", "SCIP", "warm_start"),
     ({"backend": "pyomo", "solver": "glpk", "warm_start": True}, "pyomo", "glpk", "warm_start"),
     ({"backend": "pyomo", "solver": "scip", "warm_start": True}, "pyomo", "scip", "warm_start"),
+    ({"backend": "cvxpy", "solver": "CBC", "time_limit": 10.0}, "cvxpy", "CBC", "time_limit"),
 ]
 
 
@@ -297,3 +298,130 @@ def test_the_set_partitioning_fallback_starts_its_mips_only_when_asked(
     assert s.info["warm_start_applied"] is (warm_start == "auto")
     assert s.status == "optimal"
     assert math.isclose(s.cost, solve(p, "milp", formulation="dfj").cost, rel_tol=1e-9)
+
+
+def _open_without_solver(
+    monkeypatch: pytest.MonkeyPatch, backend: str, solver: str, **options: Any
+) -> Any:
+    """A session of a solver not installed here: its option code runs, nothing solves."""
+    model = build_model(_tiny(), "flow")
+    if backend == "pyomo":
+        pyo = pytest.importorskip("pyomo.environ")
+        monkeypatch.setattr(type(pyo.SolverFactory(solver)), "available", lambda *a, **k: True)
+    else:
+        cp = pytest.importorskip("cvxpy")
+        monkeypatch.setattr(cp, "installed_solvers", lambda: [solver])
+    return open_session(model, backend, solver=solver, **options)
+
+
+def test_the_defaults_pass_on_every_pair() -> None:
+    from mrta_opt.backends.capabilities import SOLVER_OPTIONS, check_solver_options
+    from mrta_opt.milp_options import check_milp_options
+
+    for backend, solver in SOLVER_OPTIONS:
+        check_solver_options(backend, solver, mip_gap=0.0, time_limit=None, where="session")
+        check_milp_options(backend=backend, solver=solver, mip_gap=0.0, time_limit=None)
+
+
+def test_the_table_says_which_pairs_take_a_gap_and_a_time_limit() -> None:
+    from mrta_opt.backends.capabilities import SOLVER_OPTIONS
+
+    assert all(caps.takes("mip_gap") for caps in SOLVER_OPTIONS.values())
+    no_limit = {pair for pair, caps in SOLVER_OPTIONS.items() if not caps.takes("time_limit")}
+    assert no_limit == {("cvxpy", "CBC")}
+
+
+def test_a_gap_is_refused_by_name_where_the_table_says_so(
+    nothing_built: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dataclasses import replace
+
+    from mrta_opt.backends import capabilities
+
+    pair = ("pyomo", "glpk")
+    monkeypatch.setitem(
+        capabilities.SOLVER_OPTIONS, pair, replace(capabilities.SOLVER_OPTIONS[pair], mip_gap=False)
+    )
+    with pytest.raises(InvalidOptionError) as caught:
+        solve(_tiny(), "milp", backend="pyomo", solver="glpk", mip_gap=0.01)
+    message = str(caught.value)
+    assert "backend 'pyomo' with solver 'glpk'" in message
+    assert "mip_gap=0.0" in message and "solver='appsi_highs'" in message
+    check_request("milp", {"backend": "pyomo", "solver": "glpk", "mip_gap": 0.0})
+
+
+def test_a_session_refuses_a_time_limit_before_building(monkeypatch: pytest.MonkeyPatch) -> None:
+    import mrta_opt.backends.cvxpy_backend as cvxpy_backend
+
+    session = _open_without_solver(monkeypatch, "cvxpy", "CBC")
+
+    def refuse(*args: Any, **kwargs: Any) -> Any:
+        raise AssertionError("the cvxpy problem was built before the option check")
+
+    monkeypatch.setattr(cvxpy_backend, "build_cvxpy", refuse)
+    refused = "backend 'cvxpy' with solver 'CBC'.*time_limit="
+    for relax in (False, True):
+        with pytest.raises(InvalidOptionError, match=refused):
+            session.solve(relax=relax, time_limit=5.0)
+
+
+@pytest.mark.parametrize(
+    ("solver", "key"),
+    [
+        ("glpk", "mipgap"),
+        ("scip", "limits/gap"),
+        ("gurobi", "MIPGap"),
+        ("cplex", "mip_tolerances_mipgap"),
+    ],
+)
+def test_pyomo_shell_solvers_get_the_gap_zero_included(
+    monkeypatch: pytest.MonkeyPatch, solver: str, key: str
+) -> None:
+    from mrta_opt.backends.base import SolveRequest
+
+    session = _open_without_solver(monkeypatch, "pyomo", solver)
+    session._options(SolveRequest(mip_gap=0.02), False)
+    assert session._opt.options[key] == 0.02
+    session._options(SolveRequest(), False)
+    assert session._opt.options[key] == 0.0  # the default proves optimality
+
+
+def test_pyomo_gives_the_time_limit_where_each_plugin_reads_it(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Pyomo's Gurobi plugins never turn solve(timelimit=) into Gurobi's TimeLimit
+    from mrta_opt.backends.base import SolveRequest
+
+    gurobi = _open_without_solver(monkeypatch, "pyomo", "gurobi")
+    kwargs = gurobi._options(SolveRequest(time_limit=6.5), False)
+    assert gurobi._opt.options["TimeLimit"] == 6.5
+    assert "timelimit" not in kwargs
+    gurobi._options(SolveRequest(), False)
+    assert "TimeLimit" not in gurobi._opt.options  # no limit left from the last solve
+    for solver in ("cbc", "glpk", "scip", "cplex"):  # -sec, --tmlim, limits/time, set timelimit
+        session = _open_without_solver(monkeypatch, "pyomo", solver)
+        assert session._options(SolveRequest(time_limit=6.5), False)["timelimit"] == 7
+        assert "timelimit" not in session._options(SolveRequest(), False)
+        assert "TimeLimit" not in session._opt.options
+
+
+def test_cvxpy_glpk_mi_gets_the_gap_and_the_time_limit(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mrta_opt.backends.base import SolveRequest
+    from mrta_opt.backends.cvxpy_backend import GLPK_MAX_TM_LIM
+
+    session = _open_without_solver(monkeypatch, "cvxpy", "GLPK_MI")
+    opts = session._options(SolveRequest(mip_gap=0.02, time_limit=1.5))
+    assert opts == {"mip_gap": 0.02, "tm_lim": 1500}
+    assert type(opts["mip_gap"]) is float and type(opts["tm_lim"]) is int  # as cvxopt reads them
+    assert session._options(SolveRequest()) == {"mip_gap": 0.0}
+    assert session._options(SolveRequest(relax=True, time_limit=2.0)) == {"tm_lim": 2000}
+    assert session._options(SolveRequest(time_limit=1e9))["tm_lim"] == GLPK_MAX_TM_LIM
+
+
+def test_cvxpy_cbc_gets_the_relative_gap(monkeypatch: pytest.MonkeyPatch) -> None:
+    from mrta_opt.backends.base import SolveRequest
+
+    session = _open_without_solver(monkeypatch, "cvxpy", "CBC")
+    assert session._options(SolveRequest(mip_gap=0.02)) == {"allowableFractionGap": 0.02}
+    assert session._options(SolveRequest()) == {"allowableFractionGap": 0.0}
+    assert session._options(SolveRequest(relax=True)) == {}

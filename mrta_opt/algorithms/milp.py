@@ -109,8 +109,9 @@ def solve_milp(
         (``dfj`` on loose capacities) finishes the solve from the SP
         incumbent and bound; ``info["sp"]["fallback"]`` says so.
 
-    What each backend and solver does with ``threads``, ``presolve`` and
-    ``warm_start`` is the table of :mod:`mrta_opt.backends.capabilities`;
+    What each backend and solver does with ``threads``, ``presolve``,
+    ``warm_start``, ``mip_gap`` and ``time_limit`` is the table of
+    :mod:`mrta_opt.backends.capabilities`;
     nothing asked for is dropped: a value is passed to the solver or
     refused before anything is built.
 

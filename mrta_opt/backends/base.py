@@ -185,13 +185,22 @@ class Session(ABC):
         ------
         InvalidOptionError
             For a MILP warm start on a backend and solver that take none
-            (:attr:`takes_warm_start`).
+            (:attr:`takes_warm_start`), or a ``time_limit`` or MILP
+            ``mip_gap > 0`` they cannot honour
+            (:func:`~mrta_opt.backends.capabilities.check_solver_options`).
         """
         if warm_start is not None and not relax and not self.takes_warm_start:
             raise InvalidOptionError(
                 f"session: backend {self.backend!r} with solver {self.solver!r} cannot take a "
                 "warm start; solve without one, or use backend='highs'"
             )
+        check_solver_options(
+            self.backend,
+            self.solver,
+            mip_gap=0.0 if relax else mip_gap,
+            time_limit=time_limit,
+            where="session",
+        )
         return self._solve(SolveRequest(relax, time_limit, float(mip_gap), warm_start))
 
     @abstractmethod

@@ -1,4 +1,4 @@
-"""What each backend and solver does with the ``threads``, ``presolve`` and ``warm_start`` options.
+"""What each backend and solver does with threads, presolve, warm starts, gaps and limits.
 
 :data:`SOLVER_OPTIONS` is the one table of it. :func:`check_solver_options`
 reads it to refuse, before anything is built or solved, an option value a
@@ -7,39 +7,60 @@ reads it to refuse, before anything is built or solved, an option value a
 :class:`~mrta_opt.backends.base.Session` call it); the sessions read it to
 know whether their MIP solves take a start point.
 
-What the installed libraries take (threads; presolve; warm start), and so
-what each session passes on:
+What the libraries take (threads; presolve; warm start; relative MIP gap;
+time limit), read from the installed ones (cvxopt's and CyLP's, not
+installed here, from their sources), and so what each session passes on:
 
-* ``highs`` / ``highs``: HiGHS ``threads``; ``presolve``; ``Highs.setSolution``.
-* ``pulp`` / ``CBC``: ``PULP_CBC_CMD(threads=, presolve=, warmStart=True)``.
-* ``pulp`` / ``HiGHS``: ``pulp.HiGHS(threads=)``; the HiGHS ``presolve``
-  option (PuLP passes extra keywords to ``setOptionValue``); **no warm
-  start**: PuLP's HiGHS API gives HiGHS no start point.
+* ``highs`` / ``highs``: HiGHS ``threads``; ``presolve``; ``Highs.setSolution``;
+  ``mip_rel_gap``; ``time_limit``.
+* ``pulp`` / ``CBC``: ``PULP_CBC_CMD(threads=, presolve=, warmStart=True,
+  gapRel=, timeLimit=)``.
+* ``pulp`` / ``HiGHS``: ``pulp.HiGHS(threads=, gapRel=, timeLimit=)``; the
+  HiGHS ``presolve`` option (PuLP passes extra keywords to
+  ``setOptionValue``); **no warm start**: PuLP's HiGHS API gives HiGHS no
+  start point.
 * ``pyomo`` / ``appsi_highs``: ``highs_options`` ``threads`` and
   ``presolve``; ``solve(warmstart=True)`` (``Highs.setSolution`` of the
-  variable values).
+  variable values); ``config.mip_gap``; ``solve(timelimit=)``.
 * ``pyomo`` / ``highs``: ``config.threads``; ``solver_options``
   ``presolve``; ``config.warmstart_discrete_vars`` (a partial start on the
-  integer columns, completed by HiGHS).
+  integer columns, completed by HiGHS); ``config.rel_gap``;
+  ``config.time_limit``.
 * ``pyomo`` / ``cbc``, ``gurobi``, ``cplex``: the shell solvers' own
-  thread and presolve options (``threads`` / ``presolve``, ``Threads`` /
-  ``Presolve``, ``threads`` / ``preprocessing_presolve``);
-  ``solve(warmstart=True)``.
+  thread, presolve and gap options (``threads`` / ``presolve`` /
+  ``ratioGap``, ``Threads`` / ``Presolve`` / ``MIPGap``, ``threads`` /
+  ``preprocessing_presolve`` / ``mip_tolerances_mipgap``);
+  ``solve(warmstart=True)``; the time limit as ``solve(timelimit=)``
+  (CBC ``-sec``, CPLEX ``set timelimit``), for Gurobi as its ``TimeLimit``
+  (Pyomo's Gurobi plugins do not translate ``timelimit``).
 * ``pyomo`` / ``scip``: one thread; ``presolving/maxrounds``; **no warm
-  start** (Pyomo's SCIP plugin is not warm-start capable).
-* ``pyomo`` / ``glpk``: one thread; **no presolve switch, no warm start**.
+  start** (Pyomo's SCIP plugin is not warm-start capable); ``limits/gap``;
+  ``solve(timelimit=)`` (``limits/time``).
+* ``pyomo`` / ``glpk``: one thread; **no presolve switch, no warm start**;
+  ``mipgap`` (``glpsol --mipgap``); ``solve(timelimit=)`` (``--tmlim``).
 * ``cvxpy`` / ``HIGHS``: HiGHS ``threads`` and ``presolve``; **no warm
   start** (cvxpy restarts HiGHS only from its own last solve of the same
-  problem, never from a given point).
+  problem, never from a given point); ``mip_rel_gap``; ``time_limit``.
 * ``cvxpy`` / ``SCIP``: one thread; ``scip_params``
-  ``presolving/maxrounds``; **no warm start**.
-* ``cvxpy`` / ``GLPK_MI``, ``CBC``: one thread; **no presolve switch, no
-  warm start**.
+  ``presolving/maxrounds``; **no warm start**; ``limits/gap``;
+  ``limits/time``.
+* ``cvxpy`` / ``GLPK_MI``: one thread; **no presolve switch** (cvxopt's
+  ``glpk.ilp`` always presolves), **no warm start**; cvxopt's ``mip_gap``
+  and ``tm_lim`` (milliseconds).
+* ``cvxpy`` / ``CBC``: one thread; **no presolve switch, no warm start**;
+  CyLP's ``allowableFractionGap`` (``allowableGap`` is CBC's absolute gap);
+  **no time limit**: cvxpy sets only CLP's tolerance and iteration options
+  on the LP solves (CyLP's ``maximumSeconds`` would reach the branch and
+  bound alone, and every cut loop solves LPs under the limit).
 * ``scip`` / ``scip``: one thread (SCIP's tree search is sequential);
-  ``presolving/maxrounds``; ``Model.addSol``.
+  ``presolving/maxrounds``; ``Model.addSol``; ``limits/gap``;
+  ``limits/time``.
 
 "One thread": the solver runs a single thread whatever it is told, so
-``threads=1`` holds and a larger count is refused.
+``threads=1`` holds and a larger count is refused. ``mip_gap=0.0`` (the
+default) proves optimality: every pair's MIP solves are given the gap, 0
+included, so a solver whose own default is nonzero (HiGHS, Gurobi and
+CPLEX: 1e-4) closes it.
 """
 
 from __future__ import annotations
@@ -73,37 +94,47 @@ class SolverOptions:
         Presolve can be turned on and off.
     warm_start : bool
         The MIP solves take a start point.
+    mip_gap : bool
+        The MIP solves take a relative gap (``0.0`` included, so that the
+        default proves optimality); without it a gap above 0 is refused.
+    time_limit : bool
+        Every solve, LP and MIP, takes a time limit; without it a limit is
+        refused.
     """
 
     max_threads: int | None
     presolve: bool
     warm_start: bool
+    mip_gap: bool
+    time_limit: bool
 
     def takes(self, option: str) -> bool:
         """Whether every value of ``option`` is honoured.
 
-        ``option`` is ``"threads"``, ``"presolve"`` or ``"warm_start"``.
+        ``option`` is ``"threads"``, ``"presolve"``, ``"warm_start"``,
+        ``"mip_gap"`` or ``"time_limit"``.
         """
         return self.max_threads is None if option == "threads" else bool(getattr(self, option))
 
 
-#: ``(backend, solver) -> SolverOptions`` for every solver a backend names
+#: ``(backend, solver) -> SolverOptions`` for every solver a backend names; the columns:
+#: max_threads, presolve, warm_start, mip_gap, time_limit
 SOLVER_OPTIONS: dict[tuple[str, str], SolverOptions] = {
-    ("highs", "highs"): SolverOptions(None, True, True),
-    ("pulp", "CBC"): SolverOptions(None, True, True),
-    ("pulp", "HiGHS"): SolverOptions(None, True, False),
-    ("pyomo", "appsi_highs"): SolverOptions(None, True, True),
-    ("pyomo", "highs"): SolverOptions(None, True, True),
-    ("pyomo", "cbc"): SolverOptions(None, True, True),
-    ("pyomo", "glpk"): SolverOptions(1, False, False),
-    ("pyomo", "scip"): SolverOptions(1, True, False),
-    ("pyomo", "gurobi"): SolverOptions(None, True, True),
-    ("pyomo", "cplex"): SolverOptions(None, True, True),
-    ("cvxpy", "HIGHS"): SolverOptions(None, True, False),
-    ("cvxpy", "SCIP"): SolverOptions(1, True, False),
-    ("cvxpy", "GLPK_MI"): SolverOptions(1, False, False),
-    ("cvxpy", "CBC"): SolverOptions(1, False, False),
-    ("scip", "scip"): SolverOptions(1, True, True),
+    ("highs", "highs"): SolverOptions(None, True, True, True, True),
+    ("pulp", "CBC"): SolverOptions(None, True, True, True, True),
+    ("pulp", "HiGHS"): SolverOptions(None, True, False, True, True),
+    ("pyomo", "appsi_highs"): SolverOptions(None, True, True, True, True),
+    ("pyomo", "highs"): SolverOptions(None, True, True, True, True),
+    ("pyomo", "cbc"): SolverOptions(None, True, True, True, True),
+    ("pyomo", "glpk"): SolverOptions(1, False, False, True, True),
+    ("pyomo", "scip"): SolverOptions(1, True, False, True, True),
+    ("pyomo", "gurobi"): SolverOptions(None, True, True, True, True),
+    ("pyomo", "cplex"): SolverOptions(None, True, True, True, True),
+    ("cvxpy", "HIGHS"): SolverOptions(None, True, False, True, True),
+    ("cvxpy", "SCIP"): SolverOptions(1, True, False, True, True),
+    ("cvxpy", "GLPK_MI"): SolverOptions(1, False, False, True, True),
+    ("cvxpy", "CBC"): SolverOptions(1, False, False, True, False),
+    ("scip", "scip"): SolverOptions(1, True, True, True, True),
 }
 
 
@@ -153,13 +184,16 @@ def check_solver_options(
     threads: Any = None,
     presolve: Any = None,
     warm_start: bool = False,
+    mip_gap: Any = 0.0,
+    time_limit: Any = None,
     where: str = "milp",
 ) -> SolverOptions:
     """Refuse an explicit option value ``backend`` with ``solver`` cannot honour.
 
     Only what was asked for is checked: ``threads=None`` and
-    ``presolve=None`` (the solver's own defaults) and ``warm_start=False``
-    (no start required) always pass.
+    ``presolve=None`` (the solver's own defaults), ``warm_start=False``
+    (no start required), ``mip_gap=0.0`` (prove optimality) and
+    ``time_limit=None`` (no limit) always pass.
 
     Parameters
     ----------
@@ -171,6 +205,10 @@ def check_solver_options(
         A presolve setting asked for.
     warm_start : bool
         Whether a warm start is required (``warm_start=True`` given).
+    mip_gap : float
+        A relative MIP gap asked for (a number, already checked).
+    time_limit : float, optional
+        A time limit asked for, in seconds.
     where : str
         What the options belong to, for the message.
 
@@ -201,5 +239,15 @@ def check_solver_options(
         raise InvalidOptionError(
             f"{pair} cannot take a warm start; pass warm_start=False (or leave it at 'auto'), "
             f"or {_instead(backend, 'warm_start')}"
+        )
+    if mip_gap is not None and float(mip_gap) > 0.0 and not caps.mip_gap:
+        raise InvalidOptionError(
+            f"{pair} cannot stop its MIP solves at a gap (mip_gap={mip_gap}); pass mip_gap=0.0 "
+            f"(solve to optimality), or {_instead(backend, 'mip_gap')}"
+        )
+    if time_limit is not None and not caps.time_limit:
+        raise InvalidOptionError(
+            f"{pair} cannot take a time limit on every solve (time_limit={time_limit}); pass "
+            f"time_limit=None, or {_instead(backend, 'time_limit')}"
         )
     return caps

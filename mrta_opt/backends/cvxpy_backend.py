@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -12,7 +13,11 @@ from mrta_opt.backends.scip import SCIP_MAX_TIME_LIMIT
 from mrta_opt.errors import SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
 
-__all__ = ["CvxpySession", "build_cvxpy"]
+__all__ = ["GLPK_MAX_TM_LIM", "CvxpySession", "build_cvxpy"]
+
+#: the largest GLPK ``tm_lim`` (a C int of milliseconds, about 24.8 days); a longer
+#: ``time_limit`` is passed as this
+GLPK_MAX_TM_LIM = 2**31 - 1
 
 
 def build_cvxpy(model: MilpModel, relax: bool = False) -> tuple[Any, dict[str, Any]]:
@@ -84,8 +89,9 @@ def _row_constraints(z: Any, A: sp.csr_matrix, lo: Any, hi: Any) -> list[Any]:
 class CvxpySession(Session):
     """Rebuilds the (cheap, matrix-form) cvxpy problem for every solve.
 
-    ``threads`` and ``presolve`` reach HiGHS, ``presolve`` SCIP; cvxpy gives
-    none of its solvers a start point (:mod:`mrta_opt.backends.capabilities`).
+    ``threads`` and ``presolve`` reach HiGHS, ``presolve`` SCIP; ``mip_gap``
+    reaches every solver, ``time_limit`` all but CBC; cvxpy gives none of
+    its solvers a start point (:mod:`mrta_opt.backends.capabilities`).
     """
 
     backend = "cvxpy"
@@ -116,17 +122,15 @@ class CvxpySession(Session):
 
         return f"{self.solver} via cvxpy {cp.__version__}"
 
-    def _solve(self, request: SolveRequest) -> SolveResult:
-        relax, time_limit, mip_gap = request.relax, request.time_limit, request.mip_gap
-        import cvxpy as cp
-
-        problem, variables = build_cvxpy(self.model, relax=relax)
+    def _options(self, request: SolveRequest) -> dict[str, Any]:
+        """The keywords ``Problem.solve`` passes on to the solver for ``request``."""
+        relax, time_limit, mip_gap = request.relax, request.time_limit, float(request.mip_gap)
         opts: dict[str, Any] = {}
         if self.solver == "HIGHS":
             if time_limit is not None:
                 opts["time_limit"] = float(time_limit)
             if not relax:
-                opts["mip_rel_gap"] = float(mip_gap)
+                opts["mip_rel_gap"] = mip_gap
             if self.threads is not None:
                 from mrta_opt.backends.highs import sync_scheduler
 
@@ -134,12 +138,30 @@ class CvxpySession(Session):
             if self.presolve is not None:
                 opts["presolve"] = "on" if self.presolve else "off"
         elif self.solver == "SCIP":
-            params: dict[str, Any] = {"limits/gap": float(mip_gap)}
+            params: dict[str, Any] = {"limits/gap": mip_gap}
             if time_limit is not None:
                 params["limits/time"] = min(float(time_limit), SCIP_MAX_TIME_LIMIT)
             if self.presolve is not None:
                 params["presolving/maxrounds"] = -1 if self.presolve else 0
             opts["scip_params"] = params
+        elif self.solver == "GLPK_MI":
+            # cvxpy copies these into cvxopt.glpk.options, which glpk.ilp reads into
+            # GLPK's glp_iocp (for LPs too): mip_gap a float, tm_lim int milliseconds
+            if not relax:
+                opts["mip_gap"] = mip_gap
+            if time_limit is not None:
+                ms = 1000.0 * float(time_limit)
+                opts["tm_lim"] = GLPK_MAX_TM_LIM if ms >= GLPK_MAX_TM_LIM else max(1, math.ceil(ms))
+        elif self.solver == "CBC" and not relax:
+            # set on CyLP's CbcModel: its relative gap (allowableGap is the absolute one)
+            opts["allowableFractionGap"] = mip_gap
+        return opts
+
+    def _solve(self, request: SolveRequest) -> SolveResult:
+        import cvxpy as cp
+
+        problem, variables = build_cvxpy(self.model, relax=request.relax)
+        opts = self._options(request)
         try:
             problem.solve(solver=self.solver, **opts)
         except cp.error.SolverError:

@@ -70,14 +70,25 @@ _SHELL_PRESOLVE: dict[str, tuple[str, Any, Any]] = {
     "cplex": ("preprocessing_presolve", 0, 1),
     "scip": ("presolving/maxrounds", 0, -1),
 }
+#: the shell solvers' own relative MIP gap option (CPLEX's ``mipgap`` shortcut skips 0)
+_SHELL_GAP = {
+    "cbc": "ratioGap",
+    "glpk": "mipgap",
+    "scip": "limits/gap",
+    "gurobi": "MIPGap",
+    "cplex": "mip_tolerances_mipgap",
+}
+#: the shell solvers whose Pyomo plugins never pass ``solve(timelimit=)`` on: their own option
+_SHELL_TIME_LIMIT = {"gurobi": "TimeLimit"}
 
 
 class PyomoSession(NativeModelSession):
     """Pyomo models (integer and relaxed) kept in sync; any Pyomo MIP solver.
 
-    ``threads``, ``presolve`` and MIP warm starts reach each solver as its
-    Pyomo interface takes them (:mod:`mrta_opt.backends.capabilities`);
-    what a solver cannot take is refused when the session opens.
+    ``threads``, ``presolve``, MIP warm starts, ``mip_gap`` and
+    ``time_limit`` reach each solver as its Pyomo interface takes them
+    (:mod:`mrta_opt.backends.capabilities`); what a solver cannot take is
+    refused when the session opens or solves, before a model is built.
     """
 
     backend = "pyomo"
@@ -150,10 +161,15 @@ class PyomoSession(NativeModelSession):
             if self.presolve is not None:
                 opt.config.solver_options["presolve"] = "on" if self.presolve else "off"
         else:  # shell solvers
-            if time_limit is not None:
+            if self.solver in _SHELL_TIME_LIMIT:
+                key = _SHELL_TIME_LIMIT[self.solver]
+                if time_limit is None:
+                    opt.options.pop(key, None)  # the options persist between solves
+                else:
+                    opt.options[key] = float(time_limit)
+            elif time_limit is not None:
                 kwargs["timelimit"] = max(1, int(np.ceil(time_limit)))
-            if self.solver == "cbc":
-                opt.options["ratioGap"] = mip_gap
+            opt.options[_SHELL_GAP[self.solver]] = mip_gap  # 0 too: Gurobi's and CPLEX's is 1e-4
             if self.threads is not None and self.solver in _SHELL_THREADS:
                 opt.options[_SHELL_THREADS[self.solver]] = int(self.threads)
             if self.presolve is not None and self.solver in _SHELL_PRESOLVE:
