@@ -60,7 +60,9 @@ def lower_bound(
     ------
     InvalidOptionError
         For an unknown relaxation, formulation or backend, a solver that is
-        not a name, or a time limit that is not a finite number > 0.
+        not a name, or a time limit that is not a finite number > 0; or, with
+        ``"assignment"``, any of ``formulation``, ``backend``, ``solver`` and
+        ``time_limit`` given (it solves no LP, so it reads none of them).
 
     Examples
     --------
@@ -80,6 +82,16 @@ def lower_bound(
     check_milp_options(
         formulation=formulation, backend=backend, solver=solver, time_limit=time_limit
     )
+    if relaxation == "assignment":
+        unread = {"formulation": (formulation, "auto"), "backend": (backend, "highs"),
+                  "solver": (solver, None), "time_limit": (time_limit, None)}  # fmt: skip
+        given = [f"{k}={v!r}" for k, (v, default) in unread.items() if v != default]
+        if given:
+            raise InvalidOptionError(
+                f"relaxation 'assignment' is a linear assignment that solves no LP, so it does "
+                f"not read {', '.join(given)}; leave {'them' if len(given) > 1 else 'it'} out, "
+                "or ask for relaxation 'lp' or 'lp+cuts'"
+            )
     if relaxation == "sp":
         if formulation not in ("auto", SP_FORMULATION):
             raise InvalidOptionError(

@@ -53,3 +53,17 @@ def test_zero_tasks_and_bad_relaxation():
         lower_bound(random_problem(1, 3, seed=0), "sdp")
     with pytest.raises(InvalidOptionError, match="formulation=.miller. is invalid"):
         lower_bound(random_problem(1, 3, seed=0), "lp", formulation="miller")
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"backend": "pulp"}, {"solver": "highs"}, {"time_limit": 5.0}, {"formulation": "load"},
+     {"backend": "pyomo", "time_limit": 1.0}],
+)  # fmt: skip
+def test_the_assignment_bound_refuses_the_lp_options_it_never_reads(options):
+    p = random_problem(3, 9, seed=0)
+    with pytest.raises(InvalidOptionError, match="relaxation 'assignment' .* does not read"):
+        lower_bound(p, "assignment", **options)
+    assert lower_bound(p, "assignment", backend="highs", formulation="auto") == lower_bound(
+        p, "assignment"
+    )
