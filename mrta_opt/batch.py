@@ -19,10 +19,13 @@ from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_int
 from mrta_opt.solution import Solution
 
-__all__ = ["Job", "JobResult", "exit_with_parent", "limit_threads", "run_jobs"]
+__all__ = ["MAX_WORKERS", "Job", "JobResult", "exit_with_parent", "limit_threads", "run_jobs"]
 
 #: seconds between a pool worker's checks that the process that made the pool lives
 PARENT_POLL_S = 0.2
+#: the most worker processes a local pool may have (``workers``): each is a whole Python
+#: process with its own solver state, and more than this is a typo, not a machine
+MAX_WORKERS = 1024
 
 
 @dataclass(frozen=True)
@@ -39,6 +42,12 @@ class Job:
             raise InvalidOptionError(f"Job: method must be a method name, got {self.method!r}")
         if not isinstance(self.options, Mapping):
             raise InvalidOptionError(f"Job: options must be a mapping, got {self.options!r}")
+        bad = [k for k in self.options if not isinstance(k, str)]
+        if bad:
+            raise InvalidOptionError(
+                f"Job: option names must be strings (keyword arguments of solve); got "
+                f"{', '.join(repr(k) for k in bad[:5])}"
+            )
 
 
 @dataclass(frozen=True)
@@ -156,7 +165,7 @@ def run_jobs(
         each) whose workers exit when this process dies, even by SIGKILL
         (:func:`exit_with_parent`).
     workers : int
-        Size of the default pool.
+        Size of the default pool, from 1 to :data:`MAX_WORKERS` (1024).
     skip : tuple of exception types
         Errors that mark a job as skipped (``solution=None``, ``error`` set)
         instead of stopping the batch, e.g. ``ProblemTooLargeError``.
@@ -165,10 +174,23 @@ def run_jobs(
     ------
     JobResult
         In completion order (job order when run in this process).
+
+    Raises
+    ------
+    InvalidOptionError
+        On the first ``next()``, before anything is solved: for ``workers``
+        outside ``[1, MAX_WORKERS]``, a ``skip`` that is not a tuple of
+        exception types, ``jobs`` that are not a sequence of :class:`Job`,
+        or an ``executor`` of another kind.
     """
     from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 
-    check_int("run_jobs", "workers", workers, minimum=1)
+    check_int("run_jobs", "workers", workers, minimum=1, maximum=MAX_WORKERS)
+    if executor is not None and not (isinstance(executor, Executor) or _is_dask(executor)):
+        raise InvalidOptionError(
+            "run_jobs: executor must be a concurrent.futures.Executor or a distributed.Client, "
+            f"got {type(executor).__name__}"
+        )
     if not isinstance(skip, tuple) or not all(
         isinstance(e, type) and issubclass(e, BaseException) for e in skip
     ):
@@ -210,10 +232,9 @@ def run_jobs(
             ]
             for fut in dask_completed(futures):
                 yield fut.result()
-        else:
-            raise TypeError(
-                "executor must be a concurrent.futures.Executor or a distributed.Client, "
-                f"got {type(executor).__name__}"
+        else:  # pragma: no cover - refused above
+            raise InvalidOptionError(
+                f"run_jobs: executor of type {type(executor).__name__} is not supported"
             )
     finally:
         if own_pool is not None:

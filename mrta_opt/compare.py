@@ -11,14 +11,14 @@ from __future__ import annotations
 import json
 import math
 import statistics
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from contextlib import closing
 from importlib import resources
 from typing import Any
 
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.datasets import Dataset, reference_cost
-from mrta_opt.errors import ProblemTooLargeError, SolverUnavailableError
+from mrta_opt.errors import InvalidOptionError, ProblemTooLargeError, SolverUnavailableError
 from mrta_opt.solution import Solution
 
 __all__ = [
@@ -65,18 +65,48 @@ def compare(
 ) -> tuple[dict[str, list[Solution | None]], dict[str, list[str]]]:
     """Solve every problem of ``dataset`` with every method.
 
-    ``method_names`` are row labels: a method name, or a variant of one such
-    as ``"cbba[bidder=learned]"`` (see :func:`method_of`); ``options`` maps a
-    label to the options its row runs with.
-
     ``workers > 1`` (or an ``executor``, see :func:`mrta_opt.batch.run_jobs`)
     solves in parallel; runtimes are then measured under that contention.
 
-    Returns the solutions per method (``None`` where the method skipped the
-    world) and, per method, why worlds were skipped.
+    Parameters
+    ----------
+    dataset : Dataset
+        The worlds (e.g. ``mrta_opt.load(path)`` of a dataset file, or
+        ``Dataset(name, problems)``).
+    method_names : sequence of str
+        Row labels, distinct: a method name, or a variant of one such as
+        ``"cbba[bidder=learned]"`` (see :func:`method_of`). A list even for
+        one method (``["greedy"]``).
+    options : dict of str to dict, optional
+        Per row label, the options its row runs with; every key must be
+        one of ``method_names``.
+    progress : bool, optional
+        Show a tqdm bar (default: when attached to a terminal).
+    workers : int
+        Local worker processes (1: this process), at most
+        :data:`mrta_opt.batch.MAX_WORKERS`.
+    executor : concurrent.futures.Executor or distributed.Client, optional
+        Where to solve instead.
+
+    Returns
+    -------
+    solutions : dict of str to list of (Solution or None)
+        Per label, one entry per world (``None`` where the method skipped it).
+    skipped : dict of str to list of str
+        Per label, why worlds were skipped.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a ``dataset`` that is not a :class:`Dataset`, ``method_names``
+        that is a single string or holds a non-string or repeated label,
+        ``options`` that is not a dict of dicts or names a label not in
+        ``method_names``, or bad option names (see :class:`Job`).
     """
     from tqdm.auto import tqdm
 
+    _check_request(dataset, method_names, options)
+    method_names = list(method_names)
     options = options or {}
     jobs = [Job(p, method_of(m), options.get(m, {})) for m in method_names
             for p in dataset.problems]  # fmt: skip
@@ -99,6 +129,52 @@ def compare(
                 skipped[method].append(done.error)
             bar.update()
     return solutions, skipped
+
+
+def _check_request(dataset: Any, method_names: Any, options: Any) -> None:
+    """Refuse, naming it, what :func:`compare` cannot run as asked."""
+    if not isinstance(dataset, Dataset):
+        raise InvalidOptionError(
+            f"compare: dataset must be a mrta_opt.Dataset (e.g. Dataset(name, problems) or "
+            f"mrta_opt.load(path) of a dataset file), got {type(dataset).__name__}"
+        )
+    if isinstance(method_names, str):
+        raise InvalidOptionError(
+            f"compare: method_names must be a list of method labels, got the string "
+            f"{method_names!r}; for one method write [{method_names!r}]"
+        )
+    if not isinstance(method_names, Sequence):
+        raise InvalidOptionError(
+            f"compare: method_names must be a list of method labels, got "
+            f"{type(method_names).__name__}"
+        )
+    seen: set[str] = set()
+    for label in method_names:
+        if not isinstance(label, str):
+            raise InvalidOptionError(
+                f"compare: method labels must be strings, got {label!r} in {list(method_names)}"
+            )
+        if label in seen:
+            raise InvalidOptionError(f"compare: method label {label!r} is given twice")
+        seen.add(label)
+    if options is None:
+        return
+    if not isinstance(options, dict):
+        raise InvalidOptionError(
+            f"compare: options must be a dict of row label -> option dict, got "
+            f"{type(options).__name__}"
+        )
+    unknown = [k for k in options if k not in seen]
+    if unknown:
+        raise InvalidOptionError(
+            f"compare: options given for {', '.join(repr(k) for k in unknown)}, not among the "
+            f"methods run ({', '.join(method_names) or 'none'})"
+        )
+    for label, opts in options.items():
+        if not isinstance(opts, Mapping):
+            raise InvalidOptionError(
+                f"compare: options[{label!r}] must be a dict of option values, got {opts!r}"
+            )
 
 
 def reference_costs(

@@ -3,6 +3,8 @@
 ``build_dataset`` (and ``mrta-opt dataset build``) runs the worlds through the
 one batch executor (:func:`mrta_opt.batch.run_jobs`), writes each finished
 world at once as an atomic JSON record and, on a restart, solves only the rest.
+A build never replaces a record (or a dataset file) made with another method or
+other options (:class:`CacheConflictError`).
 """
 
 from __future__ import annotations
@@ -17,22 +19,24 @@ from pathlib import Path
 from typing import Any
 
 from mrta_opt import worlds
-from mrta_opt.batch import Job, run_jobs
+from mrta_opt.batch import MAX_WORKERS, Job, run_jobs
 from mrta_opt.datasets import Dataset
-from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError
-from mrta_opt.files import check_output_path
+from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError, PathError
+from mrta_opt.files import check_output_path, read_regular_text
 from mrta_opt.io import SolvedInstance, atomic_write_text, from_dict, load, save, to_dict
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution, Status
 
 __all__ = [
     "PAPER_SETS",
+    "CacheConflictError",
     "add_dataset_parser",
     "build_dataset",
     "check_build_options",
     "check_dataset_name",
     "paper_problems",
     "record_serves",
+    "record_superseded",
 ]
 
 #: a dataset name: letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit
@@ -40,6 +44,19 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")
 
 #: options that change how fast a record is made, never how strong it is
 _SPEED_ONLY = ("threads",)
+
+#: worlds named in a refusal's message, at most
+_SHOWN = 5
+
+
+class CacheConflictError(PathError):
+    """A build would replace cached results made with another method or options.
+
+    Raised before anything is solved or written: the records (or the
+    dataset file) stay as they are. Build under another dataset name or in
+    another ``cache_dir``, or delete the records named to solve them again.
+    """
+
 
 PAPER_SETS: tuple[str, ...] = (
     "paper-training",
@@ -134,6 +151,78 @@ def record_serves(
     return want_limit is not None and want_limit <= had_limit
 
 
+def record_superseded(solved_with: Any, method: str, options: dict[str, Any]) -> bool:
+    """Whether a record solved for the request ``(method, options)`` replaces one solved for
+    ``solved_with`` (a record's ``"request"``) without losing anything.
+
+    True when the new record serves every request the old one served
+    (:func:`record_serves`): the same method and options (``threads`` and
+    ``time_limit`` aside), and no time limit or a longer one. A build
+    replaces only such records; a record of another method, of other
+    options or whose options are unknown is never replaced.
+    """
+    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
+        return False
+    had = solved_with.get("options")
+    if not isinstance(had, dict):
+        return False
+    want = _plain(options)
+    rest = ("time_limit", *_SPEED_ONLY)
+    if {k: v for k, v in had.items() if k not in rest} != {
+        k: v for k, v in want.items() if k not in rest
+    }:
+        return False
+    had_limit, want_limit = had.get("time_limit"), want.get("time_limit")
+    if want_limit is None:
+        return True
+    return had_limit is not None and want_limit >= had_limit
+
+
+def _describe(solved_with: Any, solution: Solution) -> str:
+    """What a record was solved with, in words, for a message."""
+    if isinstance(solved_with, dict) and isinstance(solved_with.get("options"), dict):
+        return f"{solved_with.get('method')!s} with options {solved_with['options']}"
+    return f"{solution.method or 'an unnamed method'} with options not recorded"
+
+
+def _conflict_message(
+    cache: Path, conflicts: dict[str, list[int]], method: str, options: dict[str, Any], name: str
+) -> str:
+    groups = "; ".join(
+        f"{len(ks)} solved with {what} (worlds "
+        f"{', '.join(str(k) for k in ks[:_SHOWN])}{', ...' if len(ks) > _SHOWN else ''})"
+        for what, ks in conflicts.items()
+    )
+    return (
+        f"{cache}: holds records this build ({method} with options {_plain(options)}) would "
+        f"replace: {groups}. Nothing was solved or written. Build under another name "
+        f"(e.g. {name}-{method}) or another cache_dir (mrta-opt dataset build --cache DIR), "
+        f"or delete those records ({cache / 'worlds'}/NNNNNN.json) to solve them again"
+    )
+
+
+def _check_dataset_file(path: Path, method: str) -> None:
+    """Refuse to write the dataset file over solutions of another method.
+
+    A file that cannot be read as a dataset document is left to the writer
+    (it is this build's named output).
+    """
+    try:
+        doc = json.loads(read_regular_text(path))
+    except (OSError, ValueError, RecursionError):  # missing, unreadable, not JSON
+        return
+    if not isinstance(doc, dict) or doc.get("kind") != "dataset":
+        return
+    sols = doc.get("solutions")
+    others = sorted(str(m) for m in sols if m != method) if isinstance(sols, dict) else []
+    if others:
+        raise CacheConflictError(
+            f"{path}: holds solutions of {', '.join(others)}, which this {method} build "
+            f"would replace. Nothing was solved or written. Build under another name "
+            f"or another cache_dir, or move that file away to replace it"
+        )
+
+
 def _record_path(cache: Any, index: int) -> Any:
     return cache / "worlds" / f"{index:06d}.json"
 
@@ -142,12 +231,22 @@ def _read_record(path: Any, problem: Problem) -> tuple[Solution, Any] | None:
     """A finished world from the cache and the request it was solved for.
 
     ``None`` if the record is missing, unreadable, corrupt in any way (not
-    JSON, ``null``, a list, nested too deeply, a bad solution) or for
-    another world: such a world is solved again.
+    UTF-8, not JSON, ``null``, a list, nested too deeply, a bad solution)
+    or for another world: such a world is solved again.
+
+    Raises
+    ------
+    PathError
+        If the record's path is a FIFO, device, socket, folder or dangling
+        symlink: it is neither read (a FIFO would block) nor replaced.
     """
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError):
+        text = read_regular_text(path, "cache record")
+    except PathError as exc:
+        raise PathError(
+            f"{exc}; a cache record must be a regular file (remove it to solve that world again)"
+        ) from None
+    except (OSError, DataFormatError):  # missing, unreadable, not UTF-8
         return None
     try:
         doc = json.loads(text)
@@ -186,8 +285,16 @@ def build_dataset(
     A cached record is used only when it is at least as strong as this
     request (:func:`record_serves`): a proven optimum serves any request, a
     time-limited incumbent does not serve a request for an optimum or for a
-    longer limit. Other records are solved again and overwritten. The
-    name, method and options are checked before the cache is read.
+    longer limit. Such weaker records of the same method and options are
+    solved again and overwritten (:func:`record_superseded`); missing,
+    corrupt records and records of other worlds are solved again too. A
+    build never replaces results made otherwise: if a record that does not
+    serve this request was made with another method or other options (or
+    options not recorded), or the dataset file holds solutions of another
+    method, the build is refused (:class:`CacheConflictError`) before
+    anything is solved or written; use another ``name`` or ``cache_dir``
+    for them. The name, method and options are checked before the cache is
+    read.
 
     Parameters
     ----------
@@ -212,7 +319,8 @@ def build_dataset(
         Where to solve (see :func:`mrta_opt.batch.run_jobs`). Default: a local
         process pool of ``workers`` processes.
     workers : int
-        Size of the default pool (1: solve in this process).
+        Size of the default pool (1: solve in this process), at most
+        :data:`mrta_opt.batch.MAX_WORKERS`.
     progress : bool, optional
         Show a tqdm bar (default: when attached to a terminal).
 
@@ -228,9 +336,16 @@ def build_dataset(
     ------
     InvalidOptionError
         For a name that is not plain, a bad option, ``n_worlds`` or
-        ``workers`` below 1, or a world that is not a Problem.
+        ``workers`` below 1 (``workers`` above ``MAX_WORKERS``), or a world
+        that is not a Problem.
     UnknownMethodError
         For an unknown method.
+    CacheConflictError
+        When the build would replace records or a dataset file made with
+        another method or other options (a :class:`PathError`).
+    PathError
+        When a record's path or the dataset file is a FIFO, device, socket
+        or folder, or the cache folder cannot be made.
     """
     from tqdm.auto import tqdm
 
@@ -245,6 +360,8 @@ def build_dataset(
     for what, value in (("n_worlds", n_worlds), ("workers", workers)):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
             raise InvalidOptionError(f"{what} must be an integer >= 1, got {value!r}")
+    if workers > MAX_WORKERS:
+        raise InvalidOptionError(f"workers must be at most {MAX_WORKERS}, got {workers!r}")
     generated = problems is None
     if problems is None:
         problems = paper_problems(paper_set or name, n_worlds, capacity)
@@ -253,18 +370,30 @@ def build_dataset(
         if not isinstance(p, Problem):
             raise InvalidOptionError(f"world {k} is a {type(p).__name__}, not a Problem")
     cache = Path(cache_dir) / name
-    (cache / "worlds").mkdir(parents=True, exist_ok=True)
+    out = Path(cache_dir) / f"{name}.json"
+    check_output_path(out)
+    try:
+        (cache / "worlds").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PathError(f"{cache / 'worlds'}: cannot create the cache folder: {exc}") from None
     request = {"method": method, "options": _plain(options)}
     results: list[Solution | None] = []
     solved_with: list[Any] = []
+    conflicts: dict[str, list[int]] = {}
     for k, p in enumerate(problems):
         record = _read_record(_record_path(cache, k), p)
         if record is not None and record_serves(record[0], record[1], method, options):
             results.append(record[0])
             solved_with.append(record[1])
-        else:  # missing, corrupt, or weaker than this request: solve it
-            results.append(None)
-            solved_with.append(request)
+            continue
+        if record is not None and not record_superseded(record[1], method, options):
+            conflicts.setdefault(_describe(record[1], record[0]), []).append(k)
+        # missing, corrupt, for another world, or weaker than this request: solve it
+        results.append(None)
+        solved_with.append(request)
+    if conflicts:
+        raise CacheConflictError(_conflict_message(cache, conflicts, method, options, name))
+    _check_dataset_file(out, method)
     todo = [k for k, s in enumerate(results) if s is None]
     from_cache = len(problems) - len(todo)
     start = time.perf_counter()
@@ -306,7 +435,7 @@ def build_dataset(
             "solve_seconds": sum(s.runtime_s for s in solutions),
         },
     )
-    save(dataset, Path(cache_dir) / f"{name}.json")
+    save(dataset, out)
     return dataset
 
 
@@ -320,9 +449,19 @@ def add_dataset_parser(subparsers: Any) -> None:
         help=f"one of {', '.join(PAPER_SETS)}, 'paper-validation' (all four), "
         "or a name for --input",
     )
-    b.add_argument("--input", help="problem/dataset JSON to solve instead of a paper set")
-    b.add_argument("--worlds", type=int, default=1000, help="worlds per paper set")
-    b.add_argument("--capacity", default="loose", help="loose, tight or an integer")
+    b.add_argument(
+        "--input",
+        help="problem/dataset JSON to solve instead of a paper set (its worlds as they are: "
+        "not with --worlds or --capacity)",
+    )
+    b.add_argument(
+        "--worlds", type=int, help="worlds per paper set (default 1000; not with --input)"
+    )
+    b.add_argument(
+        "--capacity",
+        help="capacity policy of a paper set: loose (default), tight or an integer; a policy "
+        "other than loose is added to the name (not with --input)",
+    )
     b.add_argument("--cache", default="mrta-datasets", help="cache folder (records + datasets)")
     b.add_argument("--workers", type=int, default=2, help="local worker processes")
     b.add_argument("--scheduler", help="address of a Dask scheduler (instead of local workers)")
@@ -336,6 +475,19 @@ def add_dataset_parser(subparsers: Any) -> None:
 
 
 def _cmd_dataset_build(args: Any) -> int:
+    if args.input:  # the file's worlds are built as they are
+        given = [f for f, v in (("--worlds", args.worlds), ("--capacity", args.capacity))
+                 if v is not None]  # fmt: skip
+        if given:
+            raise InvalidOptionError(
+                f"{' and '.join(given)} {'apply' if len(given) > 1 else 'applies'} to paper "
+                f"sets only; with --input {args.input} the worlds and their capacities are the "
+                "file's: leave them out (or build a paper set without --input)"
+            )
+    if args.worlds is None:
+        args.worlds = 1000
+    if args.capacity is None:
+        args.capacity = "loose"
     capacity: Any = int(args.capacity) if str(args.capacity).isdigit() else args.capacity
     options: dict[str, Any] = {}
     if args.time_limit is not None:  # 0 or below is an error, not "no limit"

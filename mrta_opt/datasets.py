@@ -11,7 +11,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from mrta_opt.errors import DataFormatError
+from mrta_opt.errors import DataFormatError, InvalidOptionError
 from mrta_opt.problem import Problem
 from mrta_opt.solution import Solution, Status
 
@@ -213,6 +213,11 @@ class Dataset:
             for k, (problem, sol) in enumerate(zip(self.problems, sols)):
                 if sol is None:
                     continue
+                if not isinstance(sol, Solution):
+                    raise DataFormatError(
+                        f"dataset {self.name!r}: entry {k} of method {method!r} is a "
+                        f"{type(sol).__name__}, not a Solution (or None)"
+                    )
                 try:
                     sol.verify(problem)
                 except Exception as exc:
@@ -227,6 +232,40 @@ class Dataset:
                 raise DataFormatError(f"dataset {self.name!r}: problem {k}: {exc}") from None
 
     def add_solutions(self, method: str, solutions: Sequence[Solution | None]) -> None:
-        """Store one solution (or ``None``) per problem under ``method``."""
-        self.solutions[method] = list(solutions)
-        self.validate()
+        """Store one solution (or ``None``) per problem under ``method``.
+
+        The whole dataset is validated with the new solutions first; if they
+        are refused, the dataset is left exactly as it was (an earlier list
+        under ``method`` included).
+
+        Parameters
+        ----------
+        method : str
+            The method (or row label) to store them under; replaces what was
+            stored under it.
+        solutions : sequence of Solution or None
+            One entry per problem, in problem order.
+
+        Raises
+        ------
+        InvalidOptionError
+            If ``method`` is not a string or ``solutions`` is not a sequence.
+        DataFormatError
+            If the solutions do not fit the problems (count, routes, costs) or
+            the stored optimal costs (see :meth:`validate`).
+        """
+        if not isinstance(method, str):
+            raise InvalidOptionError(f"add_solutions: method must be a str, got {method!r}")
+        if isinstance(solutions, (str, bytes)) or not isinstance(solutions, Sequence):
+            raise InvalidOptionError(
+                "add_solutions: solutions must be a sequence of one Solution (or None) per "
+                f"problem, got {type(solutions).__name__}"
+            )
+        stored = self.solutions
+        new = list(solutions)
+        self.solutions = {**stored, method: new}  # validated on a copy of the dict
+        try:
+            self.validate()
+        finally:
+            self.solutions = stored  # the same dict object as before
+        stored[method] = new

@@ -11,13 +11,14 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from mrta_opt.datasets import Dataset
-from mrta_opt.errors import DataFormatError, MrtaError
+from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError
 from mrta_opt.files import atomic_write_text, read_regular_text
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.solution import Solution, Status, bound_gap_error, normalize_routes
 
 __all__ = [
     "SCHEMA_VERSION",
+    "ProblemMismatchError",
     "SolvedInstance",
     "atomic_write_text",
     "from_dict",
@@ -30,6 +31,10 @@ __all__ = [
 FORMAT = "mrta-opt"
 SCHEMA_VERSION = 1
 
+
+class ProblemMismatchError(InvalidOptionError, ValueError):
+    """A :class:`SolvedInstance` was given to :func:`save` or :func:`to_dict` with
+    another ``problem``: the instance carries its own."""
 
 
 class SolvedInstance(NamedTuple):
@@ -85,11 +90,24 @@ def to_dict(obj: Saveable, problem: Problem | None = None) -> dict[str, Any]:
 
     A solution may carry its ``problem``, so that loading can verify it; a
     :class:`SolvedInstance` always does.
+
+    Raises
+    ------
+    InvalidOptionError
+        If ``obj`` is none of the kinds the format holds (a ``TypeError``).
+    ProblemMismatchError
+        If ``obj`` is a :class:`SolvedInstance` and ``problem`` another
+        problem (an :class:`InvalidOptionError` and a ``ValueError``).
+    InvalidSolutionError
+        If a solution does not fit the ``problem`` given.
     """
     head: dict[str, Any] = {"format": FORMAT, "schema_version": SCHEMA_VERSION}
     if isinstance(obj, SolvedInstance):
         if problem is not None and problem != obj.problem:
-            raise ValueError("a SolvedInstance carries its own problem; do not pass another")
+            raise ProblemMismatchError(
+                "a SolvedInstance carries its own problem, and the problem= given is another; "
+                "leave problem= out (or save instance.solution with problem=...)"
+            )
         obj, problem = obj.solution, obj.problem
     if isinstance(obj, Problem):
         return {**head, "kind": "problem", "problem": _problem_dict(obj)}
@@ -112,7 +130,7 @@ def to_dict(obj: Saveable, problem: Problem | None = None) -> dict[str, Any]:
                 for m, sols in obj.solutions.items()
             },
         }
-    raise TypeError(
+    raise InvalidOptionError(
         f"cannot save {type(obj).__name__}; expected Problem, Solution, SolvedInstance or Dataset"
     )
 
@@ -156,8 +174,14 @@ def save(obj: Saveable, path: str | os.PathLike[str], *, problem: Problem | None
         If ``obj`` holds what the file format cannot (NaN or infinity,
         objects JSON cannot hold) or what :func:`load` would refuse: nothing
         is written then.
-    TypeError
-        If ``problem`` is given and is not a :class:`Problem`.
+    InvalidOptionError
+        If ``obj`` is not a Problem, Solution, SolvedInstance or Dataset, or
+        ``problem`` is given and is not a :class:`Problem` (a ``TypeError``).
+    ProblemMismatchError
+        If ``obj`` is a :class:`SolvedInstance` and ``problem`` is another
+        problem (an :class:`InvalidOptionError` that is also a ``ValueError``).
+    InvalidSolutionError
+        If a solution does not fit the ``problem`` given.
     """
     if problem is not None:
         require_problem("save(problem=...)", problem)
@@ -214,13 +238,44 @@ def _points(value: Any, name: str, where: str) -> list[list[float]]:
     return value
 
 
+def _json_int(value: Any) -> bool:
+    """Whether ``value`` is a JSON integer as the format writes it (not ``true``, not ``2.0``)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _capacity(value: Any, where: str) -> int | None:
+    """The ``capacity`` field: an integer (``null``: no limit), exactly as written."""
+    if value is not None and not _json_int(value):
+        raise DataFormatError(
+            f"{where}: field 'capacity' must be an integer or null, got {value!r:.60}"
+        )
+    return value
+
+
+def _capacities(value: Any, where: str) -> list[int] | None:
+    """The optional ``capacities`` field: a list of integers (one per agent), or ``null``."""
+    if value is None:
+        return None
+    if not isinstance(value, list):
+        raise DataFormatError(
+            f"{where}: field 'capacities' must be a list of integers (one per agent) or null, "
+            f"got {value!r:.60}"
+        )
+    for k, v in enumerate(value):
+        if not _json_int(v):
+            raise DataFormatError(
+                f"{where}: field 'capacities' entry {k} is {v!r:.60}, not an integer"
+            )
+    return value
+
+
 def _parse_problem(doc: Any, where: str) -> Problem:
     try:
         return Problem(
             _points(_field(doc, "agents", where), "agents", where),
             _points(_field(doc, "tasks", where), "tasks", where),
-            _field(doc, "capacity", where),
-            capacities=doc.get("capacities"),
+            _capacity(_field(doc, "capacity", where), where),
+            capacities=_capacities(doc.get("capacities"), where),
         )
     except DataFormatError:
         raise
@@ -228,9 +283,28 @@ def _parse_problem(doc: Any, where: str) -> Problem:
         raise DataFormatError(f"{where}: invalid problem: {exc}") from None
 
 
+def _routes(value: Any, where: str) -> list[list[int]]:
+    """The ``routes`` field: one list of integer task indices per agent, exactly as written."""
+    if not isinstance(value, list):
+        raise DataFormatError(f"{where}: field 'routes' must be a list of routes, got "
+                              f"{value!r:.60}")  # fmt: skip
+    for a, route in enumerate(value):
+        if not isinstance(route, list):
+            raise DataFormatError(
+                f"{where}: field 'routes' entry {a} must be a list of task indices, got "
+                f"{route!r:.60}"
+            )
+        for t in route:
+            if not _json_int(t):
+                raise DataFormatError(
+                    f"{where}: field 'routes' entry {a} holds {t!r:.60}, not an integer task index"
+                )
+    return value
+
+
 def _parse_solution(doc: Any, where: str, problem: Problem | None) -> Solution:
     try:
-        routes = normalize_routes(_field(doc, "routes", where))
+        routes = normalize_routes(_routes(_field(doc, "routes", where), where))
         status = Status(_field(doc, "status", where))
     except (MrtaError, TypeError) as exc:
         raise DataFormatError(f"{where}: {exc}") from None
@@ -241,9 +315,10 @@ def _parse_solution(doc: Any, where: str, problem: Problem | None) -> Solution:
         raise DataFormatError(f"{where}: field 'cost' must be a number")
     if cost < 0:
         raise DataFormatError(f"{where}: field 'cost' must be >= 0, got {cost!r}")
-    info = doc.get("info") or {}
+    info = doc.get("info")
+    info = {} if info is None else info  # absent or null: no extra information
     if not isinstance(info, dict):
-        raise DataFormatError(f"{where}: field 'info' must be an object")
+        raise DataFormatError(f"{where}: field 'info' must be an object, got {info!r:.60}")
     method = doc.get("method", "")
     if not isinstance(method, str):
         raise DataFormatError(f"{where}: field 'method' must be a string, got {method!r}")
