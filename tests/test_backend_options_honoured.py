@@ -425,3 +425,11 @@ def test_cvxpy_cbc_gets_the_relative_gap(monkeypatch: pytest.MonkeyPatch) -> Non
     assert session._options(SolveRequest(mip_gap=0.02)) == {"allowableFractionGap": 0.02}
     assert session._options(SolveRequest()) == {"allowableFractionGap": 0.0}
     assert session._options(SolveRequest(relax=True)) == {}
+
+
+def test_every_backend_has_one_default_solver_of_its_own_list() -> None:
+    from mrta_opt.backends.base import BACKENDS
+    from mrta_opt.backends.capabilities import DEFAULT_SOLVERS, SOLVER_OPTIONS
+
+    assert set(DEFAULT_SOLVERS) == set(BACKENDS)
+    assert all((b, s) in SOLVER_OPTIONS for b, s in DEFAULT_SOLVERS.items())

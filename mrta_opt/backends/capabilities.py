@@ -65,13 +65,13 @@ CPLEX: 1e-4) closes it.
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import dataclass
 from typing import Any
 
 from mrta_opt.errors import InvalidOptionError
 
 __all__ = [
+    "DEFAULT_SOLVERS",
     "SOLVER_OPTIONS",
     "SolverOptions",
     "check_solver_options",
@@ -138,12 +138,19 @@ SOLVER_OPTIONS: dict[tuple[str, str], SolverOptions] = {
 }
 
 
-def default_solver(backend: str) -> str:
-    """The solver ``backend`` uses when none is named (its session class's ``default_solver``)."""
-    from mrta_opt.backends.base import BACKENDS
+#: the solver each backend uses when none is named (each session class's ``default_solver``)
+DEFAULT_SOLVERS: dict[str, str] = {
+    "highs": "highs",
+    "pulp": "CBC",
+    "pyomo": "appsi_highs",
+    "cvxpy": "HIGHS",
+    "scip": "scip",
+}
 
-    module, cls, _ = BACKENDS[backend]
-    return str(getattr(importlib.import_module(module), cls).default_solver)
+
+def default_solver(backend: str) -> str:
+    """The solver ``backend`` uses when none is named (:data:`DEFAULT_SOLVERS`)."""
+    return DEFAULT_SOLVERS[backend]
 
 
 def solver_options(backend: str, solver: str | None = None) -> SolverOptions:

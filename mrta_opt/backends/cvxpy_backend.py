@@ -9,6 +9,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mrta_opt.backends.base import Session, SolveRequest, SolveResult, row_senses
+from mrta_opt.backends.capabilities import DEFAULT_SOLVERS
 from mrta_opt.backends.scip import SCIP_MAX_TIME_LIMIT
 from mrta_opt.errors import SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
@@ -95,7 +96,7 @@ class CvxpySession(Session):
     """
 
     backend = "cvxpy"
-    default_solver = "HIGHS"
+    default_solver = DEFAULT_SOLVERS["cvxpy"]
     solvers = ("HIGHS", "SCIP", "GLPK_MI", "CBC")
 
     def __init__(

@@ -13,6 +13,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mrta_opt.backends.base import Session, SolveRequest, SolveResult
+from mrta_opt.backends.capabilities import DEFAULT_SOLVERS
 from mrta_opt.errors import PathError
 from mrta_opt.formulation.model import MilpModel
 
@@ -176,7 +177,7 @@ class HighsSession(Session):
     """HiGHS LP and MIP solves of one model; cuts are added as rows to both."""
 
     backend = "highs"
-    default_solver = "highs"
+    default_solver = DEFAULT_SOLVERS["highs"]
     solvers = ("highs",)
 
     def __init__(

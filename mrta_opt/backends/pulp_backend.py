@@ -15,6 +15,7 @@ from mrta_opt.backends.base import (
     SolveResult,
     row_senses,
 )
+from mrta_opt.backends.capabilities import DEFAULT_SOLVERS
 from mrta_opt.formulation.model import MilpModel
 
 __all__ = ["PulpSession", "build_pulp"]
@@ -73,7 +74,7 @@ class PulpSession(NativeModelSession):
     """
 
     backend = "pulp"
-    default_solver = "CBC"
+    default_solver = DEFAULT_SOLVERS["pulp"]
     solvers = ("CBC", "HiGHS")
 
     @property

@@ -8,6 +8,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from mrta_opt.backends.base import NativeModelSession, RowBlock, SolveRequest, SolveResult
+from mrta_opt.backends.capabilities import DEFAULT_SOLVERS
 from mrta_opt.errors import SolverUnavailableError
 from mrta_opt.formulation.model import MilpModel
 
@@ -92,7 +93,7 @@ class PyomoSession(NativeModelSession):
     """
 
     backend = "pyomo"
-    default_solver = "appsi_highs"
+    default_solver = DEFAULT_SOLVERS["pyomo"]
     solvers = ("appsi_highs", "highs", "cbc", "glpk", "scip", "gurobi", "cplex")
 
     def __init__(

@@ -29,6 +29,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from mrta_opt.backends.base import RowBlock, Session, SolveRequest, SolveResult, row_senses
+from mrta_opt.backends.capabilities import DEFAULT_SOLVERS
 from mrta_opt.errors import InvalidSolutionError
 from mrta_opt.formulation.cuts import cut_rows, integer_cut_sets, separate_fractional
 from mrta_opt.formulation.decode import decode
@@ -209,7 +210,7 @@ class ScipSession(Session):
     """
 
     backend = "scip"
-    default_solver = "scip"
+    default_solver = DEFAULT_SOLVERS["scip"]
     solvers = ("scip",)
 
     def __init__(
