@@ -174,7 +174,15 @@ def method_options(
 ) -> dict[str, dict[str, Any]]:
     """Each row's options: ``-O METHOD.KEY=VALUE`` for every row of that method (the
     method must be in the run and take the option), then the row's own
-    ``METHOD[KEY=VALUE]`` options, which win."""
+    ``METHOD[KEY=VALUE]`` options, which win.
+
+    Raises
+    ------
+    InvalidOptionError
+        For a malformed pair, a method not in the run, an option it does not
+        take, a key given twice, or an ``-O`` that no row uses (every row of
+        its method sets that option itself).
+    """
     run_methods = {method_of(m) for m in chosen}
     given: dict[str, dict[str, Any]] = {}
     for key, value in pairs:
@@ -188,7 +196,19 @@ def method_options(
                 f"{', '.join(sorted(run_methods))}"
             )
         check_method_options(method, [name], f"-O {key}")
-        given.setdefault(method, {})[name] = value
+        table = given.setdefault(method, {})
+        if name in table:
+            raise InvalidOptionError(f"-O {key} is given twice ({table[name]!r} and {value!r}); "
+                                     "give it once")  # fmt: skip
+        table[name] = value
+    for method, table in given.items():
+        rows = [m for m in chosen if method_of(m) == method]
+        for name in table:
+            if all(name in variant_options(m) for m in rows):
+                raise InvalidOptionError(
+                    f"-O {method}.{name} is not used: every {method} row sets {name} itself "
+                    f"({', '.join(rows)}); leave the -O out or add a row without it"
+                )
     opts: dict[str, dict[str, Any]] = {}
     for label in chosen:
         merged = {**given.get(method_of(label), {}), **variant_options(label)}

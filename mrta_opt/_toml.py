@@ -30,7 +30,8 @@ def loads_toml(text: str, where: str = "TOML document") -> dict[str, Any]:
     Raises
     ------
     DataFormatError
-        For text that is not valid TOML (the parser's message, one line).
+        For text that is not valid TOML (the parser's message, one line), or
+        nested too deeply for the parser.
     SolverUnavailableError
         On Python 3.10 without the ``tomli`` package.
     """
@@ -42,6 +43,8 @@ def loads_toml(text: str, where: str = "TOML document") -> dict[str, Any]:
         return _toml.loads(text)
     except _toml.TOMLDecodeError as exc:
         raise DataFormatError(f"{where}: not valid TOML: {exc}") from None
+    except RecursionError:  # the parser recurses once per level of nested arrays / tables
+        raise DataFormatError(f"{where}: not valid TOML: nested too deeply") from None
 
 
 def load_toml(path: str | os.PathLike[str], role: str = "config") -> dict[str, Any]:

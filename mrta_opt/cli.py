@@ -138,13 +138,31 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 
 # -- study -------------------------------------------------------------------
+#: the ``mrta-opt study`` flags that describe worlds and methods, with their defaults
+#: (None: the world set's own); a study from a config file sets these in the file
+STUDY_FLAGS: dict[str, tuple[str, Any]] = {
+    "methods": ("--methods", "greedy,cbba,milp"),
+    "paper": ("--paper", "validation"),
+    "agents": ("--agents", "5,10"),
+    "worlds": ("--worlds", 5),
+    "capacity": ("--capacity", "loose,tight"),
+    "seed": ("--seed", None),
+    "option": ("-O", None),
+}
+
+
 def config_from_flags(args: Any) -> StudyConfig:
     """The study that the flags of ``mrta-opt study`` (without a config) describe.
 
-    A ``-O METHOD.KEY=[...]`` JSON list sweeps the option.
+    A flag left out (``None``) takes its default (:data:`STUDY_FLAGS`). A
+    ``-O METHOD.KEY=[...]`` JSON list sweeps the option.
     """
-    chosen = _chosen_methods(args.methods)
-    given = _method_options(args.option or [], chosen)
+    flags = {
+        name: default if getattr(args, name, None) is None else getattr(args, name)
+        for name, (_, default) in STUDY_FLAGS.items()
+    }
+    chosen = _chosen_methods(flags["methods"])
+    given = _method_options(flags["option"] or [], chosen)
     entries = {}
     for m in chosen:  # built whole, so that MethodEntry checks every option and sweep
         opts = given.get(m, {})
@@ -153,15 +171,33 @@ def config_from_flags(args: Any) -> StudyConfig:
             options={k: v for k, v in opts.items() if not isinstance(v, list)},
             sweep={k: v for k, v in opts.items() if isinstance(v, list)},
         )  # fmt: skip
+    agents = None
+    if flags["paper"] == "training":
+        if getattr(args, "agents", None) is not None:
+            raise MrtaError("--agents: --paper training has 5 agents (10-20 tasks); leave it out")
+    else:
+        agents = _int_items("--agents", flags["agents"], "swarm size")
     ws = WorldSet(
-        source=args.paper,
-        agents=_int_items("--agents", args.agents, "swarm size"),
-        worlds=args.worlds,
-        capacity=[_capacity(c) for c in _csv_items("--capacity", args.capacity, "policy")],
-        seed=args.seed,
+        source=flags["paper"],
+        agents=agents,
+        worlds=flags["worlds"],
+        capacity=[_capacity(c) for c in _csv_items("--capacity", flags["capacity"], "policy")],
+        seed=flags["seed"],
     )
     out = "study-out" if args.output is None else args.output
     return StudyConfig(name="cli", worlds=[ws], methods=list(entries.values()), out_dir=out)
+
+
+def _refuse_study_flags(args: argparse.Namespace) -> None:
+    """With a config file, the flags that describe worlds and methods are refused by name
+    (the file says what to run)."""
+    given = [flag for name, (flag, _) in STUDY_FLAGS.items() if getattr(args, name) is not None]
+    if given:
+        raise MrtaError(
+            f"{', '.join(given)}: not read with a config file ({args.config} says which worlds "
+            "and methods to run, by its [[worlds]] / [[methods]] tables or their defaults); set "
+            "them in the file, or leave the config out to run a study from flags"
+        )
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
@@ -169,7 +205,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
     if args.output == "":
         raise PathError("-o: the output folder name is empty; give a folder")
-    cfg = load_config(args.config) if args.config else config_from_flags(args)
+    if args.config:
+        _refuse_study_flags(args)
+        cfg = load_config(args.config)
+    else:
+        cfg = config_from_flags(args)
     if args.output is not None:
         cfg.out_dir = args.output
     if args.jobs is not None:
@@ -212,15 +252,32 @@ def _cmd_methods(args: argparse.Namespace) -> int:
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
+    from mrta_opt.worlds import MAX_WORLDS
+
     for flag, value, low in (("--worlds", args.worlds, 1), ("--agents", args.agents, 1),
                              ("--tasks", args.tasks, 0), ("--seed", args.seed, 0)):  # fmt: skip
         if value is not None and value < low:
             raise MrtaError(f"{flag} must be an integer >= {low}, got {value}")
+    if args.worlds > MAX_WORLDS:
+        raise MrtaError(
+            f"--worlds {args.worlds} is above the limit of {MAX_WORLDS:,} (worlds are built in "
+            "memory)"
+        )
     output = _output_file(args)
     if args.paper == "validation" and args.agents is None:
         raise MrtaError("--paper validation needs --agents (5, 10, 15 or 20 in the paper)")
     if args.paper is None and (args.agents is None or args.tasks is None):
         raise MrtaError("give --agents and --tasks, or --paper training|validation")
+    unread = [flag for flag, value, reads in (
+        ("--agents", args.agents, args.paper != "training"),
+        ("--tasks", args.tasks, args.paper is None),
+        ("--side", args.side, args.paper is None),
+    ) if value is not None and not reads]  # fmt: skip
+    if unread:
+        raise MrtaError(
+            f"{', '.join(unread)}: not read by --paper {args.paper} (the paper's worlds draw "
+            f"their own sizes and sides); leave {'it' if len(unread) == 1 else 'them'} out"
+        )
     source = args.paper or "random"
     problems = generate_worlds(
         source, args.worlds, agents=args.agents, tasks=args.tasks, capacity=args.capacity,
@@ -428,22 +485,30 @@ def _add_study_parser(sub: Any) -> None:
         "study",
         help="methods x worlds -> results table (CSV + Parquet) and figures in one folder",
         description=(
-            "Run a study from CONFIG.toml, or from flags (ignored where the config sets them). "
+            "Run a study from CONFIG.toml (or .json), or from flags. With a config, -o, -j and "
+            "--no-figures override its out_dir, workers and figures; the flags that describe "
+            "worlds and methods (--methods, --paper, --agents, --worlds, --capacity, --seed, "
+            "-O) are for a study without a config, and refused with one. "
             "Writes results.csv, results.parquet, study.json and PNG figures into --output; "
             "running it again resumes (finished rows are not recomputed)."
         ),
     )
     p.add_argument("config", nargs="?", help="study TOML (see docs: [[worlds]], [[methods]])")
     p.add_argument("-o", "--output", help="output folder (default: the config's out_dir)")
-    p.add_argument("--methods", default="greedy,cbba,milp", help="comma-separated methods")
-    p.add_argument(
-        "--paper", choices=["validation", "training"], default="validation", help="world set"
+    for flag, kw, text in (
+        ("--methods", {}, "comma-separated methods"),
+        ("--paper", {"choices": ["validation", "training"]}, "world set"),
+        ("--agents", {}, "comma-separated swarm sizes (validation only)"),
+        ("--worlds", {"type": int}, "worlds per (agents, capacity) block"),
+        ("--capacity", {}, "comma-separated capacity policies"),
+    ):
+        default = STUDY_FLAGS[flag[2:]][1]
+        p.add_argument(flag, **kw, help=f"{text} (default: {default}; not with a config)")
+    p.add_argument("--seed", type=int, help="world seed (default: the paper's; not with a config)")
+    _option_flag(
+        p,
+        "METHOD.KEY=VALUE (a JSON list sweeps it: cbba.drop_prob=[0,0.1,0.3]; not with a config)",
     )
-    p.add_argument("--agents", default="5,10", help="comma-separated swarm sizes")
-    p.add_argument("--worlds", type=int, default=5, help="worlds per (agents, capacity) block")
-    p.add_argument("--capacity", default="loose,tight", help="comma-separated capacity policies")
-    p.add_argument("--seed", type=int, default=None, help="world seed (default: the paper's)")
-    _option_flag(p, "METHOD.KEY=VALUE (a JSON list sweeps it: cbba.drop_prob=[0,0.1,0.3])")
     p.add_argument(
         "-j", "--jobs", type=int, default=None, help="worker processes (default: the config's, 1)"
     )
@@ -471,7 +536,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--agents", type=int, help="number of agents")
     p.add_argument("--tasks", type=int, help="number of tasks (random worlds)")
-    p.add_argument("--side", type=float, default=50.0, help="workspace side (random worlds)")
+    p.add_argument("--side", type=float, help="workspace side of random worlds (default: 50.0)")
     p.add_argument("--worlds", type=int, default=1, help="how many worlds")
     p.add_argument("--seed", type=int, default=None, help="seed")
     p.add_argument(

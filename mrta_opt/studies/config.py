@@ -17,8 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from mrta_opt.errors import DataFormatError, InvalidOptionError
+from mrta_opt.worlds import MAX_WORLDS
 
 __all__ = [
+    "SOURCE_SETTINGS",
     "WORLD_SOURCES",
     "MethodEntry",
     "StudyConfig",
@@ -68,9 +70,31 @@ def _nonempty(where: str, values: list[Any], hint: str) -> None:
         raise InvalidOptionError(f"{where} = [] names nothing to run; {hint}")
 
 
+#: the settings each world source reads (``worlds`` is read by all); a source refuses the others
+SOURCE_SETTINGS: dict[str, tuple[str, ...]] = {
+    "validation": ("agents", "worlds", "capacity", "seed"),
+    "training": ("worlds", "capacity", "seed"),
+    "random": ("agents", "tasks", "worlds", "capacity", "seed"),
+    "files": ("paths", "worlds"),
+}
+#: why a source does not read a setting, for its message
+_UNREAD_WHY = {
+    "validation": "validation worlds have 2-4 tasks per agent",
+    "training": "the training distribution has 5 agents and 10-20 tasks",
+    "random": "random worlds are generated, not read from files",
+    "files": "the files' worlds keep their own agents, tasks and capacity",
+}
+#: worlds per generated block when ``worlds`` is not given
+DEFAULT_WORLDS = 5
+
+
 @dataclass
 class WorldSet:
-    """One family of worlds; each (agents, capacity) pair is a block.
+    """One family of worlds; each (agents, capacity) pair, or each file, is a block.
+
+    A setting the source does not read (see :data:`SOURCE_SETTINGS`) is
+    refused by name, not ignored; a setting left as ``None`` takes the
+    source's default.
 
     Attributes
     ----------
@@ -79,59 +103,94 @@ class WorldSet:
         its training distribution (5 agents, 10-20 tasks), uniform random
         worlds (``tasks`` per agent count), or dataset / problem files.
     agents : list of int
-        Swarm sizes (validation, random), each >= 1.
+        Swarm sizes (validation, random), each >= 1 (default ``[5]``).
     tasks : list of int
-        Task counts for ``random``: one for all entries of ``agents``, or
+        Task counts (random only): one for all entries of ``agents``, or
         one per entry.
     worlds : int
-        Worlds per block (an integer >= 1).
+        Worlds per block, from 1 to :data:`mrta_opt.worlds.MAX_WORLDS`
+        (default 5). For ``files``: every world of each file when not given,
+        else the first ``worlds`` of each file (a file holding fewer is
+        refused when it is read).
     capacity : list
-        Capacity policies: ``"loose"``, ``"tight"``, ``None`` or integers >= 1.
+        Capacity policies (generated sources): ``"loose"``, ``"tight"``,
+        ``None`` or integers >= 1 (default ``["loose"]``).
     seed : int or None
-        Seed of the generator (None: the distribution's default seed).
+        Seed of the generator (generated sources; None: the distribution's
+        default seed).
     paths : list of str
-        For ``files``: problem or dataset JSON files (stored optima are used).
+        For ``files`` (and only there): problem or dataset JSON files (stored
+        optima are used).
     """
 
     source: str = "validation"
-    agents: list[int] = field(default_factory=lambda: [5])
-    tasks: list[int] = field(default_factory=list)
-    worlds: int = 5
-    capacity: list[Any] = field(default_factory=lambda: ["loose"])
+    agents: list[int] | None = None
+    tasks: list[int] | None = None
+    worlds: int | None = None
+    capacity: list[Any] | None = None
     seed: int | None = None
-    paths: list[str] = field(default_factory=list)
+    paths: list[str] | None = None
 
     def __post_init__(self) -> None:
         if self.source not in WORLD_SOURCES:
             raise InvalidOptionError(
                 f"unknown world source {self.source!r}; use one of {', '.join(WORLD_SOURCES)}"
             )
-        self.agents = _int_list("agents", self.agents, 1)
-        self.tasks = _int_list("tasks", self.tasks, 0)
-        self.worlds = _check_int("worlds", self.worlds, 1)
+        reads = SOURCE_SETTINGS[self.source]
+        unread = [
+            name
+            for name in ("agents", "tasks", "capacity", "seed", "paths")
+            if name not in reads and getattr(self, name) is not None
+        ]
+        if unread:
+            raise InvalidOptionError(
+                f"world source {self.source!r} does not read {', '.join(unread)} "
+                f"({_UNREAD_WHY[self.source]}); leave {'it' if len(unread) == 1 else 'them'} "
+                f"out (it reads {', '.join(reads)})"
+            )
+        if self.worlds is not None:
+            self.worlds = _check_int("worlds", self.worlds, 1)
+            if self.worlds > MAX_WORLDS:
+                raise InvalidOptionError(
+                    f"worlds={self.worlds} is above the limit of {MAX_WORLDS:,} "
+                    "(worlds are built in memory)"
+                )
+        if self.source == "files":
+            self._check_paths()
+            return
+        if self.worlds is None:
+            self.worlds = DEFAULT_WORLDS
         if self.seed is not None:
             self.seed = _check_int("seed", self.seed, 0)
-        caps = self.capacity if isinstance(self.capacity, list) else [self.capacity]
+        caps = ["loose"] if self.capacity is None else self.capacity
+        caps = caps if isinstance(caps, list) else [caps]
         self.capacity = [capacity_policy(c, f"capacity[{k}]") for k, c in enumerate(caps)]
-        if not isinstance(self.paths, list) or not all(
-            isinstance(p, (str, os.PathLike)) and os.fspath(p) for p in self.paths
-        ):
-            raise InvalidOptionError(f"paths must be a list of file names, got {self.paths!r}")
-        self.paths = [os.fspath(p) for p in self.paths]
-        if self.source == "files":
-            _nonempty("paths", self.paths, "world source 'files' needs paths = [...]")
-            return
         _nonempty("capacity", self.capacity, "give capacity = ['loose'] or other policies")
         if self.source == "training":
             return
+        self.agents = _int_list("agents", [5] if self.agents is None else self.agents, 1)
         _nonempty("agents", self.agents, f"world source {self.source!r} needs agents = [...]")
         if self.source == "random":
+            if self.tasks is None:
+                raise InvalidOptionError("world source 'random' needs tasks = [...]")
+            self.tasks = _int_list("tasks", self.tasks, 0)
             _nonempty("tasks", self.tasks, "world source 'random' needs tasks = [...]")
             if len(self.tasks) not in (1, len(self.agents)):
                 raise InvalidOptionError(
                     f"tasks has {len(self.tasks)} entries for {len(self.agents)} agent counts; "
                     "give one task count for all, or one per entry of agents"
                 )
+
+    def _check_paths(self) -> None:
+        paths = self.paths
+        if paths is None:
+            raise InvalidOptionError("world source 'files' needs paths = [...]")
+        if not isinstance(paths, list) or not all(
+            isinstance(p, (str, os.PathLike)) and os.fspath(p) for p in paths
+        ):
+            raise InvalidOptionError(f"paths must be a list of file names, got {paths!r}")
+        self.paths = [os.fspath(p) for p in paths]
+        _nonempty("paths", self.paths, "world source 'files' needs paths = [...]")
 
 
 @dataclass
@@ -162,18 +221,40 @@ class MethodEntry:
         for key, values in self.sweep.items():
             if not isinstance(values, list) or not values:
                 raise InvalidOptionError(f"{self.label}: sweep {key!r} must be a non-empty list")
+            if key in self.options:
+                raise InvalidOptionError(
+                    f"{self.label}: {key!r} is both an option ({self.options[key]!r}) and "
+                    f"swept ({values!r}); the sweep would replace the option: give it in one"
+                )
+            written: dict[str, Any] = {}
+            for value in values:
+                text = _tag_value(value)
+                if text in written:
+                    raise InvalidOptionError(
+                        f"{self.label}: sweep {key!r} lists {written[text]!r} and {value!r}, "
+                        f"both written {key}={text} in the variant name; give each value once"
+                    )
+                written[text] = value
 
     def variants(self) -> list[tuple[str, dict[str, Any]]]:
-        """``(variant name, options)`` for every combination of the sweeps."""
+        """``(variant name, options)`` for every combination of the sweeps.
+
+        A variant is named ``label[key=value,...]``, the swept keys sorted.
+        """
         if not self.sweep:
             return [(self.label, dict(self.options))]
         keys = sorted(self.sweep)
         out = []
         for combo in itertools.product(*(self.sweep[k] for k in keys)):
             opts = {**self.options, **dict(zip(keys, combo))}
-            tag = ",".join(f"{k}={v}" for k, v in zip(keys, combo))
+            tag = ",".join(f"{k}={_tag_value(v)}" for k, v in zip(keys, combo))
             out.append((f"{self.label}[{tag}]", opts))
         return out
+
+
+def _tag_value(value: Any) -> str:
+    """A swept value as the variant name writes it."""
+    return str(value)
 
 
 def _entries(doc: dict[str, Any], key: str, cls: type, default: list[Any]) -> list[Any]:
@@ -262,6 +343,26 @@ class StudyConfig:
         return asdict(self)
 
 
+#: deepest nesting of lists and tables a study config may hold (one needs about 7: a
+#: sweep of adjacency-matrix graphs); deeper ones are refused before anything recurses
+MAX_CONFIG_DEPTH = 32
+
+
+def _check_depth(doc: Any, where: str) -> None:
+    """``doc`` nests lists and tables at most :data:`MAX_CONFIG_DEPTH` deep (walked without
+    recursion), else :class:`DataFormatError`."""
+    stack: list[tuple[Any, int]] = [(doc, 1)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_CONFIG_DEPTH:
+            raise DataFormatError(
+                f"{where}: nested more than {MAX_CONFIG_DEPTH} levels deep; a study config is "
+                "a few tables and lists"
+            )
+        items = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        stack.extend((item, depth + 1) for item in items if isinstance(item, (dict, list)))
+
+
 def load_config(path: str | os.PathLike[str]) -> StudyConfig:
     """Read a study config from TOML (or JSON, by the ``.json`` suffix).
 
@@ -270,7 +371,8 @@ def load_config(path: str | os.PathLike[str]) -> StudyConfig:
     PathError
         If ``path`` is a folder, FIFO or device.
     DataFormatError
-        For text that is not valid TOML / JSON.
+        For text that is not valid TOML / JSON, or nested more than
+        :data:`MAX_CONFIG_DEPTH` levels deep.
     InvalidOptionError
         For a setting of the wrong type or value, naming it and the file.
     """
@@ -281,10 +383,13 @@ def load_config(path: str | os.PathLike[str]) -> StudyConfig:
     if Path(path).suffix == ".json":
         try:
             doc = json.loads(text)
-        except json.JSONDecodeError as exc:
+        except ValueError as exc:  # JSONDecodeError, or an integer beyond Python's digit limit
             raise DataFormatError(f"{path}: not valid JSON: {exc}") from None
+        except RecursionError:
+            raise DataFormatError(f"{path}: not valid JSON: nested too deeply") from None
     else:
         doc = loads_toml(text, str(path))
+    _check_depth(doc, str(path))
     try:
         return StudyConfig.from_dict(doc)
     except InvalidOptionError as exc:
@@ -328,7 +433,18 @@ def check_option_values(method: str, options: Mapping[str, Any], where: str) -> 
 
 
 def check_study(cfg: StudyConfig) -> None:
-    """Methods registered, options they take, graph options, labels distinct, runs present."""
+    """The methods and runs of a study, checked before any world is built or solved.
+
+    Methods registered, options they take, graph options, labels and
+    variant names distinct, training runs present. (Each world set checked
+    its own settings when it was built; the blocks of all of them are
+    checked together by :func:`mrta_opt.studies.worlds.study_blocks`.)
+
+    Raises
+    ------
+    InvalidOptionError
+        Naming the method, setting or world set at fault.
+    """
     for k, m in enumerate(cfg.methods):
         where = f"methods[{k}] ({m.label})"
         check_method_options(m.method, [*m.options, *m.sweep], where)
@@ -337,6 +453,15 @@ def check_study(cfg: StudyConfig) -> None:
     labels = [m.label for m in cfg.methods]
     if len(set(labels)) != len(labels):
         raise InvalidOptionError(f"method labels must differ, got {labels}; set label = '...'")
+    named: dict[str, str] = {}
+    for m in cfg.methods:
+        for variant, _ in m.variants():
+            if variant in named:
+                raise InvalidOptionError(
+                    f"methods {named[variant]!r} and {m.label!r} both make a variant named "
+                    f"{variant!r}; set another label = '...' on one of them"
+                )
+            named[variant] = m.label
     for run in cfg.training_runs:
         if not Path(run).is_dir():
             raise InvalidOptionError(f"training_runs: {run} is not a folder (a learning/ run)")

@@ -5,8 +5,10 @@ Resume
     object a line) under a key of the world's content and the method's
     options by content: a networkx graph by its sorted node and edge lists,
     an array by its values, a trained model (``.pt`` path or shipped name)
-    by the SHA-256 of its weight and record files. A changed world, graph or
-    model file therefore never gets an old row.
+    by the SHA-256 of its weight and record files. A world's content is its
+    coordinates, capacity and per-agent capacities, and a row is served
+    only to a world of the sizes it records (agents, tasks, route limit). A
+    changed world, graph or model file therefore never gets an old row.
 Corrupt journal lines
     See :mod:`mrta_opt.studies.journal`: a line that is not a complete row
     of the right kinds is reported, dropped and its row recomputed.
@@ -77,11 +79,19 @@ def _prepare_output(cfg: StudyConfig, policies: set[str]) -> Path:
 
 # -- resume keys ---------------------------------------------------------------------
 def fingerprint(p: Problem) -> str:
-    """A world's content key: its coordinates and capacity."""
+    """A world's content key: its coordinates, capacity and per-agent capacities.
+
+    A problem without per-agent capacities hashes exactly what it always
+    has (its coordinates and capacity), so the journals of earlier runs stay
+    valid; per-agent capacities, where given, are hashed after them.
+    """
     h = hashlib.sha1()
     h.update(np.ascontiguousarray(p.agents, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(p.tasks, dtype=np.float64).tobytes())
     h.update(str(p.capacity).encode())
+    if p.capacities is not None:
+        h.update(b"|capacities=")
+        h.update(np.ascontiguousarray(p.capacities, dtype=np.int64).tobytes())
     return h.hexdigest()[:16]
 
 
@@ -157,11 +167,15 @@ def _plan(
     kept: list[dict[str, Any]] = []
     todo: list[_Todo] = []
     for w in worlds:
+        p = w.problem
+        sizes = {"agents": p.n_agents, "tasks": p.n_tasks, "capacity": p.max_route_length}
         for m in cfg.methods:
             for variant, opts in m.variants():
                 key = resume_key(w, m, opts)
-                if key in done:  # what the current config and world say, over the journal's
-                    kept.append({**done[key], "world": w.wid, "block": w.block,
+                row = done.get(key)
+                if row is not None and all(row[k] == v for k, v in sizes.items()):
+                    # what the current config and world say, over the journal's
+                    kept.append({**row, "world": w.wid, "block": w.block,
                                  "label": m.label, "variant": variant,
                                  "capacity_policy": w.policy, "stored_optimum": w.optimum})
                 else:
