@@ -45,9 +45,16 @@ alone and after trade, is the better of ``B``'s and the candidate's, from
 those same solves; ``tests/test_portfolio.py`` checks it). The rule is the
 same; the portfolio is what it judges.
 
+An ``--extra`` set is refused where it is a training set of the config or
+another ``--extra``: by its file (a named set is its ``NAME.json`` in the
+data folder, a path is resolved, links followed), and by content (a world
+that is also in a training set, either part of it, or in another extra
+set), since its worlds would be trained on or paired twice.
+
 ``--record FILE`` writes the choice as a JSON object, ``{"chosen_by": ...}``
-(the command, the rule, the sets it was made on, each candidate's figures
-and the one chosen), for ``python -m learning.ship ... --extra FILE``. A
+(the command, shell-quoted, the rule, the sets it was made on, each
+candidate's figures and the one chosen), for ``python -m learning.ship ...
+--extra FILE``. A
 candidate whose own record names the sets it was chosen on
 (``chosen_by.sets``) and shares some with this choice gets a note under the
 table: a model chosen on some worlds scores high there by luck as well as
@@ -63,6 +70,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shlex
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -289,6 +298,68 @@ def _inputs(args: argparse.Namespace, cfg: TrainConfig, data_dir: str | Path) ->
     return files
 
 
+def _set_file(name: str, data_dir: str | Path) -> Path:
+    """The file a set is read from (:func:`learning.data.load_worlds`), resolved: a ``.json``
+    name is a path, any other name ``NAME.json`` in the data folder."""
+    path = Path(name) if name.endswith(".json") else Path(data_dir) / f"{name}.json"
+    return path.resolve()
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    if a == b:
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them is not there (yet): only equal paths are the same
+        return False
+
+
+def _same_set(extras: Sequence[str], datasets: Sequence[str], data_dir: str | Path) -> str | None:
+    """Why an extra set is refused by its file (a training set of the config, or given
+    twice), or None."""
+    trained = [(d, _set_file(d, data_dir)) for d in datasets]
+    seen: list[tuple[str, Path]] = []
+    for name in extras:
+        path = _set_file(name, data_dir)
+        same = [d for d, f in trained if _same_file(path, f)]
+        if same:
+            also = "" if same == [name] else f" (it is {same[0]}'s file {path})"
+            return (f"--extra {name}: a training set of the config{also}; its held-out part is "
+                    "already used")  # fmt: skip
+        twice = [e for e, f in seen if _same_file(path, f)]
+        if twice:
+            also = "" if twice == [name] else f" (as {twice[0]}, file {path})"
+            return f"--extra {name}: given twice{also}; its worlds would be paired twice"
+        seen.append((name, path))
+    return None
+
+
+def _world_key(world: TrainingWorld) -> tuple[Any, ...]:
+    p = world.problem
+    return (p.n_agents, p.n_tasks, p.capacity, np.ascontiguousarray(p.agents).tobytes(),
+            np.ascontiguousarray(p.tasks).tobytes())  # fmt: skip
+
+
+def _shared_worlds(
+    sets: dict[str, list[TrainingWorld]], extras: dict[str, list[TrainingWorld]]
+) -> str | None:
+    """Why an extra set is refused by content (a world also in a training set or in
+    another extra set), or None."""
+    owner: dict[tuple[Any, ...], str] = {}
+    for name, ws in sets.items():
+        for w in ws:
+            owner.setdefault(_world_key(w), f"training set {name}")
+    for name, ws in extras.items():
+        mine = f"extra set {name}"
+        for k, w in enumerate(ws):
+            key = _world_key(w)
+            other = owner.setdefault(key, mine)
+            if other != mine:
+                return (f"--extra {name}: its world {k} is also in {other}; a choice may "
+                        "neither score training worlds nor pair a world twice")  # fmt: skip
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m learning.choose", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
@@ -323,21 +394,24 @@ def main(argv: list[str] | None = None) -> int:
             check_output_path(args.record, sources=_inputs(args, cfg, data_dir))
         except MrtaError as exc:
             ap.error(f"--record: {exc}")
-    trained = [name for name in args.extra if name in cfg.datasets]
-    if trained:
-        ap.error(f"--extra {', '.join(trained)}: a training set of the config (its held-out "
-                 "part is already used)")
+    refused = _same_set(args.extra, cfg.datasets, data_dir)
+    if refused:
+        ap.error(refused)
     try:
         sets = {name: load_worlds(name, data_dir) for name in cfg.datasets}
         _, held = split(sets, cfg.held_out)
     except COMMAND_ERRORS as exc:
         ap.error(f"--config {args.config}: {error_message(exc)}")
     try:
-        extra = [w for name in args.extra for w in load_worlds(name, data_dir)]
+        extras = {name: load_worlds(name, data_dir) for name in args.extra}
     except COMMAND_ERRORS as exc:
         ap.error(f"--extra: {error_message(exc)}")
-    shown = ["learning.choose", *(sys.argv[1:] if argv is None else argv)]
-    command = "python -m " + " ".join(shown)
+    refused = _shared_worlds(sets, extras)
+    if refused:
+        ap.error(refused)
+    extra = [w for ws in extras.values() for w in ws]
+    shown = ["python", "-m", "learning.choose", *(sys.argv[1:] if argv is None else argv)]
+    command = shlex.join(shown)
     print("command: " + command)
     also = f", and all {len(extra)} of {', '.join(args.extra)}" if extra else ""
     print(f"held-out worlds: {len(held)} (the last {cfg.held_out:g} of "

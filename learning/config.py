@@ -5,25 +5,40 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from learning.options import (
+    MAX_EPOCHS,
+    MAX_MINIBATCHES,
+    MAX_ROLLOUTS_PER_WORLD,
+    MAX_SEED,
+    MAX_THREADS,
+    MAX_UPDATES,
+    MAX_WORKERS,
+)
 from mrta_opt._toml import loads_toml
+from mrta_opt.consensus.options import MAX_ROUNDS
 from mrta_opt.errors import DataFormatError, InvalidOptionError
 from mrta_opt.files import read_regular_text
 from mrta_opt.registry import check_bool, check_choice, check_int, check_number
+from mrta_opt.worlds import MAX_WORLDS
 
 __all__ = [
     "BASELINES",
     "CONFIG_DIR",
     "FIXED_ON_RESUME",
     "GROUP_BASELINES",
+    "LIMITS",
     "ConfigError",
     "TrainConfig",
     "config_changes",
     "find_config",
     "load_config",
+    "load_config_and_keys",
+    "refuse_unread",
 ]
 
 #: what an advantage is measured against (``baseline``; see :class:`TrainConfig`)
@@ -34,11 +49,24 @@ GROUP_BASELINES = ("group", "group-scaled")
 #: the shipped configurations (``learning/configs/NAME.toml``)
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
 
-#: what a resumed run may not change: the network, its bid form, its data and its seed
+#: what a resumed run may not change: the network, its bid form, its data and its seed, and
+#: ``tau``, the temperature the run started at: the temperature is a parameter of the actor,
+#: restored from the checkpoint (and trained when ``learn_tau``), so a new start value
+#: would not be the one the run samples with
 FIXED_ON_RESUME = (
-    "arch", "net", "residual", "warp", "obs_version", "learn_tau", "datasets", "held_out",
-    "eval_worlds", "seed", "selection", "select_on", "init_from",
+    "arch", "net", "residual", "warp", "obs_version", "learn_tau", "tau", "datasets",
+    "held_out", "eval_worlds", "seed", "selection", "select_on", "init_from",
 )  # fmt: skip
+
+#: the most each count of a run may be (:mod:`learning.options`; ``max_rounds``:
+#: the consensus engine's :data:`~mrta_opt.consensus.options.MAX_ROUNDS`, ``eval_worlds``
+#: and ``worlds_per_update``: a set's :data:`~mrta_opt.worlds.MAX_WORLDS`)
+LIMITS: dict[str, int] = {
+    "updates": MAX_UPDATES, "worlds_per_update": MAX_WORLDS, "epochs": MAX_EPOCHS,
+    "minibatches": MAX_MINIBATCHES, "max_rounds": MAX_ROUNDS,
+    "rollouts_per_world": MAX_ROLLOUTS_PER_WORLD, "eval_worlds": MAX_WORLDS,
+    "workers": MAX_WORKERS, "update_threads": MAX_THREADS, "seed": MAX_SEED,
+}  # fmt: skip
 
 _POSITIVE_INTS = (
     "updates", "worlds_per_update", "epochs", "minibatches", "max_rounds", "rollouts_per_world",
@@ -114,7 +142,8 @@ class TrainConfig:
         exactly the classic warped bid; a shipped model's name or a saved
         model's ``.pt``: the network starts from its weights, which must fit
         ``arch``, ``net`` and ``obs_version``; ``net`` may add a
-        ``load_gate``, which has no weights).
+        ``load_gate``, which has no weights; a start's ``layout_gate``, fitted
+        to it and not trained, is kept: :func:`learning.train.start_weights`).
     Run
         ``seed``, ``eval_every``, ``checkpoint_every``, ``time_budget_s``
         (stop after this wall time), ``out_dir``, ``workers`` (processes
@@ -123,10 +152,18 @@ class TrainConfig:
         one torch thread each, and gives every episode its own random
         stream, so a run is the same for a given seed and worker count),
         ``update_threads`` (torch intra-op threads of this process during
-        the PPO update, which runs while the rollout workers wait: up to the
-        machine's cores; the rollout in this process keeps one thread.
-        Reductions over more threads can round differently, so a run is
-        the same for a given seed, worker count and thread count).
+        the PPO update, which runs while the rollout workers wait: at most
+        the machine's cores help; the rollout in this process keeps one
+        thread. Reductions over more threads can round differently, so a run
+        is the same for a given seed, worker count and thread count).
+    Limits
+        Every count is at most its entry of :data:`LIMITS` (updates 10^6,
+        epochs 1000, minibatches 10^4, rollouts_per_world 1024, workers and
+        update_threads 256, max_rounds 10^6, eval_worlds and
+        worlds_per_update 10^7, seed 2^63 - 1), so a typo is refused by
+        name before the run allocates or spawns anything. ``datasets`` names
+        each set once: two entries for one file, or two sets of one name
+        (``paper-training`` and ``dir/paper-training.json``), are refused.
     """
 
     arch: str = "lstm"
@@ -196,8 +233,8 @@ class TrainConfig:
         for name in _BOOLS:
             check_bool(w, name, getattr(self, name))
         for name in _POSITIVE_INTS:
-            check_int(w, name, getattr(self, name), minimum=1)
-        check_int(w, "seed", self.seed, minimum=0)
+            check_int(w, name, getattr(self, name), minimum=1, maximum=LIMITS.get(name))
+        check_int(w, "seed", self.seed, minimum=0, maximum=MAX_SEED)
         if (
             not isinstance(self.datasets, (list, tuple))
             or not self.datasets
@@ -208,6 +245,7 @@ class TrainConfig:
                 "list of training set names or dataset files"
             )
         self.datasets = list(self.datasets)
+        _check_repeats(self.datasets)
         from learning.data import SELECTION_SETS
 
         kept = [d for d in self.datasets if d in SELECTION_SETS]
@@ -250,6 +288,39 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
 
+def _set_name(dataset: str) -> str:
+    """The name a record gives a set: a dataset file's stem, else the set's own name."""
+    return Path(dataset).stem if dataset.endswith(".json") else dataset
+
+
+def _same_file(dataset: str) -> str:
+    """What tells two dataset files apart: the path, resolved where it can be."""
+    try:
+        return str(Path(dataset).resolve())
+    except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL in the name
+        return dataset
+
+
+def _check_repeats(datasets: list[str]) -> None:
+    """Refuse a set named twice: one file twice (by its resolved path), or two sets that
+    the records and per-set choices would call by one name."""
+    seen: dict[str, str] = {}
+    for dataset in datasets:
+        files = (_same_file(dataset),) if dataset.endswith(".json") else ()
+        for key in (*files, _set_name(dataset)):
+            other = seen.get(key)
+            if other is None:
+                seen[key] = dataset
+                continue
+            if other == dataset:
+                what = f"names {dataset!r} twice"
+            elif key in files:
+                what = f"names {other!r} and {dataset!r}, the same file"
+            else:
+                what = f"names {other!r} and {dataset!r}, both the set {key!r}"
+            raise ConfigError(f"config: option datasets {what}; give each training set once")
+
+
 def _check_weights(weights: Any, datasets: list[str]) -> list[float] | None:
     """``weights`` as floats: ``None``, or one finite weight >= 0 per dataset, not all 0."""
     if weights is None:
@@ -258,7 +329,7 @@ def _check_weights(weights: Any, datasets: list[str]) -> list[float] | None:
     if not isinstance(weights, (list, tuple)) or len(weights) != len(datasets):
         raise ConfigError(f"config: option dataset_weights={weights!r} is invalid; {accepted}")
     out = [check_number("config", "dataset_weights", x, low=0.0) for x in weights]
-    if not sum(out) > 0:
+    if not max(out) > 0:  # (a sum of large weights can overflow to inf)
         raise ConfigError(f"config: option dataset_weights={weights!r} is invalid; {accepted}")
     return [float(x) for x in out]
 
@@ -279,7 +350,8 @@ def _check_net(arch: str, net: Any) -> dict[str, Any]:
         if key == "layout_gate":
             raise ConfigError(
                 "config: [net] layout_gate is fitted to a trained model "
-                "(python -m learning.layout_gate), not trained"
+                "(python -m learning.layout_gate), not trained; a start (init_from) "
+                "that has one keeps it"
             )
         if isinstance(value, str) or key == "load_gate":
             continue
@@ -315,12 +387,29 @@ def find_config(name: str | Path) -> Path:
 def load_config(path: str | Path, **overrides: Any) -> TrainConfig:
     """A :class:`TrainConfig` from a TOML file (flat keys; ``[net]`` for the sizes).
 
+    As :func:`load_config_and_keys`, without the keys.
+    """
+    return load_config_and_keys(path, **overrides)[0]
+
+
+def load_config_and_keys(path: str | Path, **overrides: Any) -> tuple[TrainConfig, frozenset[str]]:
+    """A :class:`TrainConfig` from a TOML file, and the keys the file or an override sets.
+
     Parameters
     ----------
     path : str or Path
         A TOML file, or the name of a shipped config (see :func:`find_config`).
     **overrides
         Keys to replace (``None`` leaves the file's value).
+
+    Returns
+    -------
+    TrainConfig
+        The config (defaults for the keys the file does not set).
+    frozenset of str
+        The keys the file sets (``net`` for a ``[net]`` table) or ``overrides``
+        replaces: what a command that reads only some keys checks
+        (:func:`refuse_unread`).
 
     Raises
     ------
@@ -341,9 +430,57 @@ def load_config(path: str | Path, **overrides: Any) -> TrainConfig:
     if unknown:
         raise ConfigError(f"{file}: unknown config key(s) {', '.join(unknown)}")
     try:
-        return TrainConfig(**doc)
+        return TrainConfig(**doc), frozenset(doc)
     except ConfigError as exc:
         raise ConfigError(f"{file}: {exc}") from None
+
+
+def _is_default(key: str, value: Any) -> bool:
+    """Whether ``value`` is ``key``'s default; equal ``dataset_weights`` count as none."""
+    if key == "dataset_weights" and value is not None:
+        return len(set(value)) == 1
+    return _same(getattr(TrainConfig(), key), value)
+
+
+def refuse_unread(
+    cfg: TrainConfig, given: Collection[str], command: str, unread: Mapping[str, str],
+    accepted: Mapping[str, Any] | None = None,
+) -> None:  # fmt: skip
+    """Refuse the keys a command does not read where the config sets them as if it did.
+
+    A command that fits a trained model reads only some keys of a training
+    config (a config may hold the others for a later fine-tune). A key of
+    ``unread`` that the file sets (``given``, from :func:`load_config_and_keys`)
+    to anything but its default (equal ``dataset_weights`` count as the
+    default) or ``accepted[key]`` would not be followed, so it is refused.
+
+    Parameters
+    ----------
+    cfg : TrainConfig
+    given : collection of str
+        The keys the file sets.
+    command : str
+        The command, for the message.
+    unread : mapping of str to str
+        Each key refused, and why the command does not follow it.
+    accepted : mapping, optional
+        A value the command does follow for a key of ``unread`` (e.g. the seed it uses).
+
+    Raises
+    ------
+    ConfigError
+        Naming every such key, its value and why it is not followed.
+    """
+    ok = accepted or {}
+    bad = [key for key in unread if key in given
+           and not _is_default(key, getattr(cfg, key))
+           and not (key in ok and _same(ok[key], getattr(cfg, key)))]  # fmt: skip
+    if bad:
+        what = "; ".join(f"{k}={getattr(cfg, k)!r}: {unread[k]}" for k in bad)
+        raise ConfigError(
+            f"{command}: the config sets {', '.join(bad)}, which {command} does not read "
+            f"({what}); remove {'it' if len(bad) == 1 else 'them'} from the config"
+        )
 
 
 def _same(a: Any, b: Any) -> bool:

@@ -273,12 +273,15 @@ def mixture_counts(weights: list[float], available: list[int], n: int) -> list[i
     their number), then one at a time to the set furthest below its share
     ``n * w / sum(w)`` (ties: the first set). No set gives more than it has
     (``available``); what a small set cannot give goes to the others.
+    Only the weights' ratios count: they are scaled by the largest first, so
+    weights near the float maximum do not overflow their sum.
     """
     cap = np.asarray(available, dtype=np.intp)
     w = np.asarray(weights, dtype=float) * (cap > 0)
     counts = np.zeros(len(w), dtype=np.intp)
-    if not w.sum() > 0:
+    if not w.max(initial=0.0) > 0:
         return counts.tolist()
+    w = w / w.max()
     n = min(n, int(cap[w > 0].sum()))
     live = np.flatnonzero(w > 0)
     if n >= live.size:

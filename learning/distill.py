@@ -49,6 +49,16 @@ validation sets are never used. Where the teacher's load gate is closed its
 network does not run and nothing is recorded, so the student takes the
 teacher's gate and bids warped CBBA's bids there exactly, as the teacher does.
 
+Of the config, a distillation reads the student's ``arch``, ``[net]``,
+``obs_version``, ``residual``, ``warp`` and ``init_from``, and the data:
+``datasets``, ``held_out``, ``data_dir`` (:data:`READS`); the record's
+``config`` holds these and ``eval_worlds`` (the held-out sample a re-ship
+evaluates, :mod:`learning.ship`), and ``config_not_read`` names the other keys
+the file sets (a config may hold a fine-tune's recipe). Where the file sets
+``seed`` (other than ``--seed``), ``max_rounds``, ``objective`` or unequal
+``dataset_weights`` to other than their defaults, the distillation would not
+follow them, so they are refused before anything runs.
+
 The run folder holds ``log.csv`` (one row per epoch: the mean squared error
 on both splits and the held-out share of the teacher's variance explained)
 and ``best.pt`` with its record ``best.json``, which ``learning.choose``
@@ -69,9 +79,10 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from learning.config import TrainConfig, load_config
+from learning.config import TrainConfig, load_config_and_keys, refuse_unread
 from learning.data import TrainingWorld, load_worlds, split
 from learning.evaluation import paired_stats
+from learning.options import MAX_EPOCHS, MAX_SEED, MAX_THREADS
 from learning.recording import Call, record_calls, widening
 from learning.run_files import (
     append_csv,
@@ -85,8 +96,11 @@ from mrta_opt.bidders.neural import BidNet, build_net, features_of, load_net
 from mrta_opt.bidders.shipped import model_aliases, shipped_models
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.registry import check_int, check_number
+from mrta_opt.worlds import MAX_WORLDS
 
 __all__ = [
+    "EPISODE_ROUNDS",
+    "READS",
     "DistillSettings",
     "improved_episodes",
     "replay_error",
@@ -98,10 +112,36 @@ LOG_FIELDS = ("epoch", "train_mse", "held_out_mse", "held_out_r2", "wall_s")
 #: episodes whose improvement weight is below this share of their world's best are dropped
 MIN_WEIGHT = 1e-3
 
+#: the round cap of the teacher's episodes
+EPISODE_ROUNDS = 100
+
+#: the keys of a training config that a distillation reads
+READS = ("arch", "net", "obs_version", "residual", "warp", "init_from", "datasets", "held_out",
+         "data_dir")  # fmt: skip
+#: what the record's config holds besides: the held-out sample a re-ship evaluates
+_RECORDED = (*READS, "eval_worlds")
+
+
+def _unread(settings: DistillSettings) -> dict[str, str]:
+    """The keys a distillation does not follow that a config could set as if it did."""
+    return {
+        "seed": f"a distillation is seeded by --seed ({settings.seed})",
+        "max_rounds": f"the teacher's episodes run to {EPISODE_ROUNDS} rounds",
+        "objective": "the student imitates the teacher's outputs, and a scale is judged "
+                     "on the bids alone",
+        "dataset_weights": "every training world of every set is fitted once",
+    }  # fmt: skip
+
 
 @dataclasses.dataclass(frozen=True)
 class DistillSettings:
-    """The distillation's settings (see the module docstring); checked on construction."""
+    """The distillation's settings (see the module docstring); checked on construction.
+
+    ``epochs`` is at most :data:`~learning.options.MAX_EPOCHS`, ``threads``
+    :data:`~learning.options.MAX_THREADS`, ``batch_worlds``
+    :data:`~mrta_opt.worlds.MAX_WORLDS` and ``seed``
+    :data:`~learning.options.MAX_SEED`.
+    """
 
     epochs: int = 25
     lr: float = 1e-3
@@ -120,9 +160,10 @@ class DistillSettings:
     choose_scale: str = "world"
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_worlds", "threads"):
-            check_int("learning.distill", name, getattr(self, name), minimum=1)
-        check_int("learning.distill", "seed", self.seed, minimum=0)
+        for name, most in (("epochs", MAX_EPOCHS), ("batch_worlds", MAX_WORLDS),
+                           ("threads", MAX_THREADS)):  # fmt: skip
+            check_int("learning.distill", name, getattr(self, name), minimum=1, maximum=most)
+        check_int("learning.distill", "seed", self.seed, minimum=0, maximum=MAX_SEED)
         check_number("learning.distill", "lr", self.lr, low=0.0, low_open=True)
         check_number("learning.distill", "temperature", self.temperature, low=0.0,
                      low_open=True)  # fmt: skip
@@ -304,8 +345,10 @@ def run_distill(
     ----------
     config : str or path
         A training config: the student's ``arch``, ``[net]`` sizes,
-        ``obs_version``, bid form, ``datasets``, ``held_out`` share and ``data_dir``.
-        The student takes the teacher's load gate unless ``[net]`` names one.
+        ``obs_version``, bid form, ``init_from``, ``datasets``, ``held_out``
+        share and ``data_dir`` (:data:`READS`; see the module docstring for
+        the keys refused). The student takes the teacher's load gate unless
+        ``[net]`` names one, and the layout gate of its ``init_from``.
     teacher : str
         A trained bidder: a shipped model's name (or alias) or a ``.pt`` path.
     out_dir : str or path
@@ -318,8 +361,16 @@ def run_distill(
     -------
     Path
         The run folder (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        For a bad config, or one that sets a key the distillation would not
+        follow (naming it), before anything runs.
     """
-    cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
+    cfg, given = load_config_and_keys(
+        config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
+    refuse_unread(cfg, given, "learning.distill", _unread(settings), {"seed": settings.seed})
     out = new_run_folder(out_dir)
     teacher_net, doc = _teacher(teacher, cfg)
     sizes = dict(cfg.net)
@@ -345,18 +396,22 @@ def run_distill(
                   "tested": settings.choose_scale == "set-tested",
                   "obs_version": cfg.obs_version}  # fmt: skip
         train_calls, train_w, improved = improved_episodes(
-            teacher_net, doc, train, settings.scales, settings.temperature, **choice)
+            teacher_net, doc, train, settings.scales, settings.temperature, **choice,
+            max_rounds=EPISODE_ROUNDS)  # fmt: skip
         picks = {k: v["scale"] for k, v in improved["sets"].items() if "scale" in v}
         held_calls, held_w, _ = improved_episodes(
             teacher_net, doc, held, settings.scales, settings.temperature, **choice,
-            chosen=picks)  # fmt: skip
+            chosen=picks, max_rounds=EPISODE_ROUNDS)  # fmt: skip
         if not train_calls or not held_calls:
             raise ValueError(
                 "the teacher's network never ran on the config's training or held-out worlds "
                 "(its load gate is closed on all of them): there is nothing to distil"
             )
+        used = cfg.to_dict()
         record = {"training": {
-            "method": "distill", "config": cfg.to_dict(), "distill": dataclasses.asdict(settings),
+            "method": "distill", "config": {k: used[k] for k in _RECORDED},
+            "config_not_read": sorted(set(given) - set(_RECORDED)),
+            "distill": dataclasses.asdict(settings), "max_rounds": EPISODE_ROUNDS,
             "teacher": {"model": model_aliases().get(teacher, {}).get("model", teacher),
                         "weights_sha256": doc.get("weights_sha256")},
             "seed": settings.seed, "commit": git_commit(), "data": data, "init_from": start,

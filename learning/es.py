@@ -4,11 +4,11 @@
 
     python -m learning.es --config learning/configs/lstm-gated-report.toml \\
         --init lstm-gated-report --out-dir runs/es/s0 [--iterations 120] [--seed 0] \\
-        [--start runs/es/other:120] [--workers 2] [--data-dir mrta-datasets] \\
-        [--partner learned] [--improve trade]
+        [--start runs/es/other:120 [--start-other-improve]] [--workers 2] \\
+        [--data-dir mrta-datasets] [--partner learned] [--improve trade]
 
 The bidder's network ``g(x)`` gets a linear term in its features, ``g(x) + w . x``
-(inside the load gate), and ES fits ``w`` (antithetic Gaussian perturbations,
+(inside the gates), and ES fits ``w`` (antithetic Gaussian perturbations,
 Salimans et al. 2017, with an Adam step on the estimated gradient) for
 
     fitness(w) = mean over a batch of training worlds of tanh((eta_w - eta_warped) / T)
@@ -38,19 +38,40 @@ differs from ``B`` where differing pays, not one that is good alone.
 
 The linear term lives in two extra hidden units of the LSTM head
 (:func:`with_linear_term`), so every result is a plain ``lstm`` model: it
-loads, bids and ships as any other. The run folder holds ``log.csv`` (one
-row per iteration), ``weights.jsonl`` (``w`` after every iteration, which
-``--start RUN:K`` starts from) and, every ``--save-every`` iterations and at
-the end, ``iter-K/best.pt`` with its record ``best.json``, which
-``learning.choose`` compares and ``learning.ship`` ships.
+loads, bids and ships as any other. The run folder holds ``run.json`` (the
+run's record, written before the first iteration: the config keys ES reads,
+the settings, the init model and its weights' hash, the start, the
+partner), ``log.csv`` (one row per iteration), ``weights.jsonl`` (``w``
+after every iteration, which ``--start RUN:K`` starts from) and, every
+``--save-every`` iterations and at the end, ``iter-K/best.pt`` with its
+record ``best.json`` (``run.json``'s ``training`` plus the iteration), which
+``learning.choose`` compares and ``learning.ship`` ships. The record's
+``config`` holds only what ES reads of the config: ``datasets``,
+``held_out`` and ``data_dir`` (the network, its observation and bid form
+are the init model's, in the record's own fields).
+
+``--start RUN:K`` must come from a run over the same init model (the
+weights' hash in its record) and with the same ``--improve``: a ``w`` fitted
+over another network means nothing here, and one fitted for another
+objective is refused unless ``--start-other-improve`` says it is meant (the
+record's ``start`` names the start's mode either way).
+
+Counts are bounded: ``iterations`` and ``save_every`` at most
+:data:`MAX_ITERATIONS`, ``pairs`` at most :data:`MAX_PAIRS`, ``per_set`` at
+most :data:`MAX_PER_SET`, ``workers`` at most
+:data:`learning.options.MAX_WORKERS` and ``seed`` at most
+:data:`learning.options.MAX_SEED` (as for a training run), checked before
+anything is read or written.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import multiprocessing
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -64,6 +85,7 @@ from numpy.typing import NDArray
 
 from learning.config import load_config
 from learning.data import TrainingWorld, load_worlds, split, with_warped_eta
+from learning.options import MAX_SEED, MAX_WORKERS
 from learning.rewards import optimality
 from learning.run_files import (
     COMMAND_ERRORS,
@@ -80,10 +102,14 @@ from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
-from mrta_opt.files import read_regular_text
+from mrta_opt.files import atomic_write_text, read_regular_bytes, read_regular_text
 from mrta_opt.registry import check_choice, check_int, check_number
+from mrta_opt.worlds import MAX_WORLDS
 
 __all__ = [
+    "MAX_ITERATIONS",
+    "MAX_PAIRS",
+    "MAX_PER_SET",
     "EsSettings",
     "adam_ascent",
     "antithetic_gradient",
@@ -94,6 +120,19 @@ __all__ = [
 
 #: what runs after consensus in the fitness: nothing (bids alone) or Phase-3 trade
 IMPROVE_CHOICES = ("none", "trade")
+
+#: the most iterations (and the largest ``save_every``) a run takes: each one solves every
+#: candidate on a batch of worlds, so a million is far beyond any run's time
+MAX_ITERATIONS = 10**6
+#: the most antithetic pairs an iteration draws (2 * pairs + 1 candidates, each solved on
+#: the batch); also what bounds the perturbation matrix, ``pairs x n_features``
+MAX_PAIRS = 10_000
+#: the most worlds drawn from each training set per iteration (a set's own size caps it)
+MAX_PER_SET = MAX_WORLDS
+#: the config keys ES reads, the only ones its record holds
+CONFIG_KEYS = ("datasets", "held_out", "data_dir")
+#: the run's record, written before the first iteration
+RUN_RECORD = "run.json"
 
 #: the hidden units a linear term takes in the head: ``relu(w . x) - relu(-w . x)``
 LINEAR_UNITS = 2
@@ -120,9 +159,11 @@ class EsSettings:
     improve: str = "none"
 
     def __post_init__(self) -> None:
-        for name in ("iterations", "pairs", "per_set", "workers", "save_every"):
-            check_int("learning.es", name, getattr(self, name), minimum=1)
-        check_int("learning.es", "seed", self.seed, minimum=0)
+        maxima = {"iterations": MAX_ITERATIONS, "pairs": MAX_PAIRS, "per_set": MAX_PER_SET,
+                  "workers": MAX_WORKERS, "save_every": MAX_ITERATIONS}  # fmt: skip
+        for name, most in maxima.items():
+            check_int("learning.es", name, getattr(self, name), minimum=1, maximum=most)
+        check_int("learning.es", "seed", self.seed, minimum=0, maximum=MAX_SEED)
         for name in ("sigma", "temperature"):
             check_number("learning.es", name, getattr(self, name), low=0.0, low_open=True)
         check_number("learning.es", "lr", self.lr, low=0.0)
@@ -130,12 +171,33 @@ class EsSettings:
 
 
 def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> LstmNet:
-    """An ``lstm`` network whose output is exactly ``net``'s plus ``w . x`` (before the gate).
+    """An ``lstm`` network whose output is exactly ``net``'s plus ``w . x`` (before the gates).
 
     The new network is ``LINEAR_UNITS`` wider: the extra encoder and cell
     units have zero weights (their state stays 0), and the head's two extra
     units compute ``relu(w . x)`` and ``relu(-w . x)``, read with weights +1
-    and -1. Everything else is ``net``'s, so ``w = 0`` bids exactly as ``net``.
+    and -1. Everything else is ``net``'s, its load and layout gates included
+    (the term is multiplied by them as the network's own output is), so
+    ``w = 0`` bids exactly as ``net``.
+
+    Parameters
+    ----------
+    net : LstmNet
+        The network, of architecture ``lstm``.
+    w : sequence of float
+        One finite weight per feature ``net`` reads.
+
+    Returns
+    -------
+    LstmNet
+        The wider network, in eval mode.
+
+    Raises
+    ------
+    TypeError
+        If ``net`` is not an ``lstm`` network.
+    ValueError
+        If ``w`` is not one finite number per feature.
     """
     if not isinstance(net, LstmNet) or net.arch != "lstm":
         raise TypeError(f"a linear term needs an lstm network, got {type(net).__name__}")
@@ -144,8 +206,9 @@ def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> 
     if weights.shape != (n_features,) or not np.isfinite(weights).all():
         raise ValueError(f"w must be {n_features} finite numbers, got shape {weights.shape}")
     h, wide = net.hidden, net.hidden + LINEAR_UNITS
-    gate = list(net.load_gate) if net.load_gate is not None else None
-    out = build_net("lstm", n_features, hidden=wide, load_gate=gate)
+    # every other entry of the config (the gates) is the network's own
+    kept = {k: v for k, v in net.config.items() if k not in ("n_features", "hidden")}
+    out = build_net("lstm", n_features, **kept, hidden=wide)
     old = net.state_dict()
     new = {k: torch.zeros_like(v) for k, v in out.state_dict().items()}
     new["encode.0.weight"][:h] = old["encode.0.weight"]
@@ -234,13 +297,54 @@ def _named_etas(bidder: str, index: Sequence[int]) -> NDArray[np.float64]:
     return _consensus_etas(make_bidder(bidder), index)
 
 
+def _start_training(run: Path) -> dict[str, Any]:
+    """The ``training`` record of the ES run folder ``run``: its ``run.json``, else the
+    record of its latest snapshot ``iter-K/best.json`` (runs made before ``run.json``)."""
+    paths = [run / RUN_RECORD] if (run / RUN_RECORD).is_file() else []
+    if not paths:
+        snapshots = [(int(m.group(1)), f) for f in run.glob("iter-*/best.json")
+                     if (m := re.fullmatch(r"iter-(\d+)", f.parent.name))]  # fmt: skip
+        paths = [f for _, f in sorted(snapshots, reverse=True)[:1]]
+    if not paths:
+        raise ValueError(f"start {run}: no {RUN_RECORD} nor iter-K/best.json, so nothing says "
+                         "which model and objective its weights were fitted for")  # fmt: skip
+    try:
+        doc = json.loads(read_regular_text(paths[0], "ES run record"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{paths[0]}: not JSON ({exc.msg}, line {exc.lineno})") from None
+    training = doc.get("training") if isinstance(doc, dict) else None
+    if not isinstance(training, dict) or training.get("method") != "es":
+        raise ValueError(f"{paths[0]}: not the record of an ES run (no training.method 'es')")
+    return training
+
+
+def _check_start(run: Path, init_sha256: str, improve: str, other_improve: bool) -> str:
+    """The improve mode of the start run ``run``, refused unless its init model's weights
+    are ``init_sha256`` and (unless ``other_improve``) its mode is ``improve``."""
+    training = _start_training(run)
+    init = training.get("init_from")
+    theirs = init.get("weights_sha256") if isinstance(init, dict) else None
+    if not isinstance(theirs, str):
+        raise ValueError(f"start {run}: its record names no weights hash of its init model, so "
+                         "it cannot be checked against --init")  # fmt: skip
+    if theirs != init_sha256:
+        name = init.get("model") if isinstance(init, dict) else None
+        raise ValueError(f"start {run}: fitted over init model {name!r} (weights "
+                         f"{theirs[:12]}...), not over this --init (weights "
+                         f"{init_sha256[:12]}...): its w means nothing on another network")
+    es = training.get("es")
+    mode = es.get("improve", "none") if isinstance(es, dict) else "none"  # older runs: "none"
+    if mode != improve and not other_improve:
+        raise ValueError(f"start {run}: fitted with --improve {mode}, this run fits --improve "
+                         f"{improve}; pass --start-other-improve to start from it all the same")
+    return str(mode)
+
+
 def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float64], Any]:
     """``w`` from ``RUN:K`` (the K-th row of ``RUN/weights.jsonl``), or zeros."""
     if start is None:
         return np.zeros(n_features), None
-    run, _, it = start.rpartition(":")
-    if not run or not it.isdigit() or int(it) < 1:
-        raise ValueError(f"start must be RUN_DIR:ITERATION, got {start!r}")
+    run, it = _start_parts(start)
     path = Path(run) / "weights.jsonl"
     w = None
     for line_no, line in enumerate(read_regular_text(path, "ES weights").splitlines(), start=1):
@@ -260,10 +364,18 @@ def _start_weights(start: str | None, n_features: int) -> tuple[NDArray[np.float
     return w, {"run": Path(run).name, "iteration": int(it)}
 
 
+def _start_parts(start: str) -> tuple[str, str]:
+    """``RUN_DIR`` and ``K`` of ``RUN_DIR:K``."""
+    run, _, it = start.rpartition(":")
+    if not run or not it.isdigit() or int(it) < 1:
+        raise ValueError(f"start must be RUN_DIR:ITERATION, got {start!r}")
+    return run, it
+
+
 def run_es(
     config: str | Path, init: str, out_dir: str | Path, settings: EsSettings,
     *, data_dir: str | Path | None = None, start: str | None = None,
-    partner: str | None = None,
+    partner: str | None = None, start_other_improve: bool = False,
 ) -> Path:  # fmt: skip
     """Fit a linear term over model ``init`` by ES on ``config``'s training split.
 
@@ -280,15 +392,26 @@ def run_es(
     data_dir : str or path, optional
         The solved training sets, instead of the config's.
     start : str, optional
-        ``RUN_DIR:K``: start from ``w`` after iteration ``K`` of an earlier run.
+        ``RUN_DIR:K``: start from ``w`` after iteration ``K`` of an earlier run
+        over the same init model and with the same ``settings.improve``.
     partner : str, optional
         A bidder name or ``.pt`` path: fit the second start of a portfolio
         with it (the module docstring), instead of a bidder on its own.
+    start_other_improve : bool
+        Accept a ``start`` run fitted with another ``improve`` mode.
 
     Returns
     -------
     Path
         The run folder (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        For a used ``out_dir``, an init model that is not an ``lstm``, or a
+        ``start`` that is malformed or from a run over another init model
+        (or, unless ``start_other_improve``, another improve mode), or
+        ``start_other_improve`` without a ``start``.
     """
     cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
     out = new_run_folder(out_dir)
@@ -297,7 +420,14 @@ def run_es(
     if doc["arch"] != "lstm":
         raise ValueError(f"{init}: a linear term needs an lstm model, got {doc['arch']!r}")
     n_features = int(base.config["n_features"])
+    init_sha256 = hashlib.sha256(read_regular_bytes(base_path, "weights")).hexdigest()
     w, started = _start_weights(start, n_features)
+    if start_other_improve and start is None:
+        raise ValueError("start_other_improve (--start-other-improve) needs a start (--start)")
+    if start is not None:
+        run_dir = Path(_start_parts(start)[0])
+        started["improve"] = _check_start(run_dir, init_sha256, settings.improve,
+                                          start_other_improve)  # fmt: skip
     if partner is not None:
         make_bidder(partner)  # an unknown name fails here, before any world is solved
     sets, worlds, data = [], [], {}
@@ -309,17 +439,19 @@ def run_es(
         worlds += train
     if settings.improve == "none":
         worlds = with_warped_eta(worlds)  # the bids-alone reference, computed once per set
-    out.mkdir(parents=True, exist_ok=True)
     s = settings
-    rng = np.random.default_rng(s.seed)
-    m, v = np.zeros(n_features), np.zeros(n_features)
-    t0 = time.perf_counter()
+    used = cfg.to_dict()
     record = {"training": {
-        "method": "es", "config": cfg.to_dict(), "es": dataclasses.asdict(s),
-        "init_from": {"model": init, "weights_sha256": doc.get("weights_sha256")},
+        "method": "es", "config": {k: used[k] for k in CONFIG_KEYS}, "es": dataclasses.asdict(s),
+        "init_from": {"model": init, "weights_sha256": init_sha256},
         "start": started, "seed": s.seed, "commit": git_commit(), "data": data,
         "partner": None if partner is None else _partner_record(partner),
     }}  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / RUN_RECORD, json.dumps(record, indent=2, sort_keys=True) + "\n")
+    rng = np.random.default_rng(s.seed)
+    m, v = np.zeros(n_features), np.zeros(n_features)
+    t0 = time.perf_counter()
     pool = None
     if s.workers > 1:
         pool = ProcessPoolExecutor(s.workers, mp_context=multiprocessing.get_context("spawn"),
@@ -405,13 +537,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out-dir", required=True, help="a new run folder")
     ap.add_argument("--data-dir", help="the solved training sets (default: the config's)")
     ap.add_argument("--start", help="start w from RUN_DIR:ITERATION of an earlier ES run")
+    ap.add_argument("--start-other-improve", action="store_true",
+                    help="accept a --start run fitted with another --improve")
     ap.add_argument("--partner", help="fit the second start of a portfolio with this bidder")
     add_settings_options(ap, EsSettings)
     args = ap.parse_args(argv)
     try:
         settings = settings_from_options(args, EsSettings)
         run = run_es(args.config, args.init, args.out_dir, settings, data_dir=args.data_dir,
-                     start=args.start, partner=args.partner)  # fmt: skip
+                     start=args.start, partner=args.partner,
+                     start_other_improve=args.start_other_improve)  # fmt: skip
     except COMMAND_ERRORS as exc:
         return report_command_error("python -m learning.es", exc)
     print(f"ES run written to {run}")

@@ -27,6 +27,15 @@ weights on the new columns, so its bids are the model's own), with the gate
 in its ``net_config``. The held-out split and the validation sets are not
 used; ``learning.choose`` compares the result with other models.
 
+Of the config, the fit reads ``obs_version``, ``datasets``, ``held_out`` and
+``data_dir`` (:data:`READS`); the record's ``config`` holds these and
+``eval_worlds`` (the held-out sample a re-ship evaluates, :mod:`learning.ship`),
+and ``config_not_read`` names the other keys the file sets. The model is
+``--model``'s: a config that sets ``arch``, ``[net]``, ``residual`` or
+``warp`` must give the model's own, and ``init_from``, ``seed``,
+``max_rounds``, ``objective`` or unequal ``dataset_weights`` other than their
+defaults are refused, since the fit would not follow them.
+
 The run folder holds ``best.pt`` and ``best.json`` (the pair kept, and its
 rows and the ungated ones of the table) and ``gate.csv`` (every pair's
 median per set).
@@ -42,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from learning.config import TrainConfig, load_config
+from learning.config import ConfigError, TrainConfig, load_config_and_keys, refuse_unread
 from learning.data import TrainingWorld, load_worlds, split
 from learning.recording import record_calls, widening
 from learning.run_files import (
@@ -60,9 +69,26 @@ from mrta_opt.errors import InvalidOptionError
 from mrta_opt.files import atomic_write_text
 from mrta_opt.registry import check_number
 
-__all__ = ["GateSettings", "clumping_of", "gate_table", "run_layout_gate"]
+__all__ = ["READS", "GateSettings", "clumping_of", "gate_table", "run_layout_gate"]
 
 GATE_FIELDS = ("threshold", "factor", "set", "family", "worlds", "gated", "median_delta")
+
+#: the keys of a training config that the fit reads
+READS = ("obs_version", "datasets", "held_out", "data_dir")
+#: what the record's config holds besides: the held-out sample a re-ship evaluates
+_RECORDED = (*READS, "eval_worlds")
+#: the round cap of the model's episodes (:func:`learning.recording.record_calls`)
+_ROUNDS = 100
+#: the keys the fit does not follow that a config could set as if it did
+_UNREAD = {
+    "init_from": "the model is --model's",
+    "seed": "nothing in the fit is drawn at random",
+    "max_rounds": f"the model's episodes run to {_ROUNDS} rounds",
+    "objective": "a pair is judged on the bids alone",
+    "dataset_weights": "every set's training worlds count, and the worst set decides",
+}
+#: the keys that describe the gated model: given, they must be the model's own
+_MODEL_KEYS = ("arch", "net", "residual", "warp")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,7 +178,8 @@ def run_layout_gate(
     config : str or path
         A training config: its ``datasets``, ``held_out`` share, ``data_dir``,
         and the ``obs_version`` of the gated model, which must read
-        ``task_clumping`` and begin with the model's own features.
+        ``task_clumping`` and begin with the model's own features (see the
+        module docstring for the keys refused).
     model : str
         A trained bidder: a shipped model's name (or alias) or a ``.pt`` path.
     out_dir : str or path
@@ -165,8 +192,16 @@ def run_layout_gate(
     -------
     Path
         The run folder (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        For a bad config, one whose model keys are not the model's, or one
+        that sets a key the fit would not follow (naming it), before anything runs.
     """
-    cfg = load_config(config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
+    cfg, given = load_config_and_keys(
+        config, **({"data_dir": str(data_dir)} if data_dir is not None else {}))
+    refuse_unread(cfg, given, "learning.layout_gate", _UNREAD)
     if "task_clumping" not in features_of(cfg.obs_version):
         raise ValueError(
             f"the config's observation {cfg.obs_version!r} has no task_clumping column; the "
@@ -174,6 +209,7 @@ def run_layout_gate(
         )
     out = new_run_folder(out_dir)
     net, doc = load_net(str(shipped_models().get(model, model)))
+    _check_model_keys(cfg, given, net, doc, model)
     widening(doc["obs_version"], cfg.obs_version)  # refuse it before the long runs
     train: list[TrainingWorld] = []
     for name in cfg.datasets:
@@ -188,8 +224,11 @@ def run_layout_gate(
     wide = _widened(net, doc, cfg, pair)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "gate.csv", csv_text(GATE_FIELDS, rows))
+    used = cfg.to_dict()
     record = {"training": {
-        "method": "layout_gate", "config": cfg.to_dict(), "gate": dataclasses.asdict(settings),
+        "method": "layout_gate", "config": {k: used[k] for k in _RECORDED},
+        "config_not_read": sorted(set(given) - set(_RECORDED)),
+        "gate": dataclasses.asdict(settings),
         "model": {"model": model_aliases().get(model, {}).get("model", model),
                   "weights_sha256": doc.get("weights_sha256")},
         "widened_from": doc["obs_version"], "commit": git_commit(),
@@ -199,6 +238,25 @@ def run_layout_gate(
     save_best(out, wide.eval(), residual=doc["residual"], warp=doc["warp"],
               obs_version=cfg.obs_version, record=record)  # fmt: skip
     return out
+
+
+def _check_model_keys(cfg: TrainConfig, given: frozenset[str], net: BidNet,
+                      doc: dict[str, Any], model: str) -> None:  # fmt: skip
+    """Refuse a config whose ``arch``, ``[net]`` sizes, ``residual`` or ``warp`` (those it
+    sets) are not the model's: the gated model is the model's network, not the config's."""
+    sizes = {k: v for k, v in net.config.items() if k not in ("n_features", "layout_gate")}
+    theirs = {"arch": net.arch, "residual": doc["residual"], "warp": doc["warp"]}
+    bad = [f"{k} {getattr(cfg, k)!r} (the model's: {theirs[k]!r})"
+           for k in ("arch", "residual", "warp") if k in given and getattr(cfg, k) != theirs[k]]
+    if "net" in given:
+        bad += [f"net.{k} {v!r} (the model's: {sizes.get(k)!r})"
+                for k, v in cfg.net.items() if sizes.get(k) != v]  # fmt: skip
+    if bad:
+        raise ConfigError(
+            f"learning.layout_gate: the config does not describe the model {model!r}: "
+            f"{'; '.join(bad)}; the gated model is the model's network, so give its own "
+            f"values or leave {', '.join(_MODEL_KEYS)} out"
+        )
 
 
 def _widened(net: BidNet, doc: dict[str, Any], cfg: TrainConfig,

@@ -1,4 +1,4 @@
-"""Ship a trained bidder: ``python -m learning.ship RUN_DIR NAME --datasets DIR``.
+"""Ship a trained bidder: ``python -m learning.ship RUN_DIR NAME --datasets DIR [--replace]``.
 
 Copies ``RUN_DIR/best.pt`` to ``mrta_opt/models/NAME.pt`` and writes
 ``NAME.json``: the run's record (config, data, seed, wall time, commit, the
@@ -11,10 +11,28 @@ held-out evaluation it was selected on, the weights' SHA-256) plus
   suite reproduces exactly (inference is deterministic).
 
 Both measure consensus alone (``improve="none"``): the bidder, not Phase 3.
+
 A record names data sets, never folders of the machine that made it: the
 training sets and the validation sets appear as ``{name: {"worlds": n,
 "sha256": ...}}`` (:func:`worlds_sha256`), and the training config loses its
 ``data_dir`` and ``out_dir``.
+
+``--extra FILE`` adds the fields of a JSON object (e.g. ``chosen_by``, from
+``learning.choose --record``); a field the record holds already is refused,
+naming it: those the model format writes (:data:`FORMAT_FIELDS`), those
+ship writes (:data:`SHIP_FIELDS`) and those of the run's own record, so a
+model always bids as its record and ``check`` rows say.
+
+A name is never taken over silently. A name already shipped (its ``.pt`` or
+``.json`` is in the models folder) is refused unless ``--replace`` is given.
+An alias of ``aliases.json`` (``learned``, :func:`model_aliases`) is refused
+as a name even then: a model of that name would shadow the alias. The model
+an alias names is refused as a name too, even with ``--replace``: the alias
+pins its weights' hash, so new weights under it would make the alias stale
+(``bidder="learned"`` would then be refused). Ship under a new name instead;
+pointing an alias at another model is a separate act, an edit of
+``aliases.json`` (its ``model`` and ``weights_sha256``) that the test suite
+checks.
 
 ``python -m learning.ship reship NAME... --data-dir DIR`` moves shipped models
 to the unit-free observation that succeeds theirs (``phi-v1`` -> ``phi-v3``,
@@ -51,12 +69,15 @@ from learning.data import TRAINING_SETS, TrainingWorld, load_worlds
 from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders.neural import LEGACY_OBS_VERSIONS, features_of, load_net
+from mrta_opt.bidders.shipped import LEARNED
 from mrta_opt.dataset_builder import build_dataset
 from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_bytes, atomic_write_text, read_regular_bytes
 
 __all__ = [
     "CHECK_WORLDS",
+    "FORMAT_FIELDS",
+    "SHIP_FIELDS",
     "check_rows",
     "check_worlds",
     "evaluation_table",
@@ -75,6 +96,11 @@ MACHINE_PATHS = ("data_dir", "out_dir")
 MODELS = Path(__file__).resolve().parents[1] / "mrta_opt" / "models"
 #: the 20 worlds of a shipped model's ``check`` row
 CHECK_WORLDS = "worlds.validation_set(5, 10, capacity=c) for c in ('loose', 'tight')"
+#: the fields of a record that the model format writes (:func:`mrta_opt.bidders.neural.save_model`)
+FORMAT_FIELDS = ("format", "format_version", "arch", "net_config", "obs_version", "features",
+                 "residual", "warp", "weights_sha256")  # fmt: skip
+#: the fields ship and reship write
+SHIP_FIELDS = ("training", "check", "evaluation", "observation_change")
 
 
 def check_worlds() -> list[mrta_opt.Problem]:
@@ -391,6 +417,53 @@ def _model_name(ap: argparse.ArgumentParser, name: str) -> str:
     return name
 
 
+def _aliases() -> dict[str, str | None]:
+    """``alias -> the model it names`` in the models folder's ``aliases.json`` (every
+    entry, whether its model is shipped or not), with :data:`LEARNED` always an alias."""
+    path = MODELS / "aliases.json"
+    try:
+        doc = json.loads(path.read_text("utf-8")) if path.is_file() else {}
+    except (OSError, ValueError):
+        doc = {}
+    out: dict[str, str | None] = {LEARNED: None}
+    for alias, target in doc.items() if isinstance(doc, dict) else ():
+        model = target.get("model") if isinstance(target, dict) else None
+        out[str(alias)] = model if isinstance(model, str) else None
+    return out
+
+
+def _name_refusal(name: str, replace: bool) -> str | None:
+    """Why ``name`` may not be shipped under (see the module docstring), or None."""
+    aliases = _aliases()
+    if name in aliases:
+        target = f" of {aliases[name]}" if aliases[name] else ""
+        return (f"{name}: an alias{target} ({MODELS / 'aliases.json'}); a model under that name "
+                "would shadow it: ship under a model name, then point the alias at it in "
+                "aliases.json")  # fmt: skip
+    named_by = sorted(a for a, target in aliases.items() if target == name)
+    if named_by:
+        return (f"{name}: the model of alias {', '.join(named_by)}, which pins its weights' "
+                "hash: new weights under this name would make the alias stale (refused as "
+                f"bidder={named_by[0]!r}); ship under a new name, then point the alias at it "
+                "in aliases.json")  # fmt: skip
+    there = [p.name for p in (MODELS / f"{name}.pt", MODELS / f"{name}.json")
+             if p.exists() or p.is_symlink()]  # fmt: skip
+    if there and not replace:
+        return (f"{name}: already shipped ({', '.join(there)} in {MODELS}); give another name, "
+                "or --replace to replace that model")  # fmt: skip
+    return None
+
+
+def _check_extra(extra: dict[str, Any], record: dict[str, Any], path: Path) -> None:
+    """Refuse extra fields that the record holds already (see the module docstring)."""
+    own = sorted(k for k in extra if k in (*FORMAT_FIELDS, *SHIP_FIELDS) or k in record)
+    if own:
+        raise ValueError(f"--extra {path}: {', '.join(map(repr, own))} "
+                         f"{'is a field' if len(own) == 1 else 'are fields'} of the model's own "
+                         "record (the model format's, ship's or the run's); extra fields may "
+                         "only add new ones")  # fmt: skip
+
+
 def _read_extra(path: Path) -> dict[str, Any]:
     try:
         extra = json.loads(read_regular_bytes(path, "extra fields"))
@@ -431,16 +504,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worlds", type=int, default=300, help="worlds per validation set")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--extra", type=Path,
-                    help="a JSON file of further fields (e.g. other seeds' runs)")
+                    help="a JSON file of further fields (e.g. other seeds' runs); only new "
+                    "fields, never one of the record's own")  # fmt: skip
+    ap.add_argument("--replace", action="store_true",
+                    help="replace a model already shipped under NAME (never an alias, nor "
+                    "the model an alias names)")  # fmt: skip
     args = ap.parse_args(argv)
     name = _model_name(ap, args.name)
     for option in ("worlds", "workers"):
         if getattr(args, option) < 1:
             ap.error(f"--{option} must be at least 1, got {getattr(args, option)}")
+    refused = _name_refusal(name, args.replace)
+    if refused:
+        ap.error(refused)
     dst = MODELS / f"{name}.pt"
     try:  # everything is read and measured before anything is written
         extra = _read_extra(args.extra) if args.extra else {}
         data, record = _read_run(args.run_dir)
+        if args.extra:
+            _check_extra(extra, record, args.extra)
         if not _validation_sets(args.datasets, 1):
             raise ValueError(f"--datasets {args.datasets}: holds no solved validation set "
                              "(paper-validation-N[-tight].json)")  # fmt: skip

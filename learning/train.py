@@ -13,11 +13,19 @@ reads. Every file but the TensorBoard events is written atomically
 (:mod:`mrta_opt.files`, :mod:`learning.run_files`).
 
 A resume continues from ``checkpoint.pt``. It refuses a changed network,
-bid form, data, seed or selection rule (:data:`learning.config.FIXED_ON_RESUME`)
-before writing anything, and records any other change (a new time budget,
-more updates, another learning rate, objective or worker count) in
-``resumes.jsonl``. Rows of ``log.csv`` and ``eval.csv`` after the checkpoint
-(written before a kill) are dropped, so each update appears once.
+bid form, data, seed, start temperature or selection rule
+(:data:`learning.config.FIXED_ON_RESUME`) before writing anything, and
+records any other change (a new time budget, more updates, another learning
+rate, objective or worker count) in ``resumes.jsonl``. Rows of ``log.csv``
+and ``eval.csv`` after the checkpoint (written before a kill) are dropped, so
+each update appears once.
+
+Nothing is written, and with ``--fresh`` nothing is deleted, before the
+inputs are checked: the config, the checkpoint (its config and whether its
+weights fit), the logs a resume trims, the training sets and the start
+weights. A fresh start then removes the old run's logs, resume record and
+checkpoint, so a kill before its first checkpoint cannot resume the old run
+beside the new run's logs.
 """
 
 from __future__ import annotations
@@ -62,6 +70,7 @@ from learning.run_files import (
     git_commit,
     load_checkpoint,
     plot_run,
+    read_csv,
     record_resume,
     recorded_config,
     report_command_error,
@@ -72,6 +81,7 @@ from learning.run_files import (
 from learning.workers import RolloutSpec, RolloutWorkers
 from mrta_opt.bidders.neural import BidNet, build_net, features_of, shipped_models
 from mrta_opt.bidders.neural.store import load_net
+from mrta_opt.errors import DataFormatError
 from mrta_opt.files import atomic_write, atomic_write_text
 
 __all__ = ["CheckpointError", "evaluate", "main", "run_command", "train"]
@@ -91,6 +101,13 @@ def start_weights(cfg: TrainConfig, net: BidNet) -> dict[str, Any] | None:
     config's (``phi-v4`` to ``phi-v5``) is widened: each input matrix gets
     zero weights on the new columns, so the run starts from the model's
     exact bids and learns what the new features add.
+
+    A start's layout gate (``layout_gate`` in its ``net_config``, fitted by
+    ``python -m learning.layout_gate``) is carried over to ``net`` when
+    ``net`` has none: it has no weights and is not trained (a config may not
+    name one), so the network is trained under the start's fixed gate and
+    saved with it, and the run starts from the start model's exact bids.
+    The record says so (``layout_gate``).
 
     Raises
     ------
@@ -133,6 +150,12 @@ def start_weights(cfg: TrainConfig, net: BidNet) -> dict[str, Any] | None:
     entry = {"model": cfg.init_from, "weights_sha256": doc.get("weights_sha256")}
     if widen:
         entry["widened_from"] = doc["obs_version"]
+    if start.layout_gate is not None and net.layout_gate is None:
+        # the gate's column, task_clumping, is among the start's own, which a widened
+        # network reads first: the same gate reads the same column
+        net.layout_gate = start.layout_gate
+        net.config["layout_gate"] = list(start.layout_gate)
+        entry["layout_gate"] = list(start.layout_gate)
     return entry
 
 
@@ -178,9 +201,13 @@ class _Progress:
 
 
 class _Run:
-    """One training run's networks, data, rollout workers and files; :func:`train` drives it."""
+    """One training run's networks, data, rollout workers and files; :func:`train` drives it.
 
-    def __init__(self, cfg: TrainConfig, run_dir: Path, writer: Any) -> None:
+    Making one writes nothing: it loads the data and the start weights, which
+    :func:`train` checks this way before it touches the run folder.
+    """
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, writer: Any = None) -> None:
         self.cfg = cfg
         self.run_dir = run_dir
         self.writer = writer
@@ -193,14 +220,16 @@ class _Run:
         self.eval_worlds = pick_eval_worlds(self.held, cfg.eval_worlds)
         self.eval_fields = eval_fields([world_group(w) for w in self.eval_worlds])
         self.reference = run_bidder("warped", self.eval_worlds)  # deterministic: once per run
-        spec = RolloutSpec(arch=cfg.arch, net=cfg.net, residual=cfg.residual, warp=cfg.warp,
+        self.net = build_net(cfg.arch, len(features_of(cfg.obs_version)), **cfg.net)
+        self.start = start_weights(cfg, self.net)
+        # the network's sizes with the start's gates, so the workers play what this process does
+        sizes = {k: v for k, v in self.net.config.items() if k != "n_features"}
+        spec = RolloutSpec(arch=cfg.arch, net=sizes, residual=cfg.residual, warp=cfg.warp,
                            obs_version=cfg.obs_version, objective=cfg.objective,
                            weights=RewardWeights(cfg.w_distance, cfg.w_coverage,
                                                  cfg.w_agreement),
                            max_rounds=cfg.max_rounds)  # fmt: skip
         self.spec = spec
-        self.net = build_net(cfg.arch, len(features_of(cfg.obs_version)), **cfg.net)
-        self.start = start_weights(cfg, self.net)
         self.actor = Actor(self.net, residual=cfg.residual, warp=cfg.warp, tau=cfg.tau,
                            learn_tau=cfg.learn_tau, obs_version=cfg.obs_version)  # fmt: skip
         self.critic = Critic()
@@ -234,7 +263,22 @@ class _Run:
         return self.progress.wall_s + time.perf_counter() - self.t_start
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Continue from a checkpoint's weights, optimiser, random states and progress."""
+        """Continue from a checkpoint's weights, optimiser, random states and progress.
+
+        Raises
+        ------
+        CheckpointError
+            For weights that do not fit the config, or a damaged checkpoint.
+        """
+        try:
+            self._restore(state)
+        except CheckpointError:
+            raise  # already names the checkpoint and what does not fit
+        except (TypeError, ValueError, KeyError) as exc:
+            raise CheckpointError(f"{self.run_dir / 'checkpoint.pt'}: cannot resume, it is "
+                                  f"damaged ({exc}); use --fresh to start over") from None
+
+    def _restore(self, state: dict[str, Any]) -> None:
         try:
             self.actor.load_state_dict(state["actor"])
             self.critic.load_state_dict(state["critic"])
@@ -393,31 +437,42 @@ def train(
     Raises
     ------
     CheckpointError
-        For a checkpoint that cannot be read (truncated, damaged).
+        For a checkpoint that cannot be read (truncated, damaged), whose
+        config is not an object of config keys, or whose weights do not fit
+        the config.
     ConfigError
         For a resume that changes what :data:`~learning.config.FIXED_ON_RESUME`
-        names; nothing is written then.
+        names, or a start model that does not fit the config.
+    DataFormatError
+        For a training set that cannot be used, or a log whose updates a
+        resume cannot read.
+
+    For each of these, and for a missing dataset or start model, nothing is
+    written to the run folder and nothing is removed from it.
     """
     torch.set_num_threads(1)
     run_dir = Path(cfg.out_dir) / f"{cfg.arch}-s{cfg.seed}"
     ckpt = run_dir / "checkpoint.pt"
     saved = load_checkpoint(ckpt) if resume and ckpt.exists() else None
+    changes = _resume_changes(saved, run_dir, cfg) if saved is not None else {}
+    run = _Run(cfg, run_dir)  # the data and the start weights, checked before any write
+    writer = None
     try:
-        changes = config_changes(recorded_config(saved, run_dir), cfg) if saved else {}
-    except (TypeError, ValueError, KeyError) as exc:
-        if isinstance(exc, ConfigError):
-            raise
-        raise CheckpointError(f"{ckpt}: cannot resume, its config is damaged ({exc}); "
-                              "use --fresh to start over") from None  # fmt: skip
-    run_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
-    if saved is None:
-        for name in ("log.csv", "eval.csv", "resumes.jsonl"):
-            (run_dir / name).unlink(missing_ok=True)
-    writer = tensorboard_writer(run_dir)
-    run = _Run(cfg, run_dir, writer)
-    try:
-        _loop(run, saved, changes, stop_after, progress)
+        if saved is not None:
+            run.restore(saved)
+            for name in ("log.csv", "eval.csv"):
+                _check_logged_updates(run_dir / name)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(run_dir / "config.json", json.dumps(cfg.to_dict(), indent=2) + "\n")
+        if saved is None:
+            for name in ("log.csv", "eval.csv", "resumes.jsonl", "checkpoint.pt"):
+                (run_dir / name).unlink(missing_ok=True)
+        else:
+            trim_csv(run_dir / "log.csv", LOG_FIELDS, run.progress.update)
+            trim_csv(run_dir / "eval.csv", run.eval_fields, run.progress.update)
+            record_resume(run_dir, run.progress.update, changes)
+        writer = run.writer = tensorboard_writer(run_dir)
+        _loop(run, stop_after, progress)
     finally:
         run.close()
         if writer is not None:
@@ -426,23 +481,53 @@ def train(
     return run_dir
 
 
-def _loop(run: _Run, saved: dict[str, Any] | None, changes: dict[str, tuple[Any, Any]],
-          stop_after: int | None, progress: bool | None) -> None:  # fmt: skip
-    """Resume (given a checkpoint), then update, evaluate and checkpoint to the end."""
+_JSON_KINDS = {list: "an array", str: "a string", type(None): "null", bool: "true or false",
+               int: "a number", float: "a number"}  # fmt: skip
+
+
+def _resume_changes(
+    saved: dict[str, Any], run_dir: Path, cfg: TrainConfig
+) -> dict[str, tuple[Any, Any]]:
+    """What ``cfg`` changes against the config the checkpoint was written with.
+
+    Raises
+    ------
+    CheckpointError
+        For a recorded config that is not JSON or not an object of config keys.
+    ConfigError
+        For a change :data:`~learning.config.FIXED_ON_RESUME` refuses.
+    """
+    ckpt = run_dir / "checkpoint.pt"
+    try:
+        old = recorded_config(saved, run_dir)
+        if not isinstance(old, dict):
+            kind = _JSON_KINDS.get(type(old), type(old).__name__)
+            raise CheckpointError(f"{ckpt}: cannot resume, its config is damaged ({kind}, not "
+                                  "an object of config keys); use --fresh to start over")
+        return config_changes(old, cfg)
+    except (TypeError, ValueError, KeyError) as exc:
+        if isinstance(exc, (ConfigError, CheckpointError)):
+            raise
+        raise CheckpointError(f"{ckpt}: cannot resume, its config is damaged ({exc}); "
+                              "use --fresh to start over") from None  # fmt: skip
+
+
+def _check_logged_updates(path: Path) -> None:
+    """Refuse a log whose ``update`` column is not whole numbers (what a resume trims by),
+    naming the line, before anything is written."""
+    for line, row in enumerate(read_csv(path), start=2):
+        try:
+            int(row["update"])
+        except (KeyError, TypeError, ValueError):
+            raise DataFormatError(f"{path}, line {line}: the update {row.get('update')!r} "
+                                  "is not a whole number; mend the row or use --fresh") from None
+
+
+def _loop(run: _Run, stop_after: int | None, progress: bool | None) -> None:
+    """Update, evaluate and checkpoint to the end (from where :func:`train` resumed)."""
     from tqdm.auto import tqdm
 
     cfg, run_dir = run.cfg, run.run_dir
-    if saved is not None:
-        try:
-            run.restore(saved)
-        except CheckpointError:
-            raise  # already names the checkpoint and what does not fit
-        except (TypeError, ValueError, KeyError) as exc:
-            raise CheckpointError(f"{run_dir / 'checkpoint.pt'}: cannot resume, it is damaged "
-                                  f"({exc}); use --fresh to start over") from None  # fmt: skip
-        trim_csv(run_dir / "log.csv", LOG_FIELDS, run.progress.update)
-        trim_csv(run_dir / "eval.csv", run.eval_fields, run.progress.update)
-        record_resume(run_dir, run.progress.update, changes)
     start = run.progress.update
     if start == 0:
         run.evaluate()

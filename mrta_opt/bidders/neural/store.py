@@ -25,10 +25,12 @@ for a path that is not a regular file):
   ``residual`` and ``warp`` (true or false), ``net_config``.
 - **Integrity.** ``weights_sha256`` (written by :func:`save_model`) must be
   the SHA-256 of the weight file's bytes; the zip archive's CRCs must hold and
-  every weight must be finite. A record without ``weights_sha256`` (saved
-  before mrta-opt wrote it) is accepted on the CRC and finiteness checks
-  alone: they catch flipped bits in the stored floats, not weights replaced
-  by other valid ones; save the model again to add the checksum.
+  every weight must be a dense, real floating-point tensor on the CPU (not
+  sparse, meta, complex, integer or quantised) and finite. A record without
+  ``weights_sha256`` (saved before mrta-opt wrote it) is accepted on the CRC
+  and finiteness checks alone: they catch flipped bits in the stored floats,
+  not weights replaced by other valid ones; save the model again to add the
+  checksum.
 
 A loaded network is cached by content (the SHA-256 of the weight bytes read
 and the record's text): a file replaced in place is read again, and names
@@ -286,6 +288,18 @@ def _check_weights(data: bytes, doc: dict[str, Any], pt: Path) -> None:
         raise ModelFormatError(f"{pt}: corrupt weights: the CRC check of {bad!r} fails")
 
 
+def _not_plain(tensor: torch.Tensor) -> str | None:
+    """What keeps ``tensor`` from being a model weight (``None``: a dense, real
+    floating-point tensor on the CPU, which loading copies exactly)."""
+    if tensor.layout != torch.strided or tensor.is_nested:
+        return f"a {str(tensor.layout).removeprefix('torch.')} tensor, not a dense one"
+    if tensor.device.type != "cpu":
+        return f"a tensor on device {tensor.device.type!r}, not on the CPU"
+    if tensor.is_quantized or not tensor.is_floating_point():
+        return f"of type {str(tensor.dtype).removeprefix('torch.')}, not real floating point"
+    return None
+
+
 def _build(doc: dict[str, Any], data: bytes, pt: Path) -> BidNet:
     """The network a checked record describes, with the weights ``data``."""
     _check_weights(data, doc, pt)
@@ -298,7 +312,13 @@ def _build(doc: dict[str, Any], data: bytes, pt: Path) -> BidNet:
     if not isinstance(state, dict) or not all(isinstance(t, torch.Tensor) for t in state.values()):
         raise ModelFormatError(f"{pt}: the weights are not a state dict of tensors")
     for key, tensor in state.items():
-        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+        what = _not_plain(tensor)
+        if what is not None:
+            raise ModelFormatError(
+                f"{pt}: weight {key!r} is {what}; a model's weights are dense real "
+                "floating-point tensors on the CPU"
+            )
+        if not bool(torch.isfinite(tensor).all()):
             raise ModelFormatError(f"{pt}: weight {key!r} holds NaN or infinite values")
     try:
         net = build_net(doc["arch"], n_features, **config)
