@@ -20,6 +20,7 @@ warm=state)``); see :mod:`mrta_opt.dynamic.mission` for the policies and
 from mrta_opt.dynamic.events import (
     AgentFails,
     AgentJoins,
+    DisconnectedTeamError,
     Event,
     InfeasibleMissionError,
     InvalidEventError,
@@ -31,6 +32,8 @@ from mrta_opt.dynamic.events import (
 )
 from mrta_opt.dynamic.mission import POLICIES, Mission, Replan, warm_state
 from mrta_opt.dynamic.scenario import (
+    MAX_EVENT_TASKS,
+    MAX_EVENTS,
     SCENARIO_COLUMNS,
     DoneByRandomAgent,
     FailRandomAgent,
@@ -40,10 +43,13 @@ from mrta_opt.dynamic.scenario import (
 )
 
 __all__ = [
+    "MAX_EVENTS",
+    "MAX_EVENT_TASKS",
     "POLICIES",
     "SCENARIO_COLUMNS",
     "AgentFails",
     "AgentJoins",
+    "DisconnectedTeamError",
     "DoneByRandomAgent",
     "Event",
     "FailRandomAgent",

@@ -15,12 +15,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from mrta_opt.errors import InvalidProblemError, MrtaError
+from mrta_opt.errors import CommunicationGraphError, InvalidProblemError, MrtaError
 from mrta_opt.problem import Problem
 
 __all__ = [
     "AgentFails",
     "AgentJoins",
+    "DisconnectedTeamError",
     "Event",
     "InfeasibleMissionError",
     "InvalidEventError",
@@ -53,6 +54,17 @@ class InvalidEventError(MissionEventError):
 
 class InfeasibleMissionError(MissionEventError):
     """After the event the remaining tasks exceed the remaining capacity (or no agent is left)."""
+
+
+class DisconnectedTeamError(MissionEventError, CommunicationGraphError):
+    """After the event the agents' communication graph is disconnected, so CBBA cannot agree.
+
+    E.g. the middle agent of an explicit line graph fails, or an agent moves
+    or joins beyond a fixed ``comm_range`` of ``graph="geometric"``. It is a
+    :class:`MissionEventError` (the mission keeps its state; ``simulate``
+    records it in the row) and a
+    :class:`~mrta_opt.errors.CommunicationGraphError`.
+    """
 
 
 @dataclass(frozen=True)
@@ -155,7 +167,43 @@ def _agent_index(world: World, agent: Any) -> int:
     return int(hits[0])
 
 
+def short_repr(value: Any) -> str:
+    """``repr(value)``, cut to about 60 characters (for messages)."""
+    try:
+        text = repr(value)
+    except Exception:  # a value whose repr raises is still named by its type
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= 60 else text[:45] + "..." + text[-12:]
+
+
+def _ndim(value: Any, what: str) -> int:
+    """``np.ndim(value)``, or :class:`InvalidEventError` for ragged rows (numpy refuses them)."""
+    try:
+        return int(np.ndim(value))
+    except (ValueError, TypeError):
+        raise InvalidEventError(
+            f"{what}; its rows differ in length (ragged): {short_repr(value)}"
+        ) from None
+
+
+def _start_point(value: Any) -> NDArray[np.float64]:
+    """An :class:`AgentJoins` start as an array of shape ``(1, 2)``, checked."""
+    nd = _ndim(value, "AgentJoins start must be one point (x, y) of real numbers")
+    if nd not in (1, 2):
+        raise InvalidEventError(
+            f"AgentJoins start must be one point (x, y), got {nd} dimensions: {short_repr(value)}"
+        )
+    start = _points([value] if nd == 1 else value, "AgentJoins start")
+    if start.shape[0] != 1:
+        raise InvalidEventError(
+            f"AgentJoins start must be one point (x, y), got {start.shape[0]} points: "
+            f"{short_repr(value)}"
+        )
+    return start
+
+
 def _points(value: Any, what: str) -> NDArray[np.float64]:
+    _ndim(value, f"{what} must have shape (k, 2) of real numbers (x, y)")
     try:
         pts = Problem(np.zeros((1, 2)), value).tasks  # the problem's own coordinate checks
     except InvalidProblemError as exc:
@@ -269,9 +317,7 @@ def transition(world: World, event: Event) -> Transition:
         )
         return Transition(new, freed=tuple(sorted(orphans)))
     if isinstance(event, AgentJoins):
-        start = _points([event.start] if np.ndim(event.start) == 1 else event.start, "start")
-        if start.shape[0] != 1:
-            raise InvalidEventError(f"AgentJoins start must be one point (x, y), got {start!r}")
+        start = _start_point(event.start)
         n = p.n_agents
         caps2 = None if caps is None else np.append(caps, p.capacity)
         problem = _problem(np.vstack([p.agents, start]), p.tasks, p.capacity, caps2)

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
+from itertools import islice
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -29,17 +30,20 @@ from mrta_opt.dynamic.events import (
     TasksAppear,
     TasksDone,
 )
-from mrta_opt.dynamic.mission import Mission, options_mapping
+from mrta_opt.dynamic.mission import POLICIES, Mission, options_mapping
 from mrta_opt.errors import InvalidOptionError
 from mrta_opt.problem import Problem, require_problem
 from mrta_opt.registry import check_bool, check_int, check_number
 from mrta_opt.solution import Status
 from mrta_opt.solve import solve
+from mrta_opt.worlds import MAX_TASKS
 
 if TYPE_CHECKING:
     import pandas as pd
 
 __all__ = [
+    "MAX_EVENTS",
+    "MAX_EVENT_TASKS",
     "SCENARIO_COLUMNS",
     "DoneByRandomAgent",
     "FailRandomAgent",
@@ -55,7 +59,11 @@ SCENARIO_COLUMNS = (
     "world", "seed", "step", "event", "policy", "n_agents", "n_tasks", "cost", "optimum",
     "proven", "eta", "rounds", "messages", "wall_s", "status", "lost", "error",
 )  # fmt: skip
-_MAX_EVENTS = 10**6  # most events of one random sequence (a typo must not hang)
+#: most events of one sequence, random or given to ``simulate`` (a typo must not hang)
+MAX_EVENTS = 10**6
+#: most new tasks a random sequence may bring on average, every event an arrival
+#: (as one world's ``MAX_TASKS``)
+MAX_EVENT_TASKS = MAX_TASKS
 _MAX_ARRIVAL_RATE = 1e6  # largest mean of a random task arrival (tasks are built in memory)
 
 
@@ -148,6 +156,69 @@ def standard_events(problem: Problem, seed: int = 0, share: float = 0.1) -> list
     ]
 
 
+@dataclass(frozen=True)
+class RandomEventsArgs:
+    """The arguments of :func:`random_events`, checked and converted (``rate``: the mean used)."""
+
+    seed: int
+    n_events: int
+    rate: float
+    p_done: float
+    p_fail: float
+    p_join: float
+
+
+def random_events_args(
+    problem: Problem,
+    *,
+    seed: Any = 0,
+    n_events: Any = 10,
+    arrival_rate: Any = None,
+    p_done: Any = 0.3,
+    p_fail: Any = 0.1,
+    p_join: Any = 0.1,
+    where: str = "random_events",
+) -> RandomEventsArgs:
+    """The checks of :func:`random_events`, drawing nothing: its arguments, converted.
+
+    Raises
+    ------
+    InvalidOptionError
+        As :func:`random_events`, naming ``where`` and the argument.
+    """
+    w = where
+    require_problem(w, problem)
+    seed = _check_seed(w, seed)
+    n = check_int(w, "n_events", n_events, minimum=0)
+    assert n is not None
+    if n > MAX_EVENTS:
+        raise InvalidOptionError(f"{w}: n_events={n} is above the limit of {MAX_EVENTS:,} events")
+    given_rate = check_number(
+        w, "arrival_rate", arrival_rate, low=0.0, high=_MAX_ARRIVAL_RATE, allow_none=True
+    )
+    probs = {}
+    for name, value in (("p_done", p_done), ("p_fail", p_fail), ("p_join", p_join)):
+        prob = check_number(w, name, value, low=0.0, high=1.0)
+        assert prob is not None
+        probs[name] = prob
+    rate = given_rate if given_rate is not None else max(1.0, 0.05 * problem.n_tasks)
+    # every step may be an arrival, of max(1, Poisson(rate)) tasks, unless the others take all
+    arrivals = probs["p_done"] + probs["p_fail"] + probs["p_join"] < 1.0
+    bound = n * (rate + math.exp(-rate)) if arrivals else 0.0
+    if bound > MAX_EVENT_TASKS:
+        shown = (
+            f"arrival_rate={rate:g}"
+            if given_rate is not None
+            else f"arrival_rate={rate:g} (the default, 5 % of the world's {problem.n_tasks} tasks)"
+        )
+        raise InvalidOptionError(
+            f"{w}: n_events={n} with {shown} could bring about {bound:,.0f} new tasks on "
+            f"average (every event an arrival), above the limit of {MAX_EVENT_TASKS:,} "
+            "(MAX_EVENT_TASKS); lower n_events or arrival_rate"
+        )
+    return RandomEventsArgs(seed, n, rate, probs["p_done"], probs["p_fail"], probs["p_join"])
+
+
 def random_events(
     problem: Problem,
     *,
@@ -162,8 +233,9 @@ def random_events(
 
     At each of ``n_events`` steps one event happens: a task done with
     probability ``p_done``, a failure ``p_fail``, a join ``p_join``, else new
-    tasks, Poisson with mean ``arrival_rate`` (default 5 % of the tasks; at
-    least one). Failures keep at least one agent; an event the mission
+    tasks, ``max(1, Poisson(arrival_rate))`` of them (``arrival_rate``
+    defaults to 5 % of the tasks, at least 1). Failures keep at least one
+    agent (one that would leave none is a join); an event the mission
     cannot take (e.g. capacity) is recorded by :func:`simulate` and skipped.
 
     Parameters
@@ -173,36 +245,37 @@ def random_events(
     seed : int
         Seed of the sequence, an integer ``>= 0``.
     n_events : int
-        Length of the sequence, ``0 <= n_events <= 10**6``.
+        Length of the sequence, ``0 <= n_events <= MAX_EVENTS`` (``10**6``).
     arrival_rate : float, optional
         Mean of the Poisson task arrivals, finite, in ``[0, 1e6]``.
     p_done, p_fail, p_join : float
         Probabilities of each kind of event, each in ``[0, 1]``.
 
+    All numbers may be of any real type (``Fraction``, ``Decimal``, numpy
+    scalars); the integers must be integers. Unless ``p_done + p_fail +
+    p_join >= 1`` (no arrivals), the mean number of new tasks if every event
+    were an arrival, ``n_events * (arrival_rate + exp(-arrival_rate))``,
+    must not exceed :data:`MAX_EVENT_TASKS` (``10**6``, as one world's
+    :data:`mrta_opt.worlds.MAX_TASKS`): every task is built in memory.
+
     Raises
     ------
     InvalidOptionError
-        For an argument of the wrong type or out of range, naming it.
+        For an argument of the wrong type or out of range, or ``n_events``
+        and ``arrival_rate`` that together would bring more than
+        ``MAX_EVENT_TASKS`` tasks, naming them (before anything is drawn).
     """
-    w = "random_events"
-    require_problem(w, problem)
-    seed = _check_seed(w, seed)
-    n_events = check_int(w, "n_events", n_events, minimum=0)
-    assert n_events is not None
-    if n_events > _MAX_EVENTS:
-        raise InvalidOptionError(
-            f"{w}: n_events={n_events} is above the limit of {_MAX_EVENTS:,} events"
-        )
-    check_number(w, "arrival_rate", arrival_rate, low=0.0, high=_MAX_ARRIVAL_RATE, allow_none=True)
-    for name, value in (("p_done", p_done), ("p_fail", p_fail), ("p_join", p_join)):
-        check_number(w, name, value, low=0.0, high=1.0)
-    rng = np.random.default_rng([seed, 11])
-    rate = arrival_rate if arrival_rate is not None else max(1.0, 0.05 * problem.n_tasks)
+    a = random_events_args(
+        problem, seed=seed, n_events=n_events, arrival_rate=arrival_rate,
+        p_done=p_done, p_fail=p_fail, p_join=p_join,
+    )  # fmt: skip
+    p_done, p_fail, p_join, rate = a.p_done, a.p_fail, a.p_join, a.rate
+    rng = np.random.default_rng([a.seed, 11])
     pts = np.vstack([problem.agents, problem.tasks])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     out: list[Step] = []
     alive = problem.n_agents
-    for _ in range(n_events):
+    for _ in range(a.n_events):
         u = rng.random()
         if u < p_done:
             out.append(DoneByRandomAgent(seed=int(rng.integers(2**31)), count=1))
@@ -222,9 +295,123 @@ def _label(event: Event) -> str:
     return type(event).__name__
 
 
+_EVENT_TYPES = (TasksDone, TasksAppear, AgentFails, AgentJoins)
+
+
+def _check_events(events: Any) -> list[Step]:
+    """``events`` as a list (read once, so that every policy runs them all), each checked."""
+    scalar = isinstance(events, (str, bytes, Mapping, *_EVENT_TYPES))
+    if scalar or not isinstance(events, Iterable):
+        what = "one event" if isinstance(events, _EVENT_TYPES) else type(events).__name__
+        raise InvalidOptionError(
+            "simulate: events must be a sequence (or iterable) of events or callables "
+            f"mission -> event, e.g. [TasksAppear(...), FailRandomAgent(seed=0)]; got {what}"
+        )
+    steps = list(islice(events, MAX_EVENTS + 1))
+    if len(steps) > MAX_EVENTS:
+        raise InvalidOptionError(
+            f"simulate: events holds more than the limit of {MAX_EVENTS:,} events"
+        )
+    for i, step in enumerate(steps):
+        if not (isinstance(step, _EVENT_TYPES) or callable(step)):
+            raise InvalidOptionError(
+                f"simulate: events[{i}] is {type(step).__name__} {step!r:.60}; each event is "
+                "a TasksDone, TasksAppear, AgentFails or AgentJoins, or a callable "
+                "mission -> event (e.g. DoneByRandomAgent)"
+            )
+    return steps
+
+
+def check_simulate(
+    problem: Problem,
+    *,
+    policies: Any = ("warm", "cold"),
+    reference: Any = True,
+    milp_options: Any = None,
+    seed: Any = None,
+    options: Mapping[str, Any] | None = None,
+    where: str = "simulate",
+) -> tuple[tuple[str, ...], dict[str, Any]]:
+    """Every check :func:`simulate` makes of its arguments but ``events``, solving nothing.
+
+    Parameters
+    ----------
+    problem, policies, reference, milp_options, seed
+        As :func:`simulate`.
+    options : mapping, optional
+        :func:`simulate`'s ``**options``.
+    where : str
+        The caller, for the messages.
+
+    Returns
+    -------
+    tuple of (tuple of str, dict)
+        The policies, and the options of the reference and ``"milp"`` solves.
+
+    Raises
+    ------
+    InvalidOptionError
+        As :func:`simulate`.
+    """
+    w = where
+    require_problem(w, problem)
+    if isinstance(policies, str):
+        raise InvalidOptionError(
+            f"{w}: policies must be a sequence of policy names, e.g. ({policies!r},), "
+            f"got the string {policies!r}"
+        )
+    try:
+        names = tuple(islice(policies, len(POLICIES) + 1))  # more must repeat one
+    except TypeError:
+        raise InvalidOptionError(
+            f"{w}: policies must be a sequence of policy names, got {policies!r:.60}"
+        ) from None
+    if not names:
+        raise InvalidOptionError(
+            f"{w}: policies is empty; give at least one of {', '.join(map(repr, POLICIES))}"
+        )
+    unknown = [n for n in names if not isinstance(n, str) or n not in POLICIES]
+    if unknown:
+        raise InvalidOptionError(
+            f"{w}: unknown policies {', '.join(repr(n) for n in unknown)}; accepted: "
+            f"{', '.join(map(repr, POLICIES))}"
+        )
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise InvalidOptionError(
+            f"{w}: policies holds {', '.join(map(repr, twice))} more than once; give each once"
+        )
+    check_bool(w, "reference", reference)
+    check_int(w, "seed", seed, minimum=0, allow_none=True)
+    opts = dict(options or {})
+    if "replan" in opts:
+        raise InvalidOptionError(
+            f"{w}: option replan is set by each of policies={names!r}; drop it"
+        )
+    given = options_mapping(w, "milp_options", milp_options)
+    if given and not reference and "milp" not in names:
+        raise InvalidOptionError(
+            f"{w}: milp_options ({', '.join(sorted(given))}) are read only by the "
+            "reference solves (reference=True) or the 'milp' policy; neither is asked for"
+        )
+    mopts = {"time_limit": 60.0, **given}
+    if reference or "milp" in names:
+        check_request("milp", mopts, f"{w} (milp_options)")
+    for policy in names:  # every mission's own checks, before any is started
+        Mission.check(problem, **_mission_kwargs(policy, mopts, seed, opts))
+    return names, mopts
+
+
+def _mission_kwargs(
+    policy: str, mopts: dict[str, Any], seed: int | None, options: dict[str, Any]
+) -> dict[str, Any]:
+    mission_milp = mopts if policy == "milp" else None  # read by that policy only
+    return {"replan": policy, "milp_options": mission_milp, "seed": seed, **options}
+
+
 def simulate(
     problem: Problem,
-    events: Sequence[Step],
+    events: Iterable[Step],
     *,
     policies: Sequence[str] = ("warm", "cold"),
     reference: bool = True,
@@ -239,10 +426,13 @@ def simulate(
     ----------
     problem : Problem
         The world at the start (every policy starts from the same first CBBA allocation).
-    events : sequence of Event or callable
-        Events, or callables ``mission -> Event`` (e.g. :class:`DoneByRandomAgent`).
+    events : iterable of Event or callable
+        Events, or callables ``mission -> Event`` (e.g. :class:`DoneByRandomAgent`);
+        at most :data:`MAX_EVENTS`. An iterator (a generator) is read once,
+        up front, and every policy runs all of its events.
     policies : sequence of str
-        Re-allocation policies (:data:`~mrta_opt.dynamic.POLICIES`).
+        Re-allocation policies (:data:`~mrta_opt.dynamic.POLICIES`), at
+        least one, each once.
     reference : bool
         Solve each new problem exactly (``milp``) for ``optimum`` and ``eta``.
     milp_options : mapping, optional
@@ -250,45 +440,37 @@ def simulate(
         ``{"time_limit": 60}``); checked up front, and refused when neither
         reads them.
     world, seed
-        Labels copied to every row (``seed`` is also CBBA's message-loss seed).
+        Labels copied to every row (``seed``, an integer ``>= 0`` or
+        ``None``, is also CBBA's message-loss seed).
     **options
-        CBBA options (``bidder``, ``graph``, ``drop_prob``, ...).
+        CBBA options (``bidder``, ``graph``, ``drop_prob``, ...); each
+        policy's :class:`~mrta_opt.dynamic.Mission` checks them up front.
 
     Returns
     -------
     pandas.DataFrame
         Columns :data:`SCENARIO_COLUMNS`. ``lost`` counts tasks missing or
         duplicated in the allocation (0 by construction: it is verified);
-        ``error`` names an event the mission refused (its row has no cost).
+        ``error`` names an event the mission refused (its row has no cost),
+        e.g. a :class:`~mrta_opt.dynamic.DisconnectedTeamError` for a
+        failure that cuts an explicit graph apart.
 
     Raises
     ------
     InvalidOptionError
-        For an argument or option of the wrong type or out of range, or an
-        option nothing would read, naming it (before anything is solved).
+        For an argument or option of the wrong type or out of range, an
+        unknown or repeated policy, an entry of ``events`` that is neither
+        an event nor a callable, or an option nothing would read, naming it
+        (before anything is solved).
+    CommunicationGraphError
+        For a communication graph that is disconnected on ``problem``'s
+        agents (before anything is solved).
     """
-    require_problem("simulate", problem)
-    if isinstance(policies, str):
-        raise InvalidOptionError(
-            f"simulate: policies must be a sequence of policy names, e.g. ({policies!r},), "
-            f"got the string {policies!r}"
-        )
-    try:
-        policies = tuple(policies)
-    except TypeError:
-        raise InvalidOptionError(
-            f"simulate: policies must be a sequence of policy names, got {policies!r}"
-        ) from None
-    check_bool("simulate", "reference", reference)
-    given = options_mapping("simulate", "milp_options", milp_options)
-    if given and not reference and "milp" not in policies:
-        raise InvalidOptionError(
-            f"simulate: milp_options ({', '.join(sorted(given))}) are read only by the "
-            "reference solves (reference=True) or the 'milp' policy; neither is asked for"
-        )
-    mopts = {"time_limit": 60.0, **given}
-    if reference or "milp" in policies:
-        check_request("milp", mopts, "simulate (milp_options)")
+    policies, mopts = check_simulate(
+        problem, policies=policies, reference=reference, milp_options=milp_options,
+        seed=seed, options=options,
+    )  # fmt: skip
+    steps = _check_events(events)
     cache: dict[Problem, tuple[float, bool]] = {}
 
     def optimum(p: Problem) -> tuple[float, bool]:
@@ -299,9 +481,8 @@ def simulate(
 
     rows: list[dict[str, Any]] = []
     for policy in policies:
-        mission_milp = mopts if policy == "milp" else None  # read by that policy only
-        mission = Mission(problem, replan=policy, milp_options=mission_milp, seed=seed, **options)
-        for i, step in enumerate(events, start=1):
+        mission = Mission(problem, **_mission_kwargs(policy, mopts, seed, options))
+        for i, step in enumerate(steps, start=1):
             event = step(mission) if callable(step) else step
             row: dict[str, Any] = {
                 "world": world, "seed": seed, "step": i, "event": _label(event),
