@@ -4,7 +4,9 @@
 one batch executor (:func:`mrta_opt.batch.run_jobs`), writes each finished
 world at once as an atomic JSON record and, on a restart, solves only the rest.
 A build never replaces a record (or a dataset file) made with another method or
-other options (:class:`CacheConflictError`).
+other options (:class:`CacheConflictError`). The records themselves (reading
+them, whether one serves a request, the refusals) are
+:mod:`mrta_opt.dataset_cache`, whose public names are importable from here too.
 """
 
 from __future__ import annotations
@@ -20,12 +22,23 @@ from typing import Any
 
 from mrta_opt import worlds
 from mrta_opt.batch import MAX_WORKERS, Job, run_jobs
+from mrta_opt.dataset_cache import (
+    CacheConflictError,
+    check_dataset_file,
+    conflict_message,
+    describe_record,
+    plain_options,
+    read_record,
+    record_path,
+    record_serves,
+    record_superseded,
+)
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, InvalidOptionError, MrtaError, PathError
-from mrta_opt.files import check_output_path, read_regular_text
-from mrta_opt.io import SolvedInstance, atomic_write_text, from_dict, load, save, to_dict
+from mrta_opt.files import check_output_path
+from mrta_opt.io import SolvedInstance, atomic_write_text, load, save, to_dict
 from mrta_opt.problem import Problem
-from mrta_opt.solution import Solution, Status
+from mrta_opt.solution import Solution
 
 __all__ = [
     "PAPER_SETS",
@@ -39,24 +52,12 @@ __all__ = [
     "record_superseded",
 ]
 
+#: the names the cache's record helpers had here (now :mod:`mrta_opt.dataset_cache`)
+_read_record = read_record
+_record_path = record_path
+
 #: a dataset name: letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")
-
-#: options that change how fast a record is made, never how strong it is
-_SPEED_ONLY = ("threads",)
-
-#: worlds named in a refusal's message, at most
-_SHOWN = 5
-
-
-class CacheConflictError(PathError):
-    """A build would replace cached results made with another method or options.
-
-    Raised before anything is solved or written: the records (or the
-    dataset file) stay as they are. Build under another dataset name or in
-    another ``cache_dir``, or delete the records named to solve them again.
-    """
-
 
 PAPER_SETS: tuple[str, ...] = (
     "paper-training",
@@ -110,154 +111,6 @@ def check_build_options(method: Any, options: dict[str, Any]) -> None:
     if not isinstance(options, dict):
         raise InvalidOptionError(f"options must be a dict of option values, got {options!r}")
     check_request(method, options)
-
-
-def _plain(options: dict[str, Any]) -> dict[str, Any]:
-    """``options`` as they read back from JSON (so stored and asked options compare)."""
-    return json.loads(json.dumps(options, allow_nan=False, default=str))
-
-
-def record_serves(
-    solution: Solution, solved_with: Any, method: str, options: dict[str, Any]
-) -> bool:
-    """Whether a cached record is at least as strong as the request ``(method, options)``.
-
-    A proven optimum of ``method`` serves any request of ``method``. Any other
-    record serves only a request whose options (``threads`` aside) equal the
-    ones it was solved with (``solved_with``, the record's ``"request"``),
-    except for ``time_limit``: a record made under a limit serves only a
-    request with a limit no longer than it; one made without a limit serves
-    any limit. A record whose options are unknown (written before records
-    kept them) serves only as a proven optimum.
-    """
-    if solution.method != method:
-        return False
-    if solution.status == Status.OPTIMAL:
-        return True
-    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
-        return False
-    had = solved_with.get("options")
-    if not isinstance(had, dict):
-        return False
-    want = _plain(options)
-    rest = ("time_limit", *_SPEED_ONLY)
-    if {k: v for k, v in had.items() if k not in rest} != {
-        k: v for k, v in want.items() if k not in rest
-    }:
-        return False
-    had_limit, want_limit = had.get("time_limit"), want.get("time_limit")
-    if had_limit is None:
-        return True
-    return want_limit is not None and want_limit <= had_limit
-
-
-def record_superseded(solved_with: Any, method: str, options: dict[str, Any]) -> bool:
-    """Whether a record solved for the request ``(method, options)`` replaces one solved for
-    ``solved_with`` (a record's ``"request"``) without losing anything.
-
-    True when the new record serves every request the old one served
-    (:func:`record_serves`): the same method and options (``threads`` and
-    ``time_limit`` aside), and no time limit or a longer one. A build
-    replaces only such records; a record of another method, of other
-    options or whose options are unknown is never replaced.
-    """
-    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
-        return False
-    had = solved_with.get("options")
-    if not isinstance(had, dict):
-        return False
-    want = _plain(options)
-    rest = ("time_limit", *_SPEED_ONLY)
-    if {k: v for k, v in had.items() if k not in rest} != {
-        k: v for k, v in want.items() if k not in rest
-    }:
-        return False
-    had_limit, want_limit = had.get("time_limit"), want.get("time_limit")
-    if want_limit is None:
-        return True
-    return had_limit is not None and want_limit >= had_limit
-
-
-def _describe(solved_with: Any, solution: Solution) -> str:
-    """What a record was solved with, in words, for a message."""
-    if isinstance(solved_with, dict) and isinstance(solved_with.get("options"), dict):
-        return f"{solved_with.get('method')!s} with options {solved_with['options']}"
-    return f"{solution.method or 'an unnamed method'} with options not recorded"
-
-
-def _conflict_message(
-    cache: Path, conflicts: dict[str, list[int]], method: str, options: dict[str, Any], name: str
-) -> str:
-    groups = "; ".join(
-        f"{len(ks)} solved with {what} (worlds "
-        f"{', '.join(str(k) for k in ks[:_SHOWN])}{', ...' if len(ks) > _SHOWN else ''})"
-        for what, ks in conflicts.items()
-    )
-    return (
-        f"{cache}: holds records this build ({method} with options {_plain(options)}) would "
-        f"replace: {groups}. Nothing was solved or written. Build under another name "
-        f"(e.g. {name}-{method}) or another cache_dir (mrta-opt dataset build --cache DIR), "
-        f"or delete those records ({cache / 'worlds'}/NNNNNN.json) to solve them again"
-    )
-
-
-def _check_dataset_file(path: Path, method: str) -> None:
-    """Refuse to write the dataset file over solutions of another method.
-
-    A file that cannot be read as a dataset document is left to the writer
-    (it is this build's named output).
-    """
-    try:
-        doc = json.loads(read_regular_text(path))
-    except (OSError, ValueError, RecursionError):  # missing, unreadable, not JSON
-        return
-    if not isinstance(doc, dict) or doc.get("kind") != "dataset":
-        return
-    sols = doc.get("solutions")
-    others = sorted(str(m) for m in sols if m != method) if isinstance(sols, dict) else []
-    if others:
-        raise CacheConflictError(
-            f"{path}: holds solutions of {', '.join(others)}, which this {method} build "
-            f"would replace. Nothing was solved or written. Build under another name "
-            f"or another cache_dir, or move that file away to replace it"
-        )
-
-
-def _record_path(cache: Any, index: int) -> Any:
-    return cache / "worlds" / f"{index:06d}.json"
-
-
-def _read_record(path: Any, problem: Problem) -> tuple[Solution, Any] | None:
-    """A finished world from the cache and the request it was solved for.
-
-    ``None`` if the record is missing, unreadable, corrupt in any way (not
-    UTF-8, not JSON, ``null``, a list, nested too deeply, a bad solution)
-    or for another world: such a world is solved again.
-
-    Raises
-    ------
-    PathError
-        If the record's path is a FIFO, device, socket, folder or dangling
-        symlink: it is neither read (a FIFO would block) nor replaced.
-    """
-    try:
-        text = read_regular_text(path, "cache record")
-    except PathError as exc:
-        raise PathError(
-            f"{exc}; a cache record must be a regular file (remove it to solve that world again)"
-        ) from None
-    except (OSError, DataFormatError):  # missing, unreadable, not UTF-8
-        return None
-    try:
-        doc = json.loads(text)
-        if not isinstance(doc, dict) or doc.get("problem") != to_dict(problem)["problem"]:
-            return None
-        sol = from_dict(doc, where=str(path))
-    except (ValueError, RecursionError, DataFormatError):
-        return None
-    if not isinstance(sol, Solution):
-        return None
-    return sol, doc.get("request")
 
 
 def build_dataset(
@@ -376,24 +229,24 @@ def build_dataset(
         (cache / "worlds").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PathError(f"{cache / 'worlds'}: cannot create the cache folder: {exc}") from None
-    request = {"method": method, "options": _plain(options)}
+    request = {"method": method, "options": plain_options(options)}
     results: list[Solution | None] = []
     solved_with: list[Any] = []
     conflicts: dict[str, list[int]] = {}
     for k, p in enumerate(problems):
-        record = _read_record(_record_path(cache, k), p)
+        record = read_record(record_path(cache, k), p)
         if record is not None and record_serves(record[0], record[1], method, options):
             results.append(record[0])
             solved_with.append(record[1])
             continue
         if record is not None and not record_superseded(record[1], method, options):
-            conflicts.setdefault(_describe(record[1], record[0]), []).append(k)
+            conflicts.setdefault(describe_record(record[1], record[0]), []).append(k)
         # missing, corrupt, for another world, or weaker than this request: solve it
         results.append(None)
         solved_with.append(request)
     if conflicts:
-        raise CacheConflictError(_conflict_message(cache, conflicts, method, options, name))
-    _check_dataset_file(out, method)
+        raise CacheConflictError(conflict_message(cache, conflicts, method, options, name))
+    check_dataset_file(out, method)
     todo = [k for k, s in enumerate(results) if s is None]
     from_cache = len(problems) - len(todo)
     start = time.perf_counter()
@@ -405,7 +258,7 @@ def build_dataset(
             index = todo[done.index]
             assert done.solution is not None
             doc = {**to_dict(done.solution, problems[index]), "request": request}
-            atomic_write_text(_record_path(cache, index), json.dumps(doc, allow_nan=False))
+            atomic_write_text(record_path(cache, index), json.dumps(doc, allow_nan=False))
             results[index] = done.solution
             bar.update()
     elapsed = time.perf_counter() - start

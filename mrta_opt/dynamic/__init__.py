@@ -14,7 +14,9 @@
 Re-allocation drives the one :class:`~mrta_opt.consensus.CbbaEngine`,
 warm-started from the surviving bundles (``CbbaEngine.reset(problem,
 warm=state)``); see :mod:`mrta_opt.dynamic.mission` for the policies and
-:mod:`mrta_opt.dynamic.scenario` for the scenario runner.
+:mod:`mrta_opt.dynamic.scenario` for the scenario runner
+(:mod:`mrta_opt.dynamic.generators` for its event sequences,
+:mod:`mrta_opt.dynamic.setup` for a mission's option checks).
 """
 
 from mrta_opt.dynamic.events import (
@@ -30,17 +32,16 @@ from mrta_opt.dynamic.events import (
     UnknownAgentError,
     World,
 )
-from mrta_opt.dynamic.mission import POLICIES, Mission, Replan, warm_state
-from mrta_opt.dynamic.scenario import (
+from mrta_opt.dynamic.generators import (
     MAX_EVENT_TASKS,
     MAX_EVENTS,
-    SCENARIO_COLUMNS,
     DoneByRandomAgent,
     FailRandomAgent,
     random_events,
-    simulate,
     standard_events,
 )
+from mrta_opt.dynamic.mission import POLICIES, Mission, Replan, warm_state
+from mrta_opt.dynamic.scenario import SCENARIO_COLUMNS, simulate
 
 __all__ = [
     "MAX_EVENTS",
