@@ -16,12 +16,19 @@ The runtime (:mod:`mrta_opt`) never imports this package. It drives the same
 - :mod:`learning.ppo`: the clipped PPO update;
 - :mod:`learning.evaluation`: held-out evaluation, bids alone and with Phase-3 trade,
   paired against warped CBBA per (size, capacity) group, and the selection rules;
-- :mod:`learning.config`: the run's hyper-parameters, checked, from a TOML file;
+- :mod:`learning.config`: the run's hyper-parameters, checked, from a TOML file
+  (:mod:`learning.config_checks`: the count limits and the checks of the data and
+  network keys);
+- :mod:`learning.start_model`: the weights a run starts from (``init_from``);
 - :mod:`learning.train`: ``mrta-opt train --config lstm`` (the ``train`` command is
   registered by :mod:`learning.cli` through the ``mrta_opt.commands`` entry points),
   or ``python -m learning.train --config learning/configs/lstm.toml``;
 - :mod:`learning.es`: evolution strategies on a linear term over a trained LSTM
-  bidder, for the share of worlds it wins against warped CBBA;
+  bidder (:mod:`learning.linear_term`), for the share of worlds it wins against
+  warped CBBA;
 - :mod:`learning.distill`: a trained bidder's outputs, recorded in the engine,
-  fitted by another network (a smaller LSTM, a Set Transformer, a hybrid).
+  fitted by another network (a smaller LSTM, a Set Transformer, a hybrid);
+- :mod:`learning.choose` and :mod:`learning.ship`: the choice among trained
+  candidates and the shipping of one (:mod:`learning.ship_checks`: its name,
+  alias and ``--extra`` checks).
 """

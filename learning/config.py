@@ -3,28 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from learning.options import (
-    MAX_EPOCHS,
-    MAX_MINIBATCHES,
-    MAX_ROLLOUTS_PER_WORLD,
-    MAX_SEED,
-    MAX_THREADS,
-    MAX_UPDATES,
-    MAX_WORKERS,
-)
+from learning.config_checks import LIMITS, check_dataset_weights, check_datasets, check_net
+from learning.options import MAX_SEED
 from mrta_opt._toml import loads_toml
-from mrta_opt.consensus.options import MAX_ROUNDS
 from mrta_opt.errors import DataFormatError, InvalidOptionError
 from mrta_opt.files import read_regular_text
 from mrta_opt.registry import check_bool, check_choice, check_int, check_number
-from mrta_opt.worlds import MAX_WORLDS
 
 __all__ = [
     "BASELINES",
@@ -57,16 +47,6 @@ FIXED_ON_RESUME = (
     "arch", "net", "residual", "warp", "obs_version", "learn_tau", "tau", "datasets",
     "held_out", "eval_worlds", "seed", "selection", "select_on", "init_from",
 )  # fmt: skip
-
-#: the most each count of a run may be (:mod:`learning.options`; ``max_rounds``:
-#: the consensus engine's :data:`~mrta_opt.consensus.options.MAX_ROUNDS`, ``eval_worlds``
-#: and ``worlds_per_update``: a set's :data:`~mrta_opt.worlds.MAX_WORLDS`)
-LIMITS: dict[str, int] = {
-    "updates": MAX_UPDATES, "worlds_per_update": MAX_WORLDS, "epochs": MAX_EPOCHS,
-    "minibatches": MAX_MINIBATCHES, "max_rounds": MAX_ROUNDS,
-    "rollouts_per_world": MAX_ROLLOUTS_PER_WORLD, "eval_worlds": MAX_WORLDS,
-    "workers": MAX_WORKERS, "update_threads": MAX_THREADS, "seed": MAX_SEED,
-}  # fmt: skip
 
 _POSITIVE_INTS = (
     "updates", "worlds_per_update", "epochs", "minibatches", "max_rounds", "rollouts_per_world",
@@ -143,7 +123,7 @@ class TrainConfig:
         model's ``.pt``: the network starts from its weights, which must fit
         ``arch``, ``net`` and ``obs_version``; ``net`` may add a
         ``load_gate``, which has no weights; a start's ``layout_gate``, fitted
-        to it and not trained, is kept: :func:`learning.train.start_weights`).
+        to it and not trained, is kept: :func:`learning.start_model.start_weights`).
     Run
         ``seed``, ``eval_every``, ``checkpoint_every``, ``time_budget_s``
         (stop after this wall time), ``out_dir``, ``workers`` (processes
@@ -229,32 +209,14 @@ class TrainConfig:
         check_choice(w, "objective", self.objective, OBJECTIVES)
         check_choice(w, "select_on", self.select_on, ("bids", "trade"))
         check_choice(w, "selection", self.selection, ("mean", "worst_group"))
-        self.net = _check_net(self.arch, self.net)
+        self.net = check_net(self.arch, self.net)
         for name in _BOOLS:
             check_bool(w, name, getattr(self, name))
         for name in _POSITIVE_INTS:
             check_int(w, name, getattr(self, name), minimum=1, maximum=LIMITS.get(name))
         check_int(w, "seed", self.seed, minimum=0, maximum=MAX_SEED)
-        if (
-            not isinstance(self.datasets, (list, tuple))
-            or not self.datasets
-            or not all(isinstance(d, str) and d for d in self.datasets)
-        ):
-            raise ConfigError(
-                f"config: option datasets={self.datasets!r} is invalid; accepted: a non-empty "
-                "list of training set names or dataset files"
-            )
-        self.datasets = list(self.datasets)
-        _check_repeats(self.datasets)
-        from learning.data import SELECTION_SETS
-
-        kept = [d for d in self.datasets if d in SELECTION_SETS]
-        if kept:
-            raise ConfigError(
-                f"config: option datasets names {', '.join(kept)}, kept for choosing among "
-                "finished models (python -m learning.choose --extra), not for training"
-            )
-        self.dataset_weights = _check_weights(self.dataset_weights, self.datasets)
+        self.datasets = check_datasets(self.datasets)
+        self.dataset_weights = check_dataset_weights(self.dataset_weights, self.datasets)
         if self.init_from is not None and (not isinstance(self.init_from, str)
                                            or not self.init_from):  # fmt: skip
             raise ConfigError(f"config: option init_from={self.init_from!r} is invalid; "
@@ -286,81 +248,6 @@ class TrainConfig:
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form (for the model's JSON record and the logs)."""
         return dataclasses.asdict(self)
-
-
-def _set_name(dataset: str) -> str:
-    """The name a record gives a set: a dataset file's stem, else the set's own name."""
-    return Path(dataset).stem if dataset.endswith(".json") else dataset
-
-
-def _same_file(dataset: str) -> str:
-    """What tells two dataset files apart: the path, resolved where it can be."""
-    try:
-        return str(Path(dataset).resolve())
-    except (OSError, RuntimeError, ValueError):  # a symlink loop, a NUL in the name
-        return dataset
-
-
-def _check_repeats(datasets: list[str]) -> None:
-    """Refuse a set named twice: one file twice (by its resolved path), or two sets that
-    the records and per-set choices would call by one name."""
-    seen: dict[str, str] = {}
-    for dataset in datasets:
-        files = (_same_file(dataset),) if dataset.endswith(".json") else ()
-        for key in (*files, _set_name(dataset)):
-            other = seen.get(key)
-            if other is None:
-                seen[key] = dataset
-                continue
-            if other == dataset:
-                what = f"names {dataset!r} twice"
-            elif key in files:
-                what = f"names {other!r} and {dataset!r}, the same file"
-            else:
-                what = f"names {other!r} and {dataset!r}, both the set {key!r}"
-            raise ConfigError(f"config: option datasets {what}; give each training set once")
-
-
-def _check_weights(weights: Any, datasets: list[str]) -> list[float] | None:
-    """``weights`` as floats: ``None``, or one finite weight >= 0 per dataset, not all 0."""
-    if weights is None:
-        return None
-    accepted = f"accepted: a list of {len(datasets)} weights >= 0 (one per dataset), not all 0"
-    if not isinstance(weights, (list, tuple)) or len(weights) != len(datasets):
-        raise ConfigError(f"config: option dataset_weights={weights!r} is invalid; {accepted}")
-    out = [check_number("config", "dataset_weights", x, low=0.0) for x in weights]
-    if not max(out) > 0:  # (a sum of large weights can overflow to inf)
-        raise ConfigError(f"config: option dataset_weights={weights!r} is invalid; {accepted}")
-    return [float(x) for x in out]
-
-
-def _check_net(arch: str, net: Any) -> dict[str, Any]:
-    """``net`` if it names sizes the architecture's constructor takes, with sane values."""
-    from mrta_opt.bidders.neural.nets import ARCHITECTURES, check_net_config
-
-    if not isinstance(net, dict):
-        raise ConfigError(f"config: option net={net!r} is invalid; accepted: a table of sizes")
-    params = inspect.signature(ARCHITECTURES[arch].__init__).parameters
-    known = [p for p in params if p not in ("self", "n_features")]
-    for key, value in net.items():
-        if key not in known:
-            raise ConfigError(
-                f"config: [net] {key!r} is not a size of {arch!r}; known: {', '.join(known)}"
-            )
-        if key == "layout_gate":
-            raise ConfigError(
-                "config: [net] layout_gate is fitted to a trained model "
-                "(python -m learning.layout_gate), not trained; a start (init_from) "
-                "that has one keeps it"
-            )
-        if isinstance(value, str) or key == "load_gate":
-            continue
-        check_int("config", f"net.{key}", value, minimum=0)
-    try:
-        check_net_config(arch, 1, net)
-    except ValueError as exc:
-        raise ConfigError(f"config: [net] {exc}") from None
-    return dict(net)
 
 
 def find_config(name: str | Path) -> Path:

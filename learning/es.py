@@ -85,6 +85,8 @@ from numpy.typing import NDArray
 
 from learning.config import load_config
 from learning.data import TrainingWorld, load_worlds, split, with_warped_eta
+from learning.linear_term import LINEAR_UNITS as LINEAR_UNITS  # the term's units
+from learning.linear_term import with_linear_term
 from learning.options import MAX_SEED, MAX_WORKERS
 from learning.rewards import optimality
 from learning.run_files import (
@@ -98,7 +100,7 @@ from learning.run_files import (
     settings_from_options,
 )
 from mrta_opt.bidders import Bidder, make_bidder
-from mrta_opt.bidders.neural import NeuralBidder, build_net, load_net
+from mrta_opt.bidders.neural import NeuralBidder, load_net
 from mrta_opt.bidders.neural.nets import LstmNet
 from mrta_opt.bidders.shipped import shipped_models
 from mrta_opt.consensus import CbbaEngine
@@ -134,9 +136,6 @@ CONFIG_KEYS = ("datasets", "held_out", "data_dir")
 #: the run's record, written before the first iteration
 RUN_RECORD = "run.json"
 
-#: the hidden units a linear term takes in the head: ``relu(w . x) - relu(-w . x)``
-LINEAR_UNITS = 2
-
 #: ``mean_delta`` / ``median_delta``: the current ``w`` against warped CBBA; ``pair_*``: the
 #: portfolio of the partner and ``w`` (equal to the former without a partner)
 LOG_FIELDS = ("iteration", "fitness", "mean_delta", "median_delta", "pair_mean_delta",
@@ -168,69 +167,6 @@ class EsSettings:
             check_number("learning.es", name, getattr(self, name), low=0.0, low_open=True)
         check_number("learning.es", "lr", self.lr, low=0.0)
         check_choice("learning.es", "improve", self.improve, IMPROVE_CHOICES)
-
-
-def with_linear_term(net: LstmNet, w: Sequence[float] | NDArray[np.float64]) -> LstmNet:
-    """An ``lstm`` network whose output is exactly ``net``'s plus ``w . x`` (before the gates).
-
-    The new network is ``LINEAR_UNITS`` wider: the extra encoder and cell
-    units have zero weights (their state stays 0), and the head's two extra
-    units compute ``relu(w . x)`` and ``relu(-w . x)``, read with weights +1
-    and -1. Everything else is ``net``'s, its load and layout gates included
-    (the term is multiplied by them as the network's own output is), so
-    ``w = 0`` bids exactly as ``net``.
-
-    Parameters
-    ----------
-    net : LstmNet
-        The network, of architecture ``lstm``.
-    w : sequence of float
-        One finite weight per feature ``net`` reads.
-
-    Returns
-    -------
-    LstmNet
-        The wider network, in eval mode.
-
-    Raises
-    ------
-    TypeError
-        If ``net`` is not an ``lstm`` network.
-    ValueError
-        If ``w`` is not one finite number per feature.
-    """
-    if not isinstance(net, LstmNet) or net.arch != "lstm":
-        raise TypeError(f"a linear term needs an lstm network, got {type(net).__name__}")
-    n_features = int(net.config["n_features"])
-    weights = np.asarray(w, dtype=np.float64)
-    if weights.shape != (n_features,) or not np.isfinite(weights).all():
-        raise ValueError(f"w must be {n_features} finite numbers, got shape {weights.shape}")
-    h, wide = net.hidden, net.hidden + LINEAR_UNITS
-    # every other entry of the config (the gates) is the network's own
-    kept = {k: v for k, v in net.config.items() if k not in ("n_features", "hidden")}
-    out = build_net("lstm", n_features, **kept, hidden=wide)
-    old = net.state_dict()
-    new = {k: torch.zeros_like(v) for k, v in out.state_dict().items()}
-    new["encode.0.weight"][:h] = old["encode.0.weight"]
-    new["encode.0.bias"][:h] = old["encode.0.bias"]
-    for gate_k in range(4):  # the cell's gates i, f, g, o, each a block of rows
-        rows, src = slice(gate_k * wide, gate_k * wide + h), slice(gate_k * h, (gate_k + 1) * h)
-        for name in ("weight_ih", "weight_hh"):
-            new[f"cell.{name}"][rows, :h] = old[f"cell.{name}"][src]
-        for name in ("bias_ih", "bias_hh"):
-            new[f"cell.{name}"][rows] = old[f"cell.{name}"][src]
-    head = old["head.0.weight"]  # (h, h + F): the state, then the features
-    new["head.0.weight"][:h, :h] = head[:, :h]
-    new["head.0.weight"][:h, wide:] = head[:, h:]
-    new["head.0.bias"][:h] = old["head.0.bias"]
-    term = torch.as_tensor(weights, dtype=new["head.0.weight"].dtype)
-    new["head.0.weight"][h, wide:] = term
-    new["head.0.weight"][h + 1, wide:] = -term
-    new["head.2.weight"][0, :h] = old["head.2.weight"][0]
-    new["head.2.weight"][0, h], new["head.2.weight"][0, h + 1] = 1.0, -1.0
-    new["head.2.bias"][:] = old["head.2.bias"]
-    out.load_state_dict(new)
-    return out.eval()
 
 
 def win_rate(

@@ -66,10 +66,17 @@ import numpy as np
 
 import mrta_opt
 from learning.data import TRAINING_SETS, TrainingWorld, load_worlds
+from learning.ship_checks import (
+    FORMAT_FIELDS,
+    SHIP_FIELDS,
+    check_extra,
+    model_name,
+    name_refusal,
+    read_extra,
+)
 from mrta_opt import worlds
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders.neural import LEGACY_OBS_VERSIONS, features_of, load_net
-from mrta_opt.bidders.shipped import LEARNED
 from mrta_opt.dataset_builder import build_dataset
 from mrta_opt.errors import MrtaError
 from mrta_opt.files import atomic_write_bytes, atomic_write_text, read_regular_bytes
@@ -96,11 +103,6 @@ MACHINE_PATHS = ("data_dir", "out_dir")
 MODELS = Path(__file__).resolve().parents[1] / "mrta_opt" / "models"
 #: the 20 worlds of a shipped model's ``check`` row
 CHECK_WORLDS = "worlds.validation_set(5, 10, capacity=c) for c in ('loose', 'tight')"
-#: the fields of a record that the model format writes (:func:`mrta_opt.bidders.neural.save_model`)
-FORMAT_FIELDS = ("format", "format_version", "arch", "net_config", "obs_version", "features",
-                 "residual", "warp", "weights_sha256")  # fmt: skip
-#: the fields ship and reship write
-SHIP_FIELDS = ("training", "check", "evaluation", "observation_change")
 
 
 def check_worlds() -> list[mrta_opt.Problem]:
@@ -388,7 +390,7 @@ def _reship_main(argv: list[str]) -> int:
     if args.workers < 1:
         ap.error(f"--workers must be at least 1, got {args.workers}")
     for name in args.names:
-        if not (MODELS / f"{_model_name(ap, name)}.pt").is_file():
+        if not (MODELS / f"{model_name(ap, name)}.pt").is_file():
             ap.error(f"{name}: no shipped model of that name in {MODELS}")
     try:
         for name in args.names:
@@ -407,71 +409,6 @@ def _message(exc: BaseException) -> str:
     if isinstance(exc, (KeyError, TypeError)):  # a record without a field, or of another shape
         return f"the run record lacks or mistypes a field ({exc})"
     return str(exc)
-
-
-def _model_name(ap: argparse.ArgumentParser, name: str) -> str:
-    """``name`` if it can name a model file in the package's models folder."""
-    if not name or name != Path(name).name or name.startswith(".") or name.endswith(".pt"):
-        ap.error(f"model name {name!r}: give a plain name such as lstm-mine (no folder, no "
-                 "suffix, not hidden)")  # fmt: skip
-    return name
-
-
-def _aliases() -> dict[str, str | None]:
-    """``alias -> the model it names`` in the models folder's ``aliases.json`` (every
-    entry, whether its model is shipped or not), with :data:`LEARNED` always an alias."""
-    path = MODELS / "aliases.json"
-    try:
-        doc = json.loads(path.read_text("utf-8")) if path.is_file() else {}
-    except (OSError, ValueError):
-        doc = {}
-    out: dict[str, str | None] = {LEARNED: None}
-    for alias, target in doc.items() if isinstance(doc, dict) else ():
-        model = target.get("model") if isinstance(target, dict) else None
-        out[str(alias)] = model if isinstance(model, str) else None
-    return out
-
-
-def _name_refusal(name: str, replace: bool) -> str | None:
-    """Why ``name`` may not be shipped under (see the module docstring), or None."""
-    aliases = _aliases()
-    if name in aliases:
-        target = f" of {aliases[name]}" if aliases[name] else ""
-        return (f"{name}: an alias{target} ({MODELS / 'aliases.json'}); a model under that name "
-                "would shadow it: ship under a model name, then point the alias at it in "
-                "aliases.json")  # fmt: skip
-    named_by = sorted(a for a, target in aliases.items() if target == name)
-    if named_by:
-        return (f"{name}: the model of alias {', '.join(named_by)}, which pins its weights' "
-                "hash: new weights under this name would make the alias stale (refused as "
-                f"bidder={named_by[0]!r}); ship under a new name, then point the alias at it "
-                "in aliases.json")  # fmt: skip
-    there = [p.name for p in (MODELS / f"{name}.pt", MODELS / f"{name}.json")
-             if p.exists() or p.is_symlink()]  # fmt: skip
-    if there and not replace:
-        return (f"{name}: already shipped ({', '.join(there)} in {MODELS}); give another name, "
-                "or --replace to replace that model")  # fmt: skip
-    return None
-
-
-def _check_extra(extra: dict[str, Any], record: dict[str, Any], path: Path) -> None:
-    """Refuse extra fields that the record holds already (see the module docstring)."""
-    own = sorted(k for k in extra if k in (*FORMAT_FIELDS, *SHIP_FIELDS) or k in record)
-    if own:
-        raise ValueError(f"--extra {path}: {', '.join(map(repr, own))} "
-                         f"{'is a field' if len(own) == 1 else 'are fields'} of the model's own "
-                         "record (the model format's, ship's or the run's); extra fields may "
-                         "only add new ones")  # fmt: skip
-
-
-def _read_extra(path: Path) -> dict[str, Any]:
-    try:
-        extra = json.loads(read_regular_bytes(path, "extra fields"))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not JSON ({exc.msg}, line {exc.lineno})") from None
-    if not isinstance(extra, dict):
-        raise ValueError(f"{path}: extra fields must be a JSON object")
-    return extra
 
 
 def _read_run(run_dir: Path) -> tuple[bytes, dict[str, Any]]:
@@ -510,19 +447,19 @@ def main(argv: list[str] | None = None) -> int:
                     help="replace a model already shipped under NAME (never an alias, nor "
                     "the model an alias names)")  # fmt: skip
     args = ap.parse_args(argv)
-    name = _model_name(ap, args.name)
+    name = model_name(ap, args.name)
     for option in ("worlds", "workers"):
         if getattr(args, option) < 1:
             ap.error(f"--{option} must be at least 1, got {getattr(args, option)}")
-    refused = _name_refusal(name, args.replace)
+    refused = name_refusal(name, args.replace, MODELS)
     if refused:
         ap.error(refused)
     dst = MODELS / f"{name}.pt"
     try:  # everything is read and measured before anything is written
-        extra = _read_extra(args.extra) if args.extra else {}
+        extra = read_extra(args.extra) if args.extra else {}
         data, record = _read_run(args.run_dir)
         if args.extra:
-            _check_extra(extra, record, args.extra)
+            check_extra(extra, record, args.extra)
         if not _validation_sets(args.datasets, 1):
             raise ValueError(f"--datasets {args.datasets}: holds no solved validation set "
                              "(paper-validation-N[-tight].json)")  # fmt: skip
