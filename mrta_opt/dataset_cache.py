@@ -55,6 +55,24 @@ def plain_options(options: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(options, allow_nan=False, default=str))
 
 
+def _time_limits(solved_with: Any, method: str, options: dict[str, Any]) -> tuple[Any, Any] | None:
+    """The time limits of a record's request and of ``(method, options)``, when the two
+    are of the same method with the same options but for ``time_limit`` and ``threads``;
+    ``None`` otherwise (or when the record's options are unknown)."""
+    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
+        return None
+    had = solved_with.get("options")
+    if not isinstance(had, dict):
+        return None
+    want = plain_options(options)
+    rest = ("time_limit", *_SPEED_ONLY)
+    if {k: v for k, v in had.items() if k not in rest} != {
+        k: v for k, v in want.items() if k not in rest
+    }:
+        return None
+    return had.get("time_limit"), want.get("time_limit")
+
+
 def record_serves(
     solution: Solution, solved_with: Any, method: str, options: dict[str, Any]
 ) -> bool:
@@ -72,18 +90,10 @@ def record_serves(
         return False
     if solution.status == Status.OPTIMAL:
         return True
-    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
+    limits = _time_limits(solved_with, method, options)
+    if limits is None:
         return False
-    had = solved_with.get("options")
-    if not isinstance(had, dict):
-        return False
-    want = plain_options(options)
-    rest = ("time_limit", *_SPEED_ONLY)
-    if {k: v for k, v in had.items() if k not in rest} != {
-        k: v for k, v in want.items() if k not in rest
-    }:
-        return False
-    had_limit, want_limit = had.get("time_limit"), want.get("time_limit")
+    had_limit, want_limit = limits
     if had_limit is None:
         return True
     return want_limit is not None and want_limit <= had_limit
@@ -99,18 +109,10 @@ def record_superseded(solved_with: Any, method: str, options: dict[str, Any]) ->
     replaces only such records; a record of another method, of other
     options or whose options are unknown is never replaced.
     """
-    if not isinstance(solved_with, dict) or solved_with.get("method") != method:
+    limits = _time_limits(solved_with, method, options)
+    if limits is None:
         return False
-    had = solved_with.get("options")
-    if not isinstance(had, dict):
-        return False
-    want = plain_options(options)
-    rest = ("time_limit", *_SPEED_ONLY)
-    if {k: v for k, v in had.items() if k not in rest} != {
-        k: v for k, v in want.items() if k not in rest
-    }:
-        return False
-    had_limit, want_limit = had.get("time_limit"), want.get("time_limit")
+    had_limit, want_limit = limits
     if want_limit is None:
         return True
     return had_limit is not None and want_limit >= had_limit

@@ -136,6 +136,12 @@ class Session(ABC):
         )
         self.threads = threads
         self.presolve = presolve
+        self._open()
+
+    @abstractmethod
+    def _open(self) -> None:
+        """Set up what the backend needs once the options are checked (its solver, option
+        dicts); raise :class:`~mrta_opt.errors.SolverUnavailableError` if it is missing."""
 
     @property
     def takes_warm_start(self) -> bool:
@@ -236,15 +242,7 @@ class NativeModelSession(Session):
     add rows to one (:meth:`_append`); :meth:`native` builds on first use.
     """
 
-    def __init__(
-        self,
-        model: MilpModel,
-        *,
-        solver: str | None = None,
-        threads: int | None = None,
-        presolve: bool | None = None,
-    ):
-        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
+    def _open(self) -> None:
         self._built: dict[bool, Any] = {}
 
     def native(self, relax: bool) -> Any:

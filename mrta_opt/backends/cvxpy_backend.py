@@ -99,15 +99,7 @@ class CvxpySession(Session):
     default_solver = DEFAULT_SOLVERS["cvxpy"]
     solvers = ("HIGHS", "SCIP", "GLPK_MI", "CBC")
 
-    def __init__(
-        self,
-        model: MilpModel,
-        *,
-        solver: str | None = None,
-        threads: int | None = None,
-        presolve: bool | None = None,
-    ):
-        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
+    def _open(self) -> None:
         import cvxpy as cp
 
         if self.solver not in cp.installed_solvers():

@@ -180,21 +180,13 @@ class HighsSession(Session):
     default_solver = DEFAULT_SOLVERS["highs"]
     solvers = ("highs",)
 
-    def __init__(
-        self,
-        model: MilpModel,
-        *,
-        solver: str | None = None,
-        threads: int | None = None,
-        presolve: bool | None = None,
-    ):
-        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
+    def _open(self) -> None:
         self._lp: Any = None
         self._mip: Any = None
         # HiGHS options set before every run (e.g. {"presolve": "off"})
         self.options: dict[str, Any] = {}
-        if presolve is not None:
-            self.options["presolve"] = "on" if presolve else "off"
+        if self.presolve is not None:
+            self.options["presolve"] = "on" if self.presolve else "off"
 
     @property
     def version(self) -> str:

@@ -96,15 +96,8 @@ class PyomoSession(NativeModelSession):
     default_solver = DEFAULT_SOLVERS["pyomo"]
     solvers = ("appsi_highs", "highs", "cbc", "glpk", "scip", "gurobi", "cplex")
 
-    def __init__(
-        self,
-        model: MilpModel,
-        *,
-        solver: str | None = None,
-        threads: int | None = None,
-        presolve: bool | None = None,
-    ):
-        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
+    def _open(self) -> None:
+        super()._open()
         import pyomo.environ as pyo
 
         self._opt = pyo.SolverFactory(self.solver)

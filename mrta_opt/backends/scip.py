@@ -213,19 +213,11 @@ class ScipSession(Session):
     default_solver = DEFAULT_SOLVERS["scip"]
     solvers = ("scip",)
 
-    def __init__(
-        self,
-        model: MilpModel,
-        *,
-        solver: str | None = None,
-        threads: int | None = None,
-        presolve: bool | None = None,
-    ):
-        super().__init__(model, solver=solver, threads=threads, presolve=presolve)
+    def _open(self) -> None:
         #: SCIP parameters set before every solve, e.g. ``{"presolving/maxrounds": 0}``
         self.options: dict[str, Any] = {}
-        if presolve is not None:
-            self.options["presolving/maxrounds"] = -1 if presolve else 0
+        if self.presolve is not None:
+            self.options["presolving/maxrounds"] = -1 if self.presolve else 0
         #: lazy and separated cuts of the last MILP solve
         self.last_cuts: dict[str, int] = {}
 
