@@ -40,7 +40,8 @@ import numpy as np
 import mrta_opt
 from mrta_opt import worlds
 from mrta_opt._script_args import count, int_list, names, seconds
-from mrta_opt.dataset_builder import _read_record, build_dataset
+from mrta_opt.dataset_builder import build_dataset
+from mrta_opt.dataset_cache import read_record
 
 SWARMS = (5, 10, 15, 20)
 WITHIN = 1.01  # "within 1 %": D <= 1.01 D*
@@ -85,7 +86,7 @@ def optima(
     if datasets is not None and (datasets / name / "worlds").is_dir():
         pairs = []
         for k, p in enumerate(problems):
-            rec = _read_record(datasets / name / "worlds" / f"{k:06d}.json", p)
+            rec = read_record(datasets / name / "worlds" / f"{k:06d}.json", p)
             if rec is not None and rec[0].status == "optimal":
                 pairs.append((p, rec[0].cost))
         return [p for p, _ in pairs], [c for _, c in pairs], f"records of {datasets / name}"

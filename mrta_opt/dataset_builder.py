@@ -52,10 +52,6 @@ __all__ = [
     "record_superseded",
 ]
 
-#: the names the cache's record helpers had here (now :mod:`mrta_opt.dataset_cache`)
-_read_record = read_record
-_record_path = record_path
-
 #: a dataset name: letters, digits, ``.``, ``_`` and ``-``, starting with a letter or digit
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,199}")
 

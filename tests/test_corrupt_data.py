@@ -24,13 +24,8 @@ from hypothesis import strategies as st
 import mrta_opt
 from mrta_opt import DataFormatError, Dataset, InvalidOptionError, Problem, Solution, worlds
 from mrta_opt.cli import main
-from mrta_opt.dataset_builder import (
-    _read_record,
-    _record_path,
-    build_dataset,
-    check_dataset_name,
-    record_serves,
-)
+from mrta_opt.dataset_builder import build_dataset, check_dataset_name, record_serves
+from mrta_opt.dataset_cache import read_record, record_path
 from mrta_opt.datasets import check_optimal_cost, reference_cost
 from mrta_opt.errors import InvalidSolutionError, UnknownMethodError
 from mrta_opt.io import SolvedInstance, from_dict, loads, to_dict
@@ -323,7 +318,7 @@ def test_time_limited_record_does_not_serve_an_optimum_request(tmp_path):
         **to_dict(weak, probs[1]),
         "request": {"method": "milp", "options": {"time_limit": 0.01}},
     }
-    _record_path(tmp_path / "d", 1).write_text(json.dumps(rec))
+    record_path(tmp_path / "d", 1).write_text(json.dumps(rec))
     ds = build_dataset("d", probs, cache_dir=tmp_path, workers=1, progress=False)
     assert (ds.metadata["solved_now"], ds.metadata["from_cache"]) == (1, 2)
     assert all(c is not None for c in ds.optimal_costs)
@@ -349,18 +344,18 @@ def test_time_limited_record_does_not_serve_an_optimum_request(tmp_path):
 def test_corrupt_records_are_solved_again(tmp_path, content):
     probs = _worlds()
     build_dataset("d", probs, cache_dir=tmp_path, workers=1, progress=False)
-    path = _record_path(tmp_path / "d", 0)
+    path = record_path(tmp_path / "d", 0)
     path.write_text(content, encoding="utf-8")
-    assert _read_record(path, probs[0]) is None
+    assert read_record(path, probs[0]) is None
     ds = build_dataset("d", probs, cache_dir=tmp_path, workers=1, progress=False)
     assert (ds.metadata["solved_now"], ds.metadata["from_cache"]) == (1, 2)
-    assert _read_record(path, probs[0]) is not None
+    assert read_record(path, probs[0]) is not None
 
 
 def test_record_with_an_impossible_bound_is_solved_again(tmp_path):
     probs = _worlds()
     build_dataset("d", probs, cache_dir=tmp_path, workers=1, progress=False)
-    path = _record_path(tmp_path / "d", 2)
+    path = record_path(tmp_path / "d", 2)
     doc = json.loads(path.read_text())
     doc["solution"]["bound"] = doc["solution"]["cost"] * 3
     path.write_text(json.dumps(doc))

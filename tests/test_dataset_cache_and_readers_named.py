@@ -26,12 +26,8 @@ from mrta_opt import DataFormatError, Dataset, InvalidOptionError, PathError, wo
 from mrta_opt.batch import MAX_WORKERS, Job, run_jobs
 from mrta_opt.cli import main
 from mrta_opt.compare import compare
-from mrta_opt.dataset_builder import (
-    CacheConflictError,
-    _record_path,
-    build_dataset,
-    record_superseded,
-)
+from mrta_opt.dataset_builder import CacheConflictError, build_dataset, record_superseded
+from mrta_opt.dataset_cache import record_path
 from mrta_opt.io import ProblemMismatchError, SolvedInstance, from_dict, loads, save, to_dict
 from mrta_opt.solution import Solution, Status
 
@@ -75,7 +71,7 @@ def _weak_record(cache: Path, problem, index: int, request) -> None:
     doc = {**to_dict(weak, problem)}
     if request is not None:
         doc["request"] = request
-    _record_path(cache, index).write_text(json.dumps(doc))
+    record_path(cache, index).write_text(json.dumps(doc))
 
 
 def test_a_time_limited_record_of_other_options_is_not_replaced(tmp_path):
