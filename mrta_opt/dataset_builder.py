@@ -349,6 +349,11 @@ def _cmd_dataset_build(args: Any) -> int:
     check_build_options("milp", {"threads": 1, **options})
     names = [args.name]
     if args.name == "paper-validation":
+        if args.input:  # four sets of one file's worlds would be four copies
+            raise InvalidOptionError(
+                f"'paper-validation' names the four paper validation sets; with --input "
+                f"{args.input} give the one dataset a name of its own"
+            )
         names = [f"paper-validation-{n}" for n in (5, 10, 15, 20)]
     names = [n if args.capacity == "loose" or args.input else f"{n}-{args.capacity}" for n in names]
     for n in names:

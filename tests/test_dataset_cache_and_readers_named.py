@@ -176,6 +176,16 @@ def test_input_builds_refuse_paper_set_flags(tmp_path, capsys, flags, named):
     assert not cache.exists()
 
 
+def test_an_input_build_under_the_four_validation_sets_name_is_refused(tmp_path, capsys):
+    source = tmp_path / "in.json"
+    save(P(2, 3, seed=0, capacity=3), source)
+    cache = tmp_path / "c"
+    argv = ["dataset", "build", "paper-validation", "--input", str(source), "--cache", str(cache)]
+    assert main([*argv, "-q"]) == 2
+    assert "names the four paper validation sets" in capsys.readouterr().err
+    assert not cache.exists()
+
+
 def test_input_builds_without_those_flags_still_run(tmp_path, capsys):
     source = tmp_path / "in.json"
     save(P(2, 3, seed=0, capacity=3), source)
