@@ -51,10 +51,30 @@ from mrta_opt.bidders.base import Bids
 from mrta_opt.bidders.neural.observation import OBS_VERSION, Observation, observe
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine, StepResult, step_many
+from mrta_opt.errors import InvalidOptionError
+from mrta_opt.registry import check_int
 
 __all__ = ["RoundOutcome", "VecCbbaEnv", "global_state"]
 
 Answer = Callable[[list[tuple[int, LocalView]]], list[Bids]]
+
+
+def _check_worlds(worlds: Sequence[TrainingWorld]) -> list[TrainingWorld]:
+    """``worlds`` as a list, each a :class:`TrainingWorld`."""
+    try:
+        out = None if isinstance(worlds, (TrainingWorld, str, bytes)) else list(worlds)
+    except TypeError:  # not iterable
+        out = None
+    if out is None:
+        raise InvalidOptionError(f"VecCbbaEnv: worlds must be a sequence of TrainingWorld, "
+                                 f"got {type(worlds).__name__}")  # fmt: skip
+    for k, w in enumerate(out):
+        if not isinstance(w, TrainingWorld):
+            raise InvalidOptionError(
+                f"VecCbbaEnv: worlds[{k}] is a {type(w).__name__}, not a TrainingWorld "
+                "(learning.data.labelled makes one from a Problem)"
+            )
+    return out
 
 
 def global_state(engine: CbbaEngine, m: Measures) -> NDArray[np.float64]:
@@ -107,12 +127,22 @@ class VecCbbaEnv:
         ``make_engine() -> CbbaEngine`` (bidder, graph, message loss).
     weights : RewardWeights
     max_rounds : int
-        Rounds after which a world is truncated.
+        Rounds after which a world is truncated, an integer ``>= 1``.
     objective : {"consensus", "trade", "trade-terminal", "margin"}
         What the episode is judged on (:mod:`learning.rewards`). A trade
         objective needs engines with Phase 3 (``CbbaEngine(improve="trade")``);
         ``"margin"`` needs every world's ``warped_eta``
         (:func:`learning.data.with_warped_eta`).
+
+    Raises
+    ------
+    InvalidOptionError
+        For a world that is not a :class:`~learning.data.TrainingWorld`, a
+        ``make_engine`` that is not callable, ``weights`` that are not
+        :class:`~learning.rewards.RewardWeights` or a ``max_rounds`` that is
+        not an integer ``>= 1``.
+    ValueError
+        For an unknown ``objective``, or ``"margin"`` without ``warped_eta``.
     """
 
     def __init__(
@@ -126,18 +156,25 @@ class VecCbbaEnv:
         if objective not in OBJECTIVES:
             raise ValueError(f"unknown objective {objective!r}; known: {', '.join(OBJECTIVES)}")
         self.objective = objective
-        self.worlds = list(worlds)
+        self.worlds = _check_worlds(worlds)
+        if not callable(make_engine):
+            raise InvalidOptionError(f"VecCbbaEnv: make_engine must be callable (returning a "
+                                     f"CbbaEngine), got {type(make_engine).__name__}")  # fmt: skip
+        if not isinstance(weights, RewardWeights):
+            raise InvalidOptionError(f"VecCbbaEnv: weights must be a RewardWeights, "
+                                     f"got {type(weights).__name__}")  # fmt: skip
         if objective == "margin" and not all(np.isfinite(w.warped_eta) for w in self.worlds):
             raise ValueError("objective 'margin' needs each world's warped_eta: pass the worlds "
                              "through learning.data.with_warped_eta first")  # fmt: skip
         self.make_engine = make_engine
         self.weights = weights
-        self.max_rounds = max_rounds
+        self.max_rounds = check_int("VecCbbaEnv", "max_rounds", max_rounds, minimum=1)
         self.engines: list[CbbaEngine] = []
         self.measures: list[Measures] = []
         self.initial: list[Measures] = []
         self.eta_trade: NDArray[np.float64] = np.zeros(0)
         self.done: NDArray[np.bool_] = np.zeros(0, dtype=bool)
+        self._started = False
 
     # -- PettingZoo-style names ----------------------------------------------
     @staticmethod
@@ -150,11 +187,16 @@ class VecCbbaEnv:
 
         ``seed`` (given) seeds world ``k``'s engine with ``seed + k``: its only
         randomness is message loss (``drop_prob``); without it the engines keep
-        the seed ``make_engine`` gave them.
+        the seed ``make_engine`` gave them; it is an integer ``>= 0`` or ``None``.
         """
+        seed = check_int("VecCbbaEnv.reset", "seed", seed, minimum=0, allow_none=True)
+        self._started = False
         self.engines = []
         for k, w in enumerate(self.worlds):
             engine = self.make_engine()
+            if not isinstance(engine, CbbaEngine):
+                raise InvalidOptionError(f"VecCbbaEnv: make_engine() must return a CbbaEngine, "
+                                         f"got {type(engine).__name__}")  # fmt: skip
             if self.objective in TRADE_OBJECTIVES and engine.improve == "none":
                 raise ValueError(
                     f"objective {self.objective!r} needs engines with Phase 3: make_engine "
@@ -170,21 +212,34 @@ class VecCbbaEnv:
         self.initial = list(self.measures)
         self.eta_trade = np.full(len(self.worlds), np.nan)
         self.done = np.zeros(len(self.worlds), dtype=bool)
+        self._started = True
         return [self.observations(k) for k in range(len(self.worlds))], [{} for _ in self.worlds]
+
+    def _world(self, k: int) -> int:
+        """``k`` if it is the index of a world of a reset environment."""
+        self._require_reset()
+        n = len(self.worlds)
+        return int(check_int("VecCbbaEnv", "world index", k, minimum=0, maximum=n - 1))
+
+    def _require_reset(self) -> None:
+        if not self._started:
+            raise RuntimeError("VecCbbaEnv: call reset() first")
 
     def observations(self, k: int) -> dict[str, Observation]:
         """Each agent's local observation in world ``k`` (its own view only)."""
-        engine = self.engines[k]
+        engine = self.engines[self._world(k)]
         names = self.agent_names(engine.problem.n_agents)
         version = getattr(engine.bidder, "obs_version", OBS_VERSION)
         return {name: observe(engine.observe([i]), version=version) for i, name in enumerate(names)}
 
     def state(self) -> NDArray[np.float64]:
         """Global state of every world, ``(n_worlds, G)`` (the critic's input)."""
+        self._require_reset()
         return np.stack([global_state(e, m) for e, m in zip(self.engines, self.measures)])
 
     def state_of(self, k: int) -> NDArray[np.float64]:
         """Global state of world ``k`` alone, ``(G,)``."""
+        k = self._world(k)
         return global_state(self.engines[k], self.measures[k])
 
     @property
@@ -197,8 +252,17 @@ class VecCbbaEnv:
 
         ``answer`` receives ``(world index, LocalView)`` pairs and returns one
         :class:`~mrta_opt.bidders.Bids` per pair.
+
+        Raises
+        ------
+        RuntimeError
+            Before :meth:`reset`, or once every world is done (reset to start
+            a new episode).
         """
+        self._require_reset()
         active = self.active
+        if not active.size:
+            raise RuntimeError("VecCbbaEnv: every world is done; call reset() to start again")
         engines = [self.engines[k] for k in active]
         results = step_many(engines, lambda reqs: answer([(int(active[j]), v) for j, v in reqs]))
         out = []

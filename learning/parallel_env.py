@@ -14,7 +14,9 @@ Spaces
     be finite: the engine refuses NaN and infinities.
 Step
     ``step(actions)`` takes ``{agent: bids}`` (agents left out keep the
-    engine's own bidder's bids) and runs one consensus round; it returns
+    engine's own bidder's bids; a name that is not an agent, or bids that
+    are not ``n_tasks`` finite real numbers, raise) and runs one consensus
+    round; it returns
     ``(observations, rewards, terminations, truncations, infos)``, each keyed
     by agent. The reward is the team's; ``terminations`` is convergence and
     ``truncations`` the round cap ``max_rounds``. ``infos`` hold the
@@ -24,11 +26,12 @@ Step
 Seeding
     ``reset(seed=...)`` seeds the action spaces (agent ``i`` with
     ``seed + i``) and the engine (its message loss, when ``drop_prob > 0``).
+    ``options`` are accepted and not read (the PettingZoo API test passes some).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -43,6 +46,8 @@ from mrta_opt.bidders.base import Bids
 from mrta_opt.bidders.neural.observation import OBS_VERSION, features_of
 from mrta_opt.bidders.view import LocalView
 from mrta_opt.consensus import CbbaEngine
+from mrta_opt.errors import InvalidBidError, InvalidOptionError
+from mrta_opt.registry import check_choice
 
 __all__ = ["CbbaParallelEnv"]
 
@@ -86,11 +91,13 @@ class CbbaParallelEnv(ParallelEnv[str, Obs, Action]):
 
     def observation_space(self, agent: str) -> spaces.Box:
         """The local features of ``agent``: ``(n_tasks, F)`` float32."""
-        return self._obs_spaces[agent]
+        return self._obs_spaces[check_choice("CbbaParallelEnv", "agent", agent,
+                                             self.possible_agents)]  # fmt: skip
 
     def action_space(self, agent: str) -> spaces.Box:
         """One bid per task: ``(n_tasks,)`` float64."""
-        return self._action_spaces[agent]
+        return self._action_spaces[check_choice("CbbaParallelEnv", "agent", agent,
+                                                self.possible_agents)]  # fmt: skip
 
     def _observe(self) -> tuple[dict[str, Obs], dict[str, NDArray[np.float64]]]:
         obs = self._vec.observations(0)
@@ -124,13 +131,26 @@ class CbbaParallelEnv(ParallelEnv[str, Obs, Action]):
     def step(self, actions: dict[str, Action]) -> tuple[
         dict[str, Obs], dict[str, float], dict[str, bool], dict[str, bool], dict[str, dict]
     ]:  # fmt: skip
-        """One consensus round with the given bids."""
+        """One consensus round with the given bids.
+
+        Raises
+        ------
+        RuntimeError
+            Before :meth:`reset` or once the episode is over.
+        InvalidOptionError
+            For ``actions`` that are not a mapping of agent names.
+        InvalidBidError
+            For bids that are not ``n_tasks`` finite real numbers.
+        """
+        if not self.agents:
+            raise RuntimeError("CbbaParallelEnv: no episode is running; call reset() first")
+        given = self._actions(actions)
         engine = self._vec.engines[0]
         default = engine.bidder.bid(engine.observe())
         values = np.array(getattr(default, "values", default), dtype=np.float64)
         for i, name in enumerate(self.possible_agents):
-            if name in actions:
-                values[i] = np.asarray(actions[name], dtype=np.float64)
+            if name in given:
+                values[i] = given[name]
 
         def answer(requests: list[tuple[int, LocalView]]) -> list[Bids]:
             return [Bids(values[v.agents]) for _, v in requests]
@@ -145,3 +165,26 @@ class CbbaParallelEnv(ParallelEnv[str, Obs, Action]):
         if out.done:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
+
+    def _actions(self, actions: Any) -> dict[str, Action]:
+        """``actions`` checked: agent names to ``(n_tasks,)`` finite real bids."""
+        if not isinstance(actions, Mapping):
+            raise InvalidOptionError(f"CbbaParallelEnv.step: actions must be a dict of agent "
+                                     f"name to bids, got {type(actions).__name__}")  # fmt: skip
+        shape = (self._vec.worlds[0].problem.n_tasks,)
+        out = {}
+        for name, bids in actions.items():
+            check_choice("CbbaParallelEnv.step", "actions key", name, self.possible_agents)
+            a = np.asarray(bids)
+            if a.dtype.kind not in "iuf":
+                raise InvalidBidError(f"CbbaParallelEnv.step: bids of {name} have dtype "
+                                      f"{a.dtype}; bids must be real numbers")  # fmt: skip
+            if a.shape != shape:
+                raise InvalidBidError(f"CbbaParallelEnv.step: bids of {name} have shape "
+                                      f"{a.shape}, expected {shape} (one per task)")  # fmt: skip
+            bad = np.flatnonzero(~np.isfinite(a))
+            if bad.size:
+                raise InvalidBidError(f"CbbaParallelEnv.step: bids of {name} are not finite at "
+                                      f"tasks {bad[:10].tolist()}")  # fmt: skip
+            out[name] = a.astype(np.float64)
+        return out

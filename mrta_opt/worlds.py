@@ -114,14 +114,15 @@ def _check_side(where: str, side: Any, name: str = "side") -> float:
     return side
 
 
-def _check_policy(policy: Any) -> None:
+def _check_policy(where: str, policy: Any) -> None:
     """``policy`` is a capacity policy (see :func:`resolve_capacity`)."""
     if policy is None or (isinstance(policy, str) and policy in ("loose", "tight")):
         return
     if isinstance(policy, (int, np.integer)) and not isinstance(policy, (bool, np.bool_)):
-        return
+        if policy >= 1:
+            return
     raise InvalidProblemError(
-        f"capacity policy must be 'loose', 'tight', an int or None, got {policy!r}"
+        f"{where}: capacity policy must be 'loose', 'tight', an int >= 1 or None, got {policy!r}"
     )
 
 
@@ -138,15 +139,15 @@ def resolve_capacity(policy: CapacityPolicy, n_agents: int, n_tasks: int) -> int
     """Turn a capacity policy into ``L_t``.
 
     ``"loose"``: ``L_t = N_t`` (at least 1); ``"tight"``: ``ceil(N_t / N_u) + 1``;
-    an int is used as is; ``None`` means unlimited.
+    an int ``>= 1`` is used as is; ``None`` means unlimited.
 
     Raises
     ------
     InvalidProblemError
-        For another policy, or ``n_agents`` not an integer ``>= 1`` or
-        ``n_tasks`` not an integer ``>= 0``.
+        For another policy (a bool, a float, an int below 1, ...), or
+        ``n_agents`` not an integer ``>= 1`` or ``n_tasks`` not an integer ``>= 0``.
     """
-    _check_policy(policy)
+    _check_policy("resolve_capacity", policy)
     n_agents = _check_count("resolve_capacity", "n_agents", n_agents, 1)
     n_tasks = _check_count("resolve_capacity", "n_tasks", n_tasks, 0)
     if policy is None:
@@ -195,7 +196,7 @@ def random_problem(
     n_tasks = _check_count("random_problem", "n_tasks", n_tasks, 0, MAX_TASKS)
     _check_side("random_problem", side)
     seed = _check_seed("random_problem", seed)
-    _check_policy(capacity)
+    _check_policy("random_problem", capacity)
     rng = _rng(seed)
     return _uniform_world(rng, n_agents, n_tasks, side, capacity)
 
@@ -247,7 +248,7 @@ def paper_world(
     _check_side(w, side_range[0], "side_range[0]")
     if _check_side(w, side_range[1], "side_range[1]") < side_range[0]:
         raise InvalidProblemError(f"{w}: side_range must have lo <= hi, got {side_range!r}")
-    _check_policy(capacity)
+    _check_policy("paper_world", capacity)
     n_tasks = int(rng.integers(task_range[0], task_range[1] + 1))
     side = float(rng.uniform(*side_range))
     return _uniform_world(rng, n_agents, n_tasks, side, capacity)
@@ -275,7 +276,7 @@ def training_set(
     """
     n_worlds = _check_count("training_set", "n_worlds", n_worlds, 0, MAX_WORLDS)
     seed = _check_seed("training_set", seed)
-    _check_policy(capacity)
+    _check_policy("training_set", capacity)
     return [
         paper_world(_rng(seed, k), PAPER_TRAINING_AGENTS, PAPER_TRAINING_TASKS, capacity=capacity)
         for k in range(n_worlds)
@@ -314,7 +315,7 @@ def validation_set(
     n_agents = _check_count("validation_set", "n_agents", n_agents, 1, _MAX_SET_AGENTS)
     n_worlds = _check_count("validation_set", "n_worlds", n_worlds, 0, MAX_WORLDS)
     seed = _check_seed("validation_set", seed)
-    _check_policy(capacity)
+    _check_policy("validation_set", capacity)
     base = VALIDATION_SEED * 1000 + n_agents if seed is None else seed
     lo, hi = PAPER_TASKS_PER_AGENT
     return [
@@ -371,7 +372,12 @@ def family_world(
     _check_count("family_world", "n_agents", n_agents, 1, MAX_AGENTS)
     _check_count("family_world", "n_tasks", n_tasks, 0, MAX_TASKS)
     _check_side("family_world", side)
-    _check_policy(capacity)
+    if family == "rectangular" and side * math.sqrt(_ASPECT) > MAX_COORDINATE:
+        raise InvalidProblemError(
+            f"family_world: side={side!r} makes the rectangular world "
+            f"{math.sqrt(_ASPECT):g} x side wide, past {MAX_COORDINATE:g}"
+        )
+    _check_policy("family_world", capacity)
     if family == "uniform":
         return _uniform_world(rng, n_agents, n_tasks, side, capacity)
     if family == "clustered":
@@ -399,7 +405,7 @@ def family_set(
     family: str,
     n_agents: int,
     n_worlds: int = 100,
-    seed: int | None = None,
+    seed: Seed = None,
     capacity: CapacityPolicy = "loose",
 ) -> list[Problem]:
     """Worlds of a named family, sized as the paper's validation sets.
@@ -436,7 +442,7 @@ def family_set(
     n_agents = _check_count("family_set", "n_agents", n_agents, 1, _MAX_SET_AGENTS)
     n_worlds = _check_count("family_set", "n_worlds", n_worlds, 0, MAX_WORLDS)
     seed = _check_seed("family_set", seed)
-    _check_policy(capacity)
+    _check_policy("family_set", capacity)
     index = WORLD_FAMILIES.index(family)
     base = (FAMILY_SEED * 10 + index) * 1000 + int(n_agents) if seed is None else seed
     lo, hi = PAPER_TASKS_PER_AGENT
