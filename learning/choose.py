@@ -70,7 +70,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import sys
 from collections.abc import Sequence
@@ -87,7 +86,7 @@ from learning.run_files import COMMAND_ERRORS, error_message
 from mrta_opt.batch import Job, run_jobs
 from mrta_opt.bidders import make_bidder
 from mrta_opt.errors import MrtaError
-from mrta_opt.files import atomic_write_text, check_output_path
+from mrta_opt.files import atomic_write_text, check_output_path, same_file
 
 __all__ = ["FAMILY_TOLERANCE", "RANKS", "RULE", "Candidate", "choice_sets", "choose", "chosen_on",
            "evaluate_candidates", "main"]  # fmt: skip
@@ -305,15 +304,6 @@ def _set_file(name: str, data_dir: str | Path) -> Path:
     return path.resolve()
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    if a == b:
-        return True
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them is not there (yet): only equal paths are the same
-        return False
-
-
 def _same_set(extras: Sequence[str], datasets: Sequence[str], data_dir: str | Path) -> str | None:
     """Why an extra set is refused by its file (a training set of the config, or given
     twice), or None."""
@@ -321,12 +311,12 @@ def _same_set(extras: Sequence[str], datasets: Sequence[str], data_dir: str | Pa
     seen: list[tuple[str, Path]] = []
     for name in extras:
         path = _set_file(name, data_dir)
-        same = [d for d, f in trained if _same_file(path, f)]
+        same = [d for d, f in trained if same_file(path, f)]
         if same:
             also = "" if same == [name] else f" (it is {same[0]}'s file {path})"
             return (f"--extra {name}: a training set of the config{also}; its held-out part is "
                     "already used")  # fmt: skip
-        twice = [e for e, f in seen if _same_file(path, f)]
+        twice = [e for e, f in seen if same_file(path, f)]
         if twice:
             also = "" if twice == [name] else f" (as {twice[0]}, file {path})"
             return f"--extra {name}: given twice{also}; its worlds would be paired twice"

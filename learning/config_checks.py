@@ -77,7 +77,7 @@ def _set_name(dataset: str) -> str:
     return Path(dataset).stem if dataset.endswith(".json") else dataset
 
 
-def _same_file(dataset: str) -> str:
+def _file_key(dataset: str) -> str:
     """What tells two dataset files apart: the path, resolved where it can be."""
     try:
         return str(Path(dataset).resolve())
@@ -90,7 +90,7 @@ def _check_repeats(datasets: list[str]) -> None:
     the records and per-set choices would call by one name."""
     seen: dict[str, str] = {}
     for dataset in datasets:
-        files = (_same_file(dataset),) if dataset.endswith(".json") else ()
+        files = (_file_key(dataset),) if dataset.endswith(".json") else ()
         for key in (*files, _set_name(dataset)):
             other = seen.get(key)
             if other is None:

@@ -37,6 +37,7 @@ __all__ = [
     "read_regular_bytes",
     "read_regular_text",
     "regular_file",
+    "same_file",
     "settled_identity",
 ]
 
@@ -93,10 +94,15 @@ def _resolve_target(path: Path) -> Path:
         return resolved
 
 
-def _same_file(a: Path, b: Path) -> bool:
+def same_file(a: PathLike, b: PathLike) -> bool:
+    """Whether ``a`` and ``b`` name one file: the same real path (links and ``..``
+    resolved, whether or not it exists yet), or the same file where both exist (a hard
+    link)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
     try:
         return os.path.samefile(a, b)
-    except OSError:
+    except OSError:  # either is not there: only equal real paths are one file
         return False
 
 
@@ -131,7 +137,7 @@ def check_output_path(path: PathLike, *, sources: Iterable[PathLike] = ()) -> Pa
         hint = "; give a file name to write to" if what == "a folder" else ""
         raise PathError(f"{given}: is {what}; refusing to replace it{hint}")
     for src_path in sources:
-        if mode is not None and _same_file(target, src_path):
+        if mode is not None and same_file(target, src_path):
             raise PathError(
                 f"{given}: is the input file {src_path}; writing would destroy it "
                 "(give another output name)"

@@ -58,7 +58,7 @@ from mrta_opt.errors import (
 )
 from mrta_opt.export.instance import split_instance
 from mrta_opt.export.vrplib_read import VRPLIB_MAX_LOCATIONS, read_vrplib, vrplib_package
-from mrta_opt.files import atomic_write, check_output_path, check_sources
+from mrta_opt.files import atomic_write, check_output_path, check_sources, same_file
 from mrta_opt.problem import Problem
 
 __all__ = [
@@ -189,16 +189,6 @@ def vrplib_instance(problem: Problem, name: str = "mrta") -> dict[str, Any]:
     }
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether writing ``a`` and ``b`` lands on one file (links and ``..`` resolved)."""
-    if os.path.realpath(a) == os.path.realpath(b):
-        return True
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # either is not there yet
-        return False
-
-
 def write_vrplib(
     obj: Any,
     path: PathLike,
@@ -283,7 +273,7 @@ def write_vrplib(
             other = "another solution_path" if named else "another instance"
             raise PathError(f"{sol_path}: is a link; {beside} is never written through one "
                             f"(remove it or name {other})")  # fmt: skip
-        if check_output_path(sol_path) == target or _same_file(sol_path, path):
+        if check_output_path(sol_path) == target or same_file(sol_path, path):
             raise PathError(f"{sol_path}: is the instance file {path} (the same file or a "
                             "link to it); name another solution file")  # fmt: skip
         if not named and sol_path.exists():  # a regular file: the checks above refuse the rest

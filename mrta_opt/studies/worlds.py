@@ -29,6 +29,7 @@ from typing import Any
 
 from mrta_opt.datasets import Dataset
 from mrta_opt.errors import DataFormatError, InvalidOptionError
+from mrta_opt.files import same_file
 from mrta_opt.problem import Problem
 from mrta_opt.registry import check_int
 from mrta_opt.studies.config import StudyConfig, WorldSet, capacity_policy
@@ -259,13 +260,6 @@ def _block_seed(b: Block) -> int:
     return gen.TRAINING_SEED if b.source == "training" else 0
 
 
-def _same_file(a: str, b: str) -> bool:
-    try:
-        return os.path.samefile(a, b)
-    except OSError:  # one is missing: reading it names it
-        return Path(a).resolve() == Path(b).resolve()
-
-
 def _seeds(first: int, last: int) -> str:
     return f"seed {first}" if first == last else f"seeds {first}-{last}"
 
@@ -274,7 +268,7 @@ def _refuse_repeats(a: Block, b: Block) -> None:
     """Two blocks of one name that hold the same worlds are refused by name."""
     if a.source == "files" and b.source == "files":
         assert a.path is not None and b.path is not None
-        if _same_file(a.path, b.path):
+        if same_file(a.path, b.path):
             raise InvalidOptionError(
                 f"{a.where} and {b.where} name the same file {b.path}: its worlds would be in "
                 "the study twice; list it once"
