@@ -185,7 +185,7 @@ def method_options(
     """
     run_methods = {method_of(m) for m in chosen}
     given: dict[str, dict[str, Any]] = {}
-    for key, value in pairs:
+    for key, value in unique_options(pairs).items():
         method, dot, name = key.partition(".")
         if not dot or not method or not name:
             raise InvalidOptionError(f"-O options are METHOD.KEY=VALUE, got {key!r}")
@@ -196,11 +196,7 @@ def method_options(
                 f"{', '.join(sorted(run_methods))}"
             )
         check_method_options(method, [name], f"-O {key}")
-        table = given.setdefault(method, {})
-        if name in table:
-            raise InvalidOptionError(f"-O {key} is given twice ({table[name]!r} and {value!r}); "
-                                     "give it once")  # fmt: skip
-        table[name] = value
+        given.setdefault(method, {})[name] = value
     for method, table in given.items():
         rows = [m for m in chosen if method_of(m) == method]
         for name in table:
